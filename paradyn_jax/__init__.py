@@ -1,0 +1,22 @@
+"""paradyn-jax: a differentiable six-degree-of-freedom parachute simulator with the full
+Kirchhoff added-mass tensor (J. A. Eaton, "Added Mass and the Dynamic Stability of
+Parachutes", AIAA 82-4113). The model is ``docs/model.md``.
+
+float64 is the caller's choice: ``jax.config.update("jax_enable_x64", True)``.
+"""
+
+from .aero import descent_speed as descent_speed
+from .config import load_system as load_system
+from .config import personnel as personnel
+from .config import to_config as to_config
+from .eom import vector_field as vector_field
+from .simulate import Solution as Solution
+from .simulate import initial_state as initial_state
+from .simulate import simulate as simulate
+from .system import System as System
+from .system import replace as replace
+
+__all__ = ["System", "load_system", "personnel", "to_config", "replace", "vector_field",
+           "initial_state", "simulate", "Solution",
+           "descent_speed"]
+__version__ = "0.1.0"

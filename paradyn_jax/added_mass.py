@@ -1,0 +1,37 @@
+"""The Kirchhoff added-mass tensor of a rigid body of revolution at O (MODEL.md section 3).
+
+``A11 = mu11 m``, ``A33 = mu33 m``, ``A55 = mu55 m z_s^2``, ``A15 = mu15 m z_s``,
+``A66 = mu66 Izz``, with ``A22 = A11``, ``A44 = A55`` and ``A24 = -A15`` (the paper's
+Kirchhoff symmetry argument before Eq. 7).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .mass import AxisymmetricMass
+
+
+def added_mass_tensor(system) -> AxisymmetricMass:
+    """``A`` for the system's formulation: the full tensor for ``kirchhoff``, the tensor
+    without A15 for ``tory_ayres`` (Eqs. 11-12 have none), zero for ``none``."""
+    m, z_s = system.mass, system.z_store
+    A11 = system.mu11 * m
+    A33 = system.mu33 * m
+    A55 = system.mu55 * m * z_s**2
+    A15 = system.mu15 * m * z_s
+    A66 = system.mu66 * system.Izz
+    if system.formulation == "kirchhoff":
+        return AxisymmetricMass(A11, A33, A15, A55, A66)
+    if system.formulation == "tory_ayres":
+        return AxisymmetricMass(A11, A33, jnp.zeros_like(A15), A55, A66)
+    if system.formulation == "none":
+        zero = jnp.zeros_like(A11)
+        return AxisymmetricMass(zero, zero, zero, zero, zero)
+    raise ValueError(f"formulation: unknown {system.formulation!r}")
+
+
+def shift_origin(A11, A33, A55, A15, d):
+    """The tensor at a reference point moved by ``d`` (m, + towards the store) along the axis:
+    ``A15' = A15 - d A11``, ``A55' = A55 - 2 d A15 + d^2 A11``; A11 and A33 do not change."""
+    return A11, A33, A55 - 2 * d * A15 + d**2 * A11, A15 - d * A11

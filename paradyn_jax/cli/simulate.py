@@ -1,0 +1,78 @@
+"""``paradyn simulate CONFIG --theta0 DEG --t1 S --out FILE``: one trajectory to HDF5 or CSV."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from . import CommandError
+from .common import add_tolerance_args, enable_x64
+
+STATE_NAMES = ("u", "v", "w", "p", "q", "r", "q0", "q1", "q2", "q3", "x_N", "y_E", "z_D")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="integrate one trajectory and write it to .h5 or .csv",
+                       description="Integrate one trajectory from the MODEL.md section 9 start "
+                                   "(pitched by --theta0, vertical air-relative velocity V_e).")
+    p.add_argument("config", help="system configuration (JSON, MODEL.md section 8)")
+    p.add_argument("--theta0", type=float, default=30.0, help="release pitch, deg (default 30)")
+    p.add_argument("--phi0", type=float, default=0.0, help="release roll, deg (default 0)")
+    p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
+    p.add_argument("--dt", type=float, default=0.01, help="output interval, s (default 0.01)")
+    p.add_argument("--out", required=True, help="output file: .h5 or .csv")
+    add_tolerance_args(p)
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    enable_x64()
+    import paradyn_jax as pj
+    from ..io import atomic_path
+
+    out = args.out
+    if not (out.endswith(".h5") or out.endswith(".csv")):
+        raise CommandError(f"--out {out}: must end in .h5 or .csv")
+    for name in ("theta0", "phi0", "t1", "dt"):
+        if not math.isfinite(getattr(args, name)):
+            raise CommandError(f"--{name}: must be finite")
+    if not args.t1 > 0 or not args.dt > 0:
+        raise CommandError("--t1 and --dt must be > 0")
+    system = pj.load_system(args.config)
+    n = int(round(args.t1 / args.dt)) + 1
+    ts = np.linspace(0.0, args.t1, n)
+    y0 = pj.initial_state(system, args.theta0, phi0_deg=args.phi0)
+    sol = pj.simulate(system, y0, ts, rtol=args.rtol, atol=args.atol, solver=args.solver,
+                      throw=False)
+    if not bool(sol.ok):
+        raise CommandError(f"{args.config}: the solve failed ({sol.status}); nothing written")
+    ys = np.asarray(sol.ys)
+    euler = np.asarray(sol.euler_angles())
+    tilt = np.asarray(sol.tilt())
+    if not np.all(np.isfinite(ys)):
+        raise CommandError(f"{args.config}: the trajectory is not finite; nothing written")
+    config = json.dumps(pj.to_config(system))
+    if out.endswith(".h5"):
+        import h5py
+        with atomic_path(out) as tmp:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["config"] = config
+                f.attrs["theta0_deg"] = args.theta0
+                f.attrs["phi0_deg"] = args.phi0
+                f.attrs["state_names"] = json.dumps(STATE_NAMES)
+                f.attrs["solver"] = args.solver
+                f.attrs["rtol"], f.attrs["atol"] = args.rtol, args.atol
+                f.create_dataset("time", data=ts).attrs["units"] = "s"
+                f.create_dataset("state", data=ys).attrs["units"] = "MODEL.md section 1 layout (SI)"
+                for i, name in enumerate(("psi", "theta", "phi")):
+                    f.create_dataset(name, data=euler[:, i]).attrs["units"] = "rad"
+                f.create_dataset("tilt", data=tilt).attrs["units"] = "rad"
+    else:
+        header = ",".join(("t",) + STATE_NAMES + ("psi", "theta", "phi", "tilt"))
+        table = np.column_stack([ts, ys, euler, tilt])
+        with atomic_path(out) as tmp:
+            np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.17g")
+    print(f"wrote {out}: {n} samples over {args.t1:g} s, {int(sol.num_steps)} solver steps")
+    return 0

@@ -1,0 +1,85 @@
+"""Equations of motion (MODEL.md section 4; the paper's Eqs. 1-12).
+
+State ``y`` (13,): ``(u, v, w)`` air-relative velocity of O, body axes, m/s; ``(p, q, r)``
+body rates, rad/s; ``(q0, q1, q2, q3)`` attitude quaternion, body -> NED; ``(x_N, y_E, z_D)``
+position of O in NED, m.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+from .added_mass import added_mass_tensor
+from .aero import aerodynamic_force
+from .kinematics import quaternion_rate, rotation_matrix
+from .mass import AxisymmetricMass, rigid_body_mass
+
+
+def gravity_force(system, R_EB: Array) -> Array:
+    """Weight of the solid masses, body axes, moment about O: ``(F_g, r_G x F_g)``, (6,).
+
+    The weight of the enclosed air is balanced by its buoyancy, so only solid mass counts."""
+    F = system.mass * system.g * R_EB[2, :]  # m R^T (0, 0, g)
+    z_G = system.z_G
+    M = jnp.stack([-z_G * F[1], z_G * F[0], jnp.zeros_like(F[2])])  # (0, 0, z_G) x F
+    return jnp.concatenate([F, M])
+
+
+def kirchhoff_terms(M: AxisymmetricMass, nu: Array) -> Array:
+    """Velocity terms of Kirchhoff's equations, ``[omega x P_lin ; V x P_lin + omega x P_ang]``
+    with ``P = M nu`` (Eqs. 1-4; expanded, the left sides of Eqs. 9-10 without the rates)."""
+    P = M.matvec(nu)
+    V, omega = nu[:3], nu[3:]
+    return jnp.concatenate([jnp.cross(omega, P[:3]),
+                            jnp.cross(V, P[:3]) + jnp.cross(omega, P[3:])])
+
+
+def tory_ayres_fluid_terms(A: AxisymmetricMass, nu: Array) -> Array:
+    """Velocity terms of the Tory-Ayres fluid force and moment, Eqs. (11)-(12)."""
+    u, v, w, p, q, r = nu
+    A11, A33, A55, A66 = A.lateral, A.axial, A.inertia_lateral, A.inertia_axial
+    return jnp.stack([
+        A11 * (-v * r + w * q),
+        A11 * (-w * p + u * r),
+        A33 * (-u * q + v * p),
+        -A55 * q * r + A66 * q * r,
+        A55 * p * r - A66 * p * r,
+        jnp.zeros_like(u),
+    ])
+
+
+def generalized_acceleration(system, nu: Array, tau: Array) -> Array:
+    """``nu_dot`` from the generalised force ``tau = (F, M)`` (body axes, about O)."""
+    M_B = rigid_body_mass(system)
+    A = added_mass_tensor(system)
+    if system.formulation == "tory_ayres":
+        rhs = tau - kirchhoff_terms(M_B, nu) - tory_ayres_fluid_terms(A, nu)
+    else:  # kirchhoff, or none (A = 0)
+        rhs = tau - kirchhoff_terms(M_B + A, nu)
+    return (M_B + A).solve(rhs)
+
+
+def generalized_force(system, y: Array) -> Array:
+    """Total external force and moment about O, body axes, (6,): gravity plus aerodynamics."""
+    R_EB = rotation_matrix(y[6:10])
+    return gravity_force(system, R_EB) + aerodynamic_force(system, y[0:3], y[3:6])
+
+
+def vector_field(t, y: Array, system) -> Array:
+    """The state derivative ``dy/dt`` of MODEL.md, shape (13,).
+
+    Args:
+        t: time, s (the model is autonomous; present for diffrax's signature).
+        y: state (13,), MODEL.md section 1; the quaternion need not be normalised.
+        system: a :class:`paradyn_jax.System`.
+    """
+    del t
+    nu = y[0:6]
+    q_wxyz = y[6:10]
+    R_EB = rotation_matrix(q_wxyz)
+    tau = gravity_force(system, R_EB) + aerodynamic_force(system, y[0:3], y[3:6])
+    nu_dot = generalized_acceleration(system, nu, tau)
+    q_dot = quaternion_rate(q_wxyz, y[3:6])
+    x_dot = R_EB @ y[0:3] + system.wind_ned
+    return jnp.concatenate([nu_dot, q_dot, x_dot])

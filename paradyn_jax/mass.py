@@ -1,0 +1,64 @@
+"""Generalised mass matrices with the block pattern of a body of revolution (MODEL.md
+sections 2-3).
+
+In ``nu = (u, v, w, p, q, r)`` the matrix couples only ``(u, q)`` and ``(v, p)``; ``w`` and
+``r`` stand alone. Products and solves use those four 2x2/1x1 blocks directly.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+
+class AxisymmetricMass(NamedTuple):
+    """A symmetric 6x6 generalised mass with the pattern
+
+    ``M[0,0] = M[1,1] = lateral``, ``M[2,2] = axial``, ``M[3,3] = M[4,4] = inertia_lateral``,
+    ``M[5,5] = inertia_axial``, ``M[0,4] = M[4,0] = coupling``, ``M[1,3] = M[3,1] = -coupling``.
+    Units: kg, kg m, kg m^2.
+    """
+
+    lateral: Array
+    axial: Array
+    coupling: Array
+    inertia_lateral: Array
+    inertia_axial: Array
+
+    def __add__(self, other: "AxisymmetricMass") -> "AxisymmetricMass":  # type: ignore[override]
+        return AxisymmetricMass(*(a + b for a, b in zip(self, other)))
+
+    def matvec(self, nu: Array) -> Array:
+        """``M nu``, shape (6,)."""
+        u, v, w, p, q, r = nu
+        m, K, I = self.lateral, self.coupling, self.inertia_lateral
+        return jnp.stack([m * u + K * q, m * v - K * p, self.axial * w,
+                          -K * v + I * p, K * u + I * q, self.inertia_axial * r])
+
+    def solve(self, b: Array) -> Array:
+        """``M^-1 b`` by the closed-form inverse of each block, shape (6,)."""
+        m, K, I = self.lateral, self.coupling, self.inertia_lateral
+        det = m * I - K * K
+        return jnp.stack([
+            (I * b[0] - K * b[4]) / det,
+            (I * b[1] + K * b[3]) / det,
+            b[2] / self.axial,
+            (m * b[3] + K * b[1]) / det,
+            (m * b[4] - K * b[0]) / det,
+            b[5] / self.inertia_axial,
+        ])
+
+    def dense(self) -> Array:
+        """The full 6x6 matrix (for tests and reports)."""
+        z = jnp.zeros_like(self.lateral)
+        m, a, K, I, J = self
+        return jnp.array([[m, z, z, z, K, z], [z, m, z, -K, z, z], [z, z, a, z, z, z],
+                          [z, -K, z, I, z, z], [K, z, z, z, I, z], [z, z, z, z, z, J]])
+
+
+def rigid_body_mass(system) -> AxisymmetricMass:
+    """``M_B`` about O (MODEL.md section 2): ``m``, ``K1 = sum m_i z_i``, ``Ixx``, ``Izz``."""
+    m = system.mass
+    return AxisymmetricMass(m, m, system.K1, system.Ixx, system.Izz)
