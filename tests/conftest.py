@@ -1,0 +1,23 @@
+"""Tests compute in float64 (the library never enables it on import)."""
+
+import json
+import pathlib
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+DATA = pathlib.Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="session")
+def reference_vector_field():
+    """Independent NumPy answers of MODEL.md: 35 ``{config, t, y, dy}`` cases."""
+    return json.loads((DATA / "vector_field.json").read_text())["cases"]
+
+
+@pytest.fixture(scope="session")
+def reference_trajectories():
+    """Two 20 s trajectories of MODEL.md integrated with DOP853 at rtol = atol = 1e-11."""
+    return json.loads((DATA / "trajectories.json").read_text())["trajectories"]
