@@ -6,6 +6,8 @@ float64 is the caller's choice: ``jax.config.update("jax_enable_x64", True)``.
 """
 
 from .aero import descent_speed as descent_speed
+from .assessment import CLASSES as CLASSES
+from .assessment import assess as assess
 from .config import load_system as load_system
 from .config import personnel as personnel
 from .config import to_config as to_config
@@ -16,7 +18,7 @@ from .simulate import simulate as simulate
 from .system import System as System
 from .system import replace as replace
 
-__all__ = ["System", "load_system", "personnel", "to_config", "replace", "vector_field",
+__all__ = ["assess", "CLASSES", "System", "load_system", "personnel", "to_config", "replace", "vector_field",
            "initial_state", "simulate", "Solution",
            "descent_speed"]
 __version__ = "0.1.0"

@@ -1,0 +1,302 @@
+"""The large-disturbance assessment of MODEL.md section 9 (the paper's Table 1 procedure).
+
+The metric is an *online tracker*: a small fixed-size state updated once per uniformly spaced
+sample of the pitch angle theta(t). :func:`assess` feeds it the saved samples of one trajectory
+with ``lax.scan``; the sweep engine feeds it inside its integration loop, so no trajectory is
+kept. Everything is jittable, vmappable and differentiable with respect to the samples (the
+extremum values are refined by a parabola through the three samples around each extremum, so
+they move smoothly with the parameters).
+
+Procedure:
+
+1. Alternating extrema of theta whose swing exceeds :data:`EXTREMUM_SWING_DEG` (hysteresis: a
+   running maximum is confirmed once theta has fallen that far below it, and vice versa). The
+   release point counts: the body starts at rest, so theta(0) is a turning point.
+2. Half-amplitudes ``a_k = |theta_{k+1} - theta_k| / 2``; per cycle the log decrement
+   ``delta_k = ln(a_k / a_{k+2})``, damping ratio ``xi_k = delta_k / sqrt(4 pi^2 + delta_k^2)``
+   and period ``t_{k+2} - t_k``. A cycle is *resolved* when ``a_{k+2}`` is at least
+   :data:`RESOLVED_AMPLITUDE_DEG`; the mean damping ratio and period are means over the
+   resolved cycles.
+3. Classification (first rule that applies):
+
+   - ``divergent``: the tilt passed :data:`DIVERGENCE_TILT_DEG`, the solver failed, or the last
+     resolved cycles grow (mean xi of the last two below ``-STEADY_XI``) while the motion has
+     not settled;
+   - ``limit_cycle``: the motion has not settled and the last two resolved cycles neither grow
+     nor decay (``|xi| < STEADY_XI``); the amplitude is the final half-amplitude;
+   - ``convergent``: at least one resolved cycle, and the cycles decay (or the motion settled);
+   - ``critically_damped`` / ``steady_glide``: no resolved cycle; the motion settles at a final
+     angle of attack below / above :data:`GLIDE_ALPHA_DEG`.
+
+   *Settled* means no extremum in the last :data:`SETTLE_WINDOW_S` seconds, or a last
+   half-amplitude below :data:`RESOLVED_AMPLITUDE_DEG`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+#: Swing (deg) theta must make back from a running extremum to confirm it; well above the
+#: numerical noise of a converged solve at rtol 1e-6, well below any cycle worth measuring.
+EXTREMUM_SWING_DEG = 0.05
+#: Smallest later half-amplitude (deg) of a cycle that enters the means: smaller cycles are
+#: dominated by the settling of the mean attitude, not by the oscillation.
+RESOLVED_AMPLITUDE_DEG = 0.25
+#: |xi| below this over the last two resolved cycles: the oscillation neither grows nor decays.
+STEADY_XI = 0.01
+#: No extremum for this long (s) at the end of the record: the motion has settled.
+SETTLE_WINDOW_S = 10.0
+#: Final angle of attack (deg) that separates a glide from vertical descent.
+GLIDE_ALPHA_DEG = 3.0
+#: Tilt of the axis from the vertical (deg) that counts as divergence (tumbling).
+DIVERGENCE_TILT_DEG = 90.0
+
+CLASSES = ("convergent", "critically_damped", "limit_cycle", "steady_glide", "divergent")
+CONVERGENT, CRITICALLY_DAMPED, LIMIT_CYCLE, STEADY_GLIDE, DIVERGENT = range(5)
+
+_DEG = np.pi / 180.0
+
+
+class Candidate(NamedTuple):
+    """A running extremum: its sample ``(t, value)`` and the neighbouring samples (NaN while
+    unknown) for the parabolic refinement."""
+
+    t: Array
+    value: Array
+    left: Array
+    right: Array
+
+
+class TrackerState(NamedTuple):
+    """State of the online assessment (all fixed-shape arrays, radians and seconds)."""
+
+    n: Array                 # samples seen
+    prev: Array              # previous theta sample
+    direction: Array         # +1 looking for a maximum, -1 a minimum, 0 not yet known
+    hi: Candidate            # running maximum
+    lo: Candidate            # running minimum
+    ext_t: Array             # (4,) times of the last four confirmed extrema (newest last)
+    ext_v: Array             # (4,) their values
+    n_ext: Array             # extrema confirmed
+    xi_sum: Array            # sum of xi over resolved cycles
+    period_sum: Array        # sum of periods over resolved cycles
+    n_cycles: Array          # resolved cycles
+    last_xi: Array           # (2,) xi of the last two resolved cycles (newest last)
+    last_amplitude: Array    # newest half-amplitude, rad
+    max_tilt: Array          # largest tilt seen, rad
+    t_mid: Array             # first sample time in the second half of the record
+    z_mid: Array             # z_D there, m
+    t_last: Array            # newest sample time
+    z_last: Array            # newest z_D
+
+
+def tracker_init(dtype=None) -> TrackerState:
+    """An empty tracker."""
+    dtype = dtype or jnp.result_type(float)
+    z = jnp.zeros((), dtype)
+    nan = jnp.full((), jnp.nan, dtype)
+    cand = Candidate(z, z, nan, nan)
+    return TrackerState(n=jnp.zeros((), jnp.int32), prev=nan, direction=jnp.zeros((), jnp.int32),
+                        hi=cand, lo=cand, ext_t=jnp.zeros(4, dtype), ext_v=jnp.zeros(4, dtype),
+                        n_ext=jnp.zeros((), jnp.int32), xi_sum=z, period_sum=z,
+                        n_cycles=jnp.zeros((), jnp.int32), last_xi=jnp.zeros(2, dtype),
+                        last_amplitude=z, max_tilt=z, t_mid=nan, z_mid=nan, t_last=z, z_last=z)
+
+
+def _refine(c: Candidate, dt) -> tuple[Array, Array]:
+    """Vertex of the parabola through ``(left, value, right)`` at spacing ``dt``."""
+    curv = c.left - 2 * c.value + c.right
+    ok = jnp.isfinite(c.left) & jnp.isfinite(c.right) & (curv != 0)
+    p = jnp.where(ok, 0.5 * (c.left - c.right) / jnp.where(ok, curv, 1.0), 0.0)
+    p = jnp.clip(p, -0.5, 0.5)
+    left = jnp.where(ok, c.left, 0.0)
+    right = jnp.where(ok, c.right, 0.0)
+    return c.t + p * dt, c.value - 0.25 * (left - right) * p
+
+
+def _advance(c: Candidate, t, theta, prev, better) -> Candidate:
+    """Take the new sample as the running extremum if ``better``, else fill in its right
+    neighbour once."""
+    nan = jnp.full_like(theta, jnp.nan)
+    right = jnp.where(jnp.isnan(c.right), theta, c.right)
+    return Candidate(t=jnp.where(better, t, c.t), value=jnp.where(better, theta, c.value),
+                     left=jnp.where(better, prev, c.left), right=jnp.where(better, nan, right))
+
+
+def tracker_update(s: TrackerState, t, theta, tilt, z_D, dt, t1) -> TrackerState:
+    """Feed one sample: time ``t`` (s), pitch ``theta`` and ``tilt`` (rad), ``z_D`` (m).
+
+    ``dt`` is the (uniform) sample spacing and ``t1`` the end of the record, both s."""
+    swing = EXTREMUM_SWING_DEG * _DEG
+    first = s.n == 0
+    fresh = Candidate(t, theta, jnp.full_like(theta, jnp.nan), jnp.full_like(theta, jnp.nan))
+    hi = _advance(s.hi, t, theta, s.prev, theta > s.hi.value)
+    lo = _advance(s.lo, t, theta, s.prev, theta < s.lo.value)
+    hi = jax.tree.map(lambda a, b: jnp.where(first, a, b), fresh, hi)
+    lo = jax.tree.map(lambda a, b: jnp.where(first, a, b), fresh, lo)
+
+    confirm_hi = (~first) & (s.direction >= 0) & (theta < hi.value - swing)
+    confirm_lo = (~first) & (s.direction <= 0) & (theta > lo.value + swing) & ~confirm_hi
+    confirm = confirm_hi | confirm_lo
+    t_hi, v_hi = _refine(hi, dt)
+    t_lo, v_lo = _refine(lo, dt)
+    t_e = jnp.where(confirm_hi, t_hi, t_lo)
+    v_e = jnp.where(confirm_hi, v_hi, v_lo)
+    # After a confirmed maximum, hunt a minimum starting from this sample (and vice versa).
+    restart = Candidate(t, theta, s.prev, jnp.full_like(theta, jnp.nan))
+    lo = jax.tree.map(lambda a, b: jnp.where(confirm_hi, a, b), restart, lo)
+    hi = jax.tree.map(lambda a, b: jnp.where(confirm_lo, a, b), restart, hi)
+    direction = jnp.where(confirm_hi, -1, jnp.where(confirm_lo, 1, s.direction))
+
+    ext_t = jnp.where(confirm, jnp.concatenate([s.ext_t[1:], t_e[None]]), s.ext_t)
+    ext_v = jnp.where(confirm, jnp.concatenate([s.ext_v[1:], v_e[None]]), s.ext_v)
+    n_ext = s.n_ext + confirm.astype(s.n_ext.dtype)
+    amplitude = 0.5 * jnp.abs(ext_v[3] - ext_v[2])
+    last_amplitude = jnp.where(confirm & (n_ext >= 2), amplitude, s.last_amplitude)
+    # A cycle closes with every extremum from the fourth on: a_k from the oldest pair,
+    # a_{k+2} from the newest, period between the two extrema of the same sense.
+    a_k = 0.5 * jnp.abs(ext_v[1] - ext_v[0])
+    a_k2 = amplitude
+    resolved = confirm & (n_ext >= 4) & (a_k2 >= RESOLVED_AMPLITUDE_DEG * _DEG)
+    ratio = jnp.where(resolved, a_k / jnp.where(resolved, a_k2, 1.0), 1.0)
+    delta = jnp.log(ratio)
+    xi = delta / jnp.sqrt(4 * jnp.pi**2 + delta**2)
+    period = ext_t[2] - ext_t[0]
+    upd = resolved
+    in_second_half = (t >= 0.5 * t1) & jnp.isnan(s.t_mid)
+    return TrackerState(
+        n=s.n + 1, prev=theta, direction=direction, hi=hi, lo=lo,
+        ext_t=ext_t, ext_v=ext_v, n_ext=n_ext,
+        xi_sum=s.xi_sum + jnp.where(upd, xi, 0.0),
+        period_sum=s.period_sum + jnp.where(upd, period, 0.0),
+        n_cycles=s.n_cycles + upd.astype(s.n_cycles.dtype),
+        last_xi=jnp.where(upd, jnp.stack([s.last_xi[1], xi]), s.last_xi),
+        last_amplitude=last_amplitude,
+        max_tilt=jnp.maximum(s.max_tilt, jnp.where(jnp.isfinite(tilt), tilt, jnp.inf)),
+        t_mid=jnp.where(in_second_half, t, s.t_mid), z_mid=jnp.where(in_second_half, z_D, s.z_mid),
+        t_last=t, z_last=z_D)
+
+
+def angle_of_attack(system, y_end: Array) -> Array:
+    """Total angle of attack at the centre of pressure (rad) of a state."""
+    r_cp = jnp.stack([0.0 * system.z_cp, 0.0 * system.z_cp, system.z_cp])
+    v_c = y_end[0:3] + jnp.cross(y_end[3:6], r_cp)
+    return jnp.arctan2(jnp.sqrt(v_c[0] ** 2 + v_c[1] ** 2 + 1e-300), v_c[2])
+
+
+def tracker_finalize(s: TrackerState, final_alpha: Array, solver_ok: Array) -> dict:
+    """Metrics and class from a tracker that has seen the whole record.
+
+    Returns a dict of arrays: ``class`` (int index into :data:`CLASSES`), ``damping_ratio``,
+    ``period_s`` (NaN without a resolved cycle), ``amplitude_deg`` (final half-amplitude for a
+    limit cycle, 0 for motion that settles, NaN for divergence), ``cycles``,
+    ``descent_speed`` (mean over the second half of the record, m/s), ``final_alpha_deg``,
+    ``max_tilt_deg``.
+    """
+    n = s.n_cycles
+    has = n > 0
+    damping = jnp.where(has, s.xi_sum / jnp.maximum(n, 1), jnp.nan)
+    period = jnp.where(has, s.period_sum / jnp.maximum(n, 1), jnp.nan)
+    quiet = (s.n_ext == 0) | (s.t_last - s.ext_t[3] > SETTLE_WINDOW_S)
+    settled = quiet | (s.last_amplitude < RESOLVED_AMPLITUDE_DEG * _DEG)
+    xi_end = jnp.where(n >= 2, 0.5 * (s.last_xi[0] + s.last_xi[1]), s.last_xi[1])
+    growing = has & (xi_end < -STEADY_XI) & ~settled
+    steady = has & (jnp.abs(xi_end) < STEADY_XI) & ~settled
+    tumbled = ~(s.max_tilt < DIVERGENCE_TILT_DEG * _DEG)
+    divergent = tumbled | ~solver_ok | growing | ~jnp.isfinite(final_alpha)
+    alpha_deg = final_alpha / _DEG
+    cls = jnp.where(
+        divergent, DIVERGENT,
+        jnp.where(steady, LIMIT_CYCLE,
+                  jnp.where(has, CONVERGENT,
+                            jnp.where(alpha_deg < GLIDE_ALPHA_DEG, CRITICALLY_DAMPED,
+                                      STEADY_GLIDE))))
+    amplitude = jnp.where(cls == LIMIT_CYCLE, s.last_amplitude / _DEG,
+                          jnp.where(cls == DIVERGENT, jnp.nan, 0.0))
+    descent = (s.z_last - s.z_mid) / (s.t_last - s.t_mid)
+    return {"class": cls, "damping_ratio": damping, "period_s": period,
+            "amplitude_deg": amplitude, "cycles": n, "descent_speed": descent,
+            "final_alpha_deg": alpha_deg, "max_tilt_deg": s.max_tilt / _DEG}
+
+
+def metrics_from_samples(system, ts: Array, ys: Array, solver_ok=True) -> dict:
+    """Section 9 metrics of a trajectory sampled uniformly at ``ts`` (T,) with states
+    ``ys`` (T, 13). Jittable and vmappable; differentiable with respect to ``ys``."""
+    from .kinematics import pitch, tilt
+
+    dt = ts[1] - ts[0]
+    t1 = ts[-1]
+    theta = pitch(ys[:, 6:10])
+    tilts = tilt(ys[:, 6:10])
+
+    def step(state, x):
+        t, th, tl, z = x
+        return tracker_update(state, t, th, tl, z, dt, t1), None
+
+    state, _ = jax.lax.scan(step, tracker_init(ys.dtype), (ts, theta, tilts, ys[:, 12]))
+    ok = jnp.asarray(solver_ok) & jnp.all(jnp.isfinite(ys))
+    return tracker_finalize(state, angle_of_attack(system, ys[-1]), ok)
+
+
+def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, rtol=1e-8, atol=1e-10,
+                  solver="tsit5", max_steps=200_000) -> dict:
+    """:func:`assess` as a dict of JAX arrays (jittable; differentiable in ``system``)."""
+    from .simulate import initial_state, simulate
+
+    n = int(round(float(t1) / dt)) + 1
+    ts = jnp.linspace(0.0, t1, n)
+    sol = simulate(system, initial_state(system, theta0_deg), ts, rtol=rtol, atol=atol,
+                   solver=solver, max_steps=max_steps, throw=False)
+    ys = jnp.where(jnp.isfinite(sol.ys), sol.ys, jnp.nan)
+    out = metrics_from_samples(system, ts, ys, sol.ok)
+    out["steps"] = sol.num_steps
+    return out
+
+
+def to_python(metrics: dict) -> dict:
+    """Arrays of one case to plain Python values, the class as its name, NaN as None."""
+    out = {}
+    for key, value in metrics.items():
+        v = np.asarray(value)
+        if key == "class":
+            out[key] = CLASSES[int(v)]
+        elif key in ("cycles", "steps"):
+            out[key] = int(v)
+        else:
+            f = float(v)
+            out[key] = f if np.isfinite(f) else None
+    return out
+
+
+def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.01,
+           rtol: float = 1e-8, atol: float = 1e-10, solver="tsit5") -> dict:
+    """The large-disturbance assessment of MODEL.md section 9.
+
+    Starts pitched by ``theta0_deg`` about ``y_B`` with vertical air-relative velocity ``V_e``
+    and integrates to ``t1`` s, sampling theta every ``dt`` s (<= 0.01 s).
+
+    Returns:
+        ``{"class", "damping_ratio", "period_s", "amplitude_deg", "cycles", "descent_speed",
+        "final_alpha_deg", "max_tilt_deg", "steps"}`` as Python values (the ``paradyn assess
+        --json`` object; undefined values are None).
+    """
+    if not dt <= 0.01 + 1e-15:
+        raise ValueError(f"dt: must be <= 0.01 s, got {dt}")
+    fn = _jitted_assess(float(t1), float(dt), float(rtol), float(atol), solver)
+    return to_python(fn(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype)))
+
+
+_CACHE: dict = {}
+
+
+def _jitted_assess(t1, dt, rtol, atol, solver):
+    key = (t1, dt, rtol, atol, solver)
+    if key not in _CACHE:
+        _CACHE[key] = jax.jit(lambda system, th: assess_arrays(
+            system, th, t1, dt=dt, rtol=rtol, atol=atol, solver=solver))
+    return _CACHE[key]
