@@ -81,7 +81,7 @@ def _aero_table(aero: Any, path: str) -> tuple[str | None, list, list, list]:
         if aero not in AERO_PRESETS:
             _fail(path, f"unknown preset (known: {', '.join(AERO_PRESETS)})", aero)
         table = AERO_PRESETS[aero]
-        return aero, list(PRESET_ALPHA_DEG), list(table["CT"]), list(table["CN"])
+        return str(aero), list(PRESET_ALPHA_DEG), list(table["CT"]), list(table["CN"])
     _check_keys(aero, {"alpha_deg": True, "CT": True, "CN": True}, path)
     alpha = _numbers(aero["alpha_deg"], f"{path}.alpha_deg")
     n = len(alpha)
@@ -110,6 +110,7 @@ def validate_config(config: Any) -> dict:
     out: dict = {"name": config.get("name", "")}
     if not isinstance(out["name"], str):
         _fail("name", "must be a string", out["name"])
+    out["name"] = str(out["name"])
 
     bodies = config["bodies"]
     if not isinstance(bodies, list) or not bodies:
@@ -126,7 +127,7 @@ def validate_config(config: Any) -> dict:
             _fail(f"{path}.name", "duplicate body name", name)
         names.append(name)
         out["bodies"].append({
-            "name": name,
+            "name": str(name),
             "mass": _number(body["mass"], f"{path}.mass", minimum=0.0),
             "z": _number(body["z"], f"{path}.z"),
             "Ixx": _number(body["Ixx"], f"{path}.Ixx", minimum=0.0),
@@ -160,7 +161,7 @@ def validate_config(config: Any) -> dict:
     formulation = config.get("formulation", "kirchhoff")
     if formulation not in FORMULATIONS:
         _fail("formulation", f"must be one of {', '.join(FORMULATIONS)}", formulation)
-    out["formulation"] = formulation
+    out["formulation"] = str(formulation)
     if formulation == "tory_ayres" and out["added_mass"]["mu15"] != 0.0:
         _fail("added_mass.mu15", "must be 0 with formulation \"tory_ayres\" "
               "(Eqs. 11-12 have no A15)", out["added_mass"]["mu15"])

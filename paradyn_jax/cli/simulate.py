@@ -23,6 +23,8 @@ def register(sub) -> None:
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
     p.add_argument("--dt", type=float, default=0.01, help="output interval, s (default 0.01)")
     p.add_argument("--out", required=True, help="output file: .h5 or .csv")
+    p.add_argument("--max-steps", type=int, default=100_000,
+                   help="most solver steps before giving up (default 100000)")
     add_tolerance_args(p)
     p.set_defaults(run=run)
 
@@ -45,7 +47,7 @@ def run(args) -> int:
     ts = np.linspace(0.0, args.t1, n)
     y0 = pj.initial_state(system, args.theta0, phi0_deg=args.phi0)
     sol = pj.simulate(system, y0, ts, rtol=args.rtol, atol=args.atol, solver=args.solver,
-                      throw=False)
+                      max_steps=args.max_steps, throw=False)
     if not bool(sol.ok):
         raise CommandError(f"{args.config}: the solve failed ({sol.status}); nothing written")
     ys = np.asarray(sol.ys)

@@ -1,0 +1,51 @@
+"""The JAX PCHIP interpolant against scipy.interpolate.PchipInterpolator, and the C_N / sin
+alpha helper at the ends of the table."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.interpolate import PchipInterpolator
+
+from paradyn_jax.aero import normal_coefficient_over_sin, pchip
+from paradyn_jax.presets import AERO_PRESETS, PRESET_ALPHA_DEG
+
+QUERY = np.concatenate([np.linspace(0.0, 180.0, 3601), np.array(PRESET_ALPHA_DEG)])
+
+
+@pytest.mark.parametrize("name", sorted(AERO_PRESETS))
+@pytest.mark.parametrize("coef", ["CT", "CN"])
+def test_pchip_matches_scipy_on_presets(name, coef):
+    x = np.array(PRESET_ALPHA_DEG)
+    y = np.array(AERO_PRESETS[name][coef])
+    ours = np.asarray(pchip(jnp.asarray(x), jnp.asarray(y), jnp.asarray(QUERY)))
+    np.testing.assert_allclose(ours, PchipInterpolator(x, y)(QUERY), rtol=0, atol=1e-12)
+
+
+def test_pchip_matches_scipy_on_random_tables():
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        n = rng.integers(3, 20)
+        x = np.sort(rng.choice(np.arange(1, 180), n - 2, replace=False)).astype(float)
+        x = np.concatenate([[0.0], x, [180.0]])
+        y = rng.normal(size=x.size)
+        if rng.random() < 0.3:  # flat stretches and repeated values exercise the zero slopes
+            y[rng.integers(0, x.size - 1)] = y[rng.integers(0, x.size)]
+        ours = np.asarray(pchip(jnp.asarray(x), jnp.asarray(y), jnp.asarray(QUERY)))
+        np.testing.assert_allclose(ours, PchipInterpolator(x, y)(QUERY), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(AERO_PRESETS))
+def test_normal_coefficient_over_sin(name):
+    x = np.array(PRESET_ALPHA_DEG)
+    y = np.array(AERO_PRESETS[name]["CN"])
+    spline = PchipInterpolator(x, y)
+    alpha = np.deg2rad(np.linspace(0.5, 179.5, 500))
+    ours = np.asarray(normal_coefficient_over_sin(jnp.asarray(x), jnp.asarray(y), jnp.asarray(alpha)))
+    np.testing.assert_allclose(ours, spline(np.rad2deg(alpha)) / np.sin(alpha), rtol=1e-11, atol=1e-13)
+    # Limits at both ends: C_N'(0) and -C_N'(pi), per radian.
+    d = spline.derivative()
+    ends = np.asarray(normal_coefficient_over_sin(jnp.asarray(x), jnp.asarray(y), jnp.array([0.0, np.pi])))
+    np.testing.assert_allclose(ends, [d(0.0) * 180 / np.pi, -d(180.0) * 180 / np.pi], rtol=1e-12)
+    g = jax.grad(lambda a: normal_coefficient_over_sin(jnp.asarray(x), jnp.asarray(y), a))(0.0)
+    assert np.isfinite(g)
