@@ -224,23 +224,34 @@ def tracker_finalize(s: TrackerState, final_alpha: Array, solver_ok: Array) -> d
             "final_alpha_deg": alpha_deg, "max_tilt_deg": s.max_tilt / _DEG}
 
 
-def metrics_from_samples(system, ts: Array, ys: Array, solver_ok=True) -> dict:
-    """Section 9 metrics of a trajectory sampled uniformly at ``ts`` (T,) with states
-    ``ys`` (T, 13). Jittable and vmappable; differentiable with respect to ``ys``."""
-    from .kinematics import pitch, tilt
+def metrics_from_signal(ts: Array, theta: Array, *, tilt: Array | None = None,
+                        z_D: Array | None = None, final_alpha=0.0, solver_ok=True) -> dict:
+    """Section 9 metrics of a pitch signal ``theta`` (rad) sampled uniformly at ``ts`` (s).
 
+    ``tilt`` (rad) defaults to ``|theta|`` and ``z_D`` (m) to zeros; ``final_alpha`` (rad) is
+    the angle of attack at the end of the record. Jittable, vmappable, differentiable."""
     dt = ts[1] - ts[0]
     t1 = ts[-1]
-    theta = pitch(ys[:, 6:10])
-    tilts = tilt(ys[:, 6:10])
+    tilt = jnp.abs(theta) if tilt is None else tilt
+    z_D = jnp.zeros_like(theta) if z_D is None else z_D
 
     def step(state, x):
         t, th, tl, z = x
         return tracker_update(state, t, th, tl, z, dt, t1), None
 
-    state, _ = jax.lax.scan(step, tracker_init(ys.dtype), (ts, theta, tilts, ys[:, 12]))
+    state, _ = jax.lax.scan(step, tracker_init(theta.dtype), (ts, theta, tilt, z_D))
+    return tracker_finalize(state, jnp.asarray(final_alpha, theta.dtype),
+                            jnp.asarray(solver_ok))
+
+
+def metrics_from_samples(system, ts: Array, ys: Array, solver_ok=True) -> dict:
+    """Section 9 metrics of a trajectory sampled uniformly at ``ts`` (T,) with states
+    ``ys`` (T, 13). Jittable and vmappable; differentiable with respect to ``ys``."""
+    from .kinematics import pitch, tilt
+
     ok = jnp.asarray(solver_ok) & jnp.all(jnp.isfinite(ys))
-    return tracker_finalize(state, angle_of_attack(system, ys[-1]), ok)
+    return metrics_from_signal(ts, pitch(ys[:, 6:10]), tilt=tilt(ys[:, 6:10]), z_D=ys[:, 12],
+                               final_alpha=angle_of_attack(system, ys[-1]), solver_ok=ok)
 
 
 def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, rtol=1e-8, atol=1e-10,
