@@ -1,0 +1,75 @@
+"""Regenerate the synthetic drop tests of ``data/drops/`` (see data/drops/README.md).
+
+    python data/make_drops.py            # (re)write the three files
+    python data/make_drops.py --check    # regenerate in memory and compare with the files
+
+Truth: the flat circular personnel system (docs/model.md section 7) with Cmq = -0.08 and the
+default added mass (mu11 = 0.2, mu33 = 0.4, mu55 = 0.01, mu15 = 0, mu66 = 0), Kirchhoff
+formulation. 40 s at 50 Hz, default noise levels, fixed seeds: the output is deterministic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import paradyn_jax as pj  # noqa: E402
+
+from fit.droptest import read_droptest, write_droptest  # noqa: E402
+from fit.synth import synthesize  # noqa: E402
+
+HERE = pathlib.Path(__file__).resolve().parent / "drops"
+CREATED = "2025-01-01T00:00:00+00:00"     # fixed, so that the files are reproducible
+SIGNALS = ("theta", "phi", "psi", "p", "q", "r", "pos_ned", "vel_ned")
+
+#: file name -> synthesize() arguments.
+DROPS = {
+    "planar_theta30.h5": dict(
+        theta0_deg=30.0, seed=1,
+        title="synthetic planar drop: theta0 30 deg"),
+    "spatial_theta25_phi15.h5": dict(
+        theta0_deg=25.0, phi0_deg=15.0, omega_B=(0.05, -0.10, 0.20), seed=2,
+        title="synthetic three-dimensional drop: theta0 25 deg, phi0 15 deg, "
+              "rates (0.05, -0.10, 0.20) rad/s"),
+    "dropout_theta40_noinit.h5": dict(
+        theta0_deg=40.0, dropout=0.05, include_initial_state=False, seed=3,
+        title="synthetic planar drop: theta0 40 deg, 5% dropouts, no initial state"),
+}
+
+
+def truth_system():
+    """The system the drops were made with."""
+    return pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
+
+
+def make(name: str):
+    return synthesize(truth_system(), t1=40.0, rate=50.0, signals=SIGNALS, created=CREATED,
+                      **DROPS[name])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="compare regenerated drops with the files; write nothing")
+    args = parser.parse_args(argv)
+    bad = 0
+    for name in DROPS:
+        drop = make(name)
+        path = HERE / name
+        if args.check:
+            same = path.exists() and read_droptest(path) == drop
+            print(f"{path}: {'matches' if same else 'DIFFERS'}")
+            bad += not same
+        else:
+            write_droptest(path, drop)
+            print(f"wrote {path} ({path.stat().st_size} bytes)")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

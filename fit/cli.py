@@ -1,0 +1,308 @@
+"""The ``paradyn-fit`` command line.
+
+::
+
+    paradyn-fit info DROP.h5 ...                 summary of drop-test files
+    paradyn-fit synth CONFIG --out DROP.h5 ...   a synthetic drop test, truth recorded
+    paradyn-fit DROP.h5 ... --free NAME,NAME     identify parameters (fit.fit_command)
+
+Errors are one line on stderr (no traceback) and a non-zero exit status; output files are
+written atomically. The command line computes in float64.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import sys
+
+import numpy as np
+
+PROG = "paradyn-fit"
+SUBCOMMANDS = ("info", "synth")
+
+USAGE = f"""usage: {PROG} DROP.h5 [DROP.h5 ...] --free NAME,NAME [--json FILE] [--plot FILE]
+       {PROG} info DROP.h5 [DROP.h5 ...]
+       {PROG} synth CONFIG --out DROP.h5 [--seed N] [--t1 S] [--rate HZ] ...
+
+Parameter identification from parachute drop tests (HDF5, docs/droptest.md).
+
+commands:
+  (none)   fit the parameters named by --free to one or more drop tests
+  info     print a summary of drop-test files
+  synth    write a synthetic drop test with noise, the truth recorded
+
+'{PROG} COMMAND --help' describes each command.
+"""
+
+
+class CommandError(Exception):
+    """A user-facing failure: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error message (``prog: error: ...``) and exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see --help)\n")
+
+
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
+def enable_x64() -> None:
+    """The command line computes in float64 (the library never flips this)."""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+
+
+# -- info ---------------------------------------------------------------------------------
+
+def _fmt(x) -> str:
+    if x is None:
+        return "-"
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 0:
+        return f"{float(arr):.6g}"
+    return "[" + ", ".join(f"{v:.6g}" for v in arr.ravel()) + "]"
+
+
+def summary(path: str, drop) -> str:
+    """A human-readable summary of one drop test (several lines)."""
+    cfg = drop.config
+    am = cfg.get("added_mass", {})
+    canopy = cfg.get("canopy", {})
+    aero = canopy.get("aero")
+    aero = aero if isinstance(aero, str) else "user table"
+    lines = [f"{path}: {drop.title or '(no title)'}",
+             f"  source {drop.source}, created {drop.created or '-'}",
+             f"  system {cfg.get('name') or '(unnamed)'}: {aero} canopy, "
+             f"{cfg.get('formulation', 'kirchhoff')}, D0 {_fmt(canopy.get('D0'))} m, "
+             f"Cmq {_fmt(canopy.get('Cmq', 0.0))}",
+             "  added mass (nominal): " + ", ".join(
+                 f"{k} {_fmt(am.get(k, d))}" for k, d in
+                 (("mu11", None), ("mu33", None), ("mu55", 0.01), ("mu15", 0.0),
+                  ("mu66", 0.0))),
+             f"  time: {drop.n_samples} samples, {drop.time[0]:g} .. {drop.time[-1]:g} s "
+             f"({drop.duration:g} s) at {drop.rate:.6g} Hz",
+             "  signals:"]
+    for name, sig in drop.signals.items():
+        shape = "(N,)" if sig.values.ndim == 1 else f"(N, {sig.values.shape[1]})"
+        lines.append(f"    {name:<8} {shape:<7} {sig.units:<6} sigma {_fmt(sig.sigma):<10} "
+                     f"NaN {100 * sig.nan_fraction:5.1f}%")
+    for name, sig in drop.extra_signals.items():
+        values = np.asarray(sig.values)
+        lines.append(f"    {name:<8} (not a known signal: carried through, never fitted; "
+                     f"shape {values.shape}, dtype {values.dtype})")
+    if drop.initial_state is None:
+        lines.append("  initial state: absent (a fit estimates it)")
+    else:
+        lines.append("  initial state: present " + _fmt(drop.initial_state))
+    if drop.truth is None:
+        lines.append("  truth: absent")
+    else:
+        shown = [f"{k} {_fmt(drop.truth[k])}"
+                 for k in ("mu11", "mu33", "mu55", "mu15", "mu66", "Cmq", "z_cp")
+                 if isinstance(drop.truth.get(k), (int, float))
+                 and not isinstance(drop.truth.get(k), bool)]
+        lines.append("  truth: present (never read by a fit)"
+                     + (": " + ", ".join(shown) if shown else ""))
+    return "\n".join(lines)
+
+
+def run_info(args) -> int:
+    from .droptest import read_droptest
+    from .errors import DropTestError
+
+    failed = 0
+    for i, path in enumerate(args.files):
+        try:
+            drop = read_droptest(path)
+        except DropTestError as e:
+            print(f"{PROG} info: error: {_one_line(e)}", file=sys.stderr)
+            failed += 1
+            continue
+        if i:
+            print()
+        print(summary(path, drop))
+    return 2 if failed else 0
+
+
+# -- synth --------------------------------------------------------------------------------
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CommandError(f"{what} {text!r}: must be {n} comma-separated numbers") from None
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise CommandError(f"{what} {text!r}: must be {n} comma-separated finite numbers")
+    return values
+
+
+def _assignments(items, what: str) -> dict:
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise CommandError(f"{what} {item!r}: must be NAME=VALUE")
+        if name in out:
+            raise CommandError(f"{what} {name}: given twice")
+        if "," in value:
+            out[name] = _floats(value, 3, f"{what} {name}")
+        else:
+            try:
+                out[name] = float(value)
+            except ValueError:
+                raise CommandError(f"{what} {item!r}: VALUE must be a number") from None
+    return out
+
+
+def run_synth(args) -> int:
+    import paradyn_jax as pj
+
+    from .droptest import write_droptest
+    from .synth import synthesize
+
+    if not args.out.endswith((".h5", ".hdf5")):
+        raise CommandError(f"--out {args.out}: must end in .h5 or .hdf5")
+    for name in ("t1", "rate", "theta0", "phi0", "psi0", "dropout"):
+        if not math.isfinite(getattr(args, name)):
+            raise CommandError(f"--{name}: must be finite")
+    system = pj.load_system(args.config)
+    rates = _floats(args.rates, 3, "--rates") if args.rates else (0.0, 0.0, 0.0)
+    signals = [s.strip() for s in args.signals.split(",") if s.strip()]
+    sigma = _assignments(args.sigma, "--sigma")
+    nominal = _assignments(args.guess, "--guess")
+    drop = synthesize(system, t1=args.t1, rate=args.rate, theta0_deg=args.theta0,
+                      phi0_deg=args.phi0, psi0_deg=args.psi0, omega_B=rates, sigma=sigma,
+                      dropout=args.dropout, signals=signals, seed=args.seed,
+                      include_initial_state=not args.no_initial_state, nominal=nominal,
+                      title=args.title)
+    write_droptest(args.out, drop)
+    noise = ", ".join(f"{k} {_fmt(s.sigma)}" for k, s in drop.signals.items())
+    print(f"wrote {args.out}: {drop.n_samples} samples over {drop.duration:g} s at "
+          f"{drop.rate:.6g} Hz; signals (sigma) {noise}; dropout {args.dropout:g}; "
+          f"initial state {'absent' if args.no_initial_state else 'present'}; "
+          f"truth mu11 {_fmt(drop.truth['mu11'])}, mu33 {_fmt(drop.truth['mu33'])}")
+    return 0
+
+
+# -- parsers ------------------------------------------------------------------------------
+
+def _info_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=f"{PROG} info",
+                description="Print a summary of drop-test files (docs/droptest.md): duration, "
+                            "rate, signals with units, NaN fraction and sigma, the system and "
+                            "its nominal added mass, whether an initial state and the truth "
+                            "are present.")
+    p.add_argument("files", nargs="+", metavar="DROP.h5", help="drop-test files")
+    p.set_defaults(run=run_info, command="info")
+    return p
+
+
+def _synth_parser() -> argparse.ArgumentParser:
+    from .signals import DEFAULT_SIGMA
+    from .synth import DEFAULT_SIGNALS
+
+    p = _Parser(prog=f"{PROG} synth",
+                description="Simulate CONFIG tightly (rtol 1e-10, atol 1e-12) from the "
+                            "docs/model.md section 9 release, sample it, add Gaussian noise "
+                            "and dropouts, and write a drop-test file with the truth in /truth.")
+    p.add_argument("config", help="system configuration (JSON, docs/model.md section 8): the "
+                                  "truth")
+    p.add_argument("--out", required=True, help="output drop-test file (.h5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of noise and dropouts (default 0)")
+    p.add_argument("--t1", type=float, default=40.0, help="duration, s (default 40)")
+    p.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (default 50)")
+    p.add_argument("--theta0", type=float, default=30.0, help="release pitch, deg (default 30)")
+    p.add_argument("--phi0", type=float, default=0.0, help="release roll, deg (default 0)")
+    p.add_argument("--psi0", type=float, default=0.0, help="release yaw, deg (default 0)")
+    p.add_argument("--rates", metavar="P,Q,R", help="release body rates, rad/s (default 0,0,0)")
+    p.add_argument("--sigma", action="extend", nargs="+", metavar="NAME=VALUE",
+                   help="1-sigma noise of a signal in its units, VALUE a number or 3 "
+                        "comma-separated ones for pos_ned / vel_ned (repeatable; 0 = exact; "
+                        "defaults: " + ", ".join(f"{k} {v:g}" for k, v in DEFAULT_SIGMA.items())
+                        + ")")
+    p.add_argument("--dropout", type=float, default=0.0,
+                   help="fraction of samples of each signal set to NaN, in [0, 1) (default 0)")
+    p.add_argument("--signals", default=",".join(DEFAULT_SIGNALS),
+                   help=f"comma-separated signal names (default {','.join(DEFAULT_SIGNALS)}; "
+                        f"also: tilt)")
+    p.add_argument("--no-initial-state", action="store_true",
+                   help="do not write /initial_state (a fit must estimate it)")
+    p.add_argument("--guess", action="extend", nargs="+", metavar="NAME=VALUE",
+                   help="first guess written to /system in place of the truth (repeatable; "
+                        "mu11 mu33 mu55 mu15 mu66 Cmq z_cp); default: /system is the truth")
+    p.add_argument("--title", help="title attribute (default: a description)")
+    p.set_defaults(run=run_synth, command="synth")
+    return p
+
+
+def _fit_module():
+    """``fit.fit_command``, or ``None`` while it does not exist."""
+    try:
+        return importlib.import_module("fit.fit_command")
+    except ModuleNotFoundError as e:
+        if e.name in ("fit.fit_command", "fit"):
+            return None
+        raise
+
+
+def _fit_parser(module) -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Identify parameters from drop tests "
+                                       "(docs/droptest.md).",
+                epilog=f"other commands: '{PROG} info DROP.h5 ...' (summary), "
+                       f"'{PROG} synth CONFIG --out DROP.h5' (synthetic drop); "
+                       f"each takes --help.")
+    module.register_fit_arguments(p)
+    p.set_defaults(run=module.run_fit, command="fit")
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point of ``paradyn-fit``; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        command = argv[0]
+        parser = _info_parser() if command == "info" else _synth_parser()
+        argv = argv[1:]
+    else:
+        command = "fit"
+        try:
+            module = _fit_module()
+        except Exception as e:  # a broken fit module: still one line
+            print(f"{PROG}: error: cannot load the fitting command: {_one_line(e)}",
+                  file=sys.stderr)
+            return 2
+        if module is None:
+            if not argv or argv[0] in ("-h", "--help"):
+                print(USAGE, end="")
+                print("(the fitting command is not installed in this version)")
+                return 0 if argv else 2
+            print(f"{PROG}: error: the fitting command is not available in this version "
+                  f"(fit.fit_command is missing); use '{PROG} info' or '{PROG} synth'",
+                  file=sys.stderr)
+            return 2
+        if not argv:
+            print(USAGE, end="", file=sys.stderr)
+            return 2
+        parser = _fit_parser(module)
+    args = parser.parse_args(argv)
+    label = PROG if command == "fit" else f"{PROG} {command}"
+    enable_x64()
+    from .errors import DropTestError
+    try:
+        return int(args.run(args) or 0)
+    except (CommandError, DropTestError, ValueError, OSError) as e:
+        print(f"{label}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{label}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,8 @@
+"""Errors of the drop-test tools."""
+
+from __future__ import annotations
+
+
+class DropTestError(ValueError):
+    """A drop-test file (docs/droptest.md) or a :class:`fit.droptest.DropTest` that breaks the
+    format. The message is one line: ``"<file>: <dataset or attribute>: <what is wrong>"``."""

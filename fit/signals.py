@@ -1,0 +1,133 @@
+"""The signals a drop-test file knows (docs/droptest.md) and the model's prediction of them.
+
+Everything here that touches a trajectory is written in ``jax.numpy``: :func:`model_signals`
+and :func:`signal_residual` are jit-able (``names`` static), vmap-able and differentiable with
+respect to the state and the system, so a fitter can put them inside its loss.
+
+Frames and units (docs/model.md section 1): angles in rad, rates in rad/s about body axes,
+position of O in NED (m), ground velocity of O in NED (m/s) = ``R(q) (u, v, w) + wind_ned``.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Mapping
+
+import jax.numpy as jnp
+from jax import Array
+
+from paradyn_jax.kinematics import euler_angles, rotation_matrix
+
+#: name -> (number of columns, ``None`` for a (N,) signal; required ``units`` string; meaning).
+KNOWN_SIGNALS: Mapping[str, tuple[int | None, str, str]] = {
+    "theta": (None, "rad", "3-2-1 Euler pitch of the body"),
+    "phi": (None, "rad", "3-2-1 Euler roll of the body"),
+    "psi": (None, "rad", "3-2-1 Euler yaw of the body"),
+    "tilt": (None, "rad", "angle of the symmetry axis from the vertical"),
+    "p": (None, "rad/s", "body angular rate about x_B"),
+    "q": (None, "rad/s", "body angular rate about y_B"),
+    "r": (None, "rad/s", "body angular rate about z_B"),
+    "pos_ned": (3, "m", "position of O, NED"),
+    "vel_ned": (3, "m/s", "ground velocity of O, NED"),
+}
+
+#: Signals whose value is an angle defined modulo 2 pi (residuals are wrapped to (-pi, pi]).
+WRAPPED_SIGNALS = frozenset({"phi", "psi"})
+
+#: Default 1-sigma measurement noise of :func:`fit.synth.synthesize`, in each signal's units.
+DEFAULT_SIGMA: Mapping[str, float] = {
+    "theta": 0.005, "phi": 0.005, "psi": 0.005, "tilt": 0.005,   # rad
+    "p": 0.01, "q": 0.01, "r": 0.01,                             # rad/s
+    "pos_ned": 0.5,                                              # m
+    "vel_ned": 0.1,                                              # m/s
+}
+
+
+def units_of(name: str) -> str:
+    """The ``units`` string the format requires for a known signal."""
+    return KNOWN_SIGNALS[name][1]
+
+
+def columns_of(name: str) -> int | None:
+    """3 for a (N, 3) signal, ``None`` for a (N,) one."""
+    return KNOWN_SIGNALS[name][0]
+
+
+def check_names(names: Iterable[str]) -> tuple[str, ...]:
+    """``names`` as a tuple; a :class:`ValueError` for a name this version does not know."""
+    names = tuple(names)
+    for name in names:
+        if name not in KNOWN_SIGNALS:
+            raise ValueError(f"signal {name!r}: unknown (known: {', '.join(KNOWN_SIGNALS)})")
+    return names
+
+
+def wrap_angle(x: Array) -> Array:
+    """``x`` wrapped to the interval (-pi, pi], rad."""
+    y = jnp.mod(x + jnp.pi, 2 * jnp.pi) - jnp.pi        # [-pi, pi)
+    return jnp.where(y == -jnp.pi, jnp.pi, y)
+
+
+def _safe_sqrt(x: Array) -> Array:
+    """``sqrt(x)`` for ``x >= 0`` with a finite (zero) gradient at 0."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def _tilt(q_wxyz: Array) -> Array:
+    """``acos(R33)`` written as ``2 atan2(sqrt(q1^2 + q2^2), sqrt(q0^2 + q3^2))``: the same
+    angle (``R33 = (q0^2 + q3^2) - (q1^2 + q2^2)`` for a unit quaternion), accurate near 0 and
+    with a finite gradient in exact vertical descent."""
+    q0, q1, q2, q3 = jnp.moveaxis(q_wxyz, -1, 0)
+    return 2.0 * jnp.arctan2(_safe_sqrt(q1**2 + q2**2), _safe_sqrt(q0**2 + q3**2))
+
+
+def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS)
+                  ) -> dict[str, Array]:
+    """The signals a trajectory predicts, in the units of :data:`KNOWN_SIGNALS`.
+
+    Args:
+        system: the :class:`paradyn_jax.System` (only ``wind_ned`` is read, for ``vel_ned``).
+        ys: (T, 13) states in the docs/model.md layout (``sol.ys`` of ``paradyn_jax.simulate``);
+            a single (13,) state gives unbatched results.
+        names: which signals (default all known ones); static under ``jax.jit``.
+
+    Returns:
+        name -> array: (T,) for ``theta, phi, psi`` (3-2-1 Euler angles, rad; psi and phi in
+        (-pi, pi], theta in [-pi/2, pi/2]), ``tilt`` (rad, [0, pi]), ``p, q, r`` (body rates,
+        rad/s); (T, 3) for ``pos_ned`` (position of O, NED, m) and ``vel_ned`` (ground velocity
+        of O, NED, m/s: ``R(q) (u, v, w) + wind_ned``).
+    """
+    names = check_names(names)
+    ys = jnp.asarray(ys)
+    quat = ys[..., 6:10]
+    out: dict[str, Array] = {}
+    if any(n in ("theta", "phi", "psi") for n in names):
+        euler = euler_angles(quat)                    # (..., 3) = psi, theta, phi
+    for name in names:
+        if name == "psi":
+            out[name] = euler[..., 0]
+        elif name == "theta":
+            out[name] = euler[..., 1]
+        elif name == "phi":
+            out[name] = euler[..., 2]
+        elif name == "tilt":
+            norm = jnp.sqrt(jnp.sum(quat**2, axis=-1, keepdims=True))
+            out[name] = _tilt(quat / norm)
+        elif name in ("p", "q", "r"):
+            out[name] = ys[..., 3 + "pqr".index(name)]
+        elif name == "pos_ned":
+            out[name] = ys[..., 10:13]
+        elif name == "vel_ned":
+            R = rotation_matrix(quat)                 # (..., 3, 3), body -> NED
+            wind = jnp.asarray(system.wind_ned, ys.dtype)
+            out[name] = jnp.einsum("...ij,...j->...i", R, ys[..., 0:3]) + wind
+    return out
+
+
+def signal_residual(name: str, measured: Array, predicted: Array) -> Array:
+    """``measured - predicted`` in the signal's units; for ``phi`` and ``psi`` the difference is
+    wrapped to (-pi, pi] so that a jump of 2 pi is no error. NaN (a missing sample) stays NaN:
+    mask it (``jnp.isfinite(measured)``) before summing."""
+    check_names((name,))
+    d = jnp.asarray(measured) - jnp.asarray(predicted)
+    return wrap_angle(d) if name in WRAPPED_SIGNALS else d
