@@ -624,7 +624,12 @@ def read_droptest(path: str | os.PathLike) -> DropTest:
     if os.path.isdir(name):
         raise DropTestError(f"{name}: is a folder, not a drop-test file")
     try:
-        f = h5py.File(name, "r")
+        try:
+            f = h5py.File(name, "r")
+        except OSError as e:
+            if "lock" not in str(e).lower():
+                raise
+            f = h5py.File(name, "r", locking=False)     # e.g. a read-only file system
     except OSError as e:
         raise DropTestError(f"{name}: not an HDF5 file, or truncated or corrupt "
                             f"({_one_line(e)})") from None
@@ -698,6 +703,18 @@ def write_droptest(path: str | os.PathLike, drop: DropTest, *, compression: str 
                 truth = f.create_group("truth", track_order=True)
                 for key, value in drop.truth.items():
                     _write_attr(truth.attrs, key, value)
+        os.chmod(tmp, _file_mode(path))
+
+
+def _file_mode(path) -> int:
+    """Permissions for a new file at ``path``: those of the file it replaces, else what the
+    umask allows (the temporary file of the atomic write is private, 0600)."""
+    try:
+        return os.stat(path).st_mode & 0o777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def _write_attr(attrs, key: str, value: Any) -> None:

@@ -112,6 +112,9 @@ def test_writer_is_atomic(tmp_path):
     write_droptest(path, make_drop())
     assert read_droptest(path) == make_drop()
     assert sorted(os.listdir(tmp_path)) == ["d.h5"]        # no temporary file left behind
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask  # not the private temp-file mode
     with pytest.raises(OSError):
         write_droptest(tmp_path / "no" / "such" / "d.h5", make_drop())
     assert sorted(os.listdir(tmp_path)) == ["d.h5"]
