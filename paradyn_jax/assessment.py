@@ -1,11 +1,9 @@
 """The large-disturbance assessment of MODEL.md section 9 (the paper's Table 1 procedure).
 
-The metric is an *online tracker*: a small fixed-size state updated once per uniformly spaced
-sample of the pitch angle theta(t). :func:`assess` feeds it the saved samples of one trajectory
+The metric is an *online tracker*: a small fixed-size state updated once per piece of the
+record of the pitch angle theta(t). :func:`assess` feeds it the saved samples of one trajectory
 with ``lax.scan``; the sweep engine feeds it inside its integration loop, so no trajectory is
-kept. Everything is jittable, vmappable and differentiable with respect to the samples (the
-extremum values are refined by a parabola through the three samples around each extremum, so
-they move smoothly with the parameters).
+kept. Everything is jittable, vmappable and differentiable with respect to the samples.
 
 Procedure:
 
@@ -17,6 +15,12 @@ Procedure:
    and period ``t_{k+2} - t_k``. A cycle is *resolved* when ``a_{k+2}`` is at least
    :data:`RESOLVED_AMPLITUDE_DEG`; the mean damping ratio and period are means over the
    resolved cycles.
+
+The record is fed in pieces (uniform samples for :func:`assess`, solver steps for the sweep):
+the turning point inside a piece is located on the cubic Hermite interpolant of theta and
+its rate, so the extremum values and times are accurate to the integration and move smoothly
+with the parameters.
+
 3. Classification (first rule that applies):
 
    - ``divergent``: the tilt passed :data:`DIVERGENCE_TILT_DEG`, the solver failed, or the last
@@ -62,24 +66,14 @@ CONVERGENT, CRITICALLY_DAMPED, LIMIT_CYCLE, STEADY_GLIDE, DIVERGENT = range(5)
 _DEG = np.pi / 180.0
 
 
-class Candidate(NamedTuple):
-    """A running extremum: its sample ``(t, value)`` and the neighbouring samples (NaN while
-    unknown) for the parabolic refinement."""
-
-    t: Array
-    value: Array
-    left: Array
-    right: Array
-
-
 class TrackerState(NamedTuple):
-    """State of the online assessment (all fixed-shape arrays, radians and seconds)."""
+    """State of the online assessment (fixed-shape arrays; rad, s, m)."""
 
-    n: Array                 # samples seen
-    prev: Array              # previous theta sample
     direction: Array         # +1 looking for a maximum, -1 a minimum, 0 not yet known
-    hi: Candidate            # running maximum
-    lo: Candidate            # running minimum
+    hi_t: Array              # running maximum: time and value
+    hi_v: Array
+    lo_t: Array              # running minimum
+    lo_v: Array
     ext_t: Array             # (4,) times of the last four confirmed extrema (newest last)
     ext_v: Array             # (4,) their values
     n_ext: Array             # extrema confirmed
@@ -89,68 +83,45 @@ class TrackerState(NamedTuple):
     last_xi: Array           # (2,) xi of the last two resolved cycles (newest last)
     last_amplitude: Array    # newest half-amplitude, rad
     max_tilt: Array          # largest tilt seen, rad
-    t_mid: Array             # first sample time in the second half of the record
+    t_mid: Array             # first time in the second half of the record
     z_mid: Array             # z_D there, m
-    t_last: Array            # newest sample time
-    z_last: Array            # newest z_D
+    t_last: Array            # newest time seen
+    z_last: Array            # z_D there
 
 
-def tracker_init(dtype=None) -> TrackerState:
-    """An empty tracker."""
-    dtype = dtype or jnp.result_type(float)
-    z = jnp.zeros((), dtype)
-    nan = jnp.full((), jnp.nan, dtype)
-    cand = Candidate(z, z, nan, nan)
-    return TrackerState(n=jnp.zeros((), jnp.int32), prev=nan, direction=jnp.zeros((), jnp.int32),
-                        hi=cand, lo=cand, ext_t=jnp.zeros(4, dtype), ext_v=jnp.zeros(4, dtype),
-                        n_ext=jnp.zeros((), jnp.int32), xi_sum=z, period_sum=z,
+def tracker_init(t0, theta0, z0=0.0) -> TrackerState:
+    """A tracker at the release: ``theta0`` (rad) at ``t0`` is a turning point (the body
+    starts at rest)."""
+    theta0 = jnp.asarray(theta0)
+    dtype = jnp.result_type(theta0, float)
+    t0 = jnp.asarray(t0, dtype)
+    theta0 = theta0.astype(dtype)
+    zero = jnp.zeros((), dtype)
+    return TrackerState(direction=jnp.zeros((), jnp.int32), hi_t=t0, hi_v=theta0, lo_t=t0,
+                        lo_v=theta0, ext_t=jnp.zeros(4, dtype), ext_v=jnp.zeros(4, dtype),
+                        n_ext=jnp.zeros((), jnp.int32), xi_sum=zero, period_sum=zero,
                         n_cycles=jnp.zeros((), jnp.int32), last_xi=jnp.zeros(2, dtype),
-                        last_amplitude=z, max_tilt=z, t_mid=nan, z_mid=nan, t_last=z, z_last=z)
+                        last_amplitude=zero, max_tilt=jnp.abs(theta0) * 0,
+                        t_mid=jnp.full((), jnp.nan, dtype), z_mid=jnp.full((), jnp.nan, dtype),
+                        t_last=t0, z_last=jnp.asarray(z0, dtype))
 
 
-def _refine(c: Candidate, dt) -> tuple[Array, Array]:
-    """Vertex of the parabola through ``(left, value, right)`` at spacing ``dt``."""
-    curv = c.left - 2 * c.value + c.right
-    ok = jnp.isfinite(c.left) & jnp.isfinite(c.right) & (curv != 0)
-    p = jnp.where(ok, 0.5 * (c.left - c.right) / jnp.where(ok, curv, 1.0), 0.0)
-    p = jnp.clip(p, -0.5, 0.5)
-    left = jnp.where(ok, c.left, 0.0)
-    right = jnp.where(ok, c.right, 0.0)
-    return c.t + p * dt, c.value - 0.25 * (left - right) * p
-
-
-def _advance(c: Candidate, t, theta, prev, better) -> Candidate:
-    """Take the new sample as the running extremum if ``better``, else fill in its right
-    neighbour once."""
-    nan = jnp.full_like(theta, jnp.nan)
-    right = jnp.where(jnp.isnan(c.right), theta, c.right)
-    return Candidate(t=jnp.where(better, t, c.t), value=jnp.where(better, theta, c.value),
-                     left=jnp.where(better, prev, c.left), right=jnp.where(better, nan, right))
-
-
-def tracker_update(s: TrackerState, t, theta, tilt, z_D, dt, t1) -> TrackerState:
-    """Feed one sample: time ``t`` (s), pitch ``theta`` and ``tilt`` (rad), ``z_D`` (m).
-
-    ``dt`` is the (uniform) sample spacing and ``t1`` the end of the record, both s."""
+def _observe(s: TrackerState, t, v, valid) -> TrackerState:
+    """Hysteresis on one observed point ``(t, v)`` of theta (an exact local extremum or the
+    end of a segment); ``valid`` False leaves the state unchanged."""
     swing = EXTREMUM_SWING_DEG * _DEG
-    first = s.n == 0
-    fresh = Candidate(t, theta, jnp.full_like(theta, jnp.nan), jnp.full_like(theta, jnp.nan))
-    hi = _advance(s.hi, t, theta, s.prev, theta > s.hi.value)
-    lo = _advance(s.lo, t, theta, s.prev, theta < s.lo.value)
-    hi = jax.tree.map(lambda a, b: jnp.where(first, a, b), fresh, hi)
-    lo = jax.tree.map(lambda a, b: jnp.where(first, a, b), fresh, lo)
-
-    confirm_hi = (~first) & (s.direction >= 0) & (theta < hi.value - swing)
-    confirm_lo = (~first) & (s.direction <= 0) & (theta > lo.value + swing) & ~confirm_hi
+    hi_better = valid & (s.direction >= 0) & (v > s.hi_v)
+    lo_better = valid & (s.direction <= 0) & (v < s.lo_v)
+    hi_t, hi_v = jnp.where(hi_better, t, s.hi_t), jnp.where(hi_better, v, s.hi_v)
+    lo_t, lo_v = jnp.where(lo_better, t, s.lo_t), jnp.where(lo_better, v, s.lo_v)
+    confirm_hi = valid & (s.direction >= 0) & (v < hi_v - swing)
+    confirm_lo = valid & (s.direction <= 0) & (v > lo_v + swing) & ~confirm_hi
     confirm = confirm_hi | confirm_lo
-    t_hi, v_hi = _refine(hi, dt)
-    t_lo, v_lo = _refine(lo, dt)
-    t_e = jnp.where(confirm_hi, t_hi, t_lo)
-    v_e = jnp.where(confirm_hi, v_hi, v_lo)
-    # After a confirmed maximum, hunt a minimum starting from this sample (and vice versa).
-    restart = Candidate(t, theta, s.prev, jnp.full_like(theta, jnp.nan))
-    lo = jax.tree.map(lambda a, b: jnp.where(confirm_hi, a, b), restart, lo)
-    hi = jax.tree.map(lambda a, b: jnp.where(confirm_lo, a, b), restart, hi)
+    t_e = jnp.where(confirm_hi, hi_t, lo_t)
+    v_e = jnp.where(confirm_hi, hi_v, lo_v)
+    # After a confirmed maximum, hunt a minimum from this point on (and vice versa).
+    lo_t, lo_v = jnp.where(confirm_hi, t, lo_t), jnp.where(confirm_hi, v, lo_v)
+    hi_t, hi_v = jnp.where(confirm_lo, t, hi_t), jnp.where(confirm_lo, v, hi_v)
     direction = jnp.where(confirm_hi, -1, jnp.where(confirm_lo, 1, s.direction))
 
     ext_t = jnp.where(confirm, jnp.concatenate([s.ext_t[1:], t_e[None]]), s.ext_t)
@@ -159,27 +130,67 @@ def tracker_update(s: TrackerState, t, theta, tilt, z_D, dt, t1) -> TrackerState
     amplitude = 0.5 * jnp.abs(ext_v[3] - ext_v[2])
     last_amplitude = jnp.where(confirm & (n_ext >= 2), amplitude, s.last_amplitude)
     # A cycle closes with every extremum from the fourth on: a_k from the oldest pair,
-    # a_{k+2} from the newest, period between the two extrema of the same sense.
+    # a_{k+2} from the newest, the period between the two extrema of the same sense.
     a_k = 0.5 * jnp.abs(ext_v[1] - ext_v[0])
-    a_k2 = amplitude
-    resolved = confirm & (n_ext >= 4) & (a_k2 >= RESOLVED_AMPLITUDE_DEG * _DEG)
-    ratio = jnp.where(resolved, a_k / jnp.where(resolved, a_k2, 1.0), 1.0)
+    resolved = confirm & (n_ext >= 4) & (amplitude >= RESOLVED_AMPLITUDE_DEG * _DEG)
+    ratio = jnp.where(resolved, a_k / jnp.where(resolved, amplitude, 1.0), 1.0)
     delta = jnp.log(ratio)
     xi = delta / jnp.sqrt(4 * jnp.pi**2 + delta**2)
     period = ext_t[2] - ext_t[0]
-    upd = resolved
-    in_second_half = (t >= 0.5 * t1) & jnp.isnan(s.t_mid)
-    return TrackerState(
-        n=s.n + 1, prev=theta, direction=direction, hi=hi, lo=lo,
+    return s._replace(
+        direction=direction, hi_t=hi_t, hi_v=hi_v, lo_t=lo_t, lo_v=lo_v,
         ext_t=ext_t, ext_v=ext_v, n_ext=n_ext,
-        xi_sum=s.xi_sum + jnp.where(upd, xi, 0.0),
-        period_sum=s.period_sum + jnp.where(upd, period, 0.0),
-        n_cycles=s.n_cycles + upd.astype(s.n_cycles.dtype),
-        last_xi=jnp.where(upd, jnp.stack([s.last_xi[1], xi]), s.last_xi),
-        last_amplitude=last_amplitude,
-        max_tilt=jnp.maximum(s.max_tilt, jnp.where(jnp.isfinite(tilt), tilt, jnp.inf)),
-        t_mid=jnp.where(in_second_half, t, s.t_mid), z_mid=jnp.where(in_second_half, z_D, s.z_mid),
-        t_last=t, z_last=z_D)
+        xi_sum=s.xi_sum + jnp.where(resolved, xi, 0.0),
+        period_sum=s.period_sum + jnp.where(resolved, period, 0.0),
+        n_cycles=s.n_cycles + resolved.astype(s.n_cycles.dtype),
+        last_xi=jnp.where(resolved, jnp.stack([s.last_xi[1], xi]), s.last_xi),
+        last_amplitude=last_amplitude)
+
+
+def segment_extremum(t_a, th_a, thd_a, t_b, th_b, thd_b):
+    """The turning point of theta inside ``[t_a, t_b]`` from the cubic Hermite interpolant of
+    its values and rates at both ends.
+
+    Returns ``(t_e, theta_e, kind)``: ``kind`` +1 for a maximum (rate from > 0 to <= 0),
+    -1 for a minimum, 0 for none (then ``t_e, theta_e`` are meaningless but finite)."""
+    h = t_b - t_a
+    c1 = h * thd_a
+    c2 = 3 * (th_b - th_a) - 2 * h * thd_a - h * thd_b
+    c3 = 2 * (th_a - th_b) + h * thd_a + h * thd_b
+    kind = jnp.where((thd_a > 0) & (thd_b <= 0), 1, jnp.where((thd_a < 0) & (thd_b >= 0), -1, 0))
+    # Root of c1 + 2 c2 s + 3 c3 s^2 in [0, 1], in the cancellation-free form.
+    disc = jnp.maximum(c2**2 - 3 * c3 * c1, 0.0)
+    qq = -(c2 + jnp.where(c2 >= 0, 1.0, -1.0) * jnp.sqrt(disc + 1e-300))
+    r2 = c1 / jnp.where(qq == 0, 1.0, qq)
+    r1 = qq / jnp.where(c3 == 0, 1.0, 3 * c3)
+    in2 = (r2 >= 0) & (r2 <= 1)
+    sr = jnp.clip(jnp.where(in2, r2, r1), 0.0, 1.0)
+    sr = jnp.where(kind != 0, sr, 1.0)
+    theta_e = th_a + sr * (c1 + sr * (c2 + sr * c3))
+    return t_a + sr * h, theta_e, kind
+
+
+def tracker_segment(s: TrackerState, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b,
+                    t1) -> TrackerState:
+    """Feed one piece of the record: pitch ``th`` (rad) and its rate ``thd`` (rad/s) at both
+    ends of ``[t_a, t_b]`` (s), and the tilt (rad) and ``z_D`` (m) at its end. ``t1`` is the
+    end of the record (s). Pieces may be solver steps or uniform samples."""
+    t_e, v_e, kind = segment_extremum(t_a, th_a, thd_a, t_b, th_b, thd_b)
+    s = _observe(s, t_e, v_e, kind != 0)
+    s = _observe(s, t_b, th_b, jnp.asarray(True))
+    in_second_half = (t_b >= 0.5 * t1) & jnp.isnan(s.t_mid)
+    return s._replace(
+        max_tilt=jnp.maximum(s.max_tilt, jnp.where(jnp.isfinite(tilt_b), tilt_b, jnp.inf)),
+        t_mid=jnp.where(in_second_half, t_b, s.t_mid),
+        z_mid=jnp.where(in_second_half, z_b, s.z_mid), t_last=t_b, z_last=z_b)
+
+
+def pitch_rate(y: Array) -> Array:
+    """``theta_dot = q cos(phi) - r sin(phi)`` (3-2-1 kinematics), rad/s, of states (..., 13)."""
+    from .kinematics import euler_angles
+
+    phi = euler_angles(y[..., 6:10])[..., 2]
+    return y[..., 4] * jnp.cos(phi) - y[..., 5] * jnp.sin(phi)
 
 
 def angle_of_attack(system, y_end: Array) -> Array:
@@ -224,33 +235,39 @@ def tracker_finalize(s: TrackerState, final_alpha: Array, solver_ok: Array) -> d
             "final_alpha_deg": alpha_deg, "max_tilt_deg": s.max_tilt / _DEG}
 
 
-def metrics_from_signal(ts: Array, theta: Array, *, tilt: Array | None = None,
-                        z_D: Array | None = None, final_alpha=0.0, solver_ok=True) -> dict:
-    """Section 9 metrics of a pitch signal ``theta`` (rad) sampled uniformly at ``ts`` (s).
+def metrics_from_signal(ts: Array, theta: Array, *, theta_dot: Array | None = None,
+                        tilt: Array | None = None, z_D: Array | None = None, final_alpha=0.0,
+                        solver_ok=True) -> dict:
+    """Section 9 metrics of a pitch signal ``theta`` (rad) sampled at ``ts`` (s).
 
-    ``tilt`` (rad) defaults to ``|theta|`` and ``z_D`` (m) to zeros; ``final_alpha`` (rad) is
-    the angle of attack at the end of the record. Jittable, vmappable, differentiable."""
-    dt = ts[1] - ts[0]
-    t1 = ts[-1]
+    ``theta_dot`` (rad/s) defaults to central differences, ``tilt`` (rad) to ``|theta|``,
+    ``z_D`` (m) to zeros; ``final_alpha`` (rad) is the angle of attack at the end of the
+    record. Jittable, vmappable, differentiable."""
+    if theta_dot is None:
+        theta_dot = jnp.gradient(theta, ts)
     tilt = jnp.abs(theta) if tilt is None else tilt
     z_D = jnp.zeros_like(theta) if z_D is None else z_D
+    t1 = ts[-1]
 
     def step(state, x):
-        t, th, tl, z = x
-        return tracker_update(state, t, th, tl, z, dt, t1), None
+        return tracker_segment(state, *x, t1), None
 
-    state, _ = jax.lax.scan(step, tracker_init(theta.dtype), (ts, theta, tilt, z_D))
+    xs = (ts[:-1], theta[:-1], theta_dot[:-1], ts[1:], theta[1:], theta_dot[1:], tilt[1:],
+          z_D[1:])
+    init = tracker_init(ts[0], theta[0], z_D[0])._replace(max_tilt=tilt[0])
+    state, _ = jax.lax.scan(step, init, xs)
     return tracker_finalize(state, jnp.asarray(final_alpha, theta.dtype),
                             jnp.asarray(solver_ok))
 
 
 def metrics_from_samples(system, ts: Array, ys: Array, solver_ok=True) -> dict:
-    """Section 9 metrics of a trajectory sampled uniformly at ``ts`` (T,) with states
-    ``ys`` (T, 13). Jittable and vmappable; differentiable with respect to ``ys``."""
+    """Section 9 metrics of a trajectory sampled at ``ts`` (T,) with states ``ys`` (T, 13).
+    Jittable and vmappable; differentiable with respect to ``ys``."""
     from .kinematics import pitch, tilt
 
     ok = jnp.asarray(solver_ok) & jnp.all(jnp.isfinite(ys))
-    return metrics_from_signal(ts, pitch(ys[:, 6:10]), tilt=tilt(ys[:, 6:10]), z_D=ys[:, 12],
+    return metrics_from_signal(ts, pitch(ys[:, 6:10]), theta_dot=pitch_rate(ys),
+                               tilt=tilt(ys[:, 6:10]), z_D=ys[:, 12],
                                final_alpha=angle_of_attack(system, ys[-1]), solver_ok=ok)
 
 
