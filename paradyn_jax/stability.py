@@ -77,6 +77,11 @@ SENSITIVITY_PARAMETERS = ("mu11", "mu33", "mu55", "mu15", "Cmq", "z_cp",
 _RESIDUAL_INDEX = (0, 2, 4)  # u_dot, w_dot, q_dot
 
 
+def _finite_or_none(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
 # ------------------------------------------------------------------------------ trim ----
 class Trim(NamedTuple):
     """A planar steady state (all entries arrays; a pytree).
@@ -570,18 +575,67 @@ def finite_difference_sensitivities(system: System, names: Sequence[str] | None 
             for i, name in enumerate(names)}
 
 
-# ------------------------------------------------------------------------ report ----
-def _finite_or_none(x):
-    x = float(x)
-    return x if math.isfinite(x) else None
+def _assess_metrics(values, theta0_deg, system, names, t1, rtol, atol):
+    from .assessment import assess_arrays
 
+    s = replace(system, **{n: values[i] for i, n in enumerate(names)})
+    out = assess_arrays(s, theta0_deg, t1, rtol=rtol, atol=atol)
+    metrics = jnp.stack([out["damping_ratio"], out["period_s"]])
+    return metrics, out
+
+
+_LARGE_CACHE: dict = {}
+
+
+def large_disturbance_sensitivities(system: System, names: Sequence[str] | None = None,
+                                    theta0_deg: float = 30.0, t1: float = 60.0, *,
+                                    rtol: float = 1e-8, atol: float = 1e-10) -> dict:
+    """Derivatives of the large-disturbance **mean damping ratio** and **period** of MODEL.md
+    section 9 (the paper's Table 1 procedure, :func:`paradyn_jax.assess`) with respect to
+    system values, by reverse-mode autodiff through the integration (diffrax) and the
+    extremum tracker.
+
+    The mean is over the resolved cycles, so it is piecewise smooth: the derivative holds
+    while the set of resolved cycles does not change (it is meaningful for a convergent run;
+    for a limit cycle or divergence the mean is ~0 or undefined).
+
+    Returns:
+        ``{"class", "damping_ratio", "period_s", "cycles", "parameters": {name: {"value",
+        "dxi", "dT"}}}``: ``dxi = d xi_mean / d p``, ``dT = d T_mean / d p`` (s per unit of p).
+    """
+    from .assessment import CLASSES
+
+    system = canonical(system)
+    names, values = _names_values(system, names)
+    key = (names, float(t1), float(rtol), float(atol))
+    if key not in _LARGE_CACHE:
+        _LARGE_CACHE[key] = jax.jit(jax.jacrev(
+            lambda v, th, s: _assess_metrics(v, th, s, names, float(t1), float(rtol),
+                                             float(atol)), has_aux=True))
+    J, out = _LARGE_CACHE[key](values, jnp.asarray(theta0_deg, values.dtype), system)
+    J = np.asarray(J)
+    result = {"class": CLASSES[int(out["class"])],
+              "damping_ratio": _finite_or_none(out["damping_ratio"]),
+              "period_s": _finite_or_none(out["period_s"]),
+              "cycles": int(out["cycles"]), "parameters": {}}
+    for i, n in enumerate(names):
+        result["parameters"][n] = {"value": float(values[i]),
+                                   "dxi": _finite_or_none(J[0, i]),
+                                   "dT": _finite_or_none(J[1, i])}
+    return result
+
+
+# ------------------------------------------------------------------------ report ----
 
 def analyse(system: System, alpha_guess_deg=None, sensitivity_names=None,
-            with_sensitivities: bool = True) -> dict:
+            with_sensitivities: bool = True, large_disturbance: bool = False,
+            theta0_deg: float = 30.0, t1: float = 60.0) -> dict:
     """Trim, modes and pendulum sensitivities of ``system`` as one JSON-ready dictionary
     (the ``paradyn stability --json`` output): ``trim``, ``pendulum``, ``modes`` (see
     :func:`modes`), ``A`` (9x9, :data:`STATE_NAMES`), ``sensitivities`` (see
-    :func:`sensitivities`; non-finite numbers are ``None``)."""
+    :func:`sensitivities`; non-finite numbers are ``None``) and, with ``large_disturbance``,
+    ``large_disturbance`` (:func:`large_disturbance_sensitivities` from a ``theta0_deg``
+    release integrated to ``t1`` s)."""
     system = canonical(system)
     if alpha_guess_deg is not None:
         alpha_guess_deg = float(alpha_guess_deg)
@@ -623,4 +677,8 @@ def analyse(system: System, alpha_guess_deg=None, sensitivity_names=None,
         report["sensitivities"] = {
             n: {k: _finite_or_none(v) for k, v in d.items()}
             for n, d in sens["parameters"].items()}
+    if large_disturbance:
+        report["large_disturbance"] = large_disturbance_sensitivities(
+            system, sensitivity_names, theta0_deg, t1)
+        report["large_disturbance"].update(theta0_deg=float(theta0_deg), t1=float(t1))
     return report

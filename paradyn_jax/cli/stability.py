@@ -1,0 +1,417 @@
+"""Stability subcommands:
+
+- ``paradyn stability CONFIG [--json FILE]``: trim, linear modes and exact sensitivities of
+  the pendulum mode (and of the large-disturbance mean damping ratio);
+- ``paradyn assess CONFIG [--theta0 DEG] [--t1 S] [--json FILE]``: the large-disturbance
+  metrics and class of MODEL.md section 9;
+- ``paradyn table1 [--json FILE] [--plots DIR]``: the paper's Table 1 cases beside the
+  printed values, with a figure of theta(t) for every case.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+from . import CommandError
+from .common import enable_x64
+
+
+# ------------------------------------------------------------------------ helpers ----
+def _finite(name: str, value: float) -> float:
+    if not math.isfinite(value):
+        raise CommandError(f"--{name}: must be finite, got {value}")
+    return value
+
+
+def _check_release(args) -> None:
+    _finite("theta0", args.theta0)
+    _finite("t1", args.t1)
+    if not args.t1 > 0:
+        raise CommandError(f"--t1: must be > 0, got {args.t1:g}")
+    if not abs(args.theta0) < 90:
+        raise CommandError(f"--theta0: must be within (-90, 90) deg, got {args.theta0:g}")
+
+
+def _write_json(path: str, obj) -> None:
+    from ..io import atomic_path
+
+    text = json.dumps(obj, indent=2, allow_nan=False) + "\n"
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+
+
+def _check_out(path: str | None, flag: str = "--json") -> None:
+    """Refuse an output path whose folder is missing before any work is done."""
+    if path is None:
+        return
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise CommandError(f"{flag} {path}: folder {folder} does not exist")
+    if os.path.isdir(path):
+        raise CommandError(f"{flag} {path}: is a folder")
+
+
+def _fmt(x, spec=".4g", none="-"):
+    if x is None:
+        return none
+    if isinstance(x, float) and not math.isfinite(x):
+        return none
+    return format(x, spec)
+
+
+def _clean(obj):
+    """NaN and infinities to None, recursively (JSON has neither)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def _add_release_args(p) -> None:
+    p.add_argument("--theta0", type=float, default=30.0,
+                   help="release pitch, deg (default 30; MODEL.md section 9)")
+    p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
+
+
+# ------------------------------------------------------------------------ register ----
+def register(sub) -> None:
+    p = sub.add_parser(
+        "stability", help="trim, linear modes and exact sensitivities of the pendulum mode",
+        description="Trim the system (vertical descent, or the steady glide of a canopy "
+                    "unstable at alpha = 0), linearise about it, list the modes and the "
+                    "exact derivatives of the pendulum mode's damping ratio and period, and "
+                    "of the large-disturbance mean damping ratio (MODEL.md section 9).")
+    p.add_argument("config", help="system configuration (JSON, MODEL.md section 8)")
+    p.add_argument("--json", metavar="FILE", help="write the full report as JSON")
+    p.add_argument("--alpha-guess", type=float, default=None, metavar="DEG",
+                   help="starting angle of attack of the trim search, deg (default: 0 for a "
+                        "canopy stable at alpha = 0, else the zero of C_N)")
+    p.add_argument("--params", default=None, metavar="NAME,NAME",
+                   help="sensitivity parameters (default mu11,mu33,mu55,mu15,Cmq,z_cp and "
+                        "the body masses)")
+    p.add_argument("--no-large", action="store_true",
+                   help="skip the large-disturbance mean damping and its gradient (the "
+                        "slow part: a reverse-mode pass through a 60 s integration)")
+    p.add_argument("--check", action="store_true",
+                   help="also compare the linear sensitivities with central finite "
+                        "differences")
+    _add_release_args(p)
+    p.set_defaults(run=run_stability)
+
+    p = sub.add_parser("assess", help="large-disturbance metrics and class (MODEL.md section 9)",
+                       description="Release the system pitched by --theta0 with vertical "
+                                   "air-relative velocity V_e, integrate to --t1 and report "
+                                   "the mean damping ratio, period, limit-cycle amplitude "
+                                   "and class (the paper's Table 1 procedure).")
+    p.add_argument("config", help="system configuration (JSON, MODEL.md section 8)")
+    _add_release_args(p)
+    p.add_argument("--json", metavar="FILE", help="write the result as one JSON object")
+    p.set_defaults(run=run_assess)
+
+    p = sub.add_parser("table1", help="the paper's 11 Table 1 cases beside the printed values",
+                       description="Run the 11 cases of the paper's Table 1 (personnel "
+                                   "system; mu55 = 0.01, mu15 = 0) through the MODEL.md "
+                                   "section 9 assessment and show them beside the printed "
+                                   "values. The presets are representative tables, not "
+                                   "Eaton's data: compare trends, not numbers.")
+    p.add_argument("--json", metavar="FILE", help="write the list of cases as JSON")
+    p.add_argument("--plots", metavar="DIR",
+                   help="write theta(t) of every case to DIR/case01.png ... and an overview "
+                        "DIR/table1.png (created if missing)")
+    _add_release_args(p)
+    p.set_defaults(run=run_table1)
+
+
+# ----------------------------------------------------------------------- stability ----
+def _stability_text(report: dict, system) -> str:
+    tr = report["trim"]
+    lines = [f"{system.name or 'system'} ({system.formulation})"]
+    if tr["kind"] == "vertical_descent":
+        lines.append(f"trim: vertical descent at {tr['speed']:.4f} m/s "
+                     f"(residual {tr['residual']:.1e})")
+    else:
+        cn = tr["cn_zero_deg"]
+        shift = (f" (C_N = 0 at {cn:.3f} deg; shift {tr['alpha_shift_deg']:+.3f} deg)"
+                 if cn is not None else "")
+        lines.append(f"trim: steady glide at alpha {tr['alpha_deg']:.3f} deg{shift}, "
+                     f"speed {tr['speed']:.4f} m/s, theta {tr['theta_deg']:.3f} deg, "
+                     f"path {tr['glide_angle_deg']:.3f} deg from vertical "
+                     f"(residual {tr['residual']:.1e}, {tr['iterations']} Newton steps)")
+    lines.append("modes (states u v w p q r phi theta psi; position is neutral and left out):")
+    lines.append(f"  {'mode':26s} {'plane':12s} {'eigenvalue 1/s':>22s} {'zeta':>8s} "
+                 f"{'period s':>9s} {'t_1/2 s':>8s}  dominant")
+    for m in report["modes"]:
+        re, im = m["eigenvalue"]
+        eig = f"{re:+.4f}" + (f" {im:+.4f}j" if im else "")
+        lines.append(f"  {m['name']:26s} {m['plane']:12s} {eig:>22s} "
+                     f"{_fmt(m['damping_ratio'], '.4f'):>8s} {_fmt(m['period_s'], '.3f'):>9s} "
+                     f"{_fmt(m['time_to_half_s'], '.3g'):>8s}  {' '.join(m['dominant'])}")
+    pend = report["pendulum"]
+    sens = report.get("sensitivities")
+    large = report.get("large_disturbance")
+    if sens:
+        lines.append(f"pendulum mode: zeta {pend['damping_ratio']:.5f}, period "
+                     f"{_fmt(pend['period_s'], '.4f')} s; exact derivatives (autodiff):")
+        head = (f"  {'parameter':12s} {'value':>10s} {'dzeta/dp':>12s} {'dT/dp':>12s} "
+                f"{'p/zeta dzeta/dp':>16s} {'p/T dT/dp':>10s}")
+        if large:
+            head += f" {'dxi_mean/dp':>12s}"
+        if "check" in report:
+            head += f" {'fd rel err':>10s}"
+        lines.append(head)
+        for name, d in sens.items():
+            row = (f"  {name:12s} {d['value']:>10.4g} {_fmt(d['dzeta'], '.5g'):>12s} "
+                   f"{_fmt(d['dT'], '.5g'):>12s} {_fmt(d['normalised_dzeta'], '.4f'):>16s} "
+                   f"{_fmt(d['normalised_dT'], '.4f'):>10s}")
+            if large:
+                row += f" {_fmt(large['parameters'][name]['dxi'], '.5g'):>12s}"
+            if "check" in report:
+                row += f" {_fmt(report['check'][name]['max_rel_err'], '.1e'):>10s}"
+            lines.append(row)
+    if large:
+        lines.append(f"large disturbance (theta0 {large['theta0_deg']:g} deg, t1 "
+                     f"{large['t1']:g} s): {large['class']}, mean damping ratio "
+                     f"{_fmt(large['damping_ratio'], '.4f')}, period "
+                     f"{_fmt(large['period_s'], '.3f')} s over {large['cycles']} cycles")
+    return "\n".join(lines)
+
+
+def run_stability(args) -> int:
+    enable_x64()
+    import paradyn_jax as pj
+    from .. import stability as st
+
+    _check_release(args)
+    _check_out(args.json)
+    if args.alpha_guess is not None:
+        _finite("alpha-guess", args.alpha_guess)
+        if not 0 <= args.alpha_guess < 90:
+            raise CommandError(f"--alpha-guess: must be in [0, 90) deg, got {args.alpha_guess:g}")
+    system = pj.load_system(args.config)
+    names = None
+    if args.params is not None:
+        names = tuple(n.strip() for n in args.params.split(",") if n.strip())
+        if not names:
+            raise CommandError("--params: give at least one name")
+        for n in names:
+            try:
+                st.parameter_value(system, n)
+            except ValueError as e:
+                raise CommandError(f"--params: {e}") from None
+    report = st.analyse(system, args.alpha_guess, names, large_disturbance=not args.no_large,
+                        theta0_deg=args.theta0, t1=args.t1)
+    if not report["trim"]["converged"]:
+        raise CommandError(f"{args.config}: the trim did not converge (residual "
+                           f"{report['trim']['residual']:.3g}); try another --alpha-guess")
+    if args.check:
+        fd = st.finite_difference_sensitivities(system, names, args.alpha_guess)
+        report["check"] = {}
+        for n, (dz, dT, h) in fd.items():
+            a = report["sensitivities"][n]
+            errs = [abs(x - y) / max(abs(y), 1e-12) for x, y in ((a["dzeta"], dz), (a["dT"], dT))
+                    if x is not None]
+            report["check"][n] = {"dzeta_fd": dz, "dT_fd": dT, "step": h,
+                                  "max_rel_err": max(errs) if errs else None}
+    report = _clean(report)
+    report["config"] = pj.to_config(system)
+    print(_stability_text(report, system))
+    if args.json:
+        _write_json(args.json, report)
+        print(f"wrote {args.json}")
+    return 0
+
+
+# -------------------------------------------------------------------------- assess ----
+def _assess_line(r: dict) -> str:
+    parts = [r["class"]]
+    if r.get("damping_ratio") is not None:
+        parts.append(f"mean damping ratio {r['damping_ratio']:.4f}")
+    if r.get("period_s") is not None:
+        parts.append(f"period {r['period_s']:.3f} s")
+    if r["class"] == "limit_cycle" and r.get("amplitude_deg") is not None:
+        parts.append(f"amplitude {r['amplitude_deg']:.2f} deg")
+    parts.append(f"{r['cycles']} cycles")
+    if r.get("descent_speed") is not None:
+        parts.append(f"descent {r['descent_speed']:.3f} m/s")
+    if r.get("final_alpha_deg") is not None:
+        parts.append(f"final alpha {r['final_alpha_deg']:.2f} deg")
+    return ", ".join(parts)
+
+
+def run_assess(args) -> int:
+    enable_x64()
+    import paradyn_jax as pj
+    from ..stability import canonical
+
+    _check_release(args)
+    _check_out(args.json)
+    system = pj.load_system(args.config)
+    result = _clean(dict(pj.assess(canonical(system), theta0_deg=args.theta0, t1=args.t1)))
+    print(f"{system.name or args.config}: {_assess_line(result)}")
+    if args.json:
+        _write_json(args.json, result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+# -------------------------------------------------------------------------- table1 ----
+def load_table1() -> dict:
+    """The paper's printed Table 1 (``paradyn_jax/data/table1.json``)."""
+    from importlib import resources
+
+    text = resources.files("paradyn_jax").joinpath("data/table1.json").read_text("utf-8")
+    return json.loads(text)
+
+
+def table1_system(case: dict, table: dict | None = None):
+    """The personnel system of one Table 1 case (canopy, formulation, mu11, mu33,
+    ``Cmq = l_p``; ``mu55 = 0.01``, ``mu15 = 0``)."""
+    import paradyn_jax as pj
+
+    table = load_table1() if table is None else table
+    return pj.personnel(case["canopy"], mu11=case["mu11"], mu33=case["mu33"],
+                        mu55=table["mu55"], mu15=table["mu15"], Cmq=case["l_p"],
+                        formulation=case["formulation"],
+                        name=f"table1-case{case['case']}")
+
+
+def run_table1_cases(theta0_deg: float = 30.0, t1: float = 60.0) -> list[dict]:
+    """Every Table 1 case through :func:`paradyn_jax.assess`: a list of the assess
+    dictionaries with ``case``, ``canopy``, ``model``, ``formulation``, ``mu11``, ``mu33``,
+    ``l_p`` and the printed values under ``paper`` added."""
+    import paradyn_jax as pj
+    from ..stability import canonical
+
+    table = load_table1()
+    rows = []
+    for case in table["cases"]:
+        system = canonical(table1_system(case, table))
+        result = dict(pj.assess(system, theta0_deg=theta0_deg, t1=t1))
+        row = {"case": case["case"], "canopy": case["canopy"], "model": case["model"],
+               "formulation": case["formulation"], "mu11": case["mu11"],
+               "mu33": case["mu33"], "mu55": table["mu55"], "mu15": table["mu15"],
+               "l_p": case["l_p"]}
+        row.update(result)
+        row["paper"] = dict(case["printed"])
+        rows.append(_clean(row))
+    return rows
+
+
+def _table1_text(rows: list[dict]) -> str:
+    lines = [f"{'case':>4s} {'canopy':13s} {'model':10s} {'mu11':>5s} {'mu33':>5s} "
+             f"{'l_p':>6s} | {'class':17s} {'xi':>6s} {'T s':>6s} {'amp':>6s} "
+             f"{'alpha':>6s} | paper"]
+    for r in rows:
+        lines.append(
+            f"{r['case']:>4d} {r['canopy']:13s} {r['model']:10s} {r['mu11']:>5.2f} "
+            f"{r['mu33']:>5.2f} {r['l_p']:>6.2f} | {r['class']:17s} "
+            f"{_fmt(r['damping_ratio'], '.3f'):>6s} {_fmt(r['period_s'], '.2f'):>6s} "
+            f"{_fmt(r['amplitude_deg'], '.1f'):>6s} {_fmt(r['final_alpha_deg'], '.1f'):>6s} | "
+            f"{r['paper']['class']}: {r['paper']['text']}")
+    lines.append("xi: mean damping ratio; T: period; amp: limit-cycle amplitude, deg; alpha: "
+                 "final angle of attack, deg. The presets are representative tables, not "
+                 "Eaton's data: trends, not numbers, are expected to match.")
+    return "\n".join(lines)
+
+
+def _trajectories(rows, theta0_deg, t1):
+    """theta(t) of every case, deg, sampled like the assessment (0.01 s)."""
+    import numpy as np
+
+    import paradyn_jax as pj
+    from ..kinematics import pitch
+    from ..stability import canonical
+
+    table = load_table1()
+    n = int(round(t1 / 0.01)) + 1
+    ts = np.linspace(0.0, t1, n)
+    out = {}
+    for case in table["cases"]:
+        system = canonical(table1_system(case, table))
+        sol = pj.simulate(system, pj.initial_state(system, theta0_deg), ts, rtol=1e-8,
+                          atol=1e-10, throw=False, max_steps=200_000)
+        th = np.degrees(np.asarray(pitch(sol.ys[:, 6:10])))
+        out[case["case"]] = (ts, np.where(np.isfinite(th), th, np.nan))
+    return out
+
+
+def _plot_table1(rows, directory, theta0_deg, t1) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io import atomic_path
+
+    if os.path.exists(directory) and not os.path.isdir(directory):
+        raise CommandError(f"--plots {directory}: exists and is not a folder")
+    os.makedirs(directory, exist_ok=True)
+    traj = _trajectories(rows, theta0_deg, t1)
+    written = []
+
+    def title(r):
+        ours = f"{r['class']}, xi {_fmt(r['damping_ratio'], '.3f')}, T {_fmt(r['period_s'], '.2f')} s"
+        return (f"case {r['case']}: {r['canopy']}, {r['model']}, mu11 {r['mu11']:g}, "
+                f"mu33 {r['mu33']:g}, l_p {r['l_p']:g}\nmodel: {ours} | paper: "
+                f"{r['paper']['text']}")
+
+    for r in rows:
+        ts, th = traj[r["case"]]
+        fig, ax = plt.subplots(figsize=(8, 3.6))
+        ax.plot(ts, th, lw=1.0)
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        ax.set_xlabel("t, s")
+        ax.set_ylabel("theta, deg")
+        ax.set_title(title(r), fontsize=8)
+        ax.grid(True, lw=0.3)
+        fig.tight_layout()
+        path = os.path.join(directory, f"case{r['case']:02d}.png")
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+        plt.close(fig)
+        written.append(path)
+    fig, axes = plt.subplots(4, 3, figsize=(13, 11), sharex=True)
+    for ax, r in zip(axes.flat, rows):
+        ts, th = traj[r["case"]]
+        ax.plot(ts, th, lw=0.8)
+        ax.axhline(0.0, color="0.6", lw=0.5)
+        ax.set_title(f"{r['case']}: {r['canopy']} {r['model']} ({r['mu11']:g}, {r['mu33']:g}, "
+                     f"{r['l_p']:g})\n{r['class']} | paper {r['paper']['class']}", fontsize=8)
+        ax.grid(True, lw=0.3)
+    for ax in axes.flat[len(rows):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("t, s")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("theta, deg")
+    fig.suptitle(f"Table 1 cases: theta(t) from a {theta0_deg:g} deg release", fontsize=10)
+    fig.tight_layout()
+    path = os.path.join(directory, "table1.png")
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    written.append(path)
+    return written
+
+
+def run_table1(args) -> int:
+    enable_x64()
+    _check_release(args)
+    _check_out(args.json)
+    if args.plots and os.path.exists(args.plots) and not os.path.isdir(args.plots):
+        raise CommandError(f"--plots {args.plots}: exists and is not a folder")
+    rows = run_table1_cases(args.theta0, args.t1)
+    print(_table1_text(rows))
+    if args.json:
+        _write_json(args.json, rows)
+        print(f"wrote {args.json}")
+    if args.plots:
+        written = _plot_table1(rows, args.plots, args.theta0, args.t1)
+        print(f"wrote {len(written)} figures to {args.plots}")
+    return 0
