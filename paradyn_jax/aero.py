@@ -52,11 +52,13 @@ def _hermite_coefficients(x0, y0, d0, x1, y1, d1):
     return y0, d0, (3 * s - 2 * d0 - d1) / h, (d0 + d1 - 2 * s) / h**2
 
 
-def pchip(x: Array, y: Array, xq: Array) -> Array:
-    """PCHIP interpolant of the knots ``(x, y)`` evaluated at ``xq`` (clamped to the table's
-    last piece outside it, as scipy extrapolates the end pieces)."""
-    d = pchip_slopes(x, y)
-    i = jnp.clip(jnp.searchsorted(x, xq, side="right") - 1, 0, x.shape[0] - 2)
+def pchip(x: Array, y: Array, xq: Array, slopes: Array | None = None) -> Array:
+    """PCHIP interpolant of the knots ``(x, y)`` evaluated at ``xq`` (the end pieces extend
+    beyond the table, as scipy extrapolates). ``slopes``: :func:`pchip_slopes` if known."""
+    d = pchip_slopes(x, y) if slopes is None else slopes
+    # Piece index by counting interior knots <= xq: for tables of tens of knots this is
+    # cheaper to run and to compile than a binary search.
+    i = jnp.sum(jnp.asarray(xq)[..., None] >= x[1:-1], axis=-1)
     c0, c1, c2, c3 = _hermite_coefficients(x[i], y[i], d[i], x[i + 1], y[i + 1], d[i + 1])
     s = xq - x[i]
     return c0 + s * (c1 + s * (c2 + s * c3))
@@ -96,7 +98,7 @@ def normal_coefficient_over_sin(alpha_deg_knots: Array, CN_knots: Array, alpha: 
     in_tail = alpha_deg >= x[-2]
     middle = ~(in_head | in_tail)
     sin_safe = jnp.where(middle, jnp.sin(alpha), 1.0)
-    body = pchip(x, y, alpha_deg) / sin_safe
+    body = pchip(x, y, alpha_deg, d) / sin_safe
     return jnp.where(in_head, head, jnp.where(in_tail, tail, body))
 
 
