@@ -17,8 +17,16 @@ from .simulate import initial_state as initial_state
 from .simulate import simulate as simulate
 from .system import System as System
 from .system import replace as replace
+from .stability import trim as trim
+from .stability import linearize as linearize
+from .stability import modes as modes
+from .stability import pendulum_mode as pendulum_mode
+from .stability import sensitivities as sensitivities
+from .stability import large_disturbance_sensitivities as large_disturbance_sensitivities
 
 __all__ = ["assess", "CLASSES", "System", "load_system", "personnel", "to_config", "replace", "vector_field",
            "initial_state", "simulate", "Solution",
-           "descent_speed"]
+           "descent_speed",
+           "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
+           "large_disturbance_sensitivities"]
 __version__ = "0.1.0"

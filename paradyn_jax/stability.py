@@ -396,7 +396,7 @@ def _mode_name(plane, kind, dominant, is_pendulum, mirrors_pendulum):
     if is_pendulum:
         return "pendulum"
     if kind == "neutral":
-        return {"r": "spin (neutral)", "psi": "heading (neutral)"}.get(dominant[0], "neutral")
+        return "heading/spin (neutral)" if dominant[0] in ("r", "psi") else "neutral"
     if plane == "lateral" and mirrors_pendulum:
         return "pendulum (lateral plane)"
     if plane == "longitudinal" and kind == "real" and dominant[0] == "w":
