@@ -26,6 +26,7 @@ Formulations: ``kirchhoff``, ``tory_ayres`` and ``none`` (``A = 0``).
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
@@ -69,6 +70,10 @@ FORMULATION_CODE = {"kirchhoff": 0, "none": 0, "tory_ayres": 1}
 STATUS = ("successful", "max_steps_reached", "dt_min_reached")
 
 CONVERGENT, CRITICALLY_DAMPED, LIMIT_CYCLE, STEADY_GLIDE, DIVERGENT = range(5)
+
+#: Numba's on-disk cache is off by default (stale caches are a CI hazard);
+#: ``PARADYN_NUMBA_CACHE=1`` turns it on for repeated local benchmark runs.
+_CACHE = os.environ.get("PARADYN_NUMBA_CACHE", "0") == "1"
 
 
 # -- parameters (NumPy) ----------------------------------------------------------------------
@@ -179,7 +184,7 @@ def params_for_cases(system, **cases) -> np.ndarray:
 
 
 # -- the model (Numba) -----------------------------------------------------------------------
-@njit(cache=False, fastmath=False, inline="always")
+@njit(cache=_CACHE)
 def _pchip_eval(p, off_y, off_d, K, xq):
     """PCHIP interpolant at ``xq`` (deg): knots at ``p[P_HEAD:P_HEAD+K]``, values at
     ``p[off_y:]``, slopes at ``p[off_d:]``; the end pieces extend outside the table."""
@@ -198,7 +203,7 @@ def _pchip_eval(p, off_y, off_d, K, xq):
     return y0 + t * (d0 + t * (c2 + t * c3))
 
 
-@njit(cache=False, inline="always")
+@njit(cache=_CACHE)
 def _x_over_sin(x):
     if x < 1e-3:
         x2 = x * x
@@ -206,7 +211,7 @@ def _x_over_sin(x):
     return x / math.sin(x)
 
 
-@njit(cache=False, inline="always")
+@njit(cache=_CACHE)
 def _cn_over_sin(p, K, alpha):
     """``C_N(alpha) / sin(alpha)`` (alpha in rad, [0, pi]); limits ``C_N'(0)`` at 0 and
     ``-C_N'(pi)`` at pi, using ``C_N = 0`` at both ends of the table."""
@@ -241,7 +246,7 @@ def _cn_over_sin(p, K, alpha):
     return _pchip_eval(p, off_y, off_d, K, a_deg) / math.sin(alpha)
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _rhs_into(y, p, out):
     """The MODEL.md state derivative of ``y`` (13,) into ``out`` (13,)."""
     u, v, w = y[0], y[1], y[2]
@@ -348,7 +353,7 @@ def _rhs_into(y, p, out):
     out[12] = R20 * u + R21 * v + R22 * w + p[P_WIND + 2]
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def rhs(y, params):
     """``dy/dt`` (13,) of the state ``y`` (13,) for the parameter vector ``params`` (P,)."""
     out = np.empty(13)
@@ -356,14 +361,14 @@ def rhs(y, params):
     return out
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def rhs_many(ys, params, out):
     """``out[i] = rhs(ys[i], params)`` for states ``ys`` (N, 13) (a timing kernel)."""
     for i in range(ys.shape[0]):
         _rhs_into(ys[i], params, out[i])
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def descent_speed(p):
     """Steady vertical descent speed ``sqrt(2 m g / (rho S0 C_T(0)))``, m/s."""
     K = int(p[P_NK])
@@ -371,7 +376,7 @@ def descent_speed(p):
     return math.sqrt(2 * p[P_M] * p[P_G] / (p[P_RHO] * p[P_S0] * CT0))
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def initial_state(p, theta0_deg):
     """The MODEL.md section 9 release: pitched by ``theta0`` about ``y_B``, air-relative
     velocity vertical at ``V_e``, at rest, at the origin."""
@@ -495,14 +500,14 @@ E1, E3, E4, E5, E6, E7 = (71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200, 2
 SAFETY, FACMIN, FACMAX = 0.9, 0.2, 10.0
 
 
-@njit(cache=False, inline="always")
+@njit(cache=_CACHE)
 def _stage(y, h, k1, k2, k3, k4, k5, k6, a1, a2, a3, a4, a5, a6, out):
     for i in range(13):
         out[i] = y[i] + h * (a1 * k1[i] + a2 * k2[i] + a3 * k3[i] + a4 * k4[i] + a5 * k5[i]
                              + a6 * k6[i])
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _initial_step(y0, f0, p, rtol, atol, order, work, f1):
     """Hairer's starting step (II.4): ``h0 = 0.01 d0/d1``, refined by the second derivative."""
     d0 = 0.0
@@ -527,7 +532,7 @@ def _initial_step(y0, f0, p, rtol, atol, order, work, f1):
     return min(100 * h0, h1)
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _pitch_terms(y):
     """``theta``, ``theta_dot``, tilt (rad, rad/s, rad) of a state."""
     qn = math.sqrt(y[6] ** 2 + y[7] ** 2 + y[8] ** 2 + y[9] ** 2)
@@ -553,7 +558,7 @@ SWING = EXTREMUM_SWING_DEG * RAD
 RESOLVED = RESOLVED_AMPLITUDE_DEG * RAD
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _tracker_init(s, t0, theta0, tilt0, z0):
     s[:] = 0.0
     s[T_HI_T] = t0
@@ -567,7 +572,7 @@ def _tracker_init(s, t0, theta0, tilt0, z0):
     s[T_Z_LAST] = z0
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _observe(s, t, v):
     """Hysteresis on one observed point of theta (an interior turning point or a step end)."""
     direction = s[T_DIR]
@@ -612,7 +617,7 @@ def _observe(s, t, v):
         s[T_LAST_XI + 1] = xi
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _segment(s, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b, t1):
     """Feed one accepted step: the turning point inside it on the cubic Hermite interpolant
     of theta and its rate, then the step end."""
@@ -643,7 +648,7 @@ def _segment(s, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b, t1):
     s[T_Z_LAST] = z_b
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _finalize(s, final_alpha, solver_ok, out):
     """Metrics into ``out``: class, damping_ratio, period_s, amplitude_deg, cycles,
     descent_speed, final_alpha_deg, max_tilt_deg."""
@@ -686,7 +691,7 @@ def _finalize(s, final_alpha, solver_ok, out):
 
 
 # -- the integrator --------------------------------------------------------------------------
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _integrate(p, y, t0, t_end, h, rtol, atol, max_steps, track, s, t1_record, order,
                counts):
     """Advance ``y`` (13,, in place) from ``t0`` to ``t_end`` with DP5(4); ``h`` is the first
@@ -771,7 +776,7 @@ def _integrate(p, y, t0, t_end, h, rtol, atol, max_steps, track, s, t1_record, o
     return 0, h
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _solve_ts(p, y0, ts, rtol, atol, max_steps, order):
     ys = np.empty((ts.shape[0], 13))
     y = y0.copy()
@@ -802,7 +807,7 @@ def solve(params, y0, ts, *, rtol=1e-6, atol=1e-8, max_steps=100_000, error_orde
     return ys, int(status), tuple(int(c) for c in counts)
 
 
-@njit(cache=False)
+@njit(cache=_CACHE)
 def _assess_one(p, theta0_deg, t1, rtol, atol, max_steps, order, out):
     y = initial_state(p, theta0_deg)
     s = np.empty(T_SIZE)
@@ -830,7 +835,7 @@ OUT_NAMES = ("class", "damping_ratio", "period_s", "amplitude_deg", "cycles", "d
              "final_alpha_deg", "max_tilt_deg", "steps", "status")
 
 
-@njit(cache=False, parallel=True)
+@njit(cache=_CACHE, parallel=True)
 def _run_cases(params, theta0, t1, rtol, atol, max_steps, order):
     n = params.shape[0]
     out = np.empty((n, N_OUT))
