@@ -21,3 +21,7 @@ def reference_vector_field():
 def reference_trajectories():
     """Two 20 s trajectories of MODEL.md integrated with DOP853 at rtol = atol = 1e-11."""
     return json.loads((DATA / "trajectories.json").read_text())["trajectories"]
+
+# Two host devices, so that sharded code (the sweep) is exercised as on a multi-device
+# machine; everything else runs on the first device as usual.
+jax.config.update("jax_num_cpu_devices", 2)

@@ -1,0 +1,244 @@
+"""``paradyn sweep`` (batched large-disturbance sweeps to a resumable HDF5 file) and
+``paradyn plot-sweep`` (heatmaps of a sweep file)."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from . import CommandError
+from .common import enable_x64
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sweep", help="batched sweep of the section 9 metrics over configuration values",
+        description="Large-disturbance metrics (damping ratio, period, amplitude, class) over a "
+                    "grid or random sample of configuration values, written chunk by chunk to "
+                    "a resumable HDF5 file.")
+    p.add_argument("config", help="base system configuration (JSON)")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=START:STOP:N",
+                   help="a grid axis (repeat for a product grid), e.g. mu11=0:0.5:41")
+    p.add_argument("--random", action="append", default=[], metavar="NAME=LO:HI",
+                   help="a uniformly random value (repeat), with --cases and --seed")
+    p.add_argument("--cases", type=int, default=None, help="number of random cases")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random cases (default 0)")
+    p.add_argument("--out", required=True, help="results file (.h5)")
+    p.add_argument("--resume", action="store_true",
+                   help="complete an interrupted sweep in --out (same sweep only)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--theta0", type=float, default=30.0, help="release pitch, deg (default 30)")
+    p.add_argument("--t1", type=float, default=60.0, help="record length, s (default 60)")
+    p.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (default 1e-6)")
+    p.add_argument("--atol", type=float, default=1e-8, help="absolute tolerance (default 1e-8)")
+    p.add_argument("--solver", default="tsit5", help="tsit5 (default), dopri5 or dopri8")
+    p.add_argument("--max-steps", type=int, default=100_000, help="per case (default 100000)")
+    p.add_argument("--lanes", type=int, default=None, help="lanes per device (default auto)")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="cases per engine call and file write (default auto)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="CPU devices to shard over (default: one per core)")
+    p.add_argument("--method", default="lanes", choices=("lanes", "vmap"),
+                   help="lanes (fast, default) or vmap (plain reference)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run_sweep)
+
+    q = sub.add_parser("plot-sweep", help="heatmaps of a sweep file",
+                       description="Heatmaps of damping ratio, period, amplitude and class "
+                                   "over two swept values.")
+    q.add_argument("file", help="sweep results (.h5)")
+    q.add_argument("--x", required=True, help="swept value on the x axis")
+    q.add_argument("--y", required=True, help="swept value on the y axis")
+    q.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    q.set_defaults(run=run_plot)
+
+
+def parse_grid(specs) -> list[dict]:
+    axes = []
+    for spec in specs:
+        name, eq, rest = spec.partition("=")
+        parts = rest.split(":")
+        if not eq or len(parts) != 3 or not name:
+            raise CommandError(f"--grid {spec}: expected NAME=START:STOP:N")
+        try:
+            start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
+        except ValueError:
+            raise CommandError(f"--grid {spec}: START and STOP must be numbers, N an integer") from None
+        if not (math.isfinite(start) and math.isfinite(stop)) or n < 1:
+            raise CommandError(f"--grid {spec}: START, STOP must be finite and N >= 1")
+        axes.append({"name": name, "start": start, "stop": stop, "n": n})
+    return axes
+
+
+def parse_random(specs) -> list[dict]:
+    out = []
+    for spec in specs:
+        name, eq, rest = spec.partition("=")
+        parts = rest.split(":")
+        if not eq or len(parts) != 2 or not name:
+            raise CommandError(f"--random {spec}: expected NAME=LO:HI")
+        try:
+            lo, hi = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise CommandError(f"--random {spec}: LO and HI must be numbers") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)) or not hi >= lo:
+            raise CommandError(f"--random {spec}: need finite LO <= HI")
+        out.append({"name": name, "lo": lo, "hi": hi})
+    return out
+
+
+def case_values(axes, randoms, n_random, seed) -> tuple[dict, dict]:
+    """Per-case values (C order over the grid axes) and the grid description."""
+    if axes and randoms:
+        raise CommandError("use --grid or --random, not both")
+    if axes:
+        coords = [np.linspace(a["start"], a["stop"], a["n"]) for a in axes]
+        mesh = np.meshgrid(*coords, indexing="ij")
+        values = {a["name"]: m.reshape(-1) for a, m in zip(axes, mesh)}
+        grid = {"axes": axes, "shape": [a["n"] for a in axes]}
+    elif randoms:
+        if not n_random or n_random < 1:
+            raise CommandError("--random needs --cases N (N >= 1)")
+        rng = np.random.default_rng(seed)
+        values = {r["name"]: rng.uniform(r["lo"], r["hi"], n_random) for r in randoms}
+        grid = {"random": randoms, "cases": n_random, "seed": seed}
+    else:
+        raise CommandError("nothing to sweep: give --grid NAME=START:STOP:N or --random")
+    names = [a["name"] for a in axes] + [r["name"] for r in randoms]
+    if len(set(names)) != len(names):
+        raise CommandError(f"a value is swept twice: {names}")
+    return values, grid
+
+
+def run_sweep(args) -> int:
+    devices = args.devices or min(os.cpu_count() or 1, 8)
+    import jax
+    try:
+        jax.config.update("jax_num_cpu_devices", devices)
+    except RuntimeError:
+        pass  # the backend is already up (in-process callers); use what it has
+    enable_x64()
+    import paradyn_jax as pj
+    from .. import sweep_file
+    from ..sweep import sweep
+
+    if not args.out.endswith(".h5"):
+        raise CommandError(f"--out {args.out}: must end in .h5")
+    system = pj.load_system(args.config)
+    values, grid = case_values(parse_grid(args.grid), parse_random(args.random), args.cases,
+                               args.seed)
+    config = pj.to_config(system)
+    settings = {"theta0_deg": args.theta0, "t1": args.t1, "rtol": args.rtol,
+                "atol": args.atol, "solver": args.solver, "max_steps": args.max_steps}
+    n = len(next(iter(values.values())))
+    # Validate names and values before anything is written.
+    from ..sweep import _case_arrays
+    _case_arrays(system, values)
+    if os.path.exists(args.out):
+        if args.resume:
+            done = sweep_file.check_compatible(args.out, config=config, grid=grid,
+                                               settings=settings)
+        elif args.overwrite:
+            sweep_file.create(args.out, values, config=config, grid=grid, settings=settings)
+            done = np.zeros(n, bool)
+        else:
+            raise CommandError(f"{args.out}: exists; use --resume to complete it or "
+                               f"--overwrite to replace it")
+    else:
+        sweep_file.create(args.out, values, config=config, grid=grid, settings=settings)
+        done = np.zeros(n, bool)
+    todo = np.flatnonzero(~done)
+    if todo.size == 0:
+        print(f"{args.out}: all {n} cases already done")
+        return 0
+    writer = sweep_file.Writer(args.out)
+    written = [0]
+
+    def on_chunk(chunk):
+        chunk = dict(chunk)
+        chunk["index"] = todo[np.asarray(chunk["index"])]
+        writer.write(chunk)
+        written[0] += len(chunk["index"])
+        if args.quiet:
+            print(f"chunk written: {written[0]}/{todo.size} cases", flush=True)
+
+    try:
+        sweep(system, {k: v[todo] for k, v in values.items()}, theta0_deg=args.theta0,
+              t1=args.t1, rtol=args.rtol, atol=args.atol, solver=args.solver,
+              max_steps=args.max_steps, method=args.method, lanes=args.lanes,
+              chunk_size=args.chunk, on_chunk=on_chunk, progress=not args.quiet)
+    finally:
+        writer.close()
+    res = sweep_file.read(args.out)
+    classes, counts = np.unique(res["class"], return_counts=True)
+    failed = int(np.sum(res["status"] != "successful"))
+    print(f"wrote {args.out}: {n} cases ({todo.size} computed now); classes: "
+          + ", ".join(f"{c} {k}" for c, k in zip(classes, counts))
+          + (f"; {failed} not successful (see 'status')" if failed else ""))
+    return 0
+
+
+def run_plot(args) -> int:
+    from .. import sweep_file
+    from ..io import atomic_path
+
+    res = sweep_file.read(args.file)
+    grid = res["attrs"]["grid"]
+    for name in (args.x, args.y):
+        if name not in res:
+            raise CommandError(f"{args.file}: no swept value {name!r}")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ..assessment import CLASSES
+
+    ext = os.path.splitext(args.out)[1].lstrip(".").lower()
+    if ext not in ("png", "pdf", "svg"):
+        raise CommandError(f"--out {args.out}: must end in .png, .pdf or .svg")
+    fig = plot_sweep_figure(res, args.x, args.y, plt, CLASSES, grid)
+    with atomic_path(args.out) as tmp:
+        fig.savefig(tmp, format=ext, dpi=120)
+    plt.close(fig)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def plot_sweep_figure(res, xname, yname, plt, classes, grid):
+    """Four panels: damping ratio, period, limit-cycle amplitude and class over (x, y)."""
+    x, y = res[xname], res[yname]
+    cls = np.array([classes.index(c) if c in classes else -1 for c in res["class"]], float)
+    cls[~res["done"]] = np.nan
+    panels = [("damping_ratio", "mean damping ratio", "viridis"),
+              ("period_s", "period (s)", "magma"),
+              ("amplitude_deg", "limit-cycle amplitude (deg)", "cividis"),
+              ("class", "class", None)]
+    fig, axs = plt.subplots(2, 2, figsize=(11, 8.5), constrained_layout=True)
+    axes = grid.get("axes") or []
+    names = [a["name"] for a in axes]
+    regular = len(axes) == 2 and set(names) == {xname, yname}
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    cmap_cls = ListedColormap(["tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:red"])
+    for ax, (key, title, cmap) in zip(axs.flat, panels):
+        z = cls if key == "class" else np.where(res["done"], res[key], np.nan)
+        kw = dict(cmap=cmap_cls, norm=BoundaryNorm(np.arange(-0.5, 5.5), 5)) if key == "class" \
+            else dict(cmap=cmap)
+        if regular:
+            shape = tuple(grid["shape"])
+            Z = z.reshape(shape)
+            X, Y = x.reshape(shape), y.reshape(shape)
+            if names[0] != xname:
+                Z, X, Y = Z.T, X.T, Y.T
+            im = ax.pcolormesh(X, Y, Z, shading="nearest", **kw)
+        else:
+            im = ax.scatter(x, y, c=z, s=12, **kw)
+        cb = fig.colorbar(im, ax=ax)
+        if key == "class":
+            cb.set_ticks(range(5))
+            cb.set_ticklabels(classes)
+        ax.set_xlabel(xname)
+        ax.set_ylabel(yname)
+        ax.set_title(title)
+    fig.suptitle(f"{res['attrs']['config'].get('name', '')}: sweep over {xname}, {yname}")
+    return fig

@@ -1,0 +1,101 @@
+"""The lane-pool sweep against the plain vmap path and single assessments, over one and two
+devices, with failing cases recorded rather than raised."""
+
+import jax
+import numpy as np
+import pytest
+
+import paradyn_jax as pj
+from paradyn_jax.assessment import assess
+from paradyn_jax.sweep import sweep
+
+T1 = 40.0
+SETTINGS = dict(t1=T1, rtol=1e-6, atol=1e-8, lanes=8, chunk_size=16)
+
+
+@pytest.fixture(scope="module")
+def system():
+    return pj.personnel("flat_circular", Cmq=-0.08)
+
+
+@pytest.fixture(scope="module")
+def cases():
+    rng = np.random.default_rng(3)
+    n = 24
+    return {"mu11": rng.uniform(0, 0.5, n), "mu33": rng.uniform(0, 1, n),
+            "theta0_deg": rng.uniform(10, 40, n)}
+
+
+@pytest.fixture(scope="module")
+def fast(system, cases):
+    return sweep(system, cases, **SETTINGS)
+
+
+def compare(a, b, *, xi_tol, period_rtol):
+    assert list(a["class"]) == list(b["class"])
+    both = np.isfinite(a["damping_ratio"]) & np.isfinite(b["damping_ratio"])
+    assert np.array_equal(np.isfinite(a["damping_ratio"]), np.isfinite(b["damping_ratio"]))
+    np.testing.assert_allclose(a["damping_ratio"][both], b["damping_ratio"][both], atol=xi_tol)
+    np.testing.assert_allclose(a["period_s"][both], b["period_s"][both], rtol=period_rtol)
+    np.testing.assert_allclose(a["amplitude_deg"], b["amplitude_deg"], atol=1e-3)
+
+
+def test_fast_path_equals_vmap_path(system, cases, fast):
+    ref = sweep(system, cases, method="vmap", t1=T1, rtol=1e-6, atol=1e-8, chunk_size=8)
+    assert set(fast["status"]) == {"successful"}
+    assert len(set(fast["class"])) >= 2  # the sample spans more than one behaviour
+    compare(fast, ref, xi_tol=2e-4, period_rtol=2e-4)
+
+
+def test_fast_path_equals_single_assess(system, cases, fast):
+    for i in (0, 5, 11, 17):
+        s = pj.replace(system, mu11=cases["mu11"][i], mu33=cases["mu33"][i])
+        one = assess(s, cases["theta0_deg"][i], T1, rtol=1e-10, atol=1e-12)
+        assert fast["class"][i] == one["class"]
+        assert fast["cycles"][i] == one["cycles"]
+        assert fast["damping_ratio"][i] == pytest.approx(one["damping_ratio"], abs=2e-4)
+        assert fast["period_s"][i] == pytest.approx(one["period_s"], rel=2e-4)
+
+
+def test_two_devices_equal_one(system, cases, fast):
+    assert len(jax.devices()) == 2
+    one = sweep(system, cases, devices=jax.devices()[:1], **SETTINGS)
+    # The one- and two-device programs are compiled apart and may round differently, so
+    # they agree to the integration tolerance (a case's result does not depend on its lane
+    # or chunk: see the next test).
+    compare(one, fast, xi_tol=1e-5, period_rtol=1e-5)
+
+
+def test_results_do_not_depend_on_lane_or_chunk(system, cases, fast):
+    order = np.random.default_rng(0).permutation(len(cases["mu11"]))
+    other = sweep(system, {k: v[order] for k, v in cases.items()}, t1=T1, rtol=1e-6,
+                  atol=1e-8, lanes=8, chunk_size=40)
+    for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
+        np.testing.assert_array_equal(other[key], fast[key][order])
+
+
+def test_failing_cases_are_recorded_and_the_sweep_goes_on(system):
+    cases = {"mu11": np.array([0.2, -0.3, 0.2, 0.3]), "mu33": np.array([0.4, 0.4, np.nan, 0.5])}
+    out = sweep(system, cases, **SETTINGS)
+    assert list(out["status"]) == ["successful", "invalid_parameters", "invalid_parameters",
+                                   "successful"]
+    assert np.isnan(out["damping_ratio"][1]) and out["class"][1] == "divergent"
+    assert np.isfinite(out["damping_ratio"][0])
+    few = sweep(system, {"mu11": np.array([0.2, 0.3])}, max_steps=50, t1=T1, lanes=8,
+                chunk_size=16)
+    assert list(few["status"]) == ["max_steps_reached"] * 2
+    assert list(few["class"]) == ["divergent"] * 2
+    assert np.all(few["steps"] == 50)
+
+
+def test_tumbling_case_stops_early_as_divergent():
+    s = pj.personnel("flat_circular", Cmq=0.0, mu11=0.35, mu33=0.6)
+    out = sweep(s, {"theta0_deg": np.array([170.0, 30.0])}, t1=T1, lanes=8, chunk_size=16)
+    assert out["class"][0] == "divergent" and out["status"][0] == "stopped_tumbling"
+
+
+def test_bad_case_names_are_refused(system):
+    with pytest.raises(ValueError, match="cases.mu12: unknown sweep value"):
+        sweep(system, {"mu12": [0.1]})
+    with pytest.raises(ValueError, match="cases.mu33: has 2 entries, others have 1"):
+        sweep(system, {"mu11": [0.1], "mu33": [0.1, 0.2]})
