@@ -15,6 +15,7 @@ from .eom import vector_field as vector_field
 from .simulate import Solution as Solution
 from .simulate import initial_state as initial_state
 from .simulate import simulate as simulate
+from .sweep import sweep as sweep
 from .system import System as System
 from .system import replace as replace
 from .stability import trim as trim
@@ -24,7 +25,7 @@ from .stability import pendulum_mode as pendulum_mode
 from .stability import sensitivities as sensitivities
 from .stability import large_disturbance_sensitivities as large_disturbance_sensitivities
 
-__all__ = ["assess", "CLASSES", "System", "load_system", "personnel", "to_config", "replace", "vector_field",
+__all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config", "replace", "vector_field",
            "initial_state", "simulate", "Solution",
            "descent_speed",
            "trim", "linearize", "modes", "pendulum_mode", "sensitivities",

@@ -325,7 +325,8 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
           rtol: float = 1e-6, atol: float = 1e-8, solver="tsit5", max_steps: int = 100_000,
           method: str = "lanes", lanes: int | None = None, chunk_size: int | None = None,
           devices=None, dt0: float = 0.01, dt: float = 0.01,
-          on_chunk: Callable[[dict], None] | None = None, progress: bool = False) -> dict:
+          on_chunk: Callable[[dict], None] | None = None, progress: bool = False,
+          client=None) -> dict:
     """Large-disturbance metrics (MODEL.md section 9) of many parameter cases.
 
     Args:
@@ -347,6 +348,8 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
             values}`` for the cases finished by that call (used by the command line to write
             results as they come).
         progress: show a progress bar (tqdm when installed) with cases/s and ETA.
+        client: a ``dask.distributed.Client``: run the chunks as Dask tasks on its cluster
+            (:mod:`paradyn_jax.distributed`; needs the ``cluster`` extra).
 
     Returns:
         dict of NumPy arrays (N,): ``damping_ratio``, ``period_s``, ``amplitude_deg``,
@@ -392,7 +395,12 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
         bar.update(len(idx))
 
     try:
-        if method == "lanes":
+        if client is not None:
+            from .distributed import run_on_cluster
+            run_on_cluster(client, system, safe, n, deliver, t1=t1, rtol=rtol, atol=atol,
+                           solver=solver, max_steps=max_steps, method=method, lanes=lanes,
+                           chunk_size=chunk_size, dt0=dt0, dt=dt, theta0_deg=theta0_deg)
+        elif method == "lanes":
             _run_lanes(system, safe, n, deliver, t1=t1, rtol=rtol, atol=atol, solver=solver,
                        max_steps=max_steps, lanes=lanes, chunk_size=chunk_size, devices=devices,
                        dt0=dt0, theta0_deg=theta0_deg)
