@@ -67,7 +67,7 @@ P_HEAD = 21     # knots start here: alpha_deg[K], CT[K], dCT[K], CN[K], dCN[K]
 FORMULATION_CODE = {"kirchhoff": 0, "none": 0, "tory_ayres": 1}
 
 #: Solver outcome codes of :func:`solve` and :func:`run_cases`.
-STATUS = ("successful", "max_steps_reached", "dt_min_reached")
+STATUS = ("successful", "max_steps_reached", "dt_min_reached", "stopped_tumbling")
 
 CONVERGENT, CRITICALLY_DAMPED, LIMIT_CYCLE, STEADY_GLIDE, DIVERGENT = range(5)
 
@@ -556,6 +556,7 @@ T_SIZE = 25
 
 SWING = EXTREMUM_SWING_DEG * RAD
 RESOLVED = RESOLVED_AMPLITUDE_DEG * RAD
+TUMBLE = DIVERGENCE_TILT_DEG * RAD
 
 
 @njit(cache=_CACHE)
@@ -693,13 +694,15 @@ def _finalize(s, final_alpha, solver_ok, out):
 # -- the integrator --------------------------------------------------------------------------
 @njit(cache=_CACHE)
 def _integrate(p, y, t0, t_end, h, rtol, atol, max_steps, track, s, t1_record, order,
-               counts):
+               counts, stop_on_tumble):
     """Advance ``y`` (13,, in place) from ``t0`` to ``t_end`` with DP5(4); ``h`` is the first
     trial step (<= 0: Hairer's choice). With ``track`` every accepted step is fed to the
     tracker ``s``. ``counts`` (3,) accumulates steps, accepted, rejected.
 
     Returns ``(status, h_next)``: status 0 successful, 1 max_steps, 2 step size underflow or
-    non-finite state."""
+    non-finite state, 3 stopped because the tilt passed ``DIVERGENCE_TILT_DEG`` (with
+    ``track`` and ``stop_on_tumble``: the case is divergent whatever follows, as the sweep
+    engine stops it too)."""
     k1 = np.empty(13)
     k2 = np.empty(13)
     k3 = np.empty(13)
@@ -757,6 +760,8 @@ def _integrate(p, y, t0, t_end, h, rtol, atol, max_steps, track, s, t1_record, o
                 y[i] = y1[i]
                 k1[i] = k7[i]
             t = t_new
+            if track and stop_on_tumble and not (s[T_MAX_TILT] < TUMBLE):
+                return 3, h
             fac = FACMAX if err == 0.0 else min(FACMAX, max(FACMIN, SAFETY * err ** -expo))
             if reject:
                 fac = min(fac, 1.0)
@@ -787,7 +792,7 @@ def _solve_ts(p, y0, ts, rtol, atol, max_steps, order):
     status = 0
     for j in range(1, ts.shape[0]):
         status, h = _integrate(p, y, ts[j - 1], ts[j], h, rtol, atol, max_steps, False, s,
-                               ts[-1], order, counts)
+                               ts[-1], order, counts, False)
         if status != 0:
             ys[j:] = np.inf
             break
@@ -808,24 +813,28 @@ def solve(params, y0, ts, *, rtol=1e-6, atol=1e-8, max_steps=100_000, error_orde
 
 
 @njit(cache=_CACHE)
-def _assess_one(p, theta0_deg, t1, rtol, atol, max_steps, order, out):
+def _final_alpha(p, y):
+    """Total angle of attack at the centre of pressure of a state, rad."""
+    zcp = p[P_ZCP]
+    vcx = y[0] + y[4] * zcp
+    vcy = y[1] - y[3] * zcp
+    return math.atan2(math.sqrt(vcx * vcx + vcy * vcy + 1e-300), y[2])
+
+
+@njit(cache=_CACHE)
+def _assess_one(p, theta0_deg, t1, rtol, atol, max_steps, order, stop_on_tumble, out):
     y = initial_state(p, theta0_deg)
     s = np.empty(T_SIZE)
     th0, _, tilt0 = _pitch_terms(y)
     _tracker_init(s, 0.0, th0, tilt0, y[12])
     counts = np.zeros(3, np.int64)
     status, _ = _integrate(p, y, 0.0, t1, -1.0, rtol, atol, max_steps, True, s, t1, order,
-                           counts)
-    ok = status == 0
+                           counts, stop_on_tumble)
+    ok = status == 0 or status == 3
     for i in range(13):
         if not math.isfinite(y[i]):
             ok = False
-    # Final angle of attack at the centre of pressure.
-    zcp = p[P_ZCP]
-    vcx = y[0] + y[4] * zcp
-    vcy = y[1] - y[3] * zcp
-    final_alpha = math.atan2(math.sqrt(vcx * vcx + vcy * vcy + 1e-300), y[2])
-    _finalize(s, final_alpha, ok, out)
+    _finalize(s, _final_alpha(p, y), ok, out)
     out[8] = counts[0]
     out[9] = status
 
@@ -836,11 +845,12 @@ OUT_NAMES = ("class", "damping_ratio", "period_s", "amplitude_deg", "cycles", "d
 
 
 @njit(cache=_CACHE, parallel=True)
-def _run_cases(params, theta0, t1, rtol, atol, max_steps, order):
+def _run_cases(params, theta0, t1, rtol, atol, max_steps, order, stop_on_tumble):
     n = params.shape[0]
     out = np.empty((n, N_OUT))
     for i in prange(n):
-        _assess_one(params[i], theta0[i], t1, rtol, atol, max_steps, order, out[i])
+        _assess_one(params[i], theta0[i], t1, rtol, atol, max_steps, order, stop_on_tumble,
+                    out[i])
     return out
 
 
@@ -852,13 +862,15 @@ def _to_dict(raw: np.ndarray) -> dict:
 
 
 def run_cases(params_array, theta0, t1=60.0, rtol=1e-6, atol=1e-8, *, max_steps=200_000,
-              error_order=5.0) -> dict:
+              error_order=5.0, stop_on_tumble=True) -> dict:
     """The MODEL.md section 9 assessment of N cases in parallel (``numba.prange``).
 
     Args:
         params_array: (N, P) parameter vectors (:func:`params_for_cases`).
         theta0: (N,) release pitch angles, deg (or a scalar).
         t1: end of the record, s. rtol, atol: DP5 tolerances.
+        stop_on_tumble: stop a case once its tilt passes ``DIVERGENCE_TILT_DEG`` (it is
+            divergent whatever follows; the sweep engine does the same).
 
     Returns:
         dict of (N,) arrays: ``class`` (index into ``paradyn_jax.CLASSES``), ``damping_ratio``,
@@ -868,7 +880,7 @@ def run_cases(params_array, theta0, t1=60.0, rtol=1e-6, atol=1e-8, *, max_steps=
     params_array = np.ascontiguousarray(np.atleast_2d(np.asarray(params_array, float)))
     th = np.broadcast_to(np.asarray(theta0, float), (params_array.shape[0],)).copy()
     raw = _run_cases(params_array, th, float(t1), float(rtol), float(atol), int(max_steps),
-                     float(error_order))
+                     float(error_order), bool(stop_on_tumble))
     return _to_dict(raw)
 
 
@@ -882,3 +894,33 @@ def assess_case(params, theta0_deg=30.0, t1=60.0, rtol=1e-6, atol=1e-8, **kw) ->
 def set_threads(n: int) -> None:
     """Number of threads :func:`run_cases` uses."""
     numba.set_num_threads(int(n))
+
+
+@njit(cache=_CACHE)
+def _metrics_from_samples(p, ts, ys, solver_ok, out):
+    s = np.empty(T_SIZE)
+    th_a, thd_a, tilt0 = _pitch_terms(ys[0])
+    _tracker_init(s, ts[0], th_a, tilt0, ys[0, 12])
+    t1 = ts[-1]
+    ok = solver_ok
+    for j in range(1, ts.shape[0]):
+        th_b, thd_b, tilt_b = _pitch_terms(ys[j])
+        _segment(s, ts[j - 1], th_a, thd_a, ts[j], th_b, thd_b, tilt_b, ys[j, 12], t1)
+        th_a, thd_a = th_b, thd_b
+    for i in range(13):
+        if not math.isfinite(ys[-1, i]):
+            ok = False
+    _finalize(s, _final_alpha(p, ys[-1]), ok, out)
+
+
+def metrics_from_samples(params, ts, ys, solver_ok=True) -> dict:
+    """Section 9 metrics of a trajectory sampled at ``ts`` (T,) with states ``ys`` (T, 13)
+    (e.g. the dense output of ``solve_ivp``): the tracker fed sample to sample, as
+    ``paradyn_jax.assessment.metrics_from_samples`` does."""
+    out = np.empty(N_OUT)
+    _metrics_from_samples(np.asarray(params, float), np.ascontiguousarray(ts, dtype=float),
+                          np.ascontiguousarray(ys, dtype=float), bool(solver_ok), out)
+    res = {name: out[j].item() for j, name in enumerate(OUT_NAMES[:8])}
+    for key in ("class", "cycles"):
+        res[key] = int(res[key])
+    return res

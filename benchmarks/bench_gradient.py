@@ -1,0 +1,150 @@
+"""Benchmark: the reverse-mode gradient of a trajectory loss against one forward solve.
+
+    python benchmarks/bench_gradient.py [--quick] [--json FILE]
+
+Loss: ``L(mu11, mu33, Cmq) = sum_k theta(t_k)^2`` over a 60 s trajectory of the flat circular
+personnel parachute (theta0 = 30 deg, Tsit5, rtol 1e-6, atol 1e-8), saved every 0.1 s.
+Measures the warm time of the loss alone, of ``jax.value_and_grad`` with diffrax's default
+``RecursiveCheckpointAdjoint`` (``checkpoints=None``: the binomial schedule sized from
+``max_steps``), with a fixed checkpoint count and a tighter ``max_steps``, and of forward mode
+(``jax.jacfwd``; three parameters); the ratio gradient / forward (target < 4). Accuracy: the
+gradient against central finite differences of the loss solved at rtol = atol = 1e-11.
+"""
+
+from __future__ import annotations
+
+from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
+                     timed, write_json)
+
+jax = enable_x64()
+import diffrax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import paradyn_jax as pj  # noqa: E402
+from paradyn_jax.kinematics import pitch  # noqa: E402
+
+T1, DT = 60.0, 0.1
+RTOL, ATOL = 1e-6, 1e-8
+X0 = np.array([0.2, 0.4, -0.08])   # mu11, mu33, Cmq
+NAMES = ("mu11", "mu33", "Cmq")
+
+
+def make_loss(base, *, rtol=RTOL, atol=ATOL, solver="tsit5", max_steps=100_000,
+              adjoint=None):
+    ts = jnp.linspace(0.0, T1, int(round(T1 / DT)) + 1)
+
+    def loss(x):
+        system = pj.replace(base, mu11=x[0], mu33=x[1], Cmq=x[2])
+        y0 = pj.initial_state(system, 30.0)
+        sol = pj.simulate(system, y0, ts, rtol=rtol, atol=atol, solver=solver,
+                          max_steps=max_steps, adjoint=adjoint)
+        return jnp.sum(pitch(sol.ys[:, 6:10]) ** 2)
+
+    return loss
+
+
+def run(args) -> dict:
+    R = repeats(args)
+    base = pj.personnel("flat_circular", Cmq=-0.08)
+    x = jnp.asarray(X0)
+
+    out = {"benchmark": "gradient", "machine": machine(), "repeats": R,
+           "loss": "sum theta(t_k)^2, t_k every 0.1 s over 60 s", "parameters": NAMES,
+           "point": X0.tolist(), "rtol": RTOL, "atol": ATOL, "variants": {}}
+
+    fwd = jax.jit(make_loss(base))
+    _, c = aot_compile(fwd, x)
+    fwd(x).block_until_ready()
+    t_fwd, _, L = timed(fwd, x, repeats=R)
+    out["forward_s"] = t_fwd
+    out["forward_compile_s"] = c
+    out["loss_value"] = float(L)
+    # Steps of the forward solve (to size max_steps and checkpoints below).
+    sysx = pj.replace(base, mu11=X0[0], mu33=X0[1], Cmq=X0[2])
+    steps = int(pj.simulate(sysx, pj.initial_state(sysx, 30.0), jnp.array([0.0, T1]),
+                            rtol=RTOL, atol=ATOL).num_steps)
+    out["forward_steps"] = steps
+
+    variants = {
+        "RecursiveCheckpointAdjoint() default, max_steps=100000":
+            dict(adjoint=diffrax.RecursiveCheckpointAdjoint()),
+        "RecursiveCheckpointAdjoint(checkpoints=steps+1)":
+            dict(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=steps + 1)),
+        "RecursiveCheckpointAdjoint() default, max_steps=4096":
+            dict(adjoint=diffrax.RecursiveCheckpointAdjoint(), max_steps=4096),
+        "BacksolveAdjoint (continuous adjoint, same tolerances)":
+            dict(adjoint=diffrax.BacksolveAdjoint(
+                stepsize_controller=diffrax.PIDController(rtol=RTOL, atol=ATOL))),
+    }
+    if args.quick:
+        variants = dict(list(variants.items())[:1])
+    grads = {}
+    for name, kw in variants.items():
+        g = jax.jit(jax.value_and_grad(make_loss(base, **kw)))
+        _, c = aot_compile(g, x)
+        g(x)
+        t, _, (v, gr) = timed(g, x, repeats=R)
+        grads[name] = np.asarray(gr)
+        out["variants"][name] = {"run_s": t, "compile_s": c, "ratio_to_forward": t / t_fwd,
+                                 "grad": np.asarray(gr).tolist()}
+
+    # Forward mode: 3 tangents through the solve (no adjoint needed).
+    jf = jax.jit(jax.jacfwd(make_loss(base, adjoint=diffrax.ForwardMode())))
+    _, c = aot_compile(jf, x)
+    jf(x)
+    t, _, gr = timed(jf, x, repeats=R)
+    grads["jacfwd (ForwardMode)"] = np.asarray(gr)
+    out["variants"]["jacfwd (ForwardMode)"] = {"run_s": t, "compile_s": c,
+                                               "ratio_to_forward": t / t_fwd,
+                                               "grad": np.asarray(gr).tolist()}
+
+    # Central finite differences of the tightly solved loss.
+    tight = jax.jit(make_loss(base, rtol=1e-11, atol=1e-11, solver="dopri8",
+                              max_steps=1_000_000))
+    h = np.array([1e-4, 1e-4, 1e-5]) if not args.quick else np.array([1e-3, 1e-3, 1e-4])
+    fd = np.empty(3)
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h[i]
+        fd[i] = (float(tight(jnp.asarray(X0 + e))) - float(tight(jnp.asarray(X0 - e)))) / (2 * h[i])
+    out["finite_difference"] = {"grad": fd.tolist(), "h": h.tolist(),
+                                "solver": "dopri8 rtol=atol=1e-11"}
+    g_tight = np.asarray(jax.jit(jax.grad(tight))(x))
+    out["grad_tight_adjoint"] = g_tight.tolist()
+    # Errors relative to the size of the gradient (|grad| spans two decades over the three).
+    norm = float(np.linalg.norm(fd))
+    out["rel_err_tight_grad_vs_fd"] = float(np.max(np.abs(g_tight - fd)) / norm)
+    for name, gr in grads.items():
+        out["variants"][name]["rel_err_vs_fd"] = float(np.max(np.abs(gr - fd)) / norm)
+    best = min(out["variants"].items(), key=lambda kv: kv[1]["run_s"])
+    out["best"] = best[0]
+    out["best_ratio"] = best[1]["ratio_to_forward"]
+    out["default_ratio"] = next(iter(out["variants"].values()))["ratio_to_forward"]
+    return out
+
+
+def report(r: dict) -> str:
+    rows = [("forward (loss only)", fmt_time(r["forward_s"]), fmt_time(r["forward_compile_s"]),
+             "1.00", "-")]
+    for name, v in r["variants"].items():
+        rows.append((name, fmt_time(v["run_s"]), fmt_time(v["compile_s"]),
+                     f"{v['ratio_to_forward']:.2f}", f"{v['rel_err_vs_fd']:.1e}"))
+    text = table(rows, ("gradient of sum theta^2 (3 params)", "run (median)", "compile",
+                        "/ forward", "err vs FD / |FD|"))
+    text += (f"\nforward solve: {r['forward_steps']} steps; FD of the 1e-11 loss "
+             f"{np.array(r['finite_difference']['grad'])}; reverse-mode gradient of the 1e-11 "
+             f"loss vs FD: {r['rel_err_tight_grad_vs_fd']:.1e}")
+    return text
+
+
+def main(argv=None) -> int:
+    args = parser(__doc__.splitlines()[0]).parse_args(argv)
+    r = run(args)
+    print(report(r))
+    write_json(args.json, r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

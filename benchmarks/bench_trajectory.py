@@ -1,0 +1,127 @@
+"""Benchmark: one 60 s trajectory of the flat circular personnel parachute (Cmq = -0.08,
+theta0 = 30 deg, rtol 1e-6, atol 1e-8) with ``pj.simulate`` (Tsit5, Dopri5) against the Numba
+Dormand-Prince 5(4) comparator and ``scipy.integrate.solve_ivp`` (RK45, NumPy right-hand side).
+
+    python benchmarks/bench_trajectory.py [--quick] [--json FILE]
+
+Compile time is reported apart; run times are medians. Accuracy: the final state at 60 s
+against a reference at rtol = atol = 1e-11 (``pj.simulate`` with Dopri8, cross-checked against
+``solve_ivp`` DOP853 at the same tolerance): the largest absolute error over the 13 states and
+the error in theta (deg).
+"""
+
+from __future__ import annotations
+
+import time
+
+from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
+                     timed, write_json)
+
+jax = enable_x64()
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import paradyn_jax as pj  # noqa: E402
+
+T1 = 60.0
+RTOL, ATOL = 1e-6, 1e-8
+
+
+def theta_deg(y):
+    q = np.asarray(y[6:10]) / np.linalg.norm(y[6:10])
+    return np.degrees(np.arcsin(np.clip(2 * (q[0] * q[2] - q[3] * q[1]), -1, 1)))
+
+
+def errors(y, ref):
+    return {"max_abs_err": float(np.max(np.abs(y - ref))),
+            "theta_err_deg": float(abs(theta_deg(y) - theta_deg(ref)))}
+
+
+def run(args) -> dict:
+    import numba_model as nm
+    from scipy.integrate import solve_ivp
+
+    R = repeats(args)
+    system = pj.personnel("flat_circular", Cmq=-0.08)
+    y0 = pj.initial_state(system, 30.0)
+    ts = jnp.array([0.0, T1])
+    p = nm.params_from_system(system)
+    y0n = np.asarray(y0)
+
+    def solve_jax(solver, rtol, atol):
+        def f(system, y0):
+            sol = pj.simulate(system, y0, ts, rtol=rtol, atol=atol, solver=solver,
+                              max_steps=1_000_000)
+            return sol.ys[-1], sol.num_steps, sol.num_accepted_steps
+        return jax.jit(f)
+
+    t0 = time.perf_counter()
+    ref = np.asarray(solve_jax("dopri8", 1e-11, 1e-11)(system, y0)[0])
+    t_ref = time.perf_counter() - t0
+    ref_scipy = solve_ivp(nm.rhs_numpy, (0.0, T1), y0n, method="DOP853", rtol=1e-11,
+                          atol=1e-11, args=(p,)).y[:, -1] if not args.quick else None
+    out = {"benchmark": "trajectory", "machine": machine(), "repeats": R, "t1": T1,
+           "rtol": RTOL, "atol": ATOL, "reference": "pj.simulate dopri8 rtol=atol=1e-11",
+           "reference_time_s": t_ref, "methods": {}}
+    if ref_scipy is not None:
+        out["reference_vs_scipy_dop853_max_abs"] = float(np.max(np.abs(ref - ref_scipy)))
+
+    for solver in ("tsit5", "dopri5"):
+        fn = solve_jax(solver, RTOL, ATOL)
+        _, compile_s = aot_compile(fn, system, y0)
+        fn(system, y0)  # warm the jit cache
+        run_s, samples, (y, steps, acc) = timed(fn, system, y0, repeats=R)
+        out["methods"][f"pj.simulate {solver}"] = {
+            "run_s": run_s, "compile_s": compile_s, "samples_s": samples,
+            "steps": int(steps), "accepted": int(acc), **errors(np.asarray(y), ref)}
+
+    t0 = time.perf_counter()
+    nm.solve(p, y0n, np.array([0.0, T1]), rtol=RTOL, atol=ATOL)
+    nb_compile = time.perf_counter() - t0
+    run_s, samples, (ys, status, counts) = timed(nm.solve, p, y0n, np.array([0.0, T1]),
+                                                  rtol=RTOL, atol=ATOL, repeats=R)
+    out["methods"]["numba DP5(4)"] = {"run_s": run_s, "compile_s": nb_compile,
+                                       "samples_s": samples, "steps": counts[0],
+                                       "accepted": counts[1], **errors(ys[-1], ref)}
+
+    def scipy_run():
+        return solve_ivp(nm.rhs_numpy, (0.0, T1), y0n, method="RK45", rtol=RTOL, atol=ATOL,
+                         args=(p,))
+
+    scipy_run()
+    run_s, samples, sol = timed(scipy_run, repeats=max(3, R - 2))
+    out["methods"]["scipy solve_ivp RK45"] = {
+        "run_s": run_s, "compile_s": 0.0, "samples_s": samples, "steps": None,
+        "nfev": int(sol.nfev), **errors(sol.y[:, -1], ref)}
+
+    base = out["methods"]["pj.simulate tsit5"]["run_s"]
+    for m in out["methods"].values():
+        m["time_vs_tsit5"] = m["run_s"] / base
+    return out
+
+
+def report(r: dict) -> str:
+    rows = []
+    for name, m in r["methods"].items():
+        steps = m["steps"] if m["steps"] is not None else f"{m['nfev']} fev"
+        rows.append((name, fmt_time(m["run_s"]), fmt_time(m["compile_s"]) if m["compile_s"]
+                     else "-", steps, f"{m['max_abs_err']:.1e}", f"{m['theta_err_deg']:.1e}",
+                     f"{m['time_vs_tsit5']:.2f}"))
+    text = table(rows, ("60 s trajectory", "run (median)", "compile", "steps",
+                        "final max|err|", "theta err deg", "time / tsit5"))
+    if "reference_vs_scipy_dop853_max_abs" in r:
+        text += (f"\nreference ({r['reference']}) vs solve_ivp DOP853 at 1e-11: "
+                 f"{r['reference_vs_scipy_dop853_max_abs']:.1e}")
+    return text
+
+
+def main(argv=None) -> int:
+    args = parser(__doc__.splitlines()[0]).parse_args(argv)
+    r = run(args)
+    print(report(r))
+    write_json(args.json, r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
