@@ -1,0 +1,341 @@
+"""Benchmark: the batched large-disturbance sweep ``pj.sweep`` against the plain ``vmap`` path,
+the Numba ``prange`` comparator and ``scipy.integrate.solve_ivp``.
+
+    python benchmarks/bench_sweep.py [--quick] [--json FILE] [--cases 4096] [--devices 2]
+    python benchmarks/bench_sweep.py --cases 1000000 --memory [--json FILE]   # long
+
+Cases: the flat circular personnel parachute, ``kirchhoff``, Cmq = -0.08, ``mu11`` uniform in
+[0, 0.5] and ``mu33`` uniform in [0, 1] (seed 0), theta0 = 30 deg, t1 = 60 s, rtol 1e-6,
+atol 1e-8, float64. JAX runs on ``--devices`` host devices (``jax_num_cpu_devices``; the sweep
+shards over them) and Numba on as many threads, so both use the same cores.
+
+Measured (cases/s; compile apart, warm runs the median of repeats):
+
+- ``pj.sweep`` (lane pool, Tsit5): first call (compile + run) and warm runs over all cases;
+- ``pj.sweep(method="vmap")`` (``vmap`` of ``assess_arrays``: samples every 0.01 s, every case
+  in lockstep) on a random subset;
+- the Numba comparator (``numba_model.run_cases``: DP5(4) with the tracker fed every accepted
+  step, ``prange`` over cases) over all cases;
+- ``solve_ivp`` (RK45, NumPy right-hand side, dense output sampled every 0.01 s, then the same
+  tracker) on a few cases.
+
+Accuracy: on 64 sampled cases, every method's damping ratio and period against a reference
+(Numba DP5 at rtol = atol = 1e-11, whose steps of a few ms make the Hermite location of the
+extrema exact to ~1e-9; cross-checked against ``pj.sweep(method="vmap")`` with Dopri8 at 1e-11,
+and, without ``--quick``, against the lane engine with Dopri8 at 1e-11, whose extrema sit on
+its own longer steps): the largest absolute difference, the cases where one side has no value
+(NaN), and the share of cases whose class agrees.
+
+``--memory`` runs ``--cases`` cases through ``pj.sweep`` (chunked by the engine) and reports
+the peak resident set size (``resource.getrusage``) and the throughput; nothing else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def _devices_from_argv(argv) -> int:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--devices", type=int, default=2)
+    known, _ = p.parse_known_args(argv)
+    return known.devices
+
+
+# Host devices must be set before JAX computes anything.
+_N_DEV = _devices_from_argv(sys.argv[1:])
+import jax  # noqa: E402
+
+jax.config.update("jax_num_cpu_devices", _N_DEV)
+
+import resource  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+from _common import enable_x64, machine, parser, table, write_json  # noqa: E402
+
+enable_x64()
+import numpy as np  # noqa: E402
+
+import paradyn_jax as pj  # noqa: E402
+from paradyn_jax import CLASSES  # noqa: E402
+
+T1, THETA0 = 60.0, 30.0
+RTOL, ATOL = 1e-6, 1e-8
+SEED = 0
+
+
+def cases(n, seed=SEED):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.0, 0.5, n), rng.uniform(0.0, 1.0, n)
+
+
+def base_system():
+    return pj.personnel("flat_circular", Cmq=-0.08, formulation="kirchhoff")
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def sweep_fn():
+    return getattr(pj, "sweep", None) or __import__("paradyn_jax.sweep",
+                                                    fromlist=["sweep"]).sweep
+
+
+def timed_runs(fn, repeats):
+    samples, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples), samples, out
+
+
+def class_index(names) -> np.ndarray:
+    return np.array([CLASSES.index(c) for c in names])
+
+
+def compare(got: dict, ref: dict, idx=None) -> dict:
+    """Accuracy of ``got`` against ``ref`` (dicts of arrays over the same cases)."""
+    out = {"cases": int(len(ref["damping_ratio"]))}
+    for key in ("damping_ratio", "period_s"):
+        a = np.asarray(got[key], float)
+        b = np.asarray(ref[key], float)
+        both = np.isfinite(a) & np.isfinite(b)
+        out[f"{key}_max_abs_diff"] = float(np.max(np.abs(a[both] - b[both]))) if both.any() \
+            else None
+        out[f"{key}_median_abs_diff"] = float(np.median(np.abs(a[both] - b[both]))) \
+            if both.any() else None
+        out[f"{key}_nan_mismatch"] = int(np.sum(np.isfinite(a) != np.isfinite(b)))
+    out["class_agreement"] = float(np.mean(np.asarray(got["class"]) == np.asarray(ref["class"])))
+    return out
+
+
+def solve_ivp_cases(system, mu11, mu33):
+    """MODEL.md section 9 with solve_ivp RK45 and the tracker on 0.01 s samples."""
+    import numba_model as nm
+    from scipy.integrate import solve_ivp
+
+    P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
+    ts = np.linspace(0.0, T1, int(round(T1 / 0.01)) + 1)
+    res = {k: [] for k in ("class", "damping_ratio", "period_s", "steps")}
+    for p in P:
+        y0 = nm.initial_state(p, THETA0)
+        sol = solve_ivp(nm.rhs_numpy, (0.0, T1), y0, method="RK45", rtol=RTOL, atol=ATOL,
+                        args=(p,), dense_output=True)
+        m = nm.metrics_from_samples(p, ts, sol.sol(ts).T, sol.success)
+        res["class"].append(CLASSES[m["class"]])
+        res["damping_ratio"].append(m["damping_ratio"])
+        res["period_s"].append(m["period_s"])
+        res["steps"].append(int(sol.nfev))
+    return {k: np.asarray(v) for k, v in res.items()}
+
+
+def numba_named(r: dict) -> dict:
+    out = dict(r)
+    out["class"] = np.asarray(CLASSES, dtype=object)[r["class"]]
+    return out
+
+
+def run(args) -> dict:
+    import numba_model as nm
+
+    sweep = sweep_fn()
+    system = base_system()
+    n = args.cases
+    R = args.repeats or (2 if args.quick else 3)
+    mu11, mu33 = cases(n)
+    rng = np.random.default_rng(SEED + 1)
+    n_sub = min(n, 64 if args.quick else 256)
+    sub = rng.choice(n, n_sub, replace=False)
+    acc_idx = sub[:64]
+    ivp_idx = sub[: (4 if args.quick else 16)]
+    out = {"benchmark": "sweep", "machine": machine(), "cases": n, "devices": _N_DEV,
+           "numba_threads": _N_DEV, "repeats": R, "t1": T1, "theta0_deg": THETA0,
+           "rtol": RTOL, "atol": ATOL, "seed": SEED, "methods": {}}
+    sw_cases = {"mu11": mu11, "mu33": mu33}
+    kw = dict(theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL)
+
+    # pj.sweep, lane pool.
+    t0 = time.perf_counter()
+    fast = sweep(system, sw_cases, **kw)
+    first = time.perf_counter() - t0
+    warm, samples, fast = timed_runs(lambda: sweep(system, sw_cases, **kw), R)
+    out["methods"]["pj.sweep (lanes)"] = {
+        "cases": n, "first_call_s": first, "compile_s_est": max(first - warm, 0.0),
+        "run_s": warm, "samples_s": samples, "cases_per_s": n / warm,
+        "mean_steps": float(np.mean(fast["steps"])),
+        "status": {s: int(np.sum(fast["status"] == s)) for s in set(fast["status"])}}
+    print(f"pj.sweep lanes: {n / warm:.0f} cases/s (first call {first:.1f} s)", flush=True)
+
+    # pj.sweep, plain vmap (on a subset).
+    vcases = {"mu11": mu11[sub], "mu33": mu33[sub]}
+    vchunk = min(128, n_sub)
+    t0 = time.perf_counter()
+    sweep(system, {k: v[:vchunk] for k, v in vcases.items()}, method="vmap",
+          chunk_size=vchunk, **kw)
+    vfirst = time.perf_counter() - t0
+    vwarm, vsamples, vm = timed_runs(
+        lambda: sweep(system, vcases, method="vmap", chunk_size=vchunk, **kw),
+        max(1, R - 1) if n_sub > 64 else R)
+    out["methods"]["pj.sweep (vmap)"] = {
+        "cases": n_sub, "chunk_size": vchunk, "first_call_s": vfirst,
+        "compile_s_est": max(vfirst - vwarm * vchunk / n_sub, 0.0), "run_s": vwarm,
+        "samples_s": vsamples, "cases_per_s": n_sub / vwarm,
+        "mean_steps": float(np.mean(vm["steps"]))}
+    print(f"pj.sweep vmap: {n_sub / vwarm:.1f} cases/s", flush=True)
+
+    # Numba prange.
+    nm.set_threads(_N_DEV)
+    P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
+    t0 = time.perf_counter()
+    nm.run_cases(P[:2], THETA0, T1, RTOL, ATOL)
+    nb_compile = time.perf_counter() - t0
+    nwarm, nsamples, nb = timed_runs(lambda: nm.run_cases(P, THETA0, T1, RTOL, ATOL), R)
+    nb = numba_named(nb)
+    out["methods"]["numba prange DP5"] = {
+        "cases": n, "compile_s": nb_compile, "run_s": nwarm, "samples_s": nsamples,
+        "cases_per_s": n / nwarm, "mean_steps": float(np.mean(nb["steps"]))}
+    print(f"numba: {n / nwarm:.0f} cases/s", flush=True)
+
+    # solve_ivp.
+    t0 = time.perf_counter()
+    ivp = solve_ivp_cases(system, mu11[ivp_idx], mu33[ivp_idx])
+    ivp_s = time.perf_counter() - t0
+    out["methods"]["scipy solve_ivp RK45"] = {
+        "cases": len(ivp_idx), "run_s": ivp_s, "cases_per_s": len(ivp_idx) / ivp_s,
+        "mean_nfev": float(np.mean(ivp["steps"]))}
+    print(f"solve_ivp: {len(ivp_idx) / ivp_s:.2f} cases/s", flush=True)
+
+    # Reference on the sampled cases: the metrics are located on the cubic Hermite interpolant
+    # of each solver step (or sample), whose error grows as h^4, so the reference needs small
+    # steps as well as tight tolerances: Numba DP5 at rtol = atol = 1e-11 (steps of a few ms),
+    # cross-checked against pj.sweep(method="vmap") with Dopri8 at 1e-11 (samples every
+    # 0.01 s) on the first cases.
+    t0 = time.perf_counter()
+    ref = numba_named(nm.run_cases(P[acc_idx], THETA0, T1, 1e-11, 1e-11,
+                                   max_steps=10_000_000))
+    out["reference"] = {"method": "numba DP5 rtol=atol=1e-11", "cases": len(acc_idx),
+                        "time_s": time.perf_counter() - t0,
+                        "mean_steps": float(np.mean(ref["steps"]))}
+    n_x = 8 if args.quick else 16
+    t0 = time.perf_counter()
+    xref = sweep(system, {"mu11": mu11[acc_idx[:n_x]], "mu33": mu33[acc_idx[:n_x]]},
+                 method="vmap", chunk_size=n_x, theta0_deg=THETA0, t1=T1, rtol=1e-11,
+                 atol=1e-11, solver="dopri8", max_steps=1_000_000)
+    out["reference"]["crosscheck"] = {
+        "method": "pj.sweep vmap dopri8 rtol=atol=1e-11 (samples every 0.01 s)",
+        "time_s": time.perf_counter() - t0,
+        **compare(xref, {k: v[:n_x] for k, v in ref.items()})}
+    if not args.quick:
+        # The lane engine at 1e-11: tight tolerance, but the extrema are located on its own
+        # (longer) Dopri8 steps.
+        t0 = time.perf_counter()
+        lref = sweep(system, {"mu11": mu11[acc_idx], "mu33": mu33[acc_idx]},
+                     theta0_deg=THETA0, t1=T1, rtol=1e-11, atol=1e-11, solver="dopri8",
+                     max_steps=1_000_000)
+        out["reference"]["lanes_dopri8_1e-11"] = {
+            "time_s": time.perf_counter() - t0, "mean_steps": float(np.mean(lref["steps"])),
+            **compare(lref, ref)}
+
+    out["accuracy"] = {
+        "pj.sweep (lanes)": compare({k: fast[k][acc_idx] for k in fast}, ref),
+        "pj.sweep (vmap)": compare({k: vm[k][:len(acc_idx)] for k in vm}, ref),
+        "numba prange DP5": compare({k: nb[k][acc_idx] for k in nb}, ref),
+        "scipy solve_ivp RK45": compare(ivp, {k: ref[k][:len(ivp_idx)] for k in ref}),
+    }
+    c = {k: v["cases_per_s"] for k, v in out["methods"].items()}
+    out["ratios"] = {
+        "fast_over_numba": c["pj.sweep (lanes)"] / c["numba prange DP5"],
+        "vmap_over_numba": c["pj.sweep (vmap)"] / c["numba prange DP5"],
+        "fast_over_vmap": c["pj.sweep (lanes)"] / c["pj.sweep (vmap)"],
+        "fast_over_solve_ivp": c["pj.sweep (lanes)"] / c["scipy solve_ivp RK45"],
+        "numba_over_solve_ivp": c["numba prange DP5"] / c["scipy solve_ivp RK45"],
+    }
+    out["targets"] = {"fast_over_numba": ">= 0.5", "fast_over_solve_ivp": ">= 200"}
+    out["class_counts"] = {k: int(np.sum(fast["class"] == k)) for k in CLASSES}
+    return out
+
+
+def run_memory(args) -> dict:
+    sweep = sweep_fn()
+    system = base_system()
+    n = args.cases
+    mu11, mu33 = cases(n)
+    # Warm up (compile) on a batch that picks the same engine settings as the big run.
+    warm_n = 4096
+    rss0 = peak_rss_mib()
+    t0 = time.perf_counter()
+    sweep(system, {"mu11": mu11[:warm_n], "mu33": mu33[:warm_n]}, theta0_deg=THETA0, t1=T1,
+          rtol=RTOL, atol=ATOL)
+    warm_s = time.perf_counter() - t0
+    rss_warm = peak_rss_mib()
+    t0 = time.perf_counter()
+    res = sweep(system, {"mu11": mu11, "mu33": mu33}, theta0_deg=THETA0, t1=T1, rtol=RTOL,
+                atol=ATOL, progress=not args.json)
+    run_s = time.perf_counter() - t0
+    return {"benchmark": "sweep_memory", "machine": machine(), "cases": n, "devices": _N_DEV,
+            "warmup_cases": warm_n, "warmup_s": warm_s, "run_s": run_s,
+            "cases_per_s": n / run_s, "peak_rss_mib_before": rss0,
+            "peak_rss_mib_after_warmup": rss_warm, "peak_rss_mib": peak_rss_mib(),
+            "status": {s: int(np.sum(res["status"] == s)) for s in set(res["status"])},
+            "class_counts": {k: int(np.sum(res["class"] == k)) for k in CLASSES}}
+
+
+def report(r: dict) -> str:
+    if r["benchmark"] == "sweep_memory":
+        return (f"{r['cases']} cases on {r['devices']} devices: {r['run_s']:.0f} s, "
+                f"{r['cases_per_s']:.0f} cases/s; peak RSS {r['peak_rss_mib']:.0f} MiB "
+                f"(after warm-up {r['peak_rss_mib_after_warmup']:.0f} MiB)")
+    rows = []
+    for name, m in r["methods"].items():
+        a = r["accuracy"][name]
+        comp = m.get("compile_s", m.get("compile_s_est"))
+        rows.append((name, m["cases"], f"{m['cases_per_s']:.1f}",
+                     f"{comp:.1f} s" if comp is not None else "-",
+                     f"{a['damping_ratio_max_abs_diff']:.1e}"
+                     if a["damping_ratio_max_abs_diff"] is not None else "-",
+                     f"{a['period_s_max_abs_diff']:.1e}"
+                     if a["period_s_max_abs_diff"] is not None else "-",
+                     a["damping_ratio_nan_mismatch"] + a["period_s_nan_mismatch"],
+                     f"{a['class_agreement']:.3f}"))
+    text = table(rows, ("sweep method", "cases", "cases/s", "compile", "max|dxi|",
+                        "max|dT| s", "NaN mism.", "class agree"))
+    rt = r["ratios"]
+    text += (f"\nratios: fast/numba {rt['fast_over_numba']:.2f} (target >= 0.5), "
+             f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
+             f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")
+    ref = r["reference"]
+    text += f"\nreference: {ref['method']} on {ref['cases']} cases"
+    for key in ("crosscheck", "lanes_dopri8_1e-11"):
+        if key in ref:
+            x = ref[key]
+            name = x.get("method", "pj.sweep lanes dopri8 rtol=atol=1e-11 (extrema on its steps)")
+            text += (f"\n  {name} vs reference ({x['cases']} cases): "
+                     f"max|dxi| {x['damping_ratio_max_abs_diff']:.1e}, "
+                     f"max|dT| {x['period_s_max_abs_diff']:.1e} s, "
+                     f"class agree {x['class_agreement']:.3f}")
+    return text
+
+
+def main(argv=None) -> int:
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--cases", type=int, default=None, help="number of cases (default 4096, "
+                   "512 with --quick)")
+    p.add_argument("--devices", type=int, default=2, help="host devices / Numba threads")
+    p.add_argument("--memory", action="store_true",
+                   help="only run --cases cases through pj.sweep and report peak RSS")
+    args = p.parse_args(argv)
+    if args.cases is None:
+        args.cases = 512 if args.quick else 4096
+    r = run_memory(args) if args.memory else run(args)
+    print(report(r))
+    write_json(args.json, r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
