@@ -37,12 +37,17 @@ def register(sub) -> None:
     p.add_argument("--max-steps", type=int, default=100_000, help="per case (default 100000)")
     p.add_argument("--lanes", type=int, default=None, help="lanes per device (default auto)")
     p.add_argument("--chunk", type=int, default=None,
-                   help="cases per engine call and file write (default auto)")
+                   help="cases per engine call and file write (default auto; with "
+                        "--scheduler: cases per cluster task)")
     p.add_argument("--devices", type=int, default=None,
                    help="CPU devices to shard over (default: one per core)")
     p.add_argument("--method", default="lanes", choices=("lanes", "vmap"),
                    help="lanes (fast, default) or vmap (plain reference)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the chunks on a Dask cluster: a scheduler address "
+                        "(tcp://HOST:PORT) or local:N for N worker processes on this machine "
+                        "(needs the cluster extra)")
     p.set_defaults(run=run_sweep)
 
     q = sub.add_parser("plot-sweep", help="heatmaps of a sweep file",
@@ -113,6 +118,20 @@ def case_values(axes, randoms, n_random, seed) -> tuple[dict, dict]:
 
 
 def run_sweep(args) -> int:
+    if args.scheduler is None:
+        return _run_sweep(args, None)
+    try:
+        from ..distributed import connect
+        client, close = connect(args.scheduler)
+    except ImportError as e:
+        raise CommandError(str(e)) from None
+    try:
+        return _run_sweep(args, client)
+    finally:
+        close()
+
+
+def _run_sweep(args, client) -> int:
     devices = args.devices or min(os.cpu_count() or 1, 8)
     import jax
     try:
@@ -154,21 +173,24 @@ def run_sweep(args) -> int:
         print(f"{args.out}: all {n} cases already done")
         return 0
     writer = sweep_file.Writer(args.out)
-    written = [0]
+    written = [0, 0]
 
     def on_chunk(chunk):
         chunk = dict(chunk)
         chunk["index"] = todo[np.asarray(chunk["index"])]
         writer.write(chunk)
         written[0] += len(chunk["index"])
+        written[1] += 1
         if args.quiet:
-            print(f"chunk written: {written[0]}/{todo.size} cases", flush=True)
+            print(f"chunk written: {written[0]}/{todo.size} cases"
+                  + (f" ({written[1]} chunks)" if client is not None else ""), flush=True)
 
     try:
         sweep(system, {k: v[todo] for k, v in values.items()}, theta0_deg=args.theta0,
               t1=args.t1, rtol=args.rtol, atol=args.atol, solver=args.solver,
               max_steps=args.max_steps, method=args.method, lanes=args.lanes,
-              chunk_size=args.chunk, on_chunk=on_chunk, progress=not args.quiet)
+              chunk_size=args.chunk, on_chunk=on_chunk, progress=not args.quiet,
+              client=client)
     finally:
         writer.close()
     res = sweep_file.read(args.out)

@@ -1,0 +1,287 @@
+"""Sweeps on a Dask cluster (``pj.sweep(..., client=client)``, ``paradyn sweep --scheduler``).
+
+The case list is cut into chunks and every chunk is one Dask task. A task runs the
+single-machine lane engine (:func:`paradyn_jax.sweep`) on its worker's local devices, in
+float64, and returns plain NumPy arrays; the client hands each chunk to the sweep's
+``deliver`` as it completes (``distributed.as_completed``), so only the client writes
+results. Dask reschedules the tasks of a lost worker; a task that raises is retried
+(``retries``). A chunk's results do not depend on which worker ran it, or how often.
+
+Compile once per worker: the task keeps the system it rebuilt from the configuration (one
+per configuration), so every chunk a worker process runs finds the same cached engine
+(``paradyn_jax.sweep._engine`` is keyed by the system's leaves and the settings). All
+chunks of one sweep are given the same lane count and the same engine call size (no larger
+than the smallest chunk), so the engine's input shapes, and with them its compiled program,
+are the same for every chunk.
+
+Dask is imported only here, and only when a cluster is used.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import uuid
+from contextlib import nullcontext
+
+import numpy as np
+
+MISSING_EXTRA = "--scheduler needs the cluster extra: pip install 'paradyn-jax[cluster]'"
+
+#: Default largest chunk (cases per task).
+MAX_CHUNK = 4096
+#: Default smallest chunk: a task has a fixed cost (a few host-side compiles, the pool's
+#: drain at the end of the chunk), so tiny chunks waste the workers.
+MIN_CHUNK = 256
+#: Retries of a task that raises (a lost worker's tasks are rescheduled regardless).
+RETRIES = 2
+
+_FLOAT_OUT = ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg",
+              "descent_speed")
+_INT_OUT = ("cycles", "steps")
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ImportError(MISSING_EXTRA) from None
+    return distributed
+
+
+# -- planning ----------------------------------------------------------------------------
+
+
+def default_lanes(cases_per_task: int) -> int:
+    """Lanes per device for chunks of this size (the rule of the local engine, for one
+    device per worker): a power of two, 8 to 256, about 8 cases per lane."""
+    return int(min(256, max(8, 2 ** math.ceil(math.log2(max(1, cases_per_task / 8))))))
+
+
+def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | None = None):
+    """How a sweep of ``n`` cases is cut for ``n_workers`` worker threads.
+
+    Returns ``(bounds, lanes, call_size)``: chunk ``i`` is cases ``bounds[i]:bounds[i+1]``
+    (chunks differ in size by at most one case and are never larger than ``chunk_size``),
+    the lanes per device, and the cases per engine call inside a task (no larger than the
+    smallest chunk, so every engine call of every chunk has the same shape).
+    """
+    if n < 1:
+        raise ValueError("a sweep needs at least one case")
+    if chunk_size is None:
+        chunk_size = min(MAX_CHUNK, max(MIN_CHUNK, math.ceil(n / (4 * max(1, n_workers)))))
+    chunk_size = int(chunk_size)
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
+    k = math.ceil(n / chunk_size)
+    sizes = np.full(k, n // k, np.int64)
+    sizes[: n % k] += 1
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    smallest = int(sizes.min())
+    lanes = default_lanes(smallest) if lanes is None else int(lanes)
+    call_size = max(1, min(smallest, 16 * lanes))
+    return bounds, lanes, call_size
+
+
+# -- the worker side ---------------------------------------------------------------------
+
+_SYSTEMS: dict = {}
+_WARM: set = set()
+_FIRST = threading.Lock()
+_STATS = {"chunks": 0, "cases": 0}
+
+
+def _system(config_json: str):
+    """The system of a configuration, built once per worker process (so its leaves, and
+    with them the engine cache key, are the same for every chunk)."""
+    system = _SYSTEMS.get(config_json)
+    if system is None:
+        import jax.numpy as jnp
+
+        from .config import load_system
+        system = _SYSTEMS[config_json] = load_system(json.loads(config_json),
+                                                     dtype=jnp.float64)
+    return system
+
+
+def _codes(names, table) -> np.ndarray:
+    index = {name: i for i, name in enumerate(table)}
+    return np.fromiter((index[s] for s in names), np.int64, count=len(names))
+
+
+def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
+    """One task: the sweep of one chunk of cases on this worker's local devices.
+
+    Returns the per-case outputs as NumPy arrays, ``class`` and ``status`` as integer
+    codes (indices into :data:`paradyn_jax.CLASSES` and :data:`paradyn_jax.sweep.STATUSES`).
+    """
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    from .assessment import CLASSES
+    from .sweep import STATUSES, sweep
+
+    key = (config_json, repr(sorted(settings.items())))
+    # The first chunk of a kind compiles the engine; worker threads that get one at the
+    # same moment wait for it instead of compiling it again.
+    with nullcontext() if key in _WARM else _FIRST:
+        system = _system(config_json)
+        out = sweep(system, values, devices=None, progress=False, **settings)
+        _WARM.add(key)
+    res = {k: np.asarray(out[k], np.float64) for k in _FLOAT_OUT}
+    res.update({k: np.asarray(out[k], np.int64) for k in _INT_OUT})
+    res["class"] = _codes(out["class"], CLASSES)
+    res["status"] = _codes(out["status"], STATUSES)
+    _STATS["chunks"] += 1
+    _STATS["cases"] += len(res["steps"])
+    return res
+
+
+def worker_status() -> dict:
+    """What this worker process holds (run it with ``client.run(worker_status)``): its
+    pid, JAX devices, whether float64 is on, the systems and compiled engines it keeps, and
+    the chunks and cases it has run."""
+    import os
+
+    import jax
+
+    from .sweep import _ENGINES
+    return {"pid": os.getpid(), "devices": len(jax.local_devices()),
+            "x64": bool(jax.config.jax_enable_x64), "systems": len(_SYSTEMS),
+            "engines": len(_ENGINES), **_STATS}
+
+
+# -- the client side ---------------------------------------------------------------------
+
+
+def _check_round_trip(system, config) -> None:
+    import jax
+
+    from .config import load_system
+    other = load_system(config)
+    a, b = jax.tree.leaves(system), jax.tree.leaves(other)
+    same = jax.tree.structure(system) == jax.tree.structure(other) and all(
+        np.array_equal(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        for x, y in zip(a, b))
+    if not same:
+        raise ValueError("system: does not round-trip through its configuration "
+                         "(to_config/load_system); a cluster sweep rebuilds it on the workers "
+                         "from the configuration")
+
+
+def _worker_threads(client) -> int:
+    try:
+        return int(sum(client.nthreads().values()))
+    except Exception:  # pragma: no cover - a scheduler that does not answer this
+        return 1
+
+
+class _ChunkCount:
+    """Chunks done, shown in the postfix of the sweep's progress bar (when there is one)."""
+
+    def __init__(self, n_cases, n_chunks, n_workers):
+        self.n_chunks, self.n_workers, self.done = n_chunks, n_workers, 0
+        self.bar = None
+        try:
+            from tqdm import tqdm
+            for bar in list(getattr(tqdm, "_instances", ())):
+                if getattr(bar, "total", None) == n_cases and not getattr(bar, "disable", True):
+                    self.bar = bar
+        except ImportError:  # pragma: no cover
+            pass
+        self.show()
+
+    def show(self):
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"chunk {self.done}/{self.n_chunks}, "
+                                     f"{self.n_workers} workers", refresh=False)
+
+    def step(self):
+        self.done += 1
+        self.show()
+
+
+def run_on_cluster(client, system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
+                   method, lanes, chunk_size, dt0, dt, theta0_deg, retries: int = RETRIES):
+    """Run the sweep's chunks as Dask tasks on ``client``'s cluster (called by
+    :func:`paradyn_jax.sweep` with ``client=``).
+
+    Args:
+        client: a ``distributed.Client``.
+        system: the base system (rebuilt on the workers from its configuration).
+        values: name -> (n,) case values (valid cases only; ``theta0_deg`` included).
+        deliver: called on the client as ``deliver(idx, chunk)`` for every finished chunk,
+            in completion order, with ``idx`` (int64 case indices) and ``chunk`` (name ->
+            array: the sweep outputs, ``class``/``status`` as integer codes).
+        chunk_size: cases per task (default: about four tasks per worker thread, 256 to
+            4096 cases). lanes: lanes per worker device (default from the chunk size).
+        retries: reruns of a task that raises.
+    Other arguments are the sweep's settings, passed to the engine on the workers.
+    """
+    distributed = _distributed()
+    from .config import to_config
+
+    config = to_config(system)
+    _check_round_trip(system, config)
+    config_json = json.dumps(config, sort_keys=True)
+    n_workers = _worker_threads(client)
+    bounds, lanes, call_size = plan(n, n_workers, chunk_size, lanes)
+    settings = dict(t1=float(t1), rtol=float(rtol), atol=float(atol), solver=solver,
+                    max_steps=int(max_steps), method=method, lanes=lanes,
+                    chunk_size=call_size, dt0=float(dt0), dt=float(dt),
+                    theta0_deg=float(theta0_deg))
+    names = sorted(values)
+    token = uuid.uuid4().hex[:10]
+    pending = {}
+    span = {}
+    for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+        part = {k: np.ascontiguousarray(values[k][a:b], np.float64) for k in names}
+        fut = client.submit(run_chunk, config_json, part, settings,
+                            key=f"paradyn-sweep-{token}-{i}", pure=False, retries=retries)
+        pending[fut.key] = fut
+        span[fut.key] = (int(a), int(b))
+    count = _ChunkCount(n, len(pending), n_workers)
+    try:
+        for fut, chunk in distributed.as_completed(list(pending.values()), with_results=True):
+            a, b = span[fut.key]
+            del pending[fut.key]
+            count.step()
+            deliver(np.arange(a, b, dtype=np.int64), chunk)
+            fut.release()
+    finally:
+        if pending:
+            client.cancel(list(pending.values()))
+
+
+# -- connecting --------------------------------------------------------------------------
+
+
+def connect(spec: str):
+    """A client for ``--scheduler``: ``tcp://HOST:PORT`` (an existing scheduler) or
+    ``local:N`` (a LocalCluster of N single-threaded worker processes on this machine,
+    closed with the client). Returns ``(client, close)``."""
+    distributed = _distributed()
+    spec = spec.strip()
+    if spec.startswith("local:"):
+        try:
+            n = int(spec[len("local:"):])
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ValueError(f"--scheduler {spec}: expected local:N with N >= 1 workers")
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=None)
+        client = distributed.Client(cluster)
+
+        def close():
+            client.close()
+            cluster.close()
+        return client, close
+    if not spec:
+        raise ValueError("--scheduler: expected an address (tcp://HOST:PORT) or local:N")
+    try:
+        client = distributed.Client(spec)
+    except (OSError, ValueError) as e:
+        msg = (str(e).splitlines() or [type(e).__name__])[0]
+        raise OSError(f"--scheduler {spec}: cannot connect ({msg})") from None
+    return client, client.close
