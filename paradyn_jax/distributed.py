@@ -90,6 +90,24 @@ _SYSTEMS: dict = {}
 _WARM: set = set()
 _FIRST = threading.Lock()
 _STATS = {"chunks": 0, "cases": 0}
+_COMPILES: dict = {}
+_LISTENING = []
+
+
+def _count_compiles() -> None:
+    """Count this process's XLA compilations per function (persistent-cache loads
+    included), for :func:`worker_status`."""
+    if _LISTENING:
+        return
+    import jax
+
+    def listener(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            name = str(kw.get("fun_name", "?"))
+            _COMPILES[name] = _COMPILES.get(name, 0) + 1
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    _LISTENING.append(listener)
 
 
 def _system(config_json: str):
@@ -118,6 +136,7 @@ def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
     """
     import jax
     jax.config.update("jax_enable_x64", True)
+    _count_compiles()
     from .assessment import CLASSES
     from .sweep import STATUSES, sweep
 
@@ -139,8 +158,9 @@ def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
 
 def worker_status() -> dict:
     """What this worker process holds (run it with ``client.run(worker_status)``): its
-    pid, JAX devices, whether float64 is on, the systems and compiled engines it keeps, and
-    the chunks and cases it has run."""
+    pid, JAX devices, whether float64 is on, the systems and engines it keeps, the chunks
+    and cases it has run, and its XLA compilations per function since its first chunk
+    (``compiles["jit(_pool)"]`` is the lane engine: once per worker and sweep settings)."""
     import os
 
     import jax
@@ -148,7 +168,7 @@ def worker_status() -> dict:
     from .sweep import _ENGINES
     return {"pid": os.getpid(), "devices": len(jax.local_devices()),
             "x64": bool(jax.config.jax_enable_x64), "systems": len(_SYSTEMS),
-            "engines": len(_ENGINES), **_STATS}
+            "engines": len(_ENGINES), **_STATS, "compiles": dict(_COMPILES)}
 
 
 # -- the client side ---------------------------------------------------------------------
