@@ -3,7 +3,9 @@
 Two engines compute the same per-case metrics:
 
 ``method="lanes"`` (default)
-    A pool of *lanes*. Each lane steps its own case with diffrax's own solver step and PID
+    A pool of *lanes*. Each lane steps its own case with the solver's Butcher tableau (for
+    FSAL explicit methods such as Tsit5 the stages are written out, which XLA fuses far better
+    than a loop over stages; other solvers use their own diffrax step) and diffrax's PID
     step-size controller, feeds every accepted step to the online tracker of
     :mod:`paradyn_jax.assessment` (no trajectory is kept), and takes the next case from the
     queue as soon as its case finishes. Plain ``vmap`` over ``diffeqsolve`` runs every case in
@@ -148,6 +150,32 @@ def _system_of(base: System, values: dict) -> System:
     return replace(base, **{k: v for k, v in values.items() if k != "theta0_deg"})
 
 
+def _explicit_fsal_step(tableau, t, y, f0, h, system):
+    """One step of an explicit FSAL Runge-Kutta method given by a diffrax ``ButcherTableau``
+    (Tsit5, Dopri5): ``(y1, y_error, f1)`` with ``f1 = f(t + h, y1)``.
+
+    Written out stage by stage so that XLA fuses each stage with its vector-field call; the
+    arithmetic is that of ``diffrax``'s own step with the same tableau."""
+    ks = [f0]
+    yi = y
+    for ci, a in zip(tableau.c, tableau.a_lower):
+        acc = None
+        for aj, kj in zip(np.asarray(a), ks):
+            if aj != 0:
+                acc = aj * kj if acc is None else acc + aj * kj
+        yi = y + h * acc
+        ks.append(vector_field(t + ci * h, yi, system))
+    if tableau.ssal:
+        y1 = yi
+    else:  # pragma: no cover - the solvers routed here are SSAL
+        y1 = y + h * sum(b * k for b, k in zip(np.asarray(tableau.b_sol), ks) if b != 0)
+    err = None
+    for bj, kj in zip(np.asarray(tableau.b_error), ks):
+        if bj != 0:
+            err = bj * kj if err is None else err + bj * kj
+    return y1, h * err, ks[-1]
+
+
 class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
@@ -161,6 +189,11 @@ class _Engine:
         self.dt0 = float(dt0)
         self.theta0_deg = float(theta0_deg)
         self.solver = make_solver(solver)
+        tab = getattr(self.solver, "tableau", None)
+        # FSAL explicit tableaus (Tsit5, Dopri5) are stepped by the unrolled stepper below;
+        # any other solver by its own diffrax step.
+        self.tableau = tab if (tab is not None and not tab.implicit and tab.fsal
+                               and tab.ssal) else None
         self.controller = diffrax.PIDController(rtol=rtol, atol=atol)
         self.term = diffrax.ODETerm(vector_field)
         self.mesh = mesh
@@ -176,7 +209,10 @@ class _Engine:
         error_order = self.solver.error_order(self.term)
         tnext, cstate = self.controller.init(self.term, t0, self.t1, y0, self.dt0, system,
                                              self.solver.func, error_order)
-        sstate = self.solver.init(self.term, t0, tnext, y0, system)
+        if self.tableau is not None:
+            sstate = vector_field(t0, y0, system)  # the FSAL stage of the first step
+        else:
+            sstate = self.solver.init(self.term, t0, tnext, y0, system)
         th = pitch(y0[6:10])
         tr = tracker_init(t0, th, y0[12])._replace(max_tilt=tilt(y0[6:10]))
         return dict(t=t0, tnext=jnp.minimum(tnext, self.t1), y=y0, theta=th,
@@ -188,8 +224,12 @@ class _Engine:
         system = _system_of(self.system, lane.values)
         active = (lane.case_id >= 0) & ~lane.pending
         t, tnext, y = lane.t, lane.tnext, lane.y
-        y1, y_err, _, sstate, _ = self.solver.step(self.term, t, tnext, y, system,
-                                                   lane.solver_state, False)
+        if self.tableau is not None:
+            y1, y_err, sstate = _explicit_fsal_step(self.tableau, t, y, lane.solver_state,
+                                                    tnext - t, system)
+        else:
+            y1, y_err, _, sstate, _ = self.solver.step(self.term, t, tnext, y, system,
+                                                       lane.solver_state, False)
         y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
         error_order = self.solver.error_order(self.term)
         keep, t_new, tn, _, cstate, _ = self.controller.adapt_step_size(
