@@ -42,7 +42,7 @@ from .config import validate_config, to_config
 from .eom import vector_field
 from .kinematics import pitch, tilt
 from .simulate import initial_state, make_solver
-from .system import System, replace, replaceable_names
+from .system import System, replace, replaceable_names, without_labels
 
 #: Status of a case, by code (the ``status`` output holds the names).
 STATUSES = ("successful", "max_steps_reached", "solver_failed", "stopped_tumbling",
@@ -501,6 +501,7 @@ def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
         chunk_size = 16 * lanes * n_dev
     per_dev = max(1, math.ceil(min(chunk_size, n) / n_dev))
     names = tuple(sorted(values))
+    system = without_labels(system)
     eng = _engine(system, names, mesh, t1=t1, rtol=rtol, atol=atol,
                   solver=solver if isinstance(solver, str) else solver, max_steps=max_steps,
                   lanes=lanes, dt0=dt0, theta0_deg=theta0_deg)

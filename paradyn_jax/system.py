@@ -8,6 +8,8 @@ constructor itself does not.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
@@ -97,6 +99,14 @@ class System(eqx.Module):
     def S0(self) -> Array:
         """Reference area ``pi D0^2 / 4``, m^2."""
         return jnp.pi * self.D0**2 / 4.0
+
+
+def without_labels(system: System) -> System:
+    """``system`` with its free-text static fields (``name``, ``aero_name``) cleared, so that
+    jitted functions compile once for all systems of the same structure."""
+    if system.name == "" and system.aero_name is None:
+        return system
+    return dataclasses.replace(system, name="", aero_name=None)
 
 
 def replace(system: System, **values) -> System:
