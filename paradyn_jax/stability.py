@@ -211,7 +211,8 @@ def trim(system: System, alpha_guess_deg=None, *, tol: float | None = None,
     Args:
         system: the :class:`paradyn_jax.System`.
         alpha_guess_deg: starting angle of attack, deg; 0 starts from vertical descent.
-            Default :func:`default_alpha_guess_deg` (vertical descent for a canopy stable at
+            ``None`` or NaN (so that one compiled program serves both): the default,
+            :func:`default_alpha_guess_deg` (vertical descent for a canopy stable at
             ``alpha = 0``, the upward zero of ``C_N`` otherwise). The speed starts at
             ``sqrt(2 m g / (rho S0 C_T(alpha)))`` and ``theta`` at 0.
         tol: max-norm tolerance on the residual (m/s^2, rad/s^2); default 1e-10 in float64,
@@ -225,6 +226,7 @@ def trim(system: System, alpha_guess_deg=None, *, tol: float | None = None,
         a0 = default_alpha_guess_deg(sg)
     else:
         a0 = jnp.asarray(alpha_guess_deg, dtype)
+        a0 = jnp.where(jnp.isnan(a0), default_alpha_guess_deg(sg), a0)
     a0 = jax.lax.stop_gradient(a0)
     CT = jnp.maximum(pchip(sg.aero_alpha_deg, sg.aero_CT, a0), 1e-3)
     V0 = jnp.sqrt(2 * sg.mass * sg.g / (sg.rho * sg.S0 * CT))
@@ -417,7 +419,8 @@ def modes(system: System, tr: Trim | None = None, A: Array | None = None) -> lis
     ``dominant`` (states with a scaled component >= 0.3, largest first).
     """
     if tr is None or A is None:
-        mode = _pendulum_mode_jit(canonical(system), None)
+        system = canonical(system)
+        mode = _pendulum_mode_jit(system, _guess(system, None))
         tr = mode.trim if tr is None else tr
         A = mode.A if A is None else A
     A = np.asarray(A, dtype=float)
@@ -500,16 +503,23 @@ def _pendulum_metrics(values: Array, system: System, names: tuple, alpha_guess_d
     return metrics, (metrics, mode)
 
 
-_pendulum_mode_jit = jax.jit(pendulum_mode, static_argnums=1)
+# One compiled program per system structure and parameter list: the start of the trim search
+# is traced (NaN: the default start).
+_pendulum_mode_jit = jax.jit(pendulum_mode)
 _metrics_jacobian_jit = jax.jit(jax.jacfwd(_pendulum_metrics, has_aux=True),
-                                static_argnums=(2, 3))
+                                static_argnums=(2,))
 
 
-def _metrics_batch(values, system, names, alpha_guess_deg):
-    return jax.vmap(lambda v: _pendulum_metrics(v, system, names, alpha_guess_deg)[0])(values)
+_cn_zero_jit = jax.jit(cn_zero_deg)
+_default_guess_jit = jax.jit(default_alpha_guess_deg)
 
 
-_metrics_batch_jit = jax.jit(_metrics_batch, static_argnums=(2, 3))
+def _guess(system, alpha_guess_deg) -> Array:
+    """The trim start as a traced scalar (NaN for the default)."""
+    value = math.nan if alpha_guess_deg is None else float(alpha_guess_deg)
+    return jnp.asarray(value, jnp.result_type(system.D0, float))
+
+
 
 
 def _names_values(system, names):
@@ -552,27 +562,36 @@ def sensitivities(system: System, names: Sequence[str] | None = None,
     """
     system = canonical(system)
     names, values = _names_values(system, names)
-    J, (metrics, _) = _metrics_jacobian_jit(values, system, names, alpha_guess_deg)
+    J, (metrics, _) = _metrics_jacobian_jit(values, system, names,
+                                            _guess(system, alpha_guess_deg))
     return _sensitivity_table(names, values, metrics, J)
 
 
 def finite_difference_sensitivities(system: System, names: Sequence[str] | None = None,
                                     alpha_guess_deg=None, rel_step: float = 1e-5) -> dict:
     """Central finite differences of the pendulum damping ratio and period, the check of
-    :func:`sensitivities`: ``{name: (dzeta, dT, step)}``, step ``rel_step * max(|p|, 1)``
-    (all perturbed systems in one batched call)."""
+    :func:`sensitivities`: ``{name: (dzeta, dT, step)}``, step ``rel_step * max(|p|, 1)``.
+
+    The values come from the same compiled program as :func:`sensitivities` (its primal
+    output), so the check costs no compilation of its own."""
     system = canonical(system)
     names, values = _names_values(system, names)
-    values = np.asarray(values, dtype=float)
-    steps = rel_step * np.maximum(np.abs(values), 1.0)
-    E = np.diag(steps)
-    batch = np.concatenate([values + E, values - E])
-    f = np.asarray(_metrics_batch_jit(jnp.asarray(batch, dtype=jnp.result_type(system.D0)),
-                                      system, names, alpha_guess_deg))
-    n = len(names)
-    d = (f[:n] - f[n:]) / (2 * steps[:, None])
-    return {name: (float(d[i, 0]), float(d[i, 1]), float(steps[i]))
-            for i, name in enumerate(names)}
+    base = np.asarray(values, dtype=float)
+    steps = rel_step * np.maximum(np.abs(base), 1.0)
+    dtype = values.dtype
+    guess = _guess(system, alpha_guess_deg)
+
+    def f(v):
+        _, (metrics, _) = _metrics_jacobian_jit(jnp.asarray(v, dtype), system, names, guess)
+        return np.asarray(metrics, dtype=float)
+
+    out = {}
+    for i, name in enumerate(names):
+        e = np.zeros_like(base)
+        e[i] = steps[i]
+        d = (f(base + e) - f(base - e)) / (2 * steps[i])
+        out[name] = (float(d[0]), float(d[1]), float(steps[i]))
+    return out
 
 
 def _assess_metrics(values, theta0_deg, system, names, t1, rtol, atol):
@@ -637,18 +656,19 @@ def analyse(system: System, alpha_guess_deg=None, sensitivity_names=None,
     ``large_disturbance`` (:func:`large_disturbance_sensitivities` from a ``theta0_deg``
     release integrated to ``t1`` s)."""
     system = canonical(system)
-    if alpha_guess_deg is not None:
-        alpha_guess_deg = float(alpha_guess_deg)
+    guess = _guess(system, alpha_guess_deg)
     if with_sensitivities:
         names, values = _names_values(system, sensitivity_names)
-        J, (metrics, mode) = _metrics_jacobian_jit(values, system, names, alpha_guess_deg)
+        J, (metrics, mode) = _metrics_jacobian_jit(values, system, names, guess)
         sens = _sensitivity_table(names, values, metrics, J)
     else:
-        mode = _pendulum_mode_jit(system, alpha_guess_deg)
+        mode = _pendulum_mode_jit(system, guess)
     tr = mode.trim
     alpha = float(tr.alpha_deg)
     glide = alpha > 1e-6
-    cn0 = _finite_or_none(cn_zero_deg(system, alpha)) if glide else None
+    cn0 = _finite_or_none(_cn_zero_jit(system, alpha)) if glide else None
+    start = (float(_default_guess_jit(system)) if alpha_guess_deg is None
+             else float(alpha_guess_deg))
     report = {
         "trim": {
             "kind": "steady_glide" if glide else "vertical_descent",
@@ -657,8 +677,10 @@ def analyse(system: System, alpha_guess_deg=None, sensitivity_names=None,
             "theta_deg": float(tr.theta_deg),
             "glide_angle_deg": float(tr.glide_angle_deg),
             "u": float(tr.state[0]), "w": float(tr.state[2]),
+            "state": np.asarray(tr.state, dtype=float).tolist(),
             "cn_zero_deg": cn0,
             "alpha_shift_deg": alpha - cn0 if cn0 is not None else None,
+            "start_alpha_deg": start,
             "converged": bool(tr.converged),
             "residual": float(tr.residual),
             "iterations": int(tr.iterations),
