@@ -70,7 +70,8 @@ def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | Non
     if n < 1:
         raise ValueError("a sweep needs at least one case")
     if chunk_size is None:
-        chunk_size = min(MAX_CHUNK, max(MIN_CHUNK, math.ceil(n / (4 * max(1, n_workers)))))
+        w = max(1, n_workers)
+        chunk_size = min(MAX_CHUNK, max(MIN_CHUNK, math.ceil(n / (4 * w))), math.ceil(n / w))
     chunk_size = int(chunk_size)
     if chunk_size < 1:
         raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
@@ -104,7 +105,8 @@ def _count_compiles() -> None:
     def listener(event, duration, **kw):
         if event == "/jax/core/compile/backend_compile_duration":
             name = str(kw.get("fun_name", "?"))
-            _COMPILES[name] = _COMPILES.get(name, 0) + 1
+            count, seconds = _COMPILES.get(name, (0, 0.0))
+            _COMPILES[name] = (count + 1, seconds + float(duration))
 
     jax.monitoring.register_event_duration_secs_listener(listener)
     _LISTENING.append(listener)
@@ -159,8 +161,9 @@ def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
 def worker_status() -> dict:
     """What this worker process holds (run it with ``client.run(worker_status)``): its
     pid, JAX devices, whether float64 is on, the systems and engines it keeps, the chunks
-    and cases it has run, and its XLA compilations per function since its first chunk
-    (``compiles["jit(_pool)"]`` is the lane engine: once per worker and sweep settings)."""
+    and cases it has run, and its XLA compilations (counts and seconds) per function since
+    its first chunk (``compiles["jit(_pool)"]`` is the lane engine: once per worker and
+    sweep settings)."""
     import os
 
     import jax
@@ -168,7 +171,9 @@ def worker_status() -> dict:
     from .sweep import _ENGINES
     return {"pid": os.getpid(), "devices": len(jax.local_devices()),
             "x64": bool(jax.config.jax_enable_x64), "systems": len(_SYSTEMS),
-            "engines": len(_ENGINES), **_STATS, "compiles": dict(_COMPILES)}
+            "engines": len(_ENGINES), **_STATS,
+            "compiles": {k: v[0] for k, v in _COMPILES.items()},
+            "compile_s": {k: round(v[1], 3) for k, v in _COMPILES.items()}}
 
 
 # -- the client side ---------------------------------------------------------------------

@@ -148,8 +148,8 @@ def test_plan():
     assert np.diff(bounds).max() <= 4096
     bounds, lanes, call = plan(10, 4, chunk_size=4, lanes=4)
     assert list(np.diff(bounds)) == [4, 3, 3] and lanes == 4 and call == 3
-    bounds, lanes, call = plan(3, 16)
-    assert list(bounds) == [0, 3] and lanes == 8 and call == 3
+    bounds, lanes, call = plan(300, 8)  # small sweeps: still a chunk for every worker
+    assert len(bounds) - 1 == 8 and lanes == 8 and call == 37
 
 
 def test_missing_extra_is_one_line(config, tmp_path, capsys, monkeypatch):

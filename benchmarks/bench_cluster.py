@@ -1,0 +1,149 @@
+"""Benchmark: one sweep on this machine, locally (one process sharded over ``--devices`` host
+devices) and on a Dask ``LocalCluster`` of ``--workers`` single-threaded worker processes
+(one device each), through ``pj.sweep(..., client=...)``.
+
+    python benchmarks/bench_cluster.py [--quick] [--json FILE] [--cases 1024] [--devices 2]
+        [--workers 2] [--chunk 256 --chunk 512 ...]
+
+Cases (as ``bench_sweep.py``): the flat circular personnel parachute, Cmq = -0.08, ``mu11``
+uniform in [0, 0.5] and ``mu33`` uniform in [0, 1] (seed 0), theta0 = 30 deg, t1 = 60 s,
+rtol 1e-6, atol 1e-8, float64, default lanes.
+
+Measured (cases/s): the first sweep (local: compile + run; cluster: worker start-up, import,
+compile + run, the cluster itself already up) and warm sweeps (median of repeats), for the
+cluster with the default chunking and every ``--chunk``. The results of the two paths are
+compared (one- and multi-device programs may round differently: the largest difference of
+the damping ratio and the share of equal classes). The load average is printed beside the
+timings: on a shared machine other processes take cores from both sides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+
+def _devices_from_argv(argv) -> int:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--devices", type=int, default=2)
+    known, _ = p.parse_known_args(argv)
+    return known.devices
+
+
+_N_DEV = _devices_from_argv(sys.argv[1:])
+import jax  # noqa: E402
+
+jax.config.update("jax_num_cpu_devices", _N_DEV)
+
+from _common import enable_x64, machine, parser, table, write_json  # noqa: E402
+
+enable_x64()
+import numpy as np  # noqa: E402
+
+import paradyn_jax as pj  # noqa: E402
+
+SEED, THETA0, T1, RTOL, ATOL = 0, 30.0, 60.0, 1e-6, 1e-8
+
+
+def cases(n):
+    rng = np.random.default_rng(SEED)
+    return {"mu11": rng.uniform(0.0, 0.5, n), "mu33": rng.uniform(0.0, 1.0, n)}
+
+
+def one(system, c, **kw):
+    t0 = time.perf_counter()
+    out = pj.sweep(system, c, theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, **kw)
+    return time.perf_counter() - t0, out
+
+
+def measure(system, c, reps, **kw):
+    load0 = os.getloadavg()[0]
+    first, out = one(system, c, **kw)
+    warm = [one(system, c, **kw)[0] for _ in range(reps)]
+    n = len(c["mu11"])
+    return {"first_s": first, "warm_s": statistics.median(warm), "warm_samples_s": warm,
+            "first_cases_per_s": n / first, "warm_cases_per_s": n / statistics.median(warm),
+            "load_before": load0, "load_after": os.getloadavg()[0]}, out
+
+
+def agreement(a, b):
+    both = np.isfinite(a["damping_ratio"]) & np.isfinite(b["damping_ratio"])
+    return {"max_abs_dxi": float(np.max(np.abs(a["damping_ratio"][both]
+                                               - b["damping_ratio"][both]), initial=0.0)),
+            "bit_identical_xi": bool(np.array_equal(a["damping_ratio"], b["damping_ratio"],
+                                                    equal_nan=True)),
+            "same_class": float(np.mean(a["class"] == b["class"]))}
+
+
+def run(args) -> dict:
+    import distributed
+
+    from paradyn_jax.distributed import plan
+
+    system = pj.personnel("flat_circular", Cmq=-0.08)
+    c = cases(args.cases)
+    reps = args.repeats or (1 if args.quick else 3)
+    r = {"machine": machine(), "cases": args.cases, "devices": _N_DEV, "workers": args.workers,
+         "settings": {"theta0_deg": THETA0, "t1": T1, "rtol": RTOL, "atol": ATOL}}
+    r["local"], ref = measure(system, c, reps)
+    print(f"local ({_N_DEV} devices): {r['local']['warm_cases_per_s']:.1f} cases/s warm",
+          flush=True)
+    t0 = time.perf_counter()
+    cluster = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+    client = distributed.Client(cluster)
+    r["cluster_start_s"] = time.perf_counter() - t0
+    r["cluster"] = {}
+    try:
+        for chunk in [None] + list(args.chunk):
+            bounds, lanes, call = plan(args.cases, args.workers, chunk)
+            label = f"chunk {np.diff(bounds).max()} x {len(bounds) - 1}, lanes {lanes}"
+            m, out = measure(system, c, reps, client=client, chunk_size=chunk)
+            m["agreement_with_local"] = agreement(out, ref)
+            r["cluster"][label] = m
+            print(f"local:{args.workers} ({label}): {m['warm_cases_per_s']:.1f} cases/s warm",
+                  flush=True)
+    finally:
+        client.close()
+        cluster.close()
+    return r
+
+
+def report(r) -> str:
+    rows = [[f"local, {r['devices']} devices, 1 process", f"{r['local']['first_s']:.1f}",
+             f"{r['local']['warm_s']:.1f}", f"{r['local']['warm_cases_per_s']:.1f}",
+             f"{r['local']['load_before']:.1f}-{r['local']['load_after']:.1f}", ""]]
+    for label, m in r["cluster"].items():
+        a = m["agreement_with_local"]
+        rows.append([f"local:{r['workers']}, {label}", f"{m['first_s']:.1f}",
+                     f"{m['warm_s']:.1f}", f"{m['warm_cases_per_s']:.1f}",
+                     f"{m['load_before']:.1f}-{m['load_after']:.1f}",
+                     f"dxi {a['max_abs_dxi']:.1e}, class {100 * a['same_class']:.0f}%"])
+    head = (f"{r['cases']} cases, {r['machine']['cpu']} ({r['machine']['cores']} cores); "
+            f"cluster start-up {r['cluster_start_s']:.1f} s")
+    return head + "\n" + table(rows, ["run", "first s", "warm s", "warm cases/s", "load",
+                                      "vs local"])
+
+
+def main(argv=None) -> int:
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--cases", type=int, default=None,
+                   help="number of cases (default 1024, 256 with --quick)")
+    p.add_argument("--devices", type=int, default=2, help="host devices of the local sweep")
+    p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
+    p.add_argument("--chunk", type=int, action="append", default=[],
+                   help="also time the cluster with this chunk size (repeat)")
+    args = p.parse_args(argv)
+    if args.cases is None:
+        args.cases = 256 if args.quick else 1024
+    r = run(args)
+    print(report(r))
+    write_json(args.json, r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
