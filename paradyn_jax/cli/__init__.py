@@ -8,7 +8,7 @@ import importlib
 import sys
 
 #: Subcommand modules of this package, in the order ``--help`` lists them.
-COMMAND_MODULES = ("simulate", "stability", "sweep")
+COMMAND_MODULES = ("simulate", "stability", "sweep", "demo")
 
 
 class CommandError(Exception):

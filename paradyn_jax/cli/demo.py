@@ -1,0 +1,305 @@
+"""``paradyn demo [--out DIR] [--quick]``: the whole story in one command.
+
+1. The paper's Table 1 in this model, both formulations, beside the printed values, with the
+   theta(t) figures.
+2. A (mu11, mu33) sweep of the flat circular canopy with heatmaps, and the paper's four trend
+   statements checked on it.
+3. Trim, linear modes and exact sensitivities of the baseline case.
+4. The identification of mu11 and mu33 from the sample drops in ``data/drops`` (run through
+   the ``paradyn-fit`` command, so the simulator package never imports the fitting layer).
+5. ``DIR/report.md`` linking everything, and a one-screen summary on the terminal.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from . import CommandError
+from .common import enable_x64
+
+BASELINE = {"mu11": 0.2, "mu33": 0.4, "Cmq": -0.08}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="run the whole story: Table 1, a sweep, stability, a fit",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
+    p.add_argument("--quick", action="store_true",
+                   help="a sub-minute version: short records, a 9x9 sweep, no fit")
+    p.add_argument("--drops", default=None,
+                   help="drop-test files for step 4 (default: data/drops/*.h5 of the checkout)")
+    p.set_defaults(run=run)
+
+
+class _Steps:
+    """Numbered progress lines with elapsed times."""
+
+    def __init__(self, total):
+        self.total, self.k, self.t0 = total, 0, time.perf_counter()
+
+    def start(self, text):
+        self.k += 1
+        self.t_step = time.perf_counter()
+        print(f"[{self.k}/{self.total}] {text} ...", flush=True)
+
+    def done(self, text=""):
+        dt = time.perf_counter() - self.t_step
+        print(f"      done in {dt:.1f} s{': ' + text if text else ''}", flush=True)
+
+
+def _default_drops() -> list[str]:
+    here = os.path.dirname(os.path.abspath(__file__))
+    for root in (os.getcwd(), os.path.abspath(os.path.join(here, "..", ".."))):
+        files = sorted(glob.glob(os.path.join(root, "data", "drops", "*.h5")))
+        if files:
+            return files
+    return []
+
+
+def _trend_checks(res: dict, shape) -> list[dict]:
+    """The paper's four statements, on the slices of the sweep through the baseline: the
+    sign of the least-squares slope of the metric along each slice."""
+    mu11 = res["mu11"].reshape(shape)
+    mu33 = res["mu33"].reshape(shape)
+    i = int(np.argmin(np.abs(mu11[:, 0] - BASELINE["mu11"])))
+    j = int(np.argmin(np.abs(mu33[0, :] - BASELINE["mu33"])))
+    checks = []
+    for metric, label in (("damping_ratio", "damping"), ("period_s", "period")):
+        z = res[metric].reshape(shape)
+        for axis, along, vals, want in (("mu11", z[:, j], mu11[:, j], +1),
+                                        ("mu33", z[i, :], mu33[i, :], -1)):
+            ok = np.isfinite(along)
+            slope = float(np.polyfit(vals[ok], along[ok], 1)[0]) if ok.sum() >= 2 else np.nan
+            word = "increases" if want > 0 else "decreases"
+            checks.append({"statement": f"{label} {word} with {axis.replace('mu', 'A')}",
+                           "slope": slope, "pass": bool(np.sign(slope) == want)})
+    return checks
+
+
+def _run_fit(drops, out_dir, quick) -> dict:
+    """``paradyn-fit`` on the drops; returns its JSON with the truth of each file added."""
+    import h5py
+
+    fit_json = os.path.join(out_dir, "fit.json")
+    fit_plot = os.path.join(out_dir, "fit.png")
+    cmd = [sys.executable, "-m", "fit.cli", *drops, "--free", "mu11,mu33", "--json",
+           fit_json, "--plot", fit_plot]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
+        return {"error": f"paradyn-fit exited {proc.returncode}: {last}"}
+    with open(fit_json, encoding="utf-8") as f:
+        result = json.load(f)
+    truth = {}
+    for path in drops:
+        with h5py.File(path, "r") as f:
+            if "truth" in f:
+                truth = {k: float(f["truth"].attrs[k]) for k in ("mu11", "mu33")
+                         if k in f["truth"].attrs}
+    result["truth"] = truth
+    result["plots"] = sorted(os.path.basename(p) for p in
+                             glob.glob(os.path.join(out_dir, "fit*.png")))
+    return result
+
+
+def run(args) -> int:
+    enable_x64()
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import paradyn_jax as pj
+    from .. import sweep_file
+    from ..assessment import CLASSES
+    from ..io import atomic_path
+    from ..stability import analyse
+    from .stability import _plot_table1, _table1_text, run_table1_cases
+    from .sweep import plot_sweep_figure
+
+    out = args.out
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise CommandError(f"--out {out}: exists and is not a folder")
+    os.makedirs(out, exist_ok=True)
+    quick = args.quick
+    drops = [args.drops] if args.drops else _default_drops()
+    if args.drops:
+        drops = sorted(glob.glob(args.drops)) or [args.drops]
+    steps = _Steps(4 if quick else 5)
+    t_start = time.perf_counter()
+    t1 = 30.0 if quick else 60.0
+    summary: dict = {"quick": quick, "t1": t1}
+
+    # 1. Table 1 ------------------------------------------------------------------------
+    steps.start(f"Table 1: the paper's 11 cases, both formulations, t1 = {t1:g} s")
+    rows = run_table1_cases(30.0, t1)
+    with atomic_path(os.path.join(out, "table1.json")) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(rows, f, indent=1)
+    table_text = _table1_text(rows)
+    with atomic_path(os.path.join(out, "table1.txt")) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(table_text + "\n")
+    figures = _plot_table1(rows, os.path.join(out, "table1"), 30.0, t1)
+    agree = sum(r["class"] == r["paper"]["class"] for r in rows)
+    summary["table1"] = {"agree": agree, "cases": len(rows)}
+    steps.done(f"{agree}/{len(rows)} classes as printed, {len(figures)} figures")
+
+    # 2. Sweep --------------------------------------------------------------------------
+    n = 9 if quick else 41
+    steps.start(f"sweep: flat circular, {n} x {n} cases of (mu11, mu33), Cmq = -0.08")
+    system = pj.personnel("flat_circular", **BASELINE)
+    g11, g33 = np.meshgrid(np.linspace(0, 0.5, n), np.linspace(0, 1, n), indexing="ij")
+    values = {"mu11": g11.reshape(-1), "mu33": g33.reshape(-1)}
+    grid = {"axes": [{"name": "mu11", "start": 0.0, "stop": 0.5, "n": n},
+                     {"name": "mu33", "start": 0.0, "stop": 1.0, "n": n}], "shape": [n, n]}
+    settings = {"theta0_deg": 30.0, "t1": t1, "rtol": 1e-6, "atol": 1e-8, "solver": "tsit5",
+                "max_steps": 100_000}
+    sweep_path = os.path.join(out, "sweep.h5")
+    sweep_file.create(sweep_path, values, config=pj.to_config(system), grid=grid,
+                      settings=settings)
+    writer = sweep_file.Writer(sweep_path)
+    t_sw = time.perf_counter()
+    try:
+        pj.sweep(system, values, t1=t1, on_chunk=writer.write, progress=True)
+    finally:
+        writer.close()
+    sweep_time = time.perf_counter() - t_sw
+    res = sweep_file.read(sweep_path)
+    fig = plot_sweep_figure(res, "mu11", "mu33", plt, CLASSES, res["attrs"]["grid"])
+    with atomic_path(os.path.join(out, "sweep.png")) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    checks = _trend_checks(res, (n, n))
+    summary["sweep"] = {"cases": n * n, "seconds": sweep_time, "checks": checks,
+                        "classes": {c: int(np.sum(res["class"] == c)) for c in CLASSES
+                                    if np.any(res["class"] == c)}}
+    steps.done(f"{n * n} cases in {sweep_time:.1f} s ({n * n / sweep_time:.0f} cases/s "
+               f"with compile); trends {sum(c['pass'] for c in checks)}/4 as in the paper")
+
+    # 3. Stability ----------------------------------------------------------------------
+    steps.start("stability of the baseline (mu11 0.2, mu33 0.4, Cmq -0.08): trim, modes, "
+                "sensitivities")
+    report = analyse(system, large_disturbance=False)
+    with atomic_path(os.path.join(out, "stability.json")) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(report, f, indent=1, default=float)
+    pend = report["pendulum"]
+    summary["stability"] = {"trim": report["trim"], "pendulum": pend,
+                            "sensitivities": report.get("sensitivities", {})}
+    steps.done(f"trim alpha {report['trim']['alpha_deg']:.2f} deg, pendulum zeta "
+               f"{pend['damping_ratio']:.3f}, T {pend['period_s']:.2f} s")
+
+    # 4. Fit ----------------------------------------------------------------------------
+    if not quick:
+        steps.start(f"identification of mu11, mu33 from {len(drops)} drop(s)")
+        if not drops:
+            summary["fit"] = {"error": "no drop-test files found (data/drops/*.h5)"}
+        else:
+            summary["fit"] = _run_fit(drops, out, quick)
+        fit = summary["fit"]
+        steps.done(fit.get("error") or ", ".join(
+            f"{k} {v['value']:.4f} +- {v['std']:.4f}" for k, v in fit["parameters"].items()))
+
+    # 5. Report -------------------------------------------------------------------------
+    steps.start("report")
+    summary["seconds"] = time.perf_counter() - t_start
+    text = _summary_text(summary, table_text)
+    with atomic_path(os.path.join(out, "report.md")) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(_report_md(summary, table_text, figures, out))
+    with atomic_path(os.path.join(out, "summary.json")) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(summary, f, indent=1, default=float)
+    steps.done(os.path.join(out, "report.md"))
+    print()
+    print(text)
+    return 0
+
+
+def _summary_text(s: dict, table_text: str) -> str:
+    lines = ["paradyn-jax demo" + (" (quick)" if s["quick"] else "")
+             + f": {s['seconds']:.0f} s", ""]
+    t = s["table1"]
+    lines.append(f"Table 1: {t['agree']} of {t['cases']} classes as printed (trends, not numbers, "
+                 "are expected to match: representative aerodynamic tables)")
+    sw = s["sweep"]
+    lines.append(f"Sweep: {sw['cases']} cases in {sw['seconds']:.1f} s; classes "
+                 + ", ".join(f"{k} {v}" for k, v in sw["classes"].items()))
+    for c in sw["checks"]:
+        lines.append(f"  [{'PASS' if c['pass'] else 'FAIL'}] {c['statement']} "
+                     f"(slope {c['slope']:+.3g})")
+    st = s["stability"]
+    tr, p = st["trim"], st["pendulum"]
+    lines.append(f"Trim: {tr['kind']} at alpha {tr['alpha_deg']:.3f} deg, {tr['speed']:.3f} m/s"
+                 + (f" (C_N zero {tr['cn_zero_deg']:.3f} deg; Munk shift "
+                    f"{tr['alpha_shift_deg']:+.3f} deg)" if tr.get("cn_zero_deg") else ""))
+    lines.append(f"Pendulum mode: zeta {p['damping_ratio']:.4f}, period {p['period_s']:.3f} s")
+    sens = st.get("sensitivities") or {}
+    for name in ("mu11", "mu33"):
+        if name in sens:
+            d = sens[name]
+            keys = [k for k in d if k.startswith("d")]
+            lines.append(f"  d/d{name}: " + ", ".join(f"{k} {d[k]:+.4f}" for k in keys
+                                                        if d[k] is not None))
+    if "fit" in s:
+        f = s["fit"]
+        if "error" in f:
+            lines.append(f"Fit: {f['error']}")
+        else:
+            truth = f.get("truth", {})
+            lines.append("Fit (" + ("converged" if f.get("converged") else "NOT converged")
+                         + f"), chi2/n {f.get('chi2_per_n', float('nan')):.3f}:")
+            for k, v in f["parameters"].items():
+                tv = truth.get(k)
+                z = (v["value"] - tv) / v["std"] if tv is not None and v["std"] else float("nan")
+                lines.append(f"  {k} = {v['value']:.4f} +- {v['std']:.4f}"
+                             + (f"  (truth {tv:g}, {z:+.1f} sigma)" if tv is not None else ""))
+    else:
+        lines.append("Fit: skipped in --quick")
+    return "\n".join(lines)
+
+
+def _report_md(s: dict, table_text: str, figures, out) -> str:
+    rel = lambda p: os.path.relpath(p, out)  # noqa: E731
+    parts = ["# paradyn-jax demo report", "",
+             f"Wall time {s['seconds']:.0f} s" + (" (quick run)." if s["quick"] else "."), "",
+             "## 1. Table 1 of Eaton (1982) in this model", "", "```", table_text, "```", "",
+             "Figures: " + ", ".join(f"[{os.path.basename(p)}]({rel(p)})" for p in figures), "",
+             "## 2. Sweep of the flat circular canopy over (mu11, mu33)", "",
+             "![sweep heatmaps](sweep.png)", "", "| statement of the paper | slope | |",
+             "|---|---|---|"]
+    for c in s["sweep"]["checks"]:
+        parts.append(f"| {c['statement']} | {c['slope']:+.4g} | {'PASS' if c['pass'] else 'FAIL'} |")
+    parts += ["", "Data: `sweep.h5` (the `paradyn sweep` file layout).", "",
+              "## 3. Stability of the baseline", "", "See `stability.json` (trim, modes, "
+              "sensitivities).", ""]
+    sens = s["stability"].get("sensitivities") or {}
+    if sens:
+        keys = [k for k in next(iter(sens.values())) if k != "value"]
+        parts.append("| parameter | value | " + " | ".join(keys) + " |")
+        parts.append("|---" * (len(keys) + 2) + "|")
+        for name, d in sens.items():
+            cells = [f"{d[k]:.4g}" if isinstance(d[k], (int, float)) else "-" for k in keys]
+            parts.append(f"| {name} | {d.get('value', '')} | " + " | ".join(cells) + " |")
+        parts.append("")
+    if "fit" in s:
+        parts += ["## 4. Identification from drop tests", ""]
+        f = s["fit"]
+        if "error" in f:
+            parts.append(f["error"])
+        else:
+            parts.append("| parameter | estimate | std | truth |")
+            parts.append("|---|---|---|---|")
+            for k, v in f["parameters"].items():
+                parts.append(f"| {k} | {v['value']:.4f} | {v['std']:.4f} | "
+                             f"{f.get('truth', {}).get(k, '-')} |")
+            parts += [""] + [f"![fit]({p})" for p in f.get("plots", [])]
+        parts.append("")
+    return "\n".join(parts)
