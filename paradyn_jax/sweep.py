@@ -187,6 +187,7 @@ class _Engine:
         self.max_steps = int(max_steps)
         self.lanes = int(lanes)
         self.dt0 = float(dt0)
+        self.burst = 16  # steps between refills
         self.theta0_deg = float(theta0_deg)
         self.solver = make_solver(solver)
         tab = getattr(self.solver, "tableau", None)
@@ -283,7 +284,6 @@ class _Engine:
         template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes)))
         out = {k: jnp.zeros((out_n,) + v.shape, v.dtype) for k, v in template.items()}
         out["case_id"] = jnp.full((out_n,), -1, jnp.int32)
-        refill_at = max(1, L // 32)
 
         def collect(lanes, out, n_out):
             res = jax.vmap(self._result_lane)(lanes)
@@ -315,21 +315,23 @@ class _Engine:
             lanes = jax.tree.map(sel, fresh, lanes)
             return lanes, ptr + jnp.sum(take).astype(jnp.int32), out, n_out
 
+        step_all = jax.vmap(self._step_lane)
+
         def body(carry):
+            # A burst of plain steps, then one refill: no conditional in the hot loop, and a
+            # finished lane waits at most one burst for its next case.
             lanes, ptr, out, n_out = carry
-            lanes = jax.vmap(self._step_lane)(lanes)
-            n_free = jnp.sum((lanes.case_id < 0) | lanes.pending)
-            need = (ptr < n_valid) & ((n_free >= refill_at) | (n_free == L))
-            return jax.lax.cond(need, refill, lambda c: c, (lanes, ptr, out, n_out))
+            lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l), lanes)
+            return refill((lanes, ptr, out, n_out))
 
         def cond(carry):
             lanes, ptr, out, n_out = carry
             running = jnp.any((lanes.case_id >= 0) & ~lanes.pending)
             return (ptr < n_valid) | (drain & running)
 
-        # The first iteration steps nothing (all lanes idle or in flight from the previous
-        # call) and then fills the pool.
-        carry = (lanes, jnp.zeros((), jnp.int32), out, jnp.zeros((), jnp.int32))
+        # The first refill fills the idle pool (or tops up lanes carried over from the
+        # previous call).
+        carry = refill((lanes, jnp.zeros((), jnp.int32), out, jnp.zeros((), jnp.int32)))
         lanes, _, out, n_out = jax.lax.while_loop(cond, body, carry)
         lanes, out, _ = collect(lanes, out, n_out)
         return lanes, out
