@@ -113,8 +113,12 @@ class FitResult:
             succeeded.
         warnings: messages (identifiability, convergence...).
         drops: the :class:`DropFit` of each drop.
-        stages: per stage: horizon (s), method, iterations, cost, parameters, seconds.
-        starts: the first guesses tried (multi-start), with their final reduced chi2.
+        stages: per stage of the kept fit: horizon (s), iterations, evaluations, chi2,
+            parameters, seconds.
+        starts: the first-stage starts (multi-start) with their first-stage chi2/n.
+        scan: the scored points of the first horizon, best first (parameters, chi2).
+        tried: the continuations run (start, final reduced chi2).
+        evaluations: residual-and-Jacobian evaluations of the whole fit.
         seconds: wall time of the fit, s; ``compile_seconds``: of the first evaluation.
         x: the internal optimum (for :class:`fit.loss.Problem`).
     """
@@ -137,6 +141,9 @@ class FitResult:
     drops: list
     stages: list
     starts: list
+    scan: list
+    tried: list
+    evaluations: int
     seconds: float
     compile_seconds: float
     x: np.ndarray
@@ -206,6 +213,7 @@ class _Objective:
         self.problem = problem
         self.horizon = None
         self.evaluations = 0
+        self.seconds = 0.0
         self._last = None
 
     def __call__(self, x: np.ndarray) -> dict:
@@ -213,105 +221,159 @@ class _Objective:
         if self._last is not None and self._last[0] == self.horizon and \
                 np.array_equal(self._last[1], x):
             return self._last[2]
+        t0 = _time.perf_counter()
         out = self.problem.evaluate(x, self.horizon)
+        self.seconds += _time.perf_counter() - t0
         self.evaluations += 1
         self._last = (self.horizon, x.copy(), out)
         return out
 
 
-def _lbfgs_stage(obj: _Objective, x: np.ndarray, *, max_iter: int, gtol: float,
-                 ftol: float, progress: _Progress, stage: str) -> tuple[np.ndarray, int]:
-    """Minimise the normalised cost of ``obj`` from ``x`` with ``optax.lbfgs``.
+class _LBFGS:
+    """``optax.lbfgs`` (zoom line search) on the preconditioned cost of an :class:`_Objective`.
 
-    The variables are scaled, ``x = x_s + d * u`` with ``d_i = 1 / sqrt((J^T J)_ii / n)`` at the
-    stage start, so that a unit step in ``u`` changes the cost comparably in every direction.
+    The variables are changed to ``u`` with ``x = x_s + T u``, ``T = L^-T`` and
+    ``L L^T = (J^T J + lam diag(J^T J)) / n`` (Cholesky of the damped Gauss-Newton matrix at
+    ``x_s``, ``n`` active samples), so that the Hessian of the cost ``chi2 / (2 n)`` is close to
+    the identity in ``u``: the first L-BFGS step is the (damped) Gauss-Newton step and the
+    quasi-Newton memory only has to learn the nonlinearity. The preconditioner is refreshed
+    (and the memory restarted) every ``refresh`` iterations, as the parameters may move far in
+    the first stages.
+
     The objective and its gradient come from the jit-compiled problem through a host
-    callback, so the ODE program is compiled once, not once per line-search call site.
-    Stops after ``max_iter`` iterations, when the scaled gradient norm is below ``gtol`` or
-    when the relative decrease of the cost over an iteration is below ``ftol``.
+    callback (``jax.pure_callback`` inside a ``jax.custom_vjp``), so the ODE program is
+    compiled once, not once per line-search call site; the L-BFGS step itself is jitted once
+    per problem size and reused by every stage.
     """
-    import jax
-    import jax.numpy as jnp
-    import optax
 
+    def __init__(self, obj: _Objective, size: int, memory_size: int = 10,
+                 max_linesearch_steps: int = 16):
+        import jax
+        import jax.numpy as jnp
+        import optax
+
+        self.obj = obj
+        self.x_s = np.zeros(size)
+        self.T = np.eye(size)
+
+        def host(u):
+            o = self.obj(self.x_s + self.T @ np.asarray(u))
+            return (np.asarray(o["value"], np.float64),
+                    np.asarray(self.T.T @ o["grad"], np.float64))
+
+        shapes = (jax.ShapeDtypeStruct((), jnp.float64),
+                  jax.ShapeDtypeStruct((size,), jnp.float64))
+
+        @jax.custom_vjp
+        def value_fn(u):
+            return jax.pure_callback(host, shapes, u)[0]
+
+        def value_fwd(u):
+            return jax.pure_callback(host, shapes, u)
+
+        def value_bwd(g, ct):
+            return (ct * g,)
+
+        value_fn.defvjp(value_fwd, value_bwd)
+        self.opt = optax.lbfgs(memory_size=memory_size, scale_init_precond=False,
+                               linesearch=optax.scale_by_zoom_linesearch(
+                                   max_linesearch_steps=max_linesearch_steps,
+                                   initial_guess_strategy="one"))
+        value_and_grad = optax.value_and_grad_from_state(value_fn)
+        opt = self.opt
+
+        @jax.jit
+        def step(u, state):
+            value, grad = value_and_grad(u, state=state)
+            updates, state = opt.update(grad, state, u, value=value, grad=grad,
+                                        value_fn=value_fn)
+            return optax.apply_updates(u, updates), state
+
+        self.step = step
+
+    def _precondition(self, x: np.ndarray, out: Mapping, lam: float = 1e-2):
+        n = float(out["n_active"])
+        F = np.asarray(out["JtJ"]) / n
+        dg = np.diag(F)
+        floor = 1e-12 * max(float(dg.max()), 1e-300)
+        A = F + np.diag(lam * dg + floor)
+        try:
+            L = np.linalg.cholesky(A)
+            self.T = np.linalg.inv(L).T
+        except np.linalg.LinAlgError:
+            self.T = np.diag(1.0 / np.sqrt(np.maximum(dg, floor)))
+        self.x_s = np.asarray(x, dtype=np.float64).copy()
+
+    def run(self, x: np.ndarray, *, max_iter: int, ftol: float, progress: _Progress,
+            stage: str, refresh: int = 8) -> tuple[np.ndarray, int]:
+        """Minimise from ``x``; stop after ``max_iter`` iterations or when an iteration lowers
+        chi2 by less than ``ftol`` (absolute, chi2 units) twice in a row. Returns the best
+        point seen and the number of iterations."""
+        import jax.numpy as jnp
+
+        best_x = np.asarray(x, dtype=np.float64).copy()
+        out = self.obj(best_x)
+        n = float(out["n_active"])
+        best_chi2 = float(out["chi2"])
+        prev, small, it = best_chi2, 0, 0
+        while it < max_iter and small < 2:
+            out = self.obj(best_x)
+            self._precondition(best_x, out)
+            u = jnp.zeros(best_x.size)
+            state = self.opt.init(u)
+            for _ in range(refresh):
+                it += 1
+                u, state = self.step(u, state)
+                x_new = self.x_s + self.T @ np.asarray(u)
+                o = self.obj(x_new)
+                chi2 = float(o["chi2"])
+                if math.isfinite(chi2) and chi2 <= best_chi2 and bool(np.all(o["ok"])):
+                    best_x, best_chi2 = x_new.copy(), chi2
+                progress.update({"stage": stage, "method": "lbfgs", "iteration": it,
+                                 "chi2_per_n": chi2 / n,
+                                 "params": self.obj.problem.physical(x_new)})
+                small = small + 1 if prev - chi2 < ftol else 0
+                prev = chi2
+                if small >= 2 or it >= max_iter:
+                    break
+        return best_x, it
+
+
+def _gn_decrease(A: np.ndarray, g: np.ndarray) -> float:
+    """``g^T A^+ g``: the decrease of chi2 the undamped Gauss-Newton step would give if the
+    problem were linear (chi2 units; ``A = J^T J``, ``g = J^T r``)."""
+    try:
+        step = np.linalg.lstsq(A, g, rcond=1e-13)[0]
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(max(g @ step, 0.0))
+
+
+def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: _Progress,
+        stage: str, lam0: float = 1e-3) -> tuple[np.ndarray, int, bool]:
+    """Levenberg-Marquardt on the residuals of ``obj``.
+
+    The step solves ``(J^T J + lam D) dx = -J^T r`` with ``D = diag(J^T J)``; ``lam`` follows
+    Nielsen's rule from the gain ratio ``rho = (actual decrease) / (decrease predicted by the
+    linear model)``: on acceptance ``lam *= max(1/3, 1 - (2 rho - 1)^3)``, on rejection
+    ``lam *= nu, nu *= 2``. Converged when the undamped Gauss-Newton step would lower chi2 by
+    less than ``tol`` (chi2 units; a change of 1 is one standard deviation of one parameter),
+    or when no step lowers it (a minimum to within the integration noise: a rejected step whose
+    predicted decrease is below ``10 tol`` ends the search). A trial point whose simulation
+    fails is rejected like a worse one.
+
+    Returns ``(x, iterations, converged)``."""
     out = obj(x)
-    n = float(out["n_active"])
-    diag = np.sum(out["J"] ** 2, axis=0) / n
-    d = 1.0 / np.sqrt(np.maximum(diag, 1e-12 * max(diag.max(), 1e-300)))
-    d = np.where(np.isfinite(d), d, 1.0)
-    x_s = np.asarray(x, dtype=np.float64)
-
-    def host(u):
-        o = obj(x_s + d * np.asarray(u))
-        return (np.asarray(o["value"], np.float64),
-                np.asarray(o["grad"] * d, np.float64))
-
-    shapes = (jax.ShapeDtypeStruct((), jnp.float64),
-              jax.ShapeDtypeStruct((x_s.size,), jnp.float64))
-
-    @jax.custom_vjp
-    def value_fn(u):
-        return jax.pure_callback(host, shapes, u)[0]
-
-    def value_fwd(u):
-        v, g = jax.pure_callback(host, shapes, u)
-        return v, g
-
-    def value_bwd(g, ct):
-        return (ct * g,)
-
-    value_fn.defvjp(value_fwd, value_bwd)
-    opt = optax.lbfgs(memory_size=20, linesearch=optax.scale_by_zoom_linesearch(
-        max_linesearch_steps=20, initial_guess_strategy="one"))
-    value_and_grad = optax.value_and_grad_from_state(value_fn)
-
-    @jax.jit
-    def step(u, state):
-        value, grad = value_and_grad(u, state=state)
-        updates, state = opt.update(grad, state, u, value=value, grad=grad,
-                                    value_fn=value_fn)
-        return optax.apply_updates(u, updates), state, value, grad
-
-    u = jnp.zeros(x_s.size)
-    state = opt.init(u)
-    best_u, best_v = np.zeros(x_s.size), float(out["value"])
-    prev = best_v
-    it = 0
-    for it in range(1, max_iter + 1):
-        u, state, value, grad = step(u, state)
-        v_new = float(optax.tree.get(state, "value"))
-        u_np = np.asarray(u)
-        if math.isfinite(v_new) and v_new <= best_v:
-            best_u, best_v = u_np.copy(), v_new
-        o = obj(x_s + d * u_np)
-        progress.update({"stage": stage, "method": "lbfgs", "iteration": it,
-                         "chi2_per_n": 2.0 * float(o["value"]),
-                         "params": obj.problem.physical(x_s + d * u_np)})
-        gnorm = float(np.linalg.norm(np.asarray(optax.tree.get(state, "grad"))))
-        if gnorm < gtol:
-            break
-        if abs(prev - v_new) <= ftol * max(abs(v_new), 1e-300) and it > 1:
-            break
-        prev = v_new
-    return x_s + d * best_u, it
-
-
-def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, ftol: float, xtol: float,
-        progress: _Progress, stage: str, lam0: float = 1e-3) -> tuple[np.ndarray, int, bool]:
-    """Levenberg-Marquardt on the residuals of ``obj``: the step solves
-    ``(J^T J + lam diag(J^T J)) dx = -J^T r``; ``lam`` shrinks by 3 on a decrease of the cost and
-    grows by 10 otherwise. Converged when the relative decrease of chi2 is below ``ftol`` and the
-    step is below ``xtol`` in scaled coordinates (``sqrt(diag(J^T J)) dx``, i.e. in units of the
-    parameter's marginal standard error at chi2/n = 1) after an accepted step."""
-    out = obj(x)
-    lam = lam0
+    lam, nu = lam0, 2.0
     chi2 = float(out["chi2"])
     converged = False
     it = 0
-    for it in range(1, max_iter + 1):
-        J, r = out["J"], out["r"]
-        A = J.T @ J
-        g = J.T @ r
+    while it < max_iter:
+        A, g = np.asarray(out["JtJ"]), np.asarray(out["Jtr"])
+        if _gn_decrease(A, g) < tol and bool(np.all(out["ok"])):
+            converged = True
+            break
+        it += 1
         dg = np.maximum(np.diag(A), 1e-12 * max(np.diag(A).max(), 1e-300))
         accepted = False
         for _ in range(12):
@@ -320,32 +382,33 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, ftol: float, xtol: flo
                 dx = -np.linalg.solve(M, g)
             except np.linalg.LinAlgError:
                 dx = -np.linalg.lstsq(M, g, rcond=None)[0]
+            predicted = -(2.0 * g @ dx + dx @ A @ dx)
             trial = obj(x + dx)
             c_new = float(trial["chi2"])
             if math.isfinite(c_new) and c_new < chi2 and bool(np.all(trial["ok"])):
+                rho = (chi2 - c_new) / max(predicted, 1e-300)
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+                nu = 2.0
                 accepted = True
                 break
-            lam *= 10.0
+            if predicted < 10.0 * tol:
+                break      # the linear model promises nothing: at the integration noise floor
+            lam *= nu
+            nu *= 2.0
         if not accepted:
             converged = bool(np.all(out["ok"]))   # no decrease possible: a minimum
             break
-        step = float(np.max(np.abs(np.sqrt(dg) * dx)))
-        rel = (chi2 - c_new) / max(chi2, 1e-300)
         x, out, chi2 = x + dx, trial, c_new
-        lam = max(lam / 3.0, 1e-12)
         progress.update({"stage": stage, "method": "lm", "iteration": it,
                          "chi2_per_n": chi2 / float(out["n_active"]),
                          "params": obj.problem.physical(x)})
-        if rel < ftol and step < xtol:
-            converged = True
-            break
     return x, it, converged
 
 
 # -- statistics ----------------------------------------------------------------------------
 
 def _statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
-    J, r = np.asarray(out["J"]), np.asarray(out["r"])
+    r = np.asarray(out["r"])
     used = np.asarray(out["used"], dtype=bool)
     chi2 = float(np.sum(r**2))
     n = int(used.sum())
@@ -353,7 +416,7 @@ def _statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
     P = problem.n_phys
     dof = max(n - p, 1)
     s2 = chi2 / dof
-    F = J.T @ J
+    F = np.asarray(out["JtJ"])
     Fpp, Fpn, Fnn = F[:P, :P], F[:P, P:], F[P:, P:]
     if Fnn.size:
         S = Fpp - Fpn @ np.linalg.pinv(Fnn, rcond=1e-13, hermitian=True) @ Fpn.T
@@ -447,6 +510,100 @@ def _drop_fits(problem: Problem, x: np.ndarray, out: Mapping) -> list[DropFit]:
 
 # -- the fitter ----------------------------------------------------------------------------
 
+#: Default search box of the first-horizon scan (physical values). Names not listed: the
+#: guess times [1/3, 3] on a log scale, or the guess +- max(|guess|, floor) on a linear one.
+SEARCH_BOX = {"mu11": (0.02, 1.0), "mu33": (0.05, 1.5), "mu55": (0.002, 0.1),
+              "mu66": (0.01, 1.0), "Cmq": (-0.3, 0.05), "z_cp": (-2.0, 2.0)}
+
+
+def _scan_points(problem: Problem, search: Mapping | None, per_dim: int | None) -> list[dict]:
+    """Points of the physical parameters to score on the first horizon: a grid of
+    ``per_dim`` values per parameter (default 5 for one or two parameters, 3 for three),
+    log-spaced for ratios; four or more parameters: 27 points of a fixed quasi-random
+    (Halton) sequence over the box."""
+    box = dict(SEARCH_BOX)
+    box.update(search or {})
+    axes = []
+    for spec in problem.specs:
+        g = problem.guess[spec.name]
+        if spec.kind == "mu15":
+            axes.append(("lin", g, g))
+            continue
+        if spec.name in box:
+            lo, hi = (float(v) for v in box[spec.name])
+        elif spec.kind == "log":
+            lo, hi = g / 3.0, g * 3.0
+        else:
+            w = max(abs(g), 0.1)
+            lo, hi = g - w, g + w
+        axes.append(("log" if spec.kind == "log" and lo > 0 else "lin", lo, hi))
+
+    def value(axis, u):
+        kind, lo, hi = axis
+        if lo == hi:
+            return lo
+        return math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo))) if kind == "log" \
+            else lo + u * (hi - lo)
+
+    P = len(axes)
+    if P <= 3:
+        n = per_dim or (5 if P <= 2 else 3)
+        us = np.linspace(0.0, 1.0, n)
+        grid = np.stack(np.meshgrid(*([us] * P), indexing="ij"), -1).reshape(-1, P)
+    else:
+        primes = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47]
+        grid = np.array([[_halton(i + 1, primes[j % len(primes)]) for j in range(P)]
+                         for i in range(27)])
+    return [{s.name: value(a, u) for s, a, u in zip(problem.specs, axes, row)}
+            for row in grid]
+
+
+def _halton(i: int, base: int) -> float:
+    f, r = 1.0, 0.0
+    while i > 0:
+        f /= base
+        r += f * (i % base)
+        i //= base
+    return r
+
+
+def _stage(problem: Problem, obj: _Objective, lbfgs: "_LBFGS | None", x: np.ndarray,
+           index: int, horizons: Sequence[float], opts: dict,
+           progress: _Progress) -> tuple[np.ndarray, dict, bool]:
+    """One stage of the continuation: on a horizon before the last, L-BFGS (when ``lbfgs``
+    is given) then Levenberg-Marquardt to ``stage_tol``; on the whole record,
+    Levenberg-Marquardt to ``tol``. Returns ``(x, record, converged)``."""
+    h = horizons[index]
+    last = index == len(horizons) - 1
+    full = problem.duration
+    obj.horizon = None if last else float(h)
+    label = f"stage {index + 1}/{len(horizons)} [{min(h, full):.3g} s]"
+    t0 = _time.perf_counter()
+    n_eval0 = obj.evaluations
+    use_lbfgs = lbfgs is not None and not last and opts["lbfgs_iterations"] > 0
+    progress.start(label, opts["lm_iterations"] if last else opts["stage_lm_iterations"]
+                   + (opts["lbfgs_iterations"] if use_lbfgs else 0))
+    it_lbfgs = it_lm = 0
+    conv = False
+    if use_lbfgs:
+        x, it_lbfgs = lbfgs.run(x, max_iter=opts["lbfgs_iterations"], ftol=opts["stage_tol"],
+                                progress=progress, stage=label)
+    if last:
+        x, it_lm, conv = _lm(obj, x, max_iter=opts["lm_iterations"], tol=opts["tol"],
+                             progress=progress, stage=label)
+    elif opts["stage_lm_iterations"] > 0:
+        x, it_lm, _ = _lm(obj, x, max_iter=opts["stage_lm_iterations"],
+                          tol=opts["stage_tol"], progress=progress, stage=label)
+    progress.close()
+    out = obj(x)
+    record = {"horizon_s": float(min(h, full)), "lbfgs_iterations": int(it_lbfgs),
+              "lm_iterations": int(it_lm), "evaluations": obj.evaluations - n_eval0,
+              "chi2": float(out["chi2"]),
+              "chi2_per_n": float(out["chi2"]) / float(out["n_active"]),
+              "parameters": problem.physical(x), "seconds": _time.perf_counter() - t0}
+    return x, record, conv
+
+
 def default_horizons(duration: float, first: float = 5.0, growth: float = 2.0) -> list[float]:
     """``first, first*growth, first*growth^2, ...`` (s) below ``duration``, then ``duration``."""
     if not (first > 0 and growth > 1):
@@ -459,50 +616,34 @@ def default_horizons(duration: float, first: float = 5.0, growth: float = 2.0) -
     return out
 
 
-def _run_from(problem: Problem, obj: _Objective, x0: np.ndarray, horizons: Sequence[float],
-              *, lbfgs_iterations: int, lm_iterations: int, stage_lm_iterations: int,
-              progress: _Progress) -> tuple[np.ndarray, list, bool]:
-    x = np.asarray(x0, dtype=np.float64).copy()
-    stages = []
-    full = problem.duration
-    for i, h in enumerate(horizons):
-        last = i == len(horizons) - 1
-        obj.horizon = None if last else float(h)
-        label = f"stage {i + 1}/{len(horizons)} [{h:.3g} s]"
-        t0 = _time.perf_counter()
-        total = (lm_iterations if last else lbfgs_iterations + stage_lm_iterations)
-        progress.start(label, total)
-        it_lbfgs = 0
-        if not last and lbfgs_iterations > 0:
-            x, it_lbfgs = _lbfgs_stage(obj, x, max_iter=lbfgs_iterations, gtol=1e-6,
-                                       ftol=1e-10, progress=progress, stage=label)
-        if last:
-            x, it_lm, conv = _lm(obj, x, max_iter=lm_iterations, ftol=1e-9, xtol=1e-4,
-                                 progress=progress, stage=label)
-        else:
-            x, it_lm, conv = _lm(obj, x, max_iter=stage_lm_iterations, ftol=1e-8, xtol=1e-3,
-                                 progress=progress, stage=label)
-        progress.close()
-        out = obj(x)
-        stages.append({"horizon_s": float(min(h, full)), "lbfgs_iterations": int(it_lbfgs),
-                       "lm_iterations": int(it_lm), "chi2_per_n": float(out["chi2"])
-                       / float(out["n_active"]), "parameters": problem.physical(x),
-                       "seconds": _time.perf_counter() - t0})
-    return x, stages, conv
-
-
 def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
              guess: Mapping[str, float] | None = None,
              signals: Iterable[str] | None = None, sigma: Mapping[str, Any] | None = None,
              wind: bool = False, refine_initial: bool = False,
              horizons: Sequence[float] | None = None, first_horizon: float = 5.0,
-             growth: float = 2.0, lbfgs_iterations: int = 40, stage_lm_iterations: int = 8,
-             lm_iterations: int = 30, restarts: Sequence[Mapping[str, float]] | None = None,
-             restart_chi2: float = 2.0, rtol: float = 1e-7, atol: float = 1e-9,
-             solver: str = "tsit5", max_steps: int = 20_000,
-             progress: bool | Callable[[dict], None] = False,
+             growth: float = 2.0, method: str = "lbfgs", lbfgs_iterations: int = 12,
+             stage_lm_iterations: int = 15, stage_tol: float = 1.0, tol: float = 0.05,
+             lm_iterations: int = 30, scan: bool = True, search: Mapping | None = None,
+             scan_points: int | None = None, starts: int = 2, restart_chi2: float = 2.0,
+             rtol: float = 1e-6, atol: float = 1e-8, solver: str = "tsit5",
+             max_steps: int = 20_000, progress: bool | Callable[[dict], None] = False,
              labels: Sequence[str] | None = None) -> FitResult:
     """Identify shared physical parameters from one or more drop tests.
+
+    The procedure (see the module docstring for the statistics):
+
+    1. **scan**: the cost over the first horizon ``T_1`` at the first guess and at a grid of
+       the free parameters over a search box (:data:`SEARCH_BOX`), nuisance parameters at
+       their start estimates;
+    2. **first stage, multi-start**: from the ``starts`` best scan points, L-BFGS and
+       Levenberg-Marquardt over ``T_1``; the best result goes on;
+    3. **continuation**: horizons ``T_1 growth^k`` up to the whole record, each stage
+       warm-started from the last;
+    4. **polish**: Levenberg-Marquardt on the whole record to ``tol``, whose Gauss-Newton
+       matrix gives the covariance.
+
+    If the final reduced chi2 exceeds ``restart_chi2``, steps 3-4 are repeated from the other
+    first-stage results and the best fit is kept.
 
     Args:
         drops: :class:`fit.droptest.DropTest` objects or paths of drop-test files.
@@ -516,12 +657,20 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
         refine_initial: also fit the initial state of drops whose file gives one.
         horizons: the continuation stages, s (default :func:`default_horizons` with
             ``first_horizon`` and ``growth``); the last is always the whole record.
-        lbfgs_iterations, stage_lm_iterations: per stage before the last.
-        lm_iterations: of the final Levenberg-Marquardt polish.
-        restarts: further first guesses (name -> value) tried when the fit from ``guess``
-            ends with reduced chi2 above ``restart_chi2`` (default: a small set spanning
-            ``mu11`` in [0.05, 0.6] and ``mu33`` in [0.1, 1.0]); the best fit is kept.
-        rtol, atol, solver, max_steps: of the simulations.
+        method: the optimiser of the stages before the last: ``"lbfgs"`` (``optax.lbfgs``,
+            preconditioned, then Levenberg-Marquardt) or ``"lm"`` (Levenberg-Marquardt only).
+        lbfgs_iterations, stage_lm_iterations: the most iterations of L-BFGS and then of
+            Levenberg-Marquardt on each horizon before the last.
+        stage_tol: a stage ends when the Gauss-Newton step would lower chi2 by less than this
+            (chi2 units), or L-BFGS lowers it by less twice in a row.
+        tol: the same for the final polish (its convergence test).
+        lm_iterations: the most iterations of the final polish.
+        scan: score the search grid before the first stage (else start from ``guess`` only).
+        search: name -> (low, high) overriding :data:`SEARCH_BOX`.
+        scan_points: grid values per parameter (default 5 for up to two parameters).
+        starts: how many of the best scan points start the first stage.
+        restart_chi2: reduced chi2 above which the fit is retried from the other starts.
+        rtol, atol, solver, max_steps: of the simulations (``paradyn_jax.simulate``).
         progress: True for a progress display on stderr (tqdm), or a callback receiving
             ``{"stage", "method", "iteration", "chi2_per_n", "params"}``.
         labels: names of the drops in reports (default: file names or ``drop<k>``).
@@ -530,46 +679,70 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
         :class:`FitResult`.
 
     Raises:
-        FitError: an unknown free name, a bad guess or sigma, no drop.
+        FitError: an unknown free name, a bad guess, sigma or option; no drop.
         fit.droptest.DropTestError: a drop file that cannot be read.
     """
     t_start = _time.perf_counter()
     if isinstance(free, str):
         free = [f.strip() for f in free.split(",") if f.strip()]
+    if method not in ("lbfgs", "lm"):
+        raise FitError(f"method: must be 'lbfgs' or 'lm', got {method!r}")
+    if starts < 1:
+        raise FitError(f"starts: must be >= 1, got {starts!r}")
     problem = Problem(list(drops), free, guess=guess, signals=signals, sigma=sigma,
                       wind=wind, refine_initial=refine_initial, rtol=rtol, atol=atol,
                       solver=solver, max_steps=max_steps, labels=labels)
     if horizons is None:
         horizons = default_horizons(problem.duration, first_horizon, growth)
     else:
-        horizons = sorted(float(h) for h in horizons if h < problem.duration * 0.999)
+        horizons = sorted(float(h) for h in horizons if 0 < h < problem.duration * 0.999)
         horizons.append(problem.duration)
     obj = _Objective(problem)
     prog = _Progress(progress)
+    opts = dict(lbfgs_iterations=lbfgs_iterations, lm_iterations=lm_iterations,
+                stage_lm_iterations=stage_lm_iterations, stage_tol=stage_tol, tol=tol)
+    lbfgs = _LBFGS(obj, problem.n_x) if method == "lbfgs" else None
+
+    # 1. Scan the first horizon.
     t_c = _time.perf_counter()
     obj.horizon = horizons[0] if len(horizons) > 1 else None
-    obj(problem.x0)
+    first = obj(problem.x0)
     compile_seconds = _time.perf_counter() - t_c
+    candidates = [(float(first["chi2"]), dict(problem.guess), problem.x0)]
+    if scan:
+        for point in _scan_points(problem, search, scan_points):
+            try:
+                xp = problem.x_from(point)
+            except FitError:
+                continue
+            candidates.append((float(obj(xp)["chi2"]), point, xp))
+    candidates.sort(key=lambda c: c[0])
+    scan_record = [{"parameters": c[1], "chi2": c[0]} for c in candidates]
 
-    kwargs = dict(lbfgs_iterations=lbfgs_iterations, lm_iterations=lm_iterations,
-                  stage_lm_iterations=stage_lm_iterations, progress=prog)
-    x, stages, conv = _run_from(problem, obj, problem.x0, horizons, **kwargs)
-    obj.horizon = None
-    out = obj(x)
-    st = _statistics(problem, x, out)
-    starts = [{"guess": dict(problem.guess), "reduced_chi2": st["s2"]}]
-    if st["s2"] > restart_chi2:
-        for g in _restart_guesses(problem, restarts):
-            x_try, stages_try, conv_try = _run_from(problem, obj, problem.x_from(g),
-                                                    horizons, **kwargs)
-            obj.horizon = None
-            out_try = obj(x_try)
-            st_try = _statistics(problem, x_try, out_try)
-            starts.append({"guess": {**problem.guess, **g}, "reduced_chi2": st_try["s2"]})
-            if st_try["chi2"] < st["chi2"]:
-                x, stages, conv, out, st = x_try, stages_try, conv_try, out_try, st_try
-            if st["s2"] <= restart_chi2:
-                break
+    # 2. First stage from the best few.
+    firsts = []
+    for chi2, point, xp in candidates[:starts]:
+        x1, rec, conv1 = _stage(problem, obj, lbfgs, xp, 0, horizons, opts, prog)
+        firsts.append((rec["chi2"], x1, rec, conv1, point))
+    firsts.sort(key=lambda f: f[0])
+
+    # 3-4. Continuation and polish, from the best first stage (others on a poor fit).
+    best = None
+    tried = []
+    for chi2_1, x1, rec1, conv1, point in firsts:
+        x, stages, conv = x1, [rec1], conv1
+        for i in range(1, len(horizons)):
+            x, rec, conv = _stage(problem, obj, lbfgs, x, i, horizons, opts, prog)
+            stages.append(rec)
+        obj.horizon = None
+        out = obj(x)
+        st = _statistics(problem, x, out)
+        tried.append({"start": point, "reduced_chi2": st["s2"]})
+        if best is None or st["chi2"] < best[4]["chi2"]:
+            best = (x, stages, conv, out, st)
+        if best[4]["s2"] <= restart_chi2:
+            break
+    x, stages, conv, out, st = best
     warnings = []
     ok_all = bool(np.all(out["ok"]))
     if not ok_all:
@@ -595,20 +768,8 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
         n_parameters=problem.n_x, chi2_per_n=st["chi2"] / max(st["n"], 1),
         reduced_chi2=st["s2"], condition_number=st["cond"], identifiable=st["identifiable"],
         converged=bool(conv and ok_all), warnings=warnings,
-        drops=_drop_fits(problem, x, out), stages=stages, starts=starts,
+        drops=_drop_fits(problem, x, out), stages=stages,
+        starts=[{"guess": {k: float(v) for k, v in f[4].items()},
+                 "first_stage_chi2_per_n": f[2]["chi2_per_n"]} for f in firsts],
+        scan=scan_record, tried=tried, evaluations=obj.evaluations,
         seconds=_time.perf_counter() - t_start, compile_seconds=compile_seconds, x=x)
-
-
-def _restart_guesses(problem: Problem, restarts) -> list[dict]:
-    if restarts is not None:
-        return [dict(g) for g in restarts]
-    grid = []
-    for mu11, mu33 in ((0.1, 0.2), (0.4, 0.8), (0.1, 0.8), (0.4, 0.2), (0.25, 0.5)):
-        g = {}
-        if "mu11" in problem.names:
-            g["mu11"] = mu11
-        if "mu33" in problem.names:
-            g["mu33"] = mu33
-        if g:
-            grid.append(g)
-    return grid

@@ -482,8 +482,8 @@ class Problem:
     def __init__(self, drops, free: Sequence[str] = ("mu11", "mu33"), *,
                  guess: Mapping[str, float] | None = None,
                  signals: Iterable[str] | None = None, sigma: Mapping[str, Any] | None = None,
-                 wind: bool = False, refine_initial: bool = False, rtol: float = 1e-7,
-                 atol: float = 1e-9, solver: str = "tsit5", max_steps: int = 20_000,
+                 wind: bool = False, refine_initial: bool = False, rtol: float = 1e-6,
+                 atol: float = 1e-8, solver: str = "tsit5", max_steps: int = 20_000,
                  labels: Sequence[str] | None = None):
         import jax
         if not jax.config.jax_enable_x64:
@@ -543,7 +543,7 @@ class Problem:
         self.x0 = np.concatenate([xi0] + [p.eta0[p.free] for p in prepared])
         self.n_data = int(sum(_count_finite(p) for p in prepared))
         self._build_groups()
-        self._evaluate = None
+        self._arrays_device = None
 
     # -- layout ---------------------------------------------------------------------------
     def x_from(self, phys: Mapping[str, float] | None = None,
@@ -648,120 +648,56 @@ class Problem:
                                       columns=columns))
 
     # -- the model ------------------------------------------------------------------------
-    def _drop_residual(self, z, data, system, horizon, names):
-        """Weighted residuals of one drop (rows,) and its predictions, at the full local
-        vector ``z = (physical internal (P), nuisance (15))``."""
-        import diffrax
-        import jax.numpy as jnp
-        import paradyn_jax as pj
-        from .signals import model_signals
-        P = self.n_phys
-        system, _ = apply_physical(system, self.specs, z[:P])
-        eta = z[P:]
-        system = pj.replace(system, wind_ned=eta[WIND])
-        y0 = initial_state_from_nuisance(eta, data["q_ref"])
-        t = data["time"]
-        t_end = t[0] + horizon
-        ts = jnp.minimum(t, t_end)
-        sol = pj.simulate(system, y0, ts, rtol=self.rtol, atol=self.atol, solver=self.solver,
-                          max_steps=self.max_steps, throw=False,
-                          adjoint=diffrax.ForwardMode())
-        pred = model_signals(system, sol.ys, names)
-        active = t <= t_end
-        parts, weights = [], []
-        for name in names:
-            w = data[f"w_{name}"]
-            a = active if w.ndim == 1 else active[:, None]
-            w = jnp.where(a, w, 0.0)
-            d = data[f"y_{name}"] - pred[name]
-            if name in ANGLE_SIGNALS:
-                d = jnp.arctan2(jnp.sin(d), jnp.cos(d))
-            used = w > 0
-            parts.append(jnp.where(used, d * w, 0.0).ravel())
-            weights.append(used.ravel())
-        r = jnp.concatenate(parts)
-        used = jnp.concatenate(weights)
-        ok = sol.ok & jnp.all(jnp.isfinite(r))
-        r = jnp.where(ok, r, jnp.where(used, FAIL_RESIDUAL, 0.0))
-        return r, (ok, used, pred)
+    @property
+    def layout(self) -> "_Layout":
+        """The static description of the problem (hashable): equal layouts share one
+        compiled program, whatever the data."""
+        return _Layout(specs=tuple(self.specs), n_phys=self.n_phys, n_x=self.n_x,
+                       groups=tuple((g.names, g.n_max) for g in self.groups),
+                       rtol=float(self.rtol), atol=float(self.atol), solver=self.solver,
+                       max_steps=self.max_steps)
 
-    def _group_eval(self, g: _Group, x_ext, horizon, jacobian: bool):
-        import jax
-        import jax.numpy as jnp
-        gather = jnp.asarray(g.gather)
-        base = jnp.concatenate([jnp.zeros((gather.shape[0], self.n_phys)),
-                                jnp.asarray(g.data["eta0"])], axis=1)
-        Z = jnp.where(gather >= 0, x_ext[jnp.maximum(gather, 0)], base)
-        data = {k: jnp.asarray(v) for k, v in g.data.items()}
+    @property
+    def arrays(self) -> list:
+        """The data of the problem, a pytree of arrays (one dict per group)."""
+        return [{"data": g.data, "systems": g.systems, "gather": g.gather, "basis": g.basis,
+                 "columns": g.columns} for g in self.groups]
 
-        def one(z, basis, d, system):
-            def f(c):
-                r, aux = self._drop_residual(z + basis @ c, d, system, horizon, g.names)
-                return r, (r, aux)
-            if jacobian:
-                J, (r, aux) = jax.jacfwd(f, has_aux=True)(jnp.zeros(basis.shape[1]))
-                ok = aux[0]
-                J = jnp.where(ok & jnp.isfinite(J), J, 0.0)
-            else:
-                r, (_, aux) = f(jnp.zeros(basis.shape[1]))
-                J = None
-            return r, J, aux
-
-        return jax.vmap(one)(Z, jnp.asarray(g.basis), data, g.systems)
-
-    def _evaluate_impl(self, x, horizon):
-        """All residuals, the global Jacobian, the normalised cost and its gradient."""
-        import jax.numpy as jnp
-        x_ext = jnp.concatenate([x, jnp.zeros((1,), x.dtype)])
-        rs, Js, oks, useds, preds = [], [], [], [], []
-        for g in self.groups:
-            r, J, (ok, used, pred) = self._group_eval(g, x_ext, horizon, jacobian=True)
-            K, M, L = J.shape
-            cols = jnp.asarray(g.columns)
-            full = jnp.zeros((K, M, self.n_x + 1), x.dtype)
-            full = full.at[jnp.arange(K)[:, None, None], jnp.arange(M)[None, :, None],
-                           cols[:, None, :]].add(J)
-            rs.append(r.reshape(-1))
-            Js.append(full[:, :, :self.n_x].reshape(K * M, self.n_x))
-            oks.append(ok)
-            useds.append(used.reshape(-1))
-            preds.append(pred)
-        r = jnp.concatenate(rs)
-        J = jnp.concatenate(Js, axis=0)
-        used = jnp.concatenate(useds)
-        n_active = jnp.maximum(jnp.sum(used), 1)
-        chi2 = jnp.sum(r**2)
-        value = 0.5 * chi2 / n_active
-        grad = (J.T @ r) / n_active
-        return {"value": value, "grad": grad, "chi2": chi2, "n_active": n_active, "r": r,
-                "J": J, "ok": jnp.concatenate(oks), "used": used, "pred": preds}
+    def _horizon(self, horizon):
+        return self.duration + 1.0 if horizon is None else float(horizon)
 
     def evaluate(self, x, horizon: float | None = None) -> dict:
-        """Residuals and Jacobian at the internal point ``x`` over the first ``horizon``
-        seconds of each drop (default: the whole record), from one jit-compiled program.
+        """Residuals and Gauss-Newton quantities at the internal point ``x`` over the first
+        ``horizon`` seconds of each drop (default: the whole record), from one jit-compiled
+        program, shared by every problem of the same :attr:`layout` (compiled on first use).
 
         Returns a dict of NumPy arrays: ``value`` (the normalised cost ``chi2 / (2 n)``),
-        ``grad`` (its gradient, (n_x,)), ``chi2``, ``n_active`` (samples in the horizon),
-        ``r`` (residuals, padded layout), ``J`` ((rows, n_x)), ``ok`` (per drop, in group
-        order), ``used`` (which residual rows carry data), ``pred`` (per group, name ->
-        (K, N[, 3]) predictions)."""
+        ``grad`` (its gradient ``J^T r / n``, (n_x,)), ``chi2 = sum r^2``, ``n_active``
+        (samples in the horizon, ``n``), ``r`` (residuals, padded layout), ``JtJ``
+        ((n_x, n_x), the Gauss-Newton matrix = Fisher information), ``Jtr``, ``ok`` (per
+        drop, in :meth:`drop_order`), ``used`` (which residual rows carry data), ``pred``
+        (per group, name -> (K, N[, 3]) predictions)."""
         import jax
         import jax.numpy as jnp
-        if self._evaluate is None:
-            self._evaluate = jax.jit(self._evaluate_impl)
-        h = self.duration + 1.0 if horizon is None else float(horizon)
-        out = self._evaluate(jnp.asarray(x, dtype=jnp.float64), jnp.asarray(h, jnp.float64))
+        if self._arrays_device is None:
+            self._arrays_device = jax.tree.map(jnp.asarray, self.arrays)
+        out = _evaluate_jit(self.layout, self._arrays_device,
+                            jnp.asarray(x, dtype=jnp.float64),
+                            jnp.asarray(self._horizon(horizon), jnp.float64))
         return jax.tree.map(np.asarray, out)
 
     def residual_fn(self, horizon: float | None = None):
-        """A jax function ``x -> r`` (primal only; for checks). Not jitted."""
+        """A jax function ``x -> r`` (residuals only, padded layout; for checks). Not
+        jitted."""
         import jax.numpy as jnp
-        h = self.duration + 1.0 if horizon is None else float(horizon)
+        layout, arrays = self.layout, self.arrays
+        h = jnp.asarray(self._horizon(horizon))
 
         def fn(x):
             x_ext = jnp.concatenate([x, jnp.zeros((1,), x.dtype)])
-            return jnp.concatenate([self._group_eval(g, x_ext, jnp.asarray(h), False)[0]
-                                    .reshape(-1) for g in self.groups])
+            return jnp.concatenate([
+                _group_eval(layout, gi, arrays[gi], x_ext, h, False)[0].reshape(-1)
+                for gi in range(len(layout.groups))])
         return fn
 
     def drop_order(self) -> list[int]:
@@ -803,6 +739,135 @@ class Problem:
                 return {name: np.asarray(out["pred"][gi][name][i][:n])
                         for name in self.drops[k].names}
         raise IndexError(k)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Static (hashable) description of a problem: the jit cache key of :func:`_evaluate`."""
+
+    specs: tuple
+    n_phys: int
+    n_x: int
+    groups: tuple          # per group: (signal names, padded sample count)
+    rtol: float
+    atol: float
+    solver: str
+    max_steps: int
+
+
+def _drop_residual(layout: _Layout, names: tuple, z, data, system, horizon):
+    """Weighted residuals of one drop (rows,) and ``(ok, used, predictions)`` at the full
+    local vector ``z = (physical internal (P), nuisance (15))``, over ``horizon`` s."""
+    import diffrax
+    import jax.numpy as jnp
+    import paradyn_jax as pj
+    from .signals import model_signals
+    P = layout.n_phys
+    system, _ = apply_physical(system, layout.specs, z[:P])
+    eta = z[P:]
+    system = pj.replace(system, wind_ned=eta[WIND])
+    y0 = initial_state_from_nuisance(eta, data["q_ref"])
+    t = data["time"]
+    t_end = t[0] + horizon
+    ts = jnp.minimum(t, t_end)
+    sol = pj.simulate(system, y0, ts, rtol=layout.rtol, atol=layout.atol,
+                      solver=layout.solver, max_steps=layout.max_steps, throw=False,
+                      adjoint=diffrax.ForwardMode())
+    pred = model_signals(system, sol.ys, names)
+    active = t <= t_end
+    parts, weights = [], []
+    for name in names:
+        w = data[f"w_{name}"]
+        a = active if w.ndim == 1 else active[:, None]
+        w = jnp.where(a, w, 0.0)
+        d = data[f"y_{name}"] - pred[name]
+        if name in ANGLE_SIGNALS:
+            d = jnp.arctan2(jnp.sin(d), jnp.cos(d))
+        used = w > 0
+        parts.append(jnp.where(used, d * w, 0.0).ravel())
+        weights.append(used.ravel())
+    r = jnp.concatenate(parts)
+    used = jnp.concatenate(weights)
+    ok = sol.ok & jnp.all(jnp.isfinite(r))
+    r = jnp.where(ok, r, jnp.where(used, FAIL_RESIDUAL, 0.0))
+    return r, (ok, used, pred)
+
+
+def _group_eval(layout: _Layout, gi: int, arrays, x_ext, horizon, jacobian: bool):
+    """Residuals (K, rows) and, when ``jacobian``, local Jacobians (K, rows, L) of the drops of
+    group ``gi`` (forward mode: ``jax.jacfwd`` over the drop's free columns)."""
+    import jax
+    import jax.numpy as jnp
+    names = layout.groups[gi][0]
+    gather = arrays["gather"]
+    base = jnp.concatenate([jnp.zeros((gather.shape[0], layout.n_phys), x_ext.dtype),
+                            arrays["data"]["eta0"]], axis=1)
+    Z = jnp.where(gather >= 0, x_ext[jnp.maximum(gather, 0)], base)
+
+    def one(a):
+        z, basis, d, system = a
+
+        def f(c):
+            r, aux = _drop_residual(layout, names, z + basis @ c, d, system, horizon)
+            return r, (r, aux)
+        if jacobian:
+            J, (r, aux) = jax.jacfwd(f, has_aux=True)(jnp.zeros(basis.shape[1], z.dtype))
+            J = jnp.where(aux[0] & jnp.isfinite(J), J, 0.0)
+        else:
+            r, (_, aux) = f(jnp.zeros(basis.shape[1], z.dtype))
+            J = None
+        return r, J, aux
+
+    # lax.map, not vmap: under vmap the solver's while loop would get a batched predicate
+    # and select over every carry (the whole save buffer) at each step.
+    return jax.lax.map(one, (Z, arrays["basis"], arrays["data"], arrays["systems"]))
+
+
+def _evaluate(layout: _Layout, arrays, x, horizon):
+    """All residuals, the Gauss-Newton matrix ``J^T J``, ``J^T r``, the normalised cost
+    ``chi2 / (2 n)`` and its gradient. The global Jacobian is never formed: drop ``k`` adds
+    ``E_k^T (J_k^T J_k) E_k`` with ``E_k`` the one-hot map of its local columns."""
+    import jax.numpy as jnp
+    n1 = layout.n_x + 1
+    x_ext = jnp.concatenate([x, jnp.zeros((1,), x.dtype)])
+    F = jnp.zeros((n1, n1), x.dtype)
+    b = jnp.zeros((n1,), x.dtype)
+    rs, oks, useds, preds = [], [], [], []
+    for gi in range(len(layout.groups)):
+        r, J, (ok, used, pred) = _group_eval(layout, gi, arrays[gi], x_ext, horizon, True)
+        cols = arrays[gi]["columns"]                               # (K, L)
+        JtJ = jnp.einsum("kml,kmn->kln", J, J)
+        Jtr = jnp.einsum("kml,km->kl", J, r)
+        F = F.at[cols[:, :, None], cols[:, None, :]].add(JtJ)
+        b = b.at[cols].add(Jtr)
+        rs.append(r.reshape(-1))
+        oks.append(ok)
+        useds.append(used.reshape(-1))
+        preds.append(pred)
+    r = jnp.concatenate(rs)
+    used = jnp.concatenate(useds)
+    n_active = jnp.maximum(jnp.sum(used), 1)
+    chi2 = jnp.sum(r**2)
+    return {"value": 0.5 * chi2 / n_active, "grad": b[:-1] / n_active, "chi2": chi2,
+            "n_active": n_active, "r": r, "JtJ": F[:-1, :-1], "Jtr": b[:-1],
+            "ok": jnp.concatenate(oks), "used": used, "pred": preds}
+
+
+class _LazyJit:
+    """``jax.jit(_evaluate, static_argnums=0)``, built on first use (importing this module
+    does not import jax)."""
+
+    def __init__(self):
+        self._fn = None
+
+    def __call__(self, *args):
+        if self._fn is None:
+            import jax
+            self._fn = jax.jit(_evaluate, static_argnums=0)
+        return self._fn(*args)
+
+
+_evaluate_jit = _LazyJit()
 
 
 def _count_finite(p: PreparedDrop) -> int:

@@ -31,7 +31,8 @@ def result_to_json(result) -> dict:
     sigma-weighted residuals), ``converged``, ``drops`` (per drop ``file``, ``rms`` name -> rms
     residual in the signal's units, ``fit_percent`` name -> NRMSE fit %). Extras: ``free``,
     ``guess``, ``n``, ``n_parameters``, ``chi2_per_n``, ``reduced_chi2``,
-    ``condition_number``, ``identifiable``, ``warnings``, ``stages``, ``starts``, ``seconds``,
+    ``condition_number``, ``identifiable``, ``warnings``, ``stages``, ``starts``, ``tried``,
+    ``evaluations``, ``seconds``,
     ``compile_seconds``, and per drop ``chi2``, ``n``, ``initial_state`` (13,),
     ``initial_from``, ``wind_ned``, ``sigma``, ``ok``. Non-finite numbers are ``null``.
     """
@@ -67,7 +68,11 @@ def result_to_json(result) -> dict:
                         else ({kk: _num(vv) for kk, vv in v.items()} if isinstance(v, dict)
                               else v)) for k, v in s.items()} for s in result.stages],
         "starts": [{"guess": {k: _num(v) for k, v in s["guess"].items()},
-                    "reduced_chi2": _num(s["reduced_chi2"])} for s in result.starts],
+                    "first_stage_chi2_per_n": _num(s["first_stage_chi2_per_n"])}
+                   for s in result.starts],
+        "tried": [{"start": {k: _num(v) for k, v in t["start"].items()},
+                   "reduced_chi2": _num(t["reduced_chi2"])} for t in result.tried],
+        "evaluations": int(result.evaluations),
         "seconds": _num(result.seconds),
         "compile_seconds": _num(result.compile_seconds),
     }
