@@ -1,6 +1,7 @@
 """Benchmark: one sweep on this machine, locally (one process sharded over ``--devices`` host
 devices) and on a Dask ``LocalCluster`` of ``--workers`` single-threaded worker processes
-(one device each), through ``pj.sweep(..., client=...)``.
+(one device each, started as ``paradyn sweep --scheduler local:N`` does), through
+``pj.sweep(..., client=...)``.
 
     python benchmarks/bench_cluster.py [--quick] [--json FILE] [--cases 1024] [--devices 2]
         [--workers 2] [--chunk 256 --chunk 512 ...]
@@ -79,9 +80,7 @@ def agreement(a, b):
 
 
 def run(args) -> dict:
-    import distributed
-
-    from paradyn_jax.distributed import plan
+    from paradyn_jax.distributed import connect, plan
 
     system = pj.personnel("flat_circular", Cmq=-0.08)
     c = cases(args.cases)
@@ -92,9 +91,7 @@ def run(args) -> dict:
     print(f"local ({_N_DEV} devices): {r['local']['warm_cases_per_s']:.1f} cases/s warm",
           flush=True)
     t0 = time.perf_counter()
-    cluster = distributed.LocalCluster(n_workers=args.workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
-    client = distributed.Client(cluster)
+    client, close = connect(f"local:{args.workers}")  # as `paradyn sweep --scheduler local:N`
     r["cluster_start_s"] = time.perf_counter() - t0
     r["cluster"] = {}
     try:
@@ -107,8 +104,7 @@ def run(args) -> dict:
             print(f"local:{args.workers} ({label}): {m['warm_cases_per_s']:.1f} cases/s warm",
                   flush=True)
     finally:
-        client.close()
-        cluster.close()
+        close()
     return r
 
 

@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import tempfile
 import threading
 import uuid
 from contextlib import nullcontext
@@ -31,9 +34,10 @@ MISSING_EXTRA = "--scheduler needs the cluster extra: pip install 'paradyn-jax[c
 
 #: Default largest chunk (cases per task).
 MAX_CHUNK = 4096
-#: Default smallest chunk: a task has a fixed cost (a few host-side compiles, the pool's
-#: drain at the end of the chunk), so tiny chunks waste the workers.
-MIN_CHUNK = 256
+#: Default smallest chunk, unless that leaves workers without one: a task has a fixed cost
+#: (host-side tracing and a small compile, the pool's drain at the end of the chunk), and
+#: on CPUs the lane engine runs best with 128 to 256 lanes, 8 or more cases each.
+MIN_CHUNK = 2048
 #: Retries of a task that raises (a lost worker's tasks are rescheduled regardless).
 RETRIES = 2
 
@@ -63,19 +67,24 @@ def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | Non
     """How a sweep of ``n`` cases is cut for ``n_workers`` worker threads.
 
     Returns ``(bounds, lanes, call_size)``: chunk ``i`` is cases ``bounds[i]:bounds[i+1]``
-    (chunks differ in size by at most one case and are never larger than ``chunk_size``),
+    (chunks differ in size by at most one case and are never larger than ``chunk_size``;
+    by default their number is a multiple of ``n_workers`` once there are more of them),
     the lanes per device, and the cases per engine call inside a task (no larger than the
     smallest chunk, so every engine call of every chunk has the same shape).
     """
     if n < 1:
         raise ValueError("a sweep needs at least one case")
+    w = max(1, int(n_workers))
     if chunk_size is None:
-        w = max(1, n_workers)
         chunk_size = min(MAX_CHUNK, max(MIN_CHUNK, math.ceil(n / (4 * w))), math.ceil(n / w))
-    chunk_size = int(chunk_size)
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
-    k = math.ceil(n / chunk_size)
+        k = math.ceil(n / chunk_size)
+        if k > w:  # whole rounds of chunks, so that no worker runs a last one alone
+            k = min(n, math.ceil(k / w) * w)
+    else:
+        chunk_size = int(chunk_size)
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
+        k = math.ceil(n / chunk_size)
     sizes = np.full(k, n // k, np.int64)
     sizes[: n % k] += 1
     bounds = np.concatenate([[0], np.cumsum(sizes)])
@@ -164,7 +173,6 @@ def worker_status() -> dict:
     and cases it has run, and its XLA compilations (counts and seconds) per function since
     its first chunk (``compiles["jit(_pool)"]`` is the lane engine: once per worker and
     sweep settings)."""
-    import os
 
     import jax
 
@@ -238,8 +246,9 @@ def run_on_cluster(client, system, values, n, deliver, *, t1, rtol, atol, solver
         deliver: called on the client as ``deliver(idx, chunk)`` for every finished chunk,
             in completion order, with ``idx`` (int64 case indices) and ``chunk`` (name ->
             array: the sweep outputs, ``class``/``status`` as integer codes).
-        chunk_size: cases per task (default: about four tasks per worker thread, 256 to
-            4096 cases). lanes: lanes per worker device (default from the chunk size).
+        chunk_size: cases per task (default: 2048 to 4096 cases, about four tasks per
+            worker thread, and at least one task per worker thread while each has 1 case).
+        lanes: lanes per worker device (default from the chunk size).
         retries: reruns of a task that raises.
     Other arguments are the sweep's settings, passed to the engine on the workers.
     """
@@ -294,13 +303,29 @@ def connect(spec: str):
             n = 0
         if n < 1:
             raise ValueError(f"--scheduler {spec}: expected local:N with N >= 1 workers")
-        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           dashboard_address=None)
-        client = distributed.Client(cluster)
+        # The workers share a JAX persistent compilation cache (a temporary one unless
+        # JAX_COMPILATION_CACHE_DIR is set): later chunks then load, instead of compile, the
+        # small programs that every sweep call builds again.
+        env, cache = {}, None
+        if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+            cache = tempfile.mkdtemp(prefix="paradyn-jax-cache-")
+            env["JAX_COMPILATION_CACHE_DIR"] = cache
+        try:
+            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1,
+                                               processes=True, dashboard_address=None, env=env)
+            client = distributed.Client(cluster)
+        except BaseException:
+            if cache:
+                shutil.rmtree(cache, ignore_errors=True)
+            raise
 
         def close():
-            client.close()
-            cluster.close()
+            try:
+                client.close()
+                cluster.close()
+            finally:
+                if cache:
+                    shutil.rmtree(cache, ignore_errors=True)
         return client, close
     if not spec:
         raise ValueError("--scheduler: expected an address (tcp://HOST:PORT) or local:N")

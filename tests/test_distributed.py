@@ -139,17 +139,17 @@ def test_killed_client_resumes_to_the_same_file(config, reference, client, env, 
 
 
 def test_plan():
-    bounds, lanes, call = plan(10_000, 2)
-    sizes = np.diff(bounds)
-    assert bounds[0] == 0 and bounds[-1] == 10_000
-    assert sizes.max() - sizes.min() <= 1 and sizes.max() <= 1250  # ~4 chunks per worker
-    assert lanes == 256 and call <= sizes.min()
-    bounds, lanes, call = plan(1_000_000, 8)
-    assert np.diff(bounds).max() <= 4096
-    bounds, lanes, call = plan(10, 4, chunk_size=4, lanes=4)
+    for n, workers in ((10_000, 2), (1_000_000, 64), (4096, 2), (1024, 2), (300, 8)):
+        bounds, lanes, call = plan(n, workers)
+        sizes = np.diff(bounds)
+        assert bounds[0] == 0 and bounds[-1] == n
+        assert sizes.max() - sizes.min() <= 1 and sizes.max() <= 4096
+        assert len(sizes) % workers == 0  # whole rounds: every worker gets a chunk
+        assert call <= sizes.min() and 8 <= lanes <= 256
+    assert plan(10_000, 2)[1] == 256  # large chunks, the full lane count
+    assert len(plan(1_000_000, 64)[0]) - 1 == 256
+    bounds, lanes, call = plan(10, 4, chunk_size=4, lanes=4)  # as given
     assert list(np.diff(bounds)) == [4, 3, 3] and lanes == 4 and call == 3
-    bounds, lanes, call = plan(300, 8)  # small sweeps: still a chunk for every worker
-    assert len(bounds) - 1 == 8 and lanes == 8 and call == 37
 
 
 def test_missing_extra_is_one_line(config, tmp_path, capsys, monkeypatch):
