@@ -69,8 +69,12 @@ def register_fit_arguments(parser) -> None:
                         help="optimiser of the continuation stages (default lbfgs: optax "
                              "L-BFGS then Levenberg-Marquardt; the final polish is always "
                              "Levenberg-Marquardt)")
-    parser.add_argument("--no-restarts", action="store_true",
-                        help="do not retry other first guesses when the fit is poor")
+    parser.add_argument("--starts", type=int, default=2,
+                        help="how many of the best first-horizon scan points start the fit "
+                             "(multi-start; default 2)")
+    parser.add_argument("--no-scan", action="store_true",
+                        help="start from the first guess only, without the first-horizon "
+                             "scan of the search box")
     parser.add_argument("--rtol", type=float, default=1e-6,
                         help="relative tolerance of the simulations (default 1e-6)")
     parser.add_argument("--atol", type=float, default=1e-8,
@@ -106,6 +110,8 @@ def run_fit(args) -> int:
         raise ValueError("--growth: must be > 1")
     if args.max_steps < 1:
         raise ValueError("--max-steps: must be >= 1")
+    if args.starts < 1:
+        raise ValueError("--starts: must be >= 1")
     if args.json and os.path.isdir(args.json):
         raise ValueError(f"--json {args.json}: is a folder")
     free = [f.strip() for f in args.free.split(",") if f.strip()]
@@ -123,7 +129,7 @@ def run_fit(args) -> int:
     result = identify(drops, free, guess=guess or None, signals=signals, sigma=sigma or None,
                       wind=args.wind, refine_initial=args.refine_initial,
                       first_horizon=args.horizon, growth=args.growth, method=args.method,
-                      restarts=[] if args.no_restarts else None, rtol=args.rtol,
+                      starts=args.starts, scan=not args.no_scan, rtol=args.rtol,
                       atol=args.atol, solver=args.solver, max_steps=args.max_steps,
                       progress=not args.quiet,
                       labels=[os.path.basename(p) for p in args.files])

@@ -246,20 +246,33 @@ class _LBFGS:
     per problem size and reused by every stage.
     """
 
+    #: size -> (optimiser, jitted step, holder): the compiled step is shared by every fit
+    #: of the same size; ``holder[0]`` is the instance whose objective the callback calls.
+    _compiled: dict = {}
+
     def __init__(self, obj: _Objective, size: int, memory_size: int = 10,
                  max_linesearch_steps: int = 16):
+        self.obj = obj
+        self.x_s = np.zeros(size)
+        self.T = np.eye(size)
+        key = (size, memory_size, max_linesearch_steps)
+        if key not in _LBFGS._compiled:
+            _LBFGS._compiled[key] = self._build(size, memory_size, max_linesearch_steps)
+        self.opt, self.step, self._holder = _LBFGS._compiled[key]
+
+    @staticmethod
+    def _build(size: int, memory_size: int, max_linesearch_steps: int):
         import jax
         import jax.numpy as jnp
         import optax
 
-        self.obj = obj
-        self.x_s = np.zeros(size)
-        self.T = np.eye(size)
+        holder = [None]
 
         def host(u):
-            o = self.obj(self.x_s + self.T @ np.asarray(u))
+            me = holder[0]
+            o = me.obj(me.x_s + me.T @ np.asarray(u))
             return (np.asarray(o["value"], np.float64),
-                    np.asarray(self.T.T @ o["grad"], np.float64))
+                    np.asarray(me.T.T @ o["grad"], np.float64))
 
         shapes = (jax.ShapeDtypeStruct((), jnp.float64),
                   jax.ShapeDtypeStruct((size,), jnp.float64))
@@ -275,12 +288,11 @@ class _LBFGS:
             return (ct * g,)
 
         value_fn.defvjp(value_fwd, value_bwd)
-        self.opt = optax.lbfgs(memory_size=memory_size, scale_init_precond=False,
-                               linesearch=optax.scale_by_zoom_linesearch(
-                                   max_linesearch_steps=max_linesearch_steps,
-                                   initial_guess_strategy="one"))
+        opt = optax.lbfgs(memory_size=memory_size, scale_init_precond=False,
+                          linesearch=optax.scale_by_zoom_linesearch(
+                              max_linesearch_steps=max_linesearch_steps,
+                              initial_guess_strategy="one"))
         value_and_grad = optax.value_and_grad_from_state(value_fn)
-        opt = self.opt
 
         @jax.jit
         def step(u, state):
@@ -289,7 +301,7 @@ class _LBFGS:
                                         value_fn=value_fn)
             return optax.apply_updates(u, updates), state
 
-        self.step = step
+        return opt, step, holder
 
     def _precondition(self, x: np.ndarray, out: Mapping, lam: float = 1e-2):
         n = float(out["n_active"])
@@ -311,6 +323,7 @@ class _LBFGS:
         point seen and the number of iterations."""
         import jax.numpy as jnp
 
+        self._holder[0] = self
         best_x = np.asarray(x, dtype=np.float64).copy()
         out = self.obj(best_x)
         n = float(out["n_active"])
