@@ -62,6 +62,24 @@ def timed(fn, *args, repeats=5, number=1, **kw):
     return statistics.median(samples), samples, out
 
 
+def interleaved(fns: dict, repeats=5):
+    """Time warm zero-argument callables round-robin: every round calls each once, so that
+    load changes on a shared machine hit all of them alike. Returns ``{name: {"median_s",
+    "samples_s", "ratio_to_first"}}`` where ``ratio_to_first`` is the median over rounds of
+    the time divided by that of the first callable in the same round."""
+    names = list(fns)
+    samples = {n: [] for n in names}
+    for _ in range(repeats):
+        for n in names:
+            t0 = time.perf_counter()
+            block(fns[n]())
+            samples[n].append(time.perf_counter() - t0)
+    first = samples[names[0]]
+    return {n: {"median_s": statistics.median(v), "samples_s": v,
+                "ratio_to_first": statistics.median(a / b for a, b in zip(v, first))}
+            for n, v in samples.items()}
+
+
 def first_call(fn, *args, **kw):
     """Wall time (s) of a first (compiling) call and its blocked result."""
     t0 = time.perf_counter()

@@ -6,15 +6,17 @@ Loss: ``L(mu11, mu33, Cmq) = sum_k theta(t_k)^2`` over a 60 s trajectory of the 
 personnel parachute (theta0 = 30 deg, Tsit5, rtol 1e-6, atol 1e-8), saved every 0.1 s.
 Measures the warm time of the loss alone, of ``jax.value_and_grad`` with diffrax's default
 ``RecursiveCheckpointAdjoint`` (``checkpoints=None``: the binomial schedule sized from
-``max_steps``), with a fixed checkpoint count and a tighter ``max_steps``, and of forward mode
-(``jax.jacfwd``; three parameters); the ratio gradient / forward (target < 4). Accuracy: the
+``max_steps``), with a tighter ``max_steps``, with one checkpoint per step (``checkpoints =
+max_steps = 4096``: no recomputation), with ``BacksolveAdjoint``, and of forward mode
+(``jax.jacfwd``; three parameters); the ratio gradient / forward (target < 4), timed
+round-robin (each round runs every variant once; the ratio is the median over rounds). Accuracy: the
 gradient against central finite differences of the loss solved at rtol = atol = 1e-11.
 """
 
 from __future__ import annotations
 
 from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
-                     timed, write_json)
+                     interleaved, write_json)
 
 jax = enable_x64()
 import diffrax  # noqa: E402
@@ -55,49 +57,57 @@ def run(args) -> dict:
 
     fwd = jax.jit(make_loss(base))
     _, c = aot_compile(fwd, x)
-    fwd(x).block_until_ready()
-    t_fwd, _, L = timed(fwd, x, repeats=R)
-    out["forward_s"] = t_fwd
+    L = fwd(x).block_until_ready()
     out["forward_compile_s"] = c
     out["loss_value"] = float(L)
-    # Steps of the forward solve (to size max_steps and checkpoints below).
+    # Steps of the forward solve.
     sysx = pj.replace(base, mu11=X0[0], mu33=X0[1], Cmq=X0[2])
-    steps = int(pj.simulate(sysx, pj.initial_state(sysx, 30.0), jnp.array([0.0, T1]),
-                            rtol=RTOL, atol=ATOL).num_steps)
-    out["forward_steps"] = steps
+    out["forward_steps"] = int(pj.simulate(sysx, pj.initial_state(sysx, 30.0),
+                                           jnp.array([0.0, T1]), rtol=RTOL,
+                                           atol=ATOL).num_steps)
 
     variants = {
         "RecursiveCheckpointAdjoint() default, max_steps=100000":
             dict(adjoint=diffrax.RecursiveCheckpointAdjoint()),
-        "RecursiveCheckpointAdjoint(checkpoints=steps+1)":
-            dict(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=steps + 1)),
         "RecursiveCheckpointAdjoint() default, max_steps=4096":
             dict(adjoint=diffrax.RecursiveCheckpointAdjoint(), max_steps=4096),
+        "RecursiveCheckpointAdjoint(checkpoints=4096), max_steps=4096":
+            dict(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=4096), max_steps=4096),
         "BacksolveAdjoint (continuous adjoint, same tolerances)":
             dict(adjoint=diffrax.BacksolveAdjoint(
                 stepsize_controller=diffrax.PIDController(rtol=RTOL, atol=ATOL))),
     }
     if args.quick:
         variants = dict(list(variants.items())[:1])
-    grads = {}
+    fns = {"forward": lambda: fwd(x)}
+    compile_s = {}
     for name, kw in variants.items():
         g = jax.jit(jax.value_and_grad(make_loss(base, **kw)))
-        _, c = aot_compile(g, x)
+        _, compile_s[name] = aot_compile(g, x)
         g(x)
-        t, _, (v, gr) = timed(g, x, repeats=R)
-        grads[name] = np.asarray(gr)
-        out["variants"][name] = {"run_s": t, "compile_s": c, "ratio_to_forward": t / t_fwd,
-                                 "grad": np.asarray(gr).tolist()}
-
+        fns[name] = (lambda g=g: g(x))
     # Forward mode: 3 tangents through the solve (no adjoint needed).
+    name = "jacfwd (ForwardMode)"
     jf = jax.jit(jax.jacfwd(make_loss(base, adjoint=diffrax.ForwardMode())))
-    _, c = aot_compile(jf, x)
+    _, compile_s[name] = aot_compile(jf, x)
     jf(x)
-    t, _, gr = timed(jf, x, repeats=R)
-    grads["jacfwd (ForwardMode)"] = np.asarray(gr)
-    out["variants"]["jacfwd (ForwardMode)"] = {"run_s": t, "compile_s": c,
-                                               "ratio_to_forward": t / t_fwd,
-                                               "grad": np.asarray(gr).tolist()}
+    fns[name] = lambda: jf(x)
+
+    # Round-robin timing: the ratios are per round, so a load change hits both sides.
+    times = interleaved(fns, repeats=R)
+    out["forward_s"] = times["forward"]["median_s"]
+    grads = {}
+    for name in fns:
+        if name == "forward":
+            continue
+        res = fns[name]()
+        gr = np.asarray(res[1] if isinstance(res, tuple) else res)
+        grads[name] = gr
+        out["variants"][name] = {"run_s": times[name]["median_s"],
+                                 "samples_s": times[name]["samples_s"],
+                                 "compile_s": compile_s[name],
+                                 "ratio_to_forward": times[name]["ratio_to_first"],
+                                 "grad": gr.tolist()}
 
     # Central finite differences of the tightly solved loss.
     tight = jax.jit(make_loss(base, rtol=1e-11, atol=1e-11, solver="dopri8",

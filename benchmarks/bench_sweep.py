@@ -11,7 +11,8 @@ shards over them) and Numba on as many threads, so both use the same cores.
 
 Measured (cases/s; compile apart, warm runs the median of repeats):
 
-- ``pj.sweep`` (lane pool, Tsit5): first call (compile + run) and warm runs over all cases;
+- ``pj.sweep`` (lane pool, Tsit5): first call (compile + run) and warm runs over all cases,
+  round-robin with the Numba runs (each round runs both);
 - ``pj.sweep(method="vmap")`` (``vmap`` of ``assess_arrays``: samples every 0.01 s, every case
   in lockstep) on a random subset;
 - the Numba comparator (``numba_model.run_cases``: DP5(4) with the tracker fed every accepted
@@ -54,7 +55,7 @@ import resource  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
-from _common import enable_x64, machine, parser, table, write_json  # noqa: E402
+from _common import enable_x64, interleaved, machine, parser, table, write_json  # noqa: E402
 
 enable_x64()
 import numpy as np  # noqa: E402
@@ -159,17 +160,39 @@ def run(args) -> dict:
     sw_cases = {"mu11": mu11, "mu33": mu33}
     kw = dict(theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL)
 
-    # pj.sweep, lane pool.
+    # pj.sweep, lane pool, and the Numba comparator: first calls (compile), then warm runs
+    # round-robin (each round runs both; the ratio is the median of the per-round ratios).
     t0 = time.perf_counter()
     fast = sweep(system, sw_cases, **kw)
     first = time.perf_counter() - t0
-    warm, samples, fast = timed_runs(lambda: sweep(system, sw_cases, **kw), R)
+    nm.set_threads(_N_DEV)
+    P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
+    t0 = time.perf_counter()
+    nm.run_cases(P[:2], THETA0, T1, RTOL, ATOL)
+    nb_compile = time.perf_counter() - t0
+    res = {}
+
+    def run_fast():
+        res["fast"] = sweep(system, sw_cases, **kw)
+
+    def run_numba():
+        res["numba"] = nm.run_cases(P, THETA0, T1, RTOL, ATOL)
+
+    times = interleaved({"numba": run_numba, "fast": run_fast}, repeats=R)
+    fast, nb = res["fast"], numba_named(res["numba"])
+    warm, nwarm = times["fast"]["median_s"], times["numba"]["median_s"]
     out["methods"]["pj.sweep (lanes)"] = {
         "cases": n, "first_call_s": first, "compile_s_est": max(first - warm, 0.0),
-        "run_s": warm, "samples_s": samples, "cases_per_s": n / warm,
+        "run_s": warm, "samples_s": times["fast"]["samples_s"], "cases_per_s": n / warm,
         "mean_steps": float(np.mean(fast["steps"])),
         "status": {s: int(np.sum(fast["status"] == s)) for s in set(fast["status"])}}
-    print(f"pj.sweep lanes: {n / warm:.0f} cases/s (first call {first:.1f} s)", flush=True)
+    out["methods"]["numba prange DP5"] = {
+        "cases": n, "compile_s": nb_compile, "run_s": nwarm,
+        "samples_s": times["numba"]["samples_s"], "cases_per_s": n / nwarm,
+        "mean_steps": float(np.mean(nb["steps"]))}
+    out["fast_over_numba_per_round"] = 1.0 / times["fast"]["ratio_to_first"]
+    print(f"pj.sweep lanes: {n / warm:.0f} cases/s (first call {first:.1f} s); "
+          f"numba: {n / nwarm:.0f} cases/s", flush=True)
 
     # pj.sweep, plain vmap (on a subset).
     vcases = {"mu11": mu11[sub], "mu33": mu33[sub]}
@@ -187,19 +210,6 @@ def run(args) -> dict:
         "samples_s": vsamples, "cases_per_s": n_sub / vwarm,
         "mean_steps": float(np.mean(vm["steps"]))}
     print(f"pj.sweep vmap: {n_sub / vwarm:.1f} cases/s", flush=True)
-
-    # Numba prange.
-    nm.set_threads(_N_DEV)
-    P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
-    t0 = time.perf_counter()
-    nm.run_cases(P[:2], THETA0, T1, RTOL, ATOL)
-    nb_compile = time.perf_counter() - t0
-    nwarm, nsamples, nb = timed_runs(lambda: nm.run_cases(P, THETA0, T1, RTOL, ATOL), R)
-    nb = numba_named(nb)
-    out["methods"]["numba prange DP5"] = {
-        "cases": n, "compile_s": nb_compile, "run_s": nwarm, "samples_s": nsamples,
-        "cases_per_s": n / nwarm, "mean_steps": float(np.mean(nb["steps"]))}
-    print(f"numba: {n / nwarm:.0f} cases/s", flush=True)
 
     # solve_ivp.
     t0 = time.perf_counter()
@@ -305,7 +315,8 @@ def report(r: dict) -> str:
     text = table(rows, ("sweep method", "cases", "cases/s", "compile", "max|dxi|",
                         "max|dT| s", "NaN mism.", "class agree"))
     rt = r["ratios"]
-    text += (f"\nratios: fast/numba {rt['fast_over_numba']:.2f} (target >= 0.5), "
+    text += (f"\nratios: fast/numba {rt['fast_over_numba']:.2f} (target >= 0.5; median of "
+             f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
              f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
              f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")
     ref = r["reference"]

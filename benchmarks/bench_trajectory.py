@@ -4,7 +4,8 @@ Dormand-Prince 5(4) comparator and ``scipy.integrate.solve_ivp`` (RK45, NumPy ri
 
     python benchmarks/bench_trajectory.py [--quick] [--json FILE]
 
-Compile time is reported apart; run times are medians. Accuracy: the final state at 60 s
+Compile time is reported apart; run times are medians of round-robin repeats (every round runs
+each method once; ``time / tsit5`` is the median over rounds of the per-round ratio). Accuracy: the final state at 60 s
 against a reference at rtol = atol = 1e-11 (``pj.simulate`` with Dopri8, cross-checked against
 ``solve_ivp`` DOP853 at the same tolerance): the largest absolute error over the 13 states and
 the error in theta (deg).
@@ -15,7 +16,7 @@ from __future__ import annotations
 import time
 
 from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
-                     timed, write_json)
+                     interleaved, write_json)
 
 jax = enable_x64()
 import jax.numpy as jnp  # noqa: E402
@@ -66,37 +67,45 @@ def run(args) -> dict:
     if ref_scipy is not None:
         out["reference_vs_scipy_dop853_max_abs"] = float(np.max(np.abs(ref - ref_scipy)))
 
+    fns, compile_s = {}, {}
     for solver in ("tsit5", "dopri5"):
         fn = solve_jax(solver, RTOL, ATOL)
-        _, compile_s = aot_compile(fn, system, y0)
+        _, compile_s[solver] = aot_compile(fn, system, y0)
         fn(system, y0)  # warm the jit cache
-        run_s, samples, (y, steps, acc) = timed(fn, system, y0, repeats=R)
-        out["methods"][f"pj.simulate {solver}"] = {
-            "run_s": run_s, "compile_s": compile_s, "samples_s": samples,
-            "steps": int(steps), "accepted": int(acc), **errors(np.asarray(y), ref)}
-
+        fns[f"pj.simulate {solver}"] = lambda fn=fn: fn(system, y0)
     t0 = time.perf_counter()
     nm.solve(p, y0n, np.array([0.0, T1]), rtol=RTOL, atol=ATOL)
-    nb_compile = time.perf_counter() - t0
-    run_s, samples, (ys, status, counts) = timed(nm.solve, p, y0n, np.array([0.0, T1]),
-                                                  rtol=RTOL, atol=ATOL, repeats=R)
-    out["methods"]["numba DP5(4)"] = {"run_s": run_s, "compile_s": nb_compile,
-                                       "samples_s": samples, "steps": counts[0],
-                                       "accepted": counts[1], **errors(ys[-1], ref)}
+    compile_s["numba"] = time.perf_counter() - t0
+    fns["numba DP5(4)"] = lambda: nm.solve(p, y0n, np.array([0.0, T1]), rtol=RTOL, atol=ATOL)
 
     def scipy_run():
         return solve_ivp(nm.rhs_numpy, (0.0, T1), y0n, method="RK45", rtol=RTOL, atol=ATOL,
                          args=(p,))
 
     scipy_run()
-    run_s, samples, sol = timed(scipy_run, repeats=max(3, R - 2))
-    out["methods"]["scipy solve_ivp RK45"] = {
-        "run_s": run_s, "compile_s": 0.0, "samples_s": samples, "steps": None,
-        "nfev": int(sol.nfev), **errors(sol.y[:, -1], ref)}
+    fns["scipy solve_ivp RK45"] = scipy_run
+    # Round-robin timing: every round runs each method once (ratios per round).
+    times = interleaved(fns, repeats=R)
 
-    base = out["methods"]["pj.simulate tsit5"]["run_s"]
-    for m in out["methods"].values():
-        m["time_vs_tsit5"] = m["run_s"] / base
+    for solver in ("tsit5", "dopri5"):
+        name = f"pj.simulate {solver}"
+        y, steps, acc = fns[name]()
+        out["methods"][name] = {
+            "run_s": times[name]["median_s"], "compile_s": compile_s[solver],
+            "samples_s": times[name]["samples_s"], "steps": int(steps), "accepted": int(acc),
+            "time_vs_tsit5": times[name]["ratio_to_first"], **errors(np.asarray(y), ref)}
+    ys, status, counts = fns["numba DP5(4)"]()
+    name = "numba DP5(4)"
+    out["methods"][name] = {"run_s": times[name]["median_s"], "compile_s": compile_s["numba"],
+                            "samples_s": times[name]["samples_s"], "steps": counts[0],
+                            "accepted": counts[1], "time_vs_tsit5": times[name]["ratio_to_first"],
+                            **errors(ys[-1], ref)}
+    sol = scipy_run()
+    name = "scipy solve_ivp RK45"
+    out["methods"][name] = {
+        "run_s": times[name]["median_s"], "compile_s": 0.0,
+        "samples_s": times[name]["samples_s"], "steps": None, "nfev": int(sol.nfev),
+        "time_vs_tsit5": times[name]["ratio_to_first"], **errors(sol.y[:, -1], ref)}
     return out
 
 

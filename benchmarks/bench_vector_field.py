@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import time
 
-from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
-                     timed, write_json)
+from _common import (aot_compile, enable_x64, fmt_time, interleaved, machine, parser,
+                     repeats, table, timed, write_json)
 
 jax = enable_x64()
 import jax.numpy as jnp  # noqa: E402
@@ -79,6 +79,11 @@ def run(args) -> dict:
     nb_compile += time.perf_counter() - t0
     nb_one_s, _, _ = timed(nm.rhs, ys[1], p, repeats=R, number=calls)
     nb_many_s, _, _ = timed(nm.rhs_many, ys, p, out, repeats=R, number=10)
+    # The batched ratio, round-robin (a load change hits both sides).
+    rr = interleaved({"jax": lambda: [many(t, ys_j, system).block_until_ready()
+                                      for _ in range(10)],
+                      "numba": lambda: [nm.rhs_many(ys, p, out) for _ in range(10)]},
+                     repeats=R)
 
     # NumPy (what solve_ivp calls).
     np_one_s, _, _ = timed(nm.rhs_numpy, 0.0, ys[1], p, repeats=R, number=max(20, calls // 10))
@@ -98,7 +103,7 @@ def run(args) -> dict:
         "numba_one_call_s": nb_one_s, "numba_batched_ns_per_state": nb_many_s / n * 1e9,
         "numba_compile_s": nb_compile, "numpy_one_call_s": np_one_s,
         "max_rel_diff_numba_vs_jax": err_nb, "max_rel_diff_numpy_vs_jax": err_np,
-        "ratio_numba_over_jax_per_state": (nb_many_s / n) / (many_s / n),
+        "ratio_numba_over_jax_per_state": rr["numba"]["ratio_to_first"],
     }
 
 
@@ -117,7 +122,9 @@ def report(r: dict) -> str:
         ("NumPy, one call", fmt_time(r["numpy_one_call_s"]), "-",
          f"{r['max_rel_diff_numpy_vs_jax']:.1e}"),
     ]
-    return table(rows, ("vector field", "time (median)", "compile", "max rel diff vs JAX"))
+    return (table(rows, ("vector field", "time (median)", "compile", "max rel diff vs JAX"))
+            + f"\nbatched time per state, Numba / JAX (round-robin): "
+              f"{r['ratio_numba_over_jax_per_state']:.2f}")
 
 
 def main(argv=None) -> int:
