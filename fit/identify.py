@@ -46,7 +46,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .loss import FitError, Problem, columns_of, parameter_scale
+from .loss import FitError, Problem, parameter_scale
 
 #: Condition number of the normalised Fisher information of the free physical parameters
 #: above which the free set is reported as not identifiable.
@@ -723,12 +723,20 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
     compile_seconds = _time.perf_counter() - t_c
     candidates = [(float(first["chi2"]), dict(problem.guess), problem.x0)]
     if scan:
-        for point in _scan_points(problem, search, scan_points):
+        points = _scan_points(problem, search, scan_points)
+        label = f"scan [{min(horizons[0], problem.duration):.3g} s]"
+        prog.start(label, len(points))
+        for i, point in enumerate(points):
             try:
                 xp = problem.x_from(point)
             except FitError:
                 continue
-            candidates.append((float(obj(xp)["chi2"]), point, xp))
+            o = obj(xp)
+            candidates.append((float(o["chi2"]), point, xp))
+            prog.update({"stage": label, "method": "scan", "iteration": i + 1,
+                         "chi2_per_n": float(o["chi2"]) / float(o["n_active"]),
+                         "params": point})
+        prog.close()
     candidates.sort(key=lambda c: c[0])
     scan_record = [{"parameters": c[1], "chi2": c[0]} for c in candidates]
 

@@ -519,7 +519,6 @@ class Problem:
         self.specs = [ParameterSpec.of(name, base) for name in free]
         self.names = list(free)
         nominal = {}
-        from paradyn_jax.system import replaceable_names  # noqa: F401
         for name in free:
             nominal[name] = _system_value(base, name)
         self.nominal = nominal
