@@ -14,8 +14,10 @@ Measured (cases/s): the first sweep (local: compile + run; cluster: worker start
 compile + run, the cluster itself already up) and warm sweeps (median of repeats), for the
 cluster with the default chunking and every ``--chunk``. The results of the two paths are
 compared (one- and multi-device programs may round differently: the largest difference of
-the damping ratio and the share of equal classes). The load average is printed beside the
-timings: on a shared machine other processes take cores from both sides.
+the damping ratio and the share of equal classes). Beside wall-clock cases/s, cases per CPU
+second (this process and every worker, user + system) and the load average are printed: on
+a shared machine other processes take cores from both sides, and CPU seconds are the
+steadier measure of the work each path does.
 """
 
 from __future__ import annotations
@@ -54,19 +56,36 @@ def cases(n):
     return {"mu11": rng.uniform(0.0, 0.5, n), "mu33": rng.uniform(0.0, 1.0, n)}
 
 
-def one(system, c, **kw):
-    t0 = time.perf_counter()
-    out = pj.sweep(system, c, theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, **kw)
-    return time.perf_counter() - t0, out
+def cpu_s() -> float:
+    """CPU seconds (user + system) of this process, all threads."""
+    t = os.times()
+    return t.user + t.system
+
+
+def cpu_total(client) -> float:
+    """CPU seconds of this process and, with a client, of every worker process."""
+    return cpu_s() + (sum(client.run(cpu_s).values()) if client is not None else 0.0)
+
+
+def one(system, c, client=None, **kw):
+    c0, t0 = cpu_total(client), time.perf_counter()
+    out = pj.sweep(system, c, theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, client=client,
+                   **kw)
+    wall = time.perf_counter() - t0
+    return wall, cpu_total(client) - c0, out
 
 
 def measure(system, c, reps, **kw):
     load0 = os.getloadavg()[0]
-    first, out = one(system, c, **kw)
-    warm = [one(system, c, **kw)[0] for _ in range(reps)]
+    first, first_cpu, out = one(system, c, **kw)
+    warm = [one(system, c, **kw)[:2] for _ in range(reps)]
+    wall = statistics.median(w for w, _ in warm)
+    cpu = statistics.median(p for _, p in warm)
     n = len(c["mu11"])
-    return {"first_s": first, "warm_s": statistics.median(warm), "warm_samples_s": warm,
-            "first_cases_per_s": n / first, "warm_cases_per_s": n / statistics.median(warm),
+    return {"first_s": first, "first_cpu_s": first_cpu, "warm_s": wall,
+            "warm_samples_s": [w for w, _ in warm], "warm_cpu_s": cpu,
+            "first_cases_per_s": n / first, "warm_cases_per_s": n / wall,
+            "warm_cases_per_cpu_s": n / cpu,
             "load_before": load0, "load_after": os.getloadavg()[0]}, out
 
 
@@ -109,19 +128,20 @@ def run(args) -> dict:
 
 
 def report(r) -> str:
-    rows = [[f"local, {r['devices']} devices, 1 process", f"{r['local']['first_s']:.1f}",
-             f"{r['local']['warm_s']:.1f}", f"{r['local']['warm_cases_per_s']:.1f}",
-             f"{r['local']['load_before']:.1f}-{r['local']['load_after']:.1f}", ""]]
+    def row(name, m, vs):
+        return [name, f"{m['first_s']:.1f}", f"{m['warm_s']:.1f}",
+                f"{m['warm_cases_per_s']:.1f}", f"{m['warm_cases_per_cpu_s']:.1f}",
+                f"{m['load_before']:.1f}-{m['load_after']:.1f}", vs]
+
+    rows = [row(f"local, {r['devices']} devices, 1 process", r["local"], "")]
     for label, m in r["cluster"].items():
         a = m["agreement_with_local"]
-        rows.append([f"local:{r['workers']}, {label}", f"{m['first_s']:.1f}",
-                     f"{m['warm_s']:.1f}", f"{m['warm_cases_per_s']:.1f}",
-                     f"{m['load_before']:.1f}-{m['load_after']:.1f}",
-                     f"dxi {a['max_abs_dxi']:.1e}, class {100 * a['same_class']:.0f}%"])
+        rows.append(row(f"local:{r['workers']}, {label}", m,
+                        f"dxi {a['max_abs_dxi']:.1e}, class {100 * a['same_class']:.0f}%"))
     head = (f"{r['cases']} cases, {r['machine']['cpu']} ({r['machine']['cores']} cores); "
             f"cluster start-up {r['cluster_start_s']:.1f} s")
-    return head + "\n" + table(rows, ["run", "first s", "warm s", "warm cases/s", "load",
-                                      "vs local"])
+    return head + "\n" + table(rows, ["run", "first s", "warm s", "warm cases/s",
+                                      "cases/cpu-s", "load", "vs local"])
 
 
 def main(argv=None) -> int:

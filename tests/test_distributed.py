@@ -138,6 +138,21 @@ def test_killed_client_resumes_to_the_same_file(config, reference, client, env, 
     assert res["attrs"] == reference["attrs"]
 
 
+def test_scheduler_local_n(config, reference, env, tmp_path, monkeypatch):
+    # A one-worker LocalCluster for the run; its worker inherits the module's compilation
+    # cache (connect() sets up a temporary one only when none is configured).
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", env["JAX_COMPILATION_CACHE_DIR"])
+    out = str(tmp_path / "local1.h5")
+    grid = ["--grid", "mu11=0:0.5:8", "--grid", "mu33=0.2:0.2:1", *ARGS[4:]]
+    assert main(["sweep", config, *grid, "--scheduler", "local:1", "--out", out,
+                 "--quiet"]) == 0
+    res = read(out)
+    rows = np.arange(0, N, 4)  # mu33 = 0.2 in the reference grid
+    np.testing.assert_array_equal(res["mu11"], reference["mu11"][rows])
+    for key in ("damping_ratio", "period_s", "amplitude_deg", "steps", "class", "status"):
+        np.testing.assert_array_equal(res[key], reference[key][rows], err_msg=key)
+
+
 def test_plan():
     for n, workers in ((10_000, 2), (1_000_000, 64), (4096, 2), (1024, 2), (300, 8)):
         bounds, lanes, call = plan(n, workers)
