@@ -275,19 +275,22 @@ def run_memory(args) -> dict:
     system = base_system()
     n = args.cases
     mu11, mu33 = cases(n)
-    # Warm up (compile) on a batch that picks the same engine settings as the big run.
-    warm_n = 4096
+    # Warm up (compile) on one full chunk, so that the big run uses the same compiled engine
+    # (same lanes, same chunk shape).
+    lanes = 256
+    chunk = 16 * lanes * _N_DEV
+    warm_n = min(n, chunk)
+    kw = dict(theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, lanes=lanes, chunk_size=chunk)
     rss0 = peak_rss_mib()
     t0 = time.perf_counter()
-    sweep(system, {"mu11": mu11[:warm_n], "mu33": mu33[:warm_n]}, theta0_deg=THETA0, t1=T1,
-          rtol=RTOL, atol=ATOL)
+    sweep(system, {"mu11": mu11[:warm_n], "mu33": mu33[:warm_n]}, **kw)
     warm_s = time.perf_counter() - t0
     rss_warm = peak_rss_mib()
     t0 = time.perf_counter()
-    res = sweep(system, {"mu11": mu11, "mu33": mu33}, theta0_deg=THETA0, t1=T1, rtol=RTOL,
-                atol=ATOL, progress=not args.json)
+    res = sweep(system, {"mu11": mu11, "mu33": mu33}, progress=not args.json, **kw)
     run_s = time.perf_counter() - t0
     return {"benchmark": "sweep_memory", "machine": machine(), "cases": n, "devices": _N_DEV,
+            "lanes_per_device": lanes, "chunk_size": chunk,
             "warmup_cases": warm_n, "warmup_s": warm_s, "run_s": run_s,
             "cases_per_s": n / run_s, "peak_rss_mib_before": rss0,
             "peak_rss_mib_after_warmup": rss_warm, "peak_rss_mib": peak_rss_mib(),
