@@ -106,7 +106,9 @@ def machine() -> dict:
         pass
     info = {"cpu": model, "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
             else os.cpu_count(), "python": platform.python_version(),
-            "date": datetime.date.today().isoformat()}
+            "date": datetime.date.today().isoformat(),
+            # The machine is shared: the load says how much of it the benchmark had.
+            "loadavg_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
     for name in ("jax", "jaxlib", "diffrax", "equinox", "numpy", "scipy", "numba"):
         try:
             mod = __import__(name)
