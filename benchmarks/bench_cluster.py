@@ -11,8 +11,10 @@ uniform in [0, 0.5] and ``mu33`` uniform in [0, 1] (seed 0), theta0 = 30 deg, t1
 rtol 1e-6, atol 1e-8, float64, default lanes.
 
 Measured (cases/s): the first sweep (local: compile + run; cluster: worker start-up, import,
-compile + run, the cluster itself already up) and warm sweeps (median of repeats), for the
-cluster with the default chunking and every ``--chunk``. The results of the two paths are
+compile + run, the cluster itself already up) and warm sweeps (median of repeats, run
+round-robin with the local one; "speed vs local" is the median over rounds of the local
+wall time over the cluster's), for the cluster with the default chunking and every
+``--chunk``. The results of the two paths are
 compared (one- and multi-device programs may round differently: the largest difference of
 the damping ratio and the share of equal classes). Beside wall-clock cases/s, cases per CPU
 second (this process and every worker, user + system) and the load average are printed: on
@@ -75,18 +77,13 @@ def one(system, c, client=None, **kw):
     return wall, cpu_total(client) - c0, out
 
 
-def measure(system, c, reps, **kw):
-    load0 = os.getloadavg()[0]
-    first, first_cpu, out = one(system, c, **kw)
-    warm = [one(system, c, **kw)[:2] for _ in range(reps)]
+def summary(n, first, warm, load):
     wall = statistics.median(w for w, _ in warm)
     cpu = statistics.median(p for _, p in warm)
-    n = len(c["mu11"])
-    return {"first_s": first, "first_cpu_s": first_cpu, "warm_s": wall,
+    return {"first_s": first[0], "first_cpu_s": first[1], "warm_s": wall,
             "warm_samples_s": [w for w, _ in warm], "warm_cpu_s": cpu,
-            "first_cases_per_s": n / first, "warm_cases_per_s": n / wall,
-            "warm_cases_per_cpu_s": n / cpu,
-            "load_before": load0, "load_after": os.getloadavg()[0]}, out
+            "first_cases_per_s": n / first[0], "warm_cases_per_s": n / wall,
+            "warm_cases_per_cpu_s": n / cpu, "load_min": min(load), "load_max": max(load)}
 
 
 def agreement(a, b):
@@ -103,45 +100,63 @@ def run(args) -> dict:
 
     system = pj.personnel("flat_circular", Cmq=-0.08)
     c = cases(args.cases)
+    n = args.cases
     reps = args.repeats or (1 if args.quick else 3)
-    r = {"machine": machine(), "cases": args.cases, "devices": _N_DEV, "workers": args.workers,
+    r = {"machine": machine(), "cases": n, "devices": _N_DEV, "workers": args.workers,
          "settings": {"theta0_deg": THETA0, "t1": T1, "rtol": RTOL, "atol": ATOL}}
-    r["local"], ref = measure(system, c, reps)
-    print(f"local ({_N_DEV} devices): {r['local']['warm_cases_per_s']:.1f} cases/s warm",
-          flush=True)
+    runs = {"local": {}}  # name -> sweep keywords
+    first = {}
+    load = {}
+    w, p, ref = one(system, c)
+    first["local"], load["local"] = (w, p), [os.getloadavg()[0]]
     t0 = time.perf_counter()
     client, close = connect(f"local:{args.workers}")  # as `paradyn sweep --scheduler local:N`
     r["cluster_start_s"] = time.perf_counter() - t0
-    r["cluster"] = {}
+    outs = {}
     try:
         for chunk in [None] + list(args.chunk):
-            bounds, lanes, call = plan(args.cases, args.workers, chunk)
-            label = f"chunk {np.diff(bounds).max()} x {len(bounds) - 1}, lanes {lanes}"
-            m, out = measure(system, c, reps, client=client, chunk_size=chunk)
-            m["agreement_with_local"] = agreement(out, ref)
-            r["cluster"][label] = m
-            print(f"local:{args.workers} ({label}): {m['warm_cases_per_s']:.1f} cases/s warm",
-                  flush=True)
+            bounds, lanes, call = plan(n, args.workers, chunk)
+            name = f"chunk {np.diff(bounds).max()} x {len(bounds) - 1}, lanes {lanes}"
+            runs[name] = {"client": client, "chunk_size": chunk}
+            w, p, outs[name] = one(system, c, **runs[name])
+            first[name], load[name] = (w, p), [os.getloadavg()[0]]
+        # Warm runs round-robin, so that a change of the machine's load hits every variant.
+        warm = {name: [] for name in runs}
+        ratio = {name: [] for name in runs if name != "local"}
+        for _ in range(reps):
+            for name, kw in runs.items():
+                w, p, _ = one(system, c, **kw)
+                warm[name].append((w, p))
+                load[name].append(os.getloadavg()[0])
+            for name in ratio:
+                ratio[name].append(warm["local"][-1][0] / warm[name][-1][0])
     finally:
         close()
+    r["local"] = summary(n, first["local"], warm["local"], load["local"])
+    r["cluster"] = {}
+    for name in ratio:
+        m = summary(n, first[name], warm[name], load[name])
+        m["speed_vs_local"] = statistics.median(ratio[name])
+        m["agreement_with_local"] = agreement(outs[name], ref)
+        r["cluster"][name] = m
     return r
 
 
 def report(r) -> str:
-    def row(name, m, vs):
+    def row(name, m, speed, vs):
         return [name, f"{m['first_s']:.1f}", f"{m['warm_s']:.1f}",
-                f"{m['warm_cases_per_s']:.1f}", f"{m['warm_cases_per_cpu_s']:.1f}",
-                f"{m['load_before']:.1f}-{m['load_after']:.1f}", vs]
+                f"{m['warm_cases_per_s']:.1f}", f"{m['warm_cases_per_cpu_s']:.1f}", speed,
+                f"{m['load_min']:.1f}-{m['load_max']:.1f}", vs]
 
-    rows = [row(f"local, {r['devices']} devices, 1 process", r["local"], "")]
+    rows = [row(f"local, {r['devices']} devices, 1 process", r["local"], "1", "")]
     for label, m in r["cluster"].items():
         a = m["agreement_with_local"]
-        rows.append(row(f"local:{r['workers']}, {label}", m,
+        rows.append(row(f"local:{r['workers']}, {label}", m, f"{m['speed_vs_local']:.2f}",
                         f"dxi {a['max_abs_dxi']:.1e}, class {100 * a['same_class']:.0f}%"))
     head = (f"{r['cases']} cases, {r['machine']['cpu']} ({r['machine']['cores']} cores); "
             f"cluster start-up {r['cluster_start_s']:.1f} s")
     return head + "\n" + table(rows, ["run", "first s", "warm s", "warm cases/s",
-                                      "cases/cpu-s", "load", "vs local"])
+                                      "cases/cpu-s", "speed vs local", "load", "results"])
 
 
 def main(argv=None) -> int:

@@ -25,6 +25,7 @@ import os
 import shutil
 import tempfile
 import threading
+import time
 import uuid
 from contextlib import nullcontext
 
@@ -99,7 +100,7 @@ def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | Non
 _SYSTEMS: dict = {}
 _WARM: set = set()
 _FIRST = threading.Lock()
-_STATS = {"chunks": 0, "cases": 0}
+_STATS = {"chunks": 0, "cases": 0, "busy_s": 0.0, "busy_cpu_s": 0.0}
 _COMPILES: dict = {}
 _LISTENING = []
 
@@ -134,6 +135,11 @@ def _system(config_json: str):
     return system
 
 
+def _cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
 def _codes(names, table) -> np.ndarray:
     index = {name: i for i, name in enumerate(table)}
     return np.fromiter((index[s] for s in names), np.int64, count=len(names))
@@ -155,9 +161,12 @@ def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
     # The first chunk of a kind compiles the engine; worker threads that get one at the
     # same moment wait for it instead of compiling it again.
     with nullcontext() if key in _WARM else _FIRST:
+        t0, c0 = time.perf_counter(), _cpu_s()
         system = _system(config_json)
         out = sweep(system, values, devices=None, progress=False, **settings)
         _WARM.add(key)
+        _STATS["busy_s"] += time.perf_counter() - t0
+        _STATS["busy_cpu_s"] += _cpu_s() - c0
     res = {k: np.asarray(out[k], np.float64) for k in _FLOAT_OUT}
     res.update({k: np.asarray(out[k], np.int64) for k in _INT_OUT})
     res["class"] = _codes(out["class"], CLASSES)
@@ -170,9 +179,10 @@ def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
 def worker_status() -> dict:
     """What this worker process holds (run it with ``client.run(worker_status)``): its
     pid, JAX devices, whether float64 is on, the systems and engines it keeps, the chunks
-    and cases it has run, and its XLA compilations (counts and seconds) per function since
-    its first chunk (``compiles["jit(_pool)"]`` is the lane engine: once per worker and
-    sweep settings)."""
+    and cases it has run, the wall and process CPU seconds spent in them (``busy_s``,
+    ``busy_cpu_s``), and its XLA compilations (counts and seconds) per function since its
+    first chunk (``compiles["jit(_pool)"]`` is the lane engine: once per worker and sweep
+    settings)."""
 
     import jax
 
