@@ -179,12 +179,10 @@ def _explicit_fsal_step(tableau, t, y, f0, h, system):
 class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
-    def __init__(self, system: System, names: tuple, *, t1, rtol, atol, solver, max_steps,
-                 lanes, dt0, theta0_deg, mesh):
+    def __init__(self, system: System, names: tuple, *, rtol, atol, solver, lanes, dt0,
+                 theta0_deg, mesh):
         self.system = system
         self.names = names
-        self.t1 = float(t1)
-        self.max_steps = int(max_steps)
         self.lanes = int(lanes)
         self.dt0 = float(dt0)
         self.burst = 16  # steps between refills
@@ -202,13 +200,13 @@ class _Engine:
         self.dtype = system.D0.dtype
 
     # per-lane pieces (vmapped) ----------------------------------------------------------
-    def _init_lane(self, values):
-        system = _system_of(self.system, values)
+    def _init_lane(self, values, t1, base):
+        system = _system_of(base, values)
         theta0 = values.get("theta0_deg", jnp.asarray(self.theta0_deg, self.dtype))
         y0 = initial_state(system, theta0)
         t0 = jnp.zeros((), self.dtype)
         error_order = self.solver.error_order(self.term)
-        tnext, cstate = self.controller.init(self.term, t0, self.t1, y0, self.dt0, system,
+        tnext, cstate = self.controller.init(self.term, t0, t1, y0, self.dt0, system,
                                              self.solver.func, error_order)
         if self.tableau is not None:
             sstate = vector_field(t0, y0, system)  # the FSAL stage of the first step
@@ -216,13 +214,15 @@ class _Engine:
             sstate = self.solver.init(self.term, t0, tnext, y0, system)
         th = pitch(y0[6:10])
         tr = tracker_init(t0, th, y0[12])._replace(max_tilt=tilt(y0[6:10]))
-        return dict(t=t0, tnext=jnp.minimum(tnext, self.t1), y=y0, theta=th,
+        return dict(t=t0, tnext=jnp.minimum(tnext, t1), y=y0, theta=th,
                     theta_dot=pitch_rate(y0), solver_state=sstate, controller_state=cstate,
                     tracker=tr)
 
-    def _step_lane(self, lane: _Lanes) -> _Lanes:
-        """One attempted step of one lane (a no-op for an idle or finished lane)."""
-        system = _system_of(self.system, lane.values)
+    def _step_lane(self, lane: _Lanes, t1, max_steps, base) -> _Lanes:
+        """One attempted step of one lane (a no-op for an idle or finished lane). ``t1`` (s)
+        and ``max_steps`` are traced, as is the base system ``base``, so changing them does
+        not recompile."""
+        system = _system_of(base, lane.values)
         active = (lane.case_id >= 0) & ~lane.pending
         t, tnext, y = lane.t, lane.tnext, lane.y
         if self.tableau is not None:
@@ -236,20 +236,20 @@ class _Engine:
         keep, t_new, tn, _, cstate, _ = self.controller.adapt_step_size(
             t, tnext, y, y1, system, y_err, error_order, lane.controller_state)
         keep = keep & jnp.all(jnp.isfinite(y1)) & active
-        t_new = jnp.minimum(jnp.where(keep, t_new, t), self.t1)
-        end_floor = self.t1 - 1e-12 * max(1.0, abs(self.t1))
-        tn = jnp.where(tn > end_floor,
-                       jnp.where(keep, self.t1, t_new + 0.5 * (self.t1 - t_new)), tn)
+        t_new = jnp.minimum(jnp.where(keep, t_new, t), t1)
+        scale = jnp.maximum(1.0, jnp.abs(t1))
+        tn = jnp.where(tn > t1 - 1e-12 * scale,
+                       jnp.where(keep, t1, t_new + 0.5 * (t1 - t_new)), tn)
         th1, thd1 = pitch(y1[6:10]), pitch_rate(y1)
         tr = tracker_segment(lane.tracker, t, lane.theta, lane.theta_dot, tnext, th1, thd1,
-                             tilt(y1[6:10]), y1[12], self.t1)
+                             tilt(y1[6:10]), y1[12], t1)
         sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         tracker = jax.tree.map(sel, tr, lane.tracker)
         steps = lane.steps + active.astype(lane.steps.dtype)
-        done = keep & (t_new >= self.t1)
+        done = keep & (t_new >= t1)
         tumbled = tracker.max_tilt > DIVERGENCE_TILT_DEG * np.pi / 180
-        too_many = steps >= self.max_steps
-        stalled = (tn - t_new) < 1e-10 * max(1.0, abs(self.t1))
+        too_many = steps >= max_steps
+        stalled = (tn - t_new) < 1e-10 * scale
         status = jnp.where(done, SUCCESSFUL,
                            jnp.where(tumbled, STOPPED_TUMBLING,
                                      jnp.where(too_many, MAX_STEPS, SOLVER_FAILED)))
@@ -264,8 +264,8 @@ class _Engine:
                                           lane.controller_state),
             tracker=tracker, steps=steps)
 
-    def _result_lane(self, lane: _Lanes):
-        system = _system_of(self.system, lane.values)
+    def _result_lane(self, lane: _Lanes, base):
+        system = _system_of(base, lane.values)
         ok = (lane.status == SUCCESSFUL) | (lane.status == STOPPED_TUMBLING)
         m = tracker_finalize(lane.tracker, angle_of_attack(system, lane.y), ok)
         m["steps"] = lane.steps
@@ -273,7 +273,7 @@ class _Engine:
         return m
 
     # the pool loop (per device) ---------------------------------------------------------
-    def _pool(self, lanes: _Lanes, queue_ids, queue_values, drain):
+    def _pool(self, lanes: _Lanes, queue_ids, queue_values, drain, t1, max_steps, base):
         """Run the pool on one device's queue. Finished lanes wait as *pending* until the
         next refill, where their results are collected in one batch; with ``drain`` the
         loop also runs the lanes still in flight to the end."""
@@ -281,12 +281,13 @@ class _Engine:
         C = queue_ids.shape[0]
         n_valid = jnp.sum(queue_ids >= 0).astype(jnp.int32)
         out_n = C + L
-        template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes)))
+        template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes),
+                                                            base))
         out = {k: jnp.zeros((out_n,) + v.shape, v.dtype) for k, v in template.items()}
         out["case_id"] = jnp.full((out_n,), -1, jnp.int32)
 
         def collect(lanes, out, n_out):
-            res = jax.vmap(self._result_lane)(lanes)
+            res = jax.vmap(self._result_lane, in_axes=(0, None))(lanes, base)
             done = lanes.pending
             slot = jnp.where(done, n_out + jnp.cumsum(done).astype(jnp.int32) - 1, out_n)
             out = {k: v.at[slot].set(lanes.case_id if k == "case_id" else res[k], mode="drop")
@@ -304,7 +305,7 @@ class _Engine:
             take = idle & (pos < n_valid)
             posc = jnp.clip(pos, 0, C - 1)
             values = {k: v[posc] for k, v in queue_values.items()}
-            fresh = jax.vmap(self._init_lane)(values)
+            fresh = jax.vmap(self._init_lane, in_axes=(0, None, None))(values, t1, base)
             fresh = lanes._replace(case_id=queue_ids[posc], values=values,
                                    status=jnp.zeros(L, jnp.int32),
                                    steps=jnp.zeros(L, jnp.int32), **fresh)
@@ -315,13 +316,14 @@ class _Engine:
             lanes = jax.tree.map(sel, fresh, lanes)
             return lanes, ptr + jnp.sum(take).astype(jnp.int32), out, n_out
 
-        step_all = jax.vmap(self._step_lane)
+        step_all = jax.vmap(self._step_lane, in_axes=(0, None, None, None))
 
         def body(carry):
             # A burst of plain steps, then one refill: no conditional in the hot loop, and a
             # finished lane waits at most one burst for its next case.
             lanes, ptr, out, n_out = carry
-            lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l), lanes)
+            lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l, t1, max_steps, base),
+                                      lanes)
             return refill((lanes, ptr, out, n_out))
 
         def cond(carry):
@@ -344,20 +346,24 @@ class _Engine:
         @jax.jit
         def make():
             values = {k: jnp.zeros(n, self.dtype) for k in self.names}
-            fresh = jax.vmap(self._init_lane)(values)
+            fresh = jax.vmap(self._init_lane, in_axes=(0, None, None))(values, 1.0,
+                                                                        self.system)
             return _Lanes(case_id=jnp.full(n, -1, jnp.int32), pending=jnp.zeros(n, bool),
                           status=jnp.zeros(n, jnp.int32), values=values,
                           steps=jnp.zeros(n, jnp.int32), **fresh)
 
         return jax.device_put(make(), sharding)
 
-    def call(self, lanes, queue_ids, queue_values, drain: bool):
+    def call(self, lanes, queue_ids, queue_values, drain: bool, t1, max_steps, system):
         if self._call is None:
             fn = jax.shard_map(self._pool, mesh=self.mesh,
-                               in_specs=(P("cases"), P("cases"), P("cases"), P()),
+                               in_specs=(P("cases"), P("cases"), P("cases"), P(), P(), P(),
+                                         P()),
                                out_specs=(P("cases"), P("cases")), check_vma=False)
             self._call = jax.jit(fn, donate_argnums=(0,))
-        return self._call(lanes, queue_ids, queue_values, jnp.asarray(drain))
+        return self._call(lanes, queue_ids, queue_values, jnp.asarray(drain),
+                          jnp.asarray(t1, self.dtype), jnp.asarray(max_steps, jnp.int32),
+                          system)
 
 
 # -- public entry point ------------------------------------------------------------------
@@ -484,9 +490,10 @@ _ENGINES: dict = {}
 
 
 def _engine(system, names, mesh, **settings) -> _Engine:
-    """Engines are cached so that repeated sweeps of one structure compile once."""
-    key = (jax.tree.structure(system), tuple(np.asarray(x).tobytes() for x in
-                                             jax.tree.leaves(system)),
+    """Engines are cached so that sweeps of one structure compile once: the base system's
+    values, ``t1`` and ``max_steps`` are arguments of the compiled program, not constants."""
+    key = (jax.tree.structure(system), tuple((np.shape(x), np.asarray(x).dtype.str)
+                                             for x in jax.tree.leaves(system)),
            names, tuple(mesh.devices.flat), tuple(sorted(settings.items(), key=str)))
     if key not in _ENGINES:
         _ENGINES[key] = _Engine(system, names, mesh=mesh, **settings)
@@ -501,12 +508,13 @@ def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
         lanes = int(min(256, max(8, 2 ** math.ceil(math.log2(max(1, n / n_dev / 8))))))
     if chunk_size is None:
         chunk_size = 16 * lanes * n_dev
-    per_dev = max(1, math.ceil(min(chunk_size, n) / n_dev))
+    # The queue of every call has the same shape (the last chunk is padded), so one compiled
+    # program serves every chunk of every sweep with these lanes and chunk size.
+    per_dev = max(1, math.ceil(chunk_size / n_dev))
     names = tuple(sorted(values))
     system = without_labels(system)
-    eng = _engine(system, names, mesh, t1=t1, rtol=rtol, atol=atol,
-                  solver=solver if isinstance(solver, str) else solver, max_steps=max_steps,
-                  lanes=lanes, dt0=dt0, theta0_deg=theta0_deg)
+    eng = _engine(system, names, mesh, rtol=rtol, atol=atol, solver=solver, lanes=lanes,
+                  dt0=dt0, theta0_deg=theta0_deg)
     dtype = eng.dtype
     state = eng.empty_lanes()
     sharding = NamedSharding(mesh, P("cases"))
@@ -523,7 +531,7 @@ def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
         qids = jax.device_put(jnp.asarray(ids), sharding)
         qv = jax.device_put(qv, sharding)
         last = i == len(starts) - 1
-        state, out = eng.call(state, qids, qv, last)
+        state, out = eng.call(state, qids, qv, last, t1, max_steps, system)
         _deliver_out(out, deliver)
     if not starts:
         return

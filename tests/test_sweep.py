@@ -68,21 +68,24 @@ def test_two_devices_equal_one(system, cases, fast):
 
 def test_results_do_not_depend_on_lane_or_chunk(system, cases, fast):
     order = np.random.default_rng(0).permutation(len(cases["mu11"]))
-    other = sweep(system, {k: v[order] for k, v in cases.items()}, t1=T1, rtol=1e-6,
-                  atol=1e-8, lanes=8, chunk_size=40)
+    other = sweep(system, {k: v[order] for k, v in cases.items()},
+                  **{**SETTINGS, "chunk_size": 40})
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
         np.testing.assert_array_equal(other[key], fast[key][order])
 
 
 def test_failing_cases_are_recorded_and_the_sweep_goes_on(system):
-    cases = {"mu11": np.array([0.2, -0.3, 0.2, 0.3]), "mu33": np.array([0.4, 0.4, np.nan, 0.5])}
+    # Every sweep of this module sets the same names, so one compiled engine serves them all
+    # (the base system, t1 and max_steps are arguments of the program, not constants).
+    cases = {"mu11": np.array([0.2, -0.3, 0.2, 0.3]), "mu33": np.array([0.4, 0.4, np.nan, 0.5]),
+             "theta0_deg": np.full(4, 30.0)}
     out = sweep(system, cases, **SETTINGS)
     assert list(out["status"]) == ["successful", "invalid_parameters", "invalid_parameters",
                                    "successful"]
     assert np.isnan(out["damping_ratio"][1]) and out["class"][1] == "divergent"
     assert np.isfinite(out["damping_ratio"][0])
-    few = sweep(system, {"mu11": np.array([0.2, 0.3])}, max_steps=50, t1=T1, lanes=8,
-                chunk_size=16)
+    few = sweep(system, {"mu11": np.array([0.2, 0.3]), "mu33": np.array([0.4, 0.4]),
+                         "theta0_deg": np.full(2, 30.0)}, max_steps=50, **SETTINGS)
     assert list(few["status"]) == ["max_steps_reached"] * 2
     assert list(few["class"]) == ["divergent"] * 2
     assert np.all(few["steps"] == 50)
@@ -90,7 +93,8 @@ def test_failing_cases_are_recorded_and_the_sweep_goes_on(system):
 
 def test_tumbling_case_stops_early_as_divergent():
     s = pj.personnel("flat_circular", Cmq=0.0, mu11=0.35, mu33=0.6)
-    out = sweep(s, {"theta0_deg": np.array([170.0, 30.0])}, t1=T1, lanes=8, chunk_size=16)
+    out = sweep(s, {"mu11": np.full(2, 0.35), "mu33": np.full(2, 0.6),
+                    "theta0_deg": np.array([170.0, 30.0])}, **SETTINGS)
     assert out["class"][0] == "divergent" and out["status"][0] == "stopped_tumbling"
 
 
