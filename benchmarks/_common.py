@@ -66,7 +66,8 @@ def interleaved(fns: dict, repeats=5):
     """Time warm zero-argument callables round-robin: every round calls each once, so that
     load changes on a shared machine hit all of them alike. Returns ``{name: {"median_s",
     "samples_s", "ratio_to_first"}}`` where ``ratio_to_first`` is the median over rounds of
-    the time divided by that of the first callable in the same round."""
+    the time divided by that of the first callable in the same round; ``min_s`` and
+    ``ratio_of_min`` (the best times, which contention only lengthens) are given beside."""
     names = list(fns)
     samples = {n: [] for n in names}
     for _ in range(repeats):
@@ -75,8 +76,9 @@ def interleaved(fns: dict, repeats=5):
             block(fns[n]())
             samples[n].append(time.perf_counter() - t0)
     first = samples[names[0]]
-    return {n: {"median_s": statistics.median(v), "samples_s": v,
-                "ratio_to_first": statistics.median(a / b for a, b in zip(v, first))}
+    return {n: {"median_s": statistics.median(v), "samples_s": v, "min_s": min(v),
+                "ratio_to_first": statistics.median(a / b for a, b in zip(v, first)),
+                "ratio_of_min": min(v) / min(first)}
             for n, v in samples.items()}
 
 

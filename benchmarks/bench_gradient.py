@@ -96,6 +96,7 @@ def run(args) -> dict:
     # Round-robin timing: the ratios are per round, so a load change hits both sides.
     times = interleaved(fns, repeats=R)
     out["forward_s"] = times["forward"]["median_s"]
+    out["forward_samples_s"] = times["forward"]["samples_s"]
     grads = {}
     for name in fns:
         if name == "forward":
@@ -107,6 +108,7 @@ def run(args) -> dict:
                                  "samples_s": times[name]["samples_s"],
                                  "compile_s": compile_s[name],
                                  "ratio_to_forward": times[name]["ratio_to_first"],
+                                 "ratio_of_min_to_forward": times[name]["ratio_of_min"],
                                  "grad": gr.tolist()}
 
     # Central finite differences of the tightly solved loss.
@@ -136,12 +138,13 @@ def run(args) -> dict:
 
 def report(r: dict) -> str:
     rows = [("forward (loss only)", fmt_time(r["forward_s"]), fmt_time(r["forward_compile_s"]),
-             "1.00", "-")]
+             "1.00", "1.00", "-")]
     for name, v in r["variants"].items():
         rows.append((name, fmt_time(v["run_s"]), fmt_time(v["compile_s"]),
-                     f"{v['ratio_to_forward']:.2f}", f"{v['rel_err_vs_fd']:.1e}"))
+                     f"{v['ratio_to_forward']:.2f}", f"{v['ratio_of_min_to_forward']:.2f}",
+                     f"{v['rel_err_vs_fd']:.1e}"))
     text = table(rows, ("gradient of sum theta^2 (3 params)", "run (median)", "compile",
-                        "/ forward", "err vs FD / |FD|"))
+                        "/ forward", "min / min", "err vs FD / |FD|"))
     text += (f"\nforward solve: {r['forward_steps']} steps; FD of the 1e-11 loss "
              f"{np.array(r['finite_difference']['grad'])}; reverse-mode gradient of the 1e-11 "
              f"loss vs FD: {r['rel_err_tight_grad_vs_fd']:.1e}")

@@ -2,6 +2,7 @@
 one file and print a summary table.
 
     python benchmarks/run_all.py [--quick] [--json benchmarks/results.json] [--only NAME ...]
+    python benchmarks/run_all.py --from-json benchmarks/results.json --markdown
 
 Each script runs alone in a fresh interpreter (``bench_sweep.py`` must set its host device count
 before JAX starts). ``--quick`` passes ``--quick`` on for a short smoke run. The fit benchmark
@@ -70,8 +71,10 @@ def summary_rows(results: dict):
     if r and "error" not in r:
         rows.append(("gradient", "forward loss", f"{r['forward_s'] * 1e3:.1f} ms", "", ""))
         for name, v in r["variants"].items():
+            best = v.get("ratio_of_min_to_forward")
+            best = f", best/best {best:.2f}" if best is not None else ""
             rows.append(("gradient", name, f"{v['run_s'] * 1e3:.1f} ms",
-                         f"{v['ratio_to_forward']:.2f} x forward (target < 4)",
+                         f"{v['ratio_to_forward']:.2f} x forward{best} (target < 4)",
                          f"err vs FD {v['rel_err_vs_fd']:.1e}"))
     r = results.get("sweep")
     if r and "error" not in r:
@@ -94,6 +97,15 @@ def summary_rows(results: dict):
     return rows
 
 
+def markdown(rows, headers) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+HEADERS = ("benchmark", "measurement", "value", "comparator", "accuracy")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="short smoke run of every benchmark")
@@ -101,7 +113,16 @@ def main(argv=None) -> int:
                    help="where to write the collected results (default benchmarks/results.json)")
     p.add_argument("--only", nargs="+", choices=BENCHMARKS + ("fit",),
                    help="run only these benchmarks")
+    p.add_argument("--markdown", action="store_true",
+                   help="print the summary as a Markdown table (for README.md)")
+    p.add_argument("--from-json", metavar="FILE",
+                   help="summarise a results file written earlier instead of running")
     args = p.parse_args(argv)
+    if args.from_json:
+        results = json.loads(pathlib.Path(args.from_json).read_text())["results"]
+        rows = summary_rows(results)
+        print(markdown(rows, HEADERS) if args.markdown else table(rows, HEADERS))
+        return 0
     names = args.only or BENCHMARKS
     results = {}
     for name in names:
@@ -110,8 +131,8 @@ def main(argv=None) -> int:
     collected = {"machine": machine(), "quick": args.quick, "results": results}
     write_json(args.json, collected)
     print()
-    print(table(summary_rows(results), ("benchmark", "measurement", "value", "comparator",
-                                        "accuracy")))
+    rows = summary_rows(results)
+    print(markdown(rows, HEADERS) if args.markdown else table(rows, HEADERS))
     print(f"\nresults: {args.json}")
     return 1 if any("error" in r for r in results.values()) else 0
 
