@@ -74,11 +74,12 @@ def main(argv=None) -> int:
           f"{jax.devices()[0].platform}, {os.cpu_count()} CPUs")
     results = {"guess": guess, "truth": truth, "files": [os.path.basename(p) for p in paths]}
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = identify(drops, free, guess=guess, progress=args.progress,
                    labels=[os.path.basename(p) for p in paths])
-    wall = time.perf_counter() - t0
-    print(f"joint fit: wall {wall:.1f} s (compile {res.compile_seconds:.1f} s), "
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"joint fit: wall {wall:.1f} s, CPU {cpu:.1f} s (first compile "
+          f"{res.compile_seconds:.1f} s wall), {res.evaluations} evaluations, "
           f"converged {res.converged}, chi2/n {res.chi2_per_n:.4f}, reduced chi2 "
           f"{res.reduced_chi2:.4f}, n {res.n}, fitted numbers {res.n_parameters}")
     for name in free:
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
             f"{k} {v:.1f}" for k, v in d.fit_percent.items()))
     for w in res.warnings:
         print(f"  warning: {w}")
-    results["joint"] = {"wall_s": wall, **res.to_json()}
+    results["joint"] = {"wall_s": wall, "cpu_s": cpu, **res.to_json()}
     results["joint"]["errors_in_std"] = {
         n: (res.values[n] - truth[n]) / res.std[n] for n in free if n in truth}
 

@@ -11,24 +11,38 @@ wind).
 Why not one least-squares fit over the whole record: the motion is oscillatory, so the
 simulation error of a long record is a strongly multi-modal function of the parameters that
 set the period and the damping. A fit over 40 s from ``mu11 = 0.2, mu33 = 0.4`` can stop in a
-wrong minimum with ``chi2/n ~ 300`` where a fit of the first 10 s finds the truth. The fitter
-therefore uses **horizon continuation**: it fits the first ``T_1`` seconds (default 5 s), then
-``T_2 = 2 T_1``, ... up to the whole record, each stage warm-started from the last, so that the
-phase error over the horizon stays small while the estimate sharpens. Each stage runs
-``optax.lbfgs`` (zoom line search, ``optax.value_and_grad_from_state``) in coordinates scaled
-by the diagonal of the Gauss-Newton matrix at the stage start; a short Levenberg-Marquardt
-run closes each stage. A Levenberg-Marquardt polish on the full record finishes the fit, and
-its Gauss-Newton matrix gives the covariance. If the final ``chi2/n`` is still poor, the fit is
-restarted from a few other guesses (multi-start) and the best result kept.
+wrong minimum with ``chi2/n ~ 300`` where a fit of the first 10 s finds the truth; and even
+over 5 s, ``mu11`` and ``mu33`` are so correlated that a local method started far away
+(``mu11 = 0.05, mu33 = 0.9``) can slide down the valley to ``mu11 -> 0``. The fitter therefore
+
+1. **scans** the cost over the first horizon ``T_1`` (default 5 s) on a grid of the free
+   parameters over a search box (:data:`SEARCH_BOX`; 25 points for two parameters), the
+   nuisance parameters at their estimates from the first samples;
+2. runs the **first stage from the best few scan points** (multi-start, default 2) and keeps
+   the best;
+3. **extends the horizon** in stages, ``T_1, 2 T_1, 4 T_1, ...`` up to the whole record, each
+   warm-started from the last, so that the phase error over the horizon stays small while the
+   estimate sharpens (horizon continuation); where the longer horizon fits much worse at the
+   current estimate (an unstable mode grown out of phase), the midpoint is inserted first;
+4. **polishes** on the whole record with Levenberg-Marquardt, whose Gauss-Newton matrix gives
+   the covariance; if the reduced chi2 is still poor, steps 3-4 are repeated from the other
+   first-stage results and the best fit is kept.
+
+Each stage before the last runs ``optax.lbfgs`` (zoom line search,
+``optax.value_and_grad_from_state``) on the jit-compiled cost and gradient, preconditioned by
+the Cholesky factor of the damped Gauss-Newton matrix (see :class:`_LBFGS`), then a short
+Levenberg-Marquardt run to the stage tolerance (``method="lm"`` skips L-BFGS).
 
 Statistics at the optimum ``x*`` (internal coordinates, Jacobian ``J = dr/dx``):
 
 - ``s^2 = chi2 / (n - n_x)``: the residual variance (reduced chi2; ~1 for a correct model
   and correct sigmas);
 - covariance of the physical parameters: ``C = s^2 * S^-1`` in internal coordinates, with
-  ``S = F_pp - F_pn F_nn^+ F_np`` the Schur complement (nuisance marginalised) of the Fisher
-  information ``F = J^T J``, mapped to physical values with the transform's Jacobian ``D``:
-  ``C_phys = D C D^T``; ``std = sqrt(diag C_phys)``; correlation ``C_ij / (std_i std_j)``;
+  ``S = F_pp - F_pn F_nn^-1 F_np`` the Schur complement (nuisance marginalised) of the Fisher
+  information ``F = J^T J``, computed stably as ``R22^T R22`` from a QR factorisation of the
+  column-scaled Jacobian with the nuisance columns first; mapped to physical values with the
+  transform's Jacobian ``D``: ``C_phys = D C D^T``; ``std = sqrt(diag C_phys)``; correlation
+  ``C_ij / (std_i std_j)``;
 - the condition number of ``S`` in normalised coordinates (log coordinates for ratios), and an
   identifiability warning when it exceeds :data:`COND_LIMIT` or when the worst-determined
   direction has a relative standard deviation above :data:`REL_STD_LIMIT`;
@@ -251,7 +265,7 @@ class _LBFGS:
     _compiled: dict = {}
 
     def __init__(self, obj: _Objective, size: int, memory_size: int = 10,
-                 max_linesearch_steps: int = 16):
+                 max_linesearch_steps: int = 10):
         self.obj = obj
         self.x_s = np.zeros(size)
         self.T = np.eye(size)
@@ -352,14 +366,25 @@ class _LBFGS:
         return best_x, it
 
 
+def _jacobi(A: np.ndarray) -> np.ndarray:
+    """``1 / sqrt(diag A)`` (zero diagonal entries count as 1): the scaling that makes the
+    Gauss-Newton matrix ``D A D`` unit-diagonal. With Jacobian columns that differ by many
+    orders of magnitude (an unstable mode makes late residuals very sensitive), solving and
+    inverting in these coordinates keeps the rounding relative to each column."""
+    d = np.diag(A).astype(np.float64)
+    d = np.where(d > 0, d, 1.0)
+    return 1.0 / np.sqrt(d)
+
+
 def _gn_decrease(A: np.ndarray, g: np.ndarray) -> float:
     """``g^T A^+ g``: the decrease of chi2 the undamped Gauss-Newton step would give if the
     problem were linear (chi2 units; ``A = J^T J``, ``g = J^T r``)."""
+    d = _jacobi(A)
     try:
-        step = np.linalg.lstsq(A, g, rcond=1e-13)[0]
+        step = np.linalg.lstsq(A * np.outer(d, d), d * g, rcond=1e-13)[0]
     except np.linalg.LinAlgError:
         return math.inf
-    return float(max(g @ step, 0.0))
+    return float(max((d * g) @ step, 0.0))
 
 
 def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: _Progress,
@@ -371,9 +396,10 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: 
     linear model)``: on acceptance ``lam *= max(1/3, 1 - (2 rho - 1)^3)``, on rejection
     ``lam *= nu, nu *= 2``. Converged when the undamped Gauss-Newton step would lower chi2 by
     less than ``tol`` (chi2 units; a change of 1 is one standard deviation of one parameter),
-    or when no step lowers it (a minimum to within the integration noise: a rejected step whose
-    predicted decrease is below ``10 tol`` ends the search). A trial point whose simulation
-    fails is rejected like a worse one.
+    or when no step lowers it at the integration noise floor (a rejected step whose predicted
+    decrease is below ``10 tol`` ends the search). Twelve rejections in a row of steps that
+    promise more end the search as not converged. A trial point whose simulation fails is
+    rejected like a worse one. The linear systems are solved in Jacobi-scaled coordinates.
 
     Returns ``(x, iterations, converged)``."""
     out = obj(x)
@@ -387,14 +413,15 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: 
             converged = True
             break
         it += 1
-        dg = np.maximum(np.diag(A), 1e-12 * max(np.diag(A).max(), 1e-300))
-        accepted = False
+        d = _jacobi(A)
+        As, gs = A * np.outer(d, d), d * g          # unit diagonal: D = diag(J^T J) -> I
+        accepted = floor = False
         for _ in range(12):
-            M = A + lam * np.diag(dg)
+            M = As + lam * np.eye(As.shape[0])
             try:
-                dx = -np.linalg.solve(M, g)
+                dx = -d * np.linalg.solve(M, gs)
             except np.linalg.LinAlgError:
-                dx = -np.linalg.lstsq(M, g, rcond=None)[0]
+                dx = -d * np.linalg.lstsq(M, gs, rcond=None)[0]
             predicted = -(2.0 * g @ dx + dx @ A @ dx)
             trial = obj(x + dx)
             c_new = float(trial["chi2"])
@@ -405,11 +432,14 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: 
                 accepted = True
                 break
             if predicted < 10.0 * tol:
-                break      # the linear model promises nothing: at the integration noise floor
+                floor = True   # the linear model promises nothing: the integration noise floor
+                break
             lam *= nu
             nu *= 2.0
         if not accepted:
-            converged = bool(np.all(out["ok"]))   # no decrease possible: a minimum
+            # At the noise floor: a minimum. Twelve rejections of steps the linear model
+            # promised would help: stuck (a very rugged cost), not converged.
+            converged = floor and bool(np.all(out["ok"]))
             break
         x, out, chi2 = x + dx, trial, c_new
         progress.update({"stage": stage, "method": "lm", "iteration": it,
@@ -429,13 +459,17 @@ def _statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
     P = problem.n_phys
     dof = max(n - p, 1)
     s2 = chi2 / dof
-    F = np.asarray(out["JtJ"])
-    Fpp, Fpn, Fnn = F[:P, :P], F[:P, P:], F[P:, P:]
-    if Fnn.size:
-        S = Fpp - Fpn @ np.linalg.pinv(Fnn, rcond=1e-13, hermitian=True) @ Fpn.T
-    else:
-        S = Fpp
-    S = 0.5 * (S + S.T)
+    # The Schur complement from a QR factorisation of the Jacobi-scaled Jacobian, nuisance
+    # columns first: J D = Q [[R11, R12], [0, R22]] gives S_scaled = R22^T R22. Unlike the
+    # normal equations this keeps its accuracy when the columns' sensitivities span many
+    # orders of magnitude (an unstable mode makes late residuals very sensitive).
+    J = problem.jacobian(out)[used]
+    d = _jacobi(np.asarray(out["JtJ"]))
+    order = list(range(P, p)) + list(range(P))
+    R = np.linalg.qr(J[:, order] * d[order], mode="r")
+    R22 = R[p - P:, p - P:]
+    Ss = R22.T @ R22
+    S = Ss / np.outer(d[:P], d[:P])
     values = problem.physical(x)
     scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
     Sn = S * np.outer(scale, scale)
@@ -450,8 +484,13 @@ def _statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
     worst_rel_std = math.inf if lam_min <= 0 else math.sqrt(s2 / lam_min)
     identifiable = cond <= COND_LIMIT and worst_rel_std <= REL_STD_LIMIT
     D = problem.physical_jacobian(x)
-    if cond < 1e15:
-        C_int = s2 * np.linalg.inv(S)
+    try:
+        Rinv = np.linalg.inv(R22) if cond < 1e15 else None
+    except np.linalg.LinAlgError:
+        Rinv = None
+    if Rinv is not None:
+        dp = d[:P]
+        C_int = s2 * (Rinv @ Rinv.T) * np.outer(dp, dp)        # s^2 S^-1 = s^2 D R22^-1 R22^-T D
         C = D @ C_int @ D.T
         std = np.sqrt(np.maximum(np.diag(C), 0.0))
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -638,6 +677,7 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
              stage_lm_iterations: int = 15, stage_tol: float = 1.0, tol: float = 0.05,
              lm_iterations: int = 30, scan: bool = True, search: Mapping | None = None,
              scan_points: int | None = None, starts: int = 2, restart_chi2: float = 2.0,
+             growth_limit: float = 2.0, min_horizon_step: float = 1.0,
              rtol: float = 1e-6, atol: float = 1e-8, solver: str = "tsit5",
              max_steps: int = 20_000, progress: bool | Callable[[dict], None] = False,
              labels: Sequence[str] | None = None) -> FitResult:
@@ -683,6 +723,10 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
         scan_points: grid values per parameter (default 5 for up to two parameters).
         starts: how many of the best scan points start the first stage.
         restart_chi2: reduced chi2 above which the fit is retried from the other starts.
+        growth_limit, min_horizon_step: adaptive continuation: when the next horizon's
+            chi2/n at the current estimate exceeds ``max(growth_limit q, q + 1)`` (``q`` the
+            chi2/n at the end of the last stage), the midpoint horizon is inserted first,
+            down to steps of ``min_horizon_step`` s.
         rtol, atol, solver, max_steps: of the simulations (``paradyn_jax.simulate``).
         progress: True for a progress display on stderr (tqdm), or a callback receiving
             ``{"stage", "method", "iteration", "chi2_per_n", "params"}``.
@@ -752,9 +796,22 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
     tried = []
     for chi2_1, x1, rec1, conv1, point in firsts:
         x, stages, conv = x1, [rec1], conv1
-        for i in range(1, len(horizons)):
-            x, rec, conv = _stage(problem, obj, lbfgs, x, i, horizons, opts, prog)
+        hs = list(horizons)
+        i = 1
+        while i < len(hs):
+            # Adaptive growth: if the longer horizon fits much worse than the last stage's
+            # (an unstable mode has grown out of phase), insert the midpoint first.
+            prev_h, prev_q = hs[i - 1], stages[-1]["chi2_per_n"]
+            obj.horizon = None if i == len(hs) - 1 else float(hs[i])
+            o = obj(x)
+            q = float(o["chi2"]) / float(o["n_active"])
+            if q > max(growth_limit * prev_q, prev_q + 1.0) and \
+                    hs[i] - prev_h > min_horizon_step:
+                hs.insert(i, 0.5 * (prev_h + hs[i]))
+                continue
+            x, rec, conv = _stage(problem, obj, lbfgs, x, i, hs, opts, prog)
             stages.append(rec)
+            i += 1
         obj.horizon = None
         out = obj(x)
         st = _statistics(problem, x, out)

@@ -675,7 +675,8 @@ class Problem:
         (samples in the horizon, ``n``), ``r`` (residuals, padded layout), ``JtJ``
         ((n_x, n_x), the Gauss-Newton matrix = Fisher information), ``Jtr``, ``ok`` (per
         drop, in :meth:`drop_order`), ``used`` (which residual rows carry data), ``pred``
-        (per group, name -> (K, N[, 3]) predictions)."""
+        (per group, name -> (K, N[, 3]) predictions), ``J`` (per group, the local Jacobians
+        (K, rows, L); :meth:`jacobian` assembles the global one)."""
         import jax
         import jax.numpy as jnp
         if self._arrays_device is None:
@@ -684,6 +685,19 @@ class Problem:
                             jnp.asarray(x, dtype=jnp.float64),
                             jnp.asarray(self._horizon(horizon), jnp.float64))
         return jax.tree.map(np.asarray, out)
+
+    def jacobian(self, out: Mapping) -> np.ndarray:
+        """The global Jacobian ``dr/dx`` (rows of ``out["r"]``, n_x) from :meth:`evaluate`'s
+        per-drop blocks."""
+        blocks = []
+        for gi, g in enumerate(self.groups):
+            J = np.asarray(out["J"][gi])                       # (K, M, L)
+            K, M, L = J.shape
+            full = np.zeros((K, M, self.n_x + 1))
+            for i in range(K):
+                full[i][:, g.columns[i]] += J[i]
+            blocks.append(full[:, :, :self.n_x].reshape(K * M, self.n_x))
+        return np.concatenate(blocks, axis=0)
 
     def residual_fn(self, horizon: float | None = None):
         """A jax function ``x -> r`` (residuals only, padded layout; for checks). Not
@@ -831,9 +845,10 @@ def _evaluate(layout: _Layout, arrays, x, horizon):
     x_ext = jnp.concatenate([x, jnp.zeros((1,), x.dtype)])
     F = jnp.zeros((n1, n1), x.dtype)
     b = jnp.zeros((n1,), x.dtype)
-    rs, oks, useds, preds = [], [], [], []
+    rs, oks, useds, preds, Js = [], [], [], [], []
     for gi in range(len(layout.groups)):
         r, J, (ok, used, pred) = _group_eval(layout, gi, arrays[gi], x_ext, horizon, True)
+        Js.append(J)
         cols = arrays[gi]["columns"]                               # (K, L)
         JtJ = jnp.einsum("kml,kmn->kln", J, J)
         Jtr = jnp.einsum("kml,km->kl", J, r)
@@ -849,7 +864,7 @@ def _evaluate(layout: _Layout, arrays, x, horizon):
     chi2 = jnp.sum(r**2)
     return {"value": 0.5 * chi2 / n_active, "grad": b[:-1] / n_active, "chi2": chi2,
             "n_active": n_active, "r": r, "JtJ": F[:-1, :-1], "Jtr": b[:-1],
-            "ok": jnp.concatenate(oks), "used": used, "pred": preds}
+            "ok": jnp.concatenate(oks), "used": used, "pred": preds, "J": Js}
 
 
 class _LazyJit:
