@@ -396,7 +396,8 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: 
     linear model)``: on acceptance ``lam *= max(1/3, 1 - (2 rho - 1)^3)``, on rejection
     ``lam *= nu, nu *= 2``. Converged when the undamped Gauss-Newton step would lower chi2 by
     less than ``tol`` (chi2 units; a change of 1 is one standard deviation of one parameter),
-    or when no step lowers it at the integration noise floor (a rejected step whose predicted
+    when two accepted steps in a row each lower it by less than ``tol``, or when no step
+    lowers it at the integration noise floor (a rejected step whose predicted
     decrease is below ``10 tol`` ends the search). Twelve rejections in a row of steps that
     promise more end the search as not converged. A trial point whose simulation fails is
     rejected like a worse one. The linear systems are solved in Jacobi-scaled coordinates.
@@ -404,6 +405,7 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: 
     Returns ``(x, iterations, converged)``."""
     out = obj(x)
     lam, nu = lam0, 2.0
+    small = 0
     chi2 = float(out["chi2"])
     converged = False
     it = 0
@@ -441,10 +443,14 @@ def _lm(obj: _Objective, x: np.ndarray, *, max_iter: int, tol: float, progress: 
             # promised would help: stuck (a very rugged cost), not converged.
             converged = floor and bool(np.all(out["ok"]))
             break
+        small = small + 1 if chi2 - c_new < tol else 0
         x, out, chi2 = x + dx, trial, c_new
         progress.update({"stage": stage, "method": "lm", "iteration": it,
                          "chi2_per_n": chi2 / float(out["n_active"]),
                          "params": obj.problem.physical(x)})
+        if small >= 2:          # two accepted steps in a row that gain less than tol
+            converged = bool(np.all(out["ok"]))
+            break
     return x, it, converged
 
 
