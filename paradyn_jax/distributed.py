@@ -322,7 +322,7 @@ def connect(spec: str):
             env["JAX_COMPILATION_CACHE_DIR"] = cache
         try:
             cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1,
-                                               processes=True, dashboard_address=None, env=env)
+                                               processes=True, dashboard_address=":0", env=env)
             client = distributed.Client(cluster)
         except BaseException:
             if cache:

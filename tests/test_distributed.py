@@ -60,7 +60,7 @@ def client(reference, env):
     # After the reference, so that the workers find its compiled engine in the cache.
     cluster = distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, env={"JAX_COMPILATION_CACHE_DIR":
+        dashboard_address=":0", env={"JAX_COMPILATION_CACHE_DIR":
                                      env["JAX_COMPILATION_CACHE_DIR"]})
     client = distributed.Client(cluster)
     yield client
