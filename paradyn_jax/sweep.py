@@ -197,6 +197,7 @@ class _Engine:
         self.term = diffrax.ODETerm(vector_field)
         self.mesh = mesh
         self._call = None
+        self._empty = None
         self.dtype = system.D0.dtype
 
     # per-lane pieces (vmapped) ----------------------------------------------------------
@@ -340,19 +341,20 @@ class _Engine:
 
     def empty_lanes(self) -> _Lanes:
         """An idle pool for every device (leading axis: devices x lanes)."""
-        n = self.mesh.devices.size * self.lanes
-        sharding = NamedSharding(self.mesh, P("cases"))
+        if self._empty is None:
+            n = self.mesh.devices.size * self.lanes
 
-        @jax.jit
-        def make():
-            values = {k: jnp.zeros(n, self.dtype) for k in self.names}
-            fresh = jax.vmap(self._init_lane, in_axes=(0, None, None))(values, 1.0,
-                                                                        self.system)
-            return _Lanes(case_id=jnp.full(n, -1, jnp.int32), pending=jnp.zeros(n, bool),
-                          status=jnp.zeros(n, jnp.int32), values=values,
-                          steps=jnp.zeros(n, jnp.int32), **fresh)
+            @jax.jit
+            def make():
+                values = {k: jnp.zeros(n, self.dtype) for k in self.names}
+                fresh = jax.vmap(self._init_lane, in_axes=(0, None, None))(values, 1.0,
+                                                                            self.system)
+                return _Lanes(case_id=jnp.full(n, -1, jnp.int32), pending=jnp.zeros(n, bool),
+                              status=jnp.zeros(n, jnp.int32), values=values,
+                              steps=jnp.zeros(n, jnp.int32), **fresh)
 
-        return jax.device_put(make(), sharding)
+            self._empty = make  # compiled once per engine, not once per sweep
+        return jax.device_put(self._empty(), NamedSharding(self.mesh, P("cases")))
 
     def call(self, lanes, queue_ids, queue_values, drain: bool, t1, max_steps, system):
         if self._call is None:
