@@ -27,6 +27,19 @@ def random_cases(formulation, n=12, seed=0):
         yield system, y
 
 
+def rigid_body_eqs_5_6(m, K1, Ixx, Iyy, Izz, nu, nu_dot):
+    """The solid-body force and moment of Eqs. (5)-(6), as printed."""
+    u, v, w, p, q, r = nu
+    ud, vd, wd, pd, qd, rd = nu_dot
+    F_B = [m * (ud - v * r + w * q) + K1 * (qd + r * p),
+           m * (vd - w * p + u * r) - K1 * (pd - q * r),
+           m * (wd - u * q + v * p) - K1 * (p**2 + q**2)]
+    M_B = [Ixx * pd - K1 * (vd - w * p + u * r) - (Iyy - Izz) * q * r,
+           Iyy * qd + K1 * (ud + w * q - v * r) + (Ixx - Izz) * p * r,
+           Izz * rd + (Iyy - Ixx) * p * q]
+    return F_B, M_B
+
+
 def rigid_quantities(system):
     A = added_mass_tensor(system)
     return (float(system.mass), float(system.K1), float(system.Ixx), float(system.Ixx),
@@ -61,12 +74,7 @@ def test_tory_ayres_equals_eqs_5_6_11_12_as_printed(seed):
         tau = np.asarray(generalized_force(system, y))
         ud, vd, wd, pd, qd, rd = np.asarray(generalized_acceleration(system, y[:6], tau))
         m, K1, Ixx, Iyy, Izz, A11, A33, A55, A15, A66 = rigid_quantities(system)
-        F_B = [m * (ud - v * r + w * q) + K1 * (qd + r * p),
-               m * (vd - w * p + u * r) - K1 * (pd - q * r),
-               m * (wd - u * q + v * p) - K1 * (p**2 + q**2)]
-        M_B = [Ixx * pd - K1 * (vd - w * p + u * r) - (Iyy - Izz) * q * r,
-               Iyy * qd + K1 * (ud + w * q - v * r) + (Ixx - Izz) * p * r,
-               Izz * rd + (Iyy - Ixx) * p * q]
+        F_B, M_B = rigid_body_eqs_5_6(m, K1, Ixx, Iyy, Izz, y[:6], (ud, vd, wd, pd, qd, rd))
         F_F = [A11 * (ud - v * r + w * q), A11 * (vd - w * p + u * r), A33 * (wd - u * q + v * p)]
         M_F = [A55 * (pd - q * r) + A66 * q * r, A55 * (qd + p * r) - A66 * p * r, A66 * rd]
         lhs = np.add(np.r_[F_B, M_B], np.r_[F_F, M_F])
@@ -79,12 +87,7 @@ def test_none_is_the_rigid_body_alone():
         tau = np.asarray(generalized_force(system, y))
         ud, vd, wd, pd, qd, rd = np.asarray(generalized_acceleration(system, y[:6], tau))
         m, K1, Ixx, Iyy, Izz, *_ = rigid_quantities(system)
-        F_B = [m * (ud - v * r + w * q) + K1 * (qd + r * p),
-               m * (vd - w * p + u * r) - K1 * (pd - q * r),
-               m * (wd - u * q + v * p) - K1 * (p**2 + q**2)]
-        M_B = [Ixx * pd - K1 * (vd - w * p + u * r) - (Iyy - Izz) * q * r,
-               Iyy * qd + K1 * (ud + w * q - v * r) + (Ixx - Izz) * p * r,
-               Izz * rd + (Iyy - Ixx) * p * q]
+        F_B, M_B = rigid_body_eqs_5_6(m, K1, Ixx, Iyy, Izz, y[:6], (ud, vd, wd, pd, qd, rd))
         np.testing.assert_allclose(np.r_[F_B, M_B], tau, rtol=1e-11,
                                    atol=1e-11 * np.abs(tau).max())
 
