@@ -551,8 +551,8 @@ T_EXT_T = 5        # 5..8, newest last
 T_EXT_V = 9        # 9..12
 T_NEXT, T_XI_SUM, T_PER_SUM, T_NCYC = 13, 14, 15, 16
 T_LAST_XI = 17     # 17, 18
-T_LAST_AMP, T_MAX_TILT, T_T_MID, T_Z_MID, T_T_LAST, T_Z_LAST = 19, 20, 21, 22, 23, 24
-T_SIZE = 25
+T_LAST_AMP, T_MAX_TILT, T_T_MID, T_Z_MID, T_T_LAST, T_Z_LAST, T_V_LAST = 19, 20, 21, 22, 23, 24, 25
+T_SIZE = 26
 
 SWING = EXTREMUM_SWING_DEG * RAD
 RESOLVED = RESOLVED_AMPLITUDE_DEG * RAD
@@ -570,12 +570,14 @@ def _tracker_init(s, t0, theta0, tilt0, z0):
     s[T_T_MID] = np.nan
     s[T_Z_MID] = np.nan
     s[T_T_LAST] = t0
+    s[T_V_LAST] = theta0
     s[T_Z_LAST] = z0
 
 
 @njit(cache=_CACHE)
 def _observe(s, t, v):
-    """Hysteresis on one observed point of theta (an interior turning point or a step end)."""
+    """Hysteresis on one observed point of theta (an interior turning point or the end of the
+    record: theta is monotone between turning points)."""
     direction = s[T_DIR]
     if direction >= 0 and v > s[T_HI_V]:
         s[T_HI_T] = t
@@ -621,7 +623,7 @@ def _observe(s, t, v):
 @njit(cache=_CACHE)
 def _segment(s, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b, t1):
     """Feed one accepted step: the turning point inside it on the cubic Hermite interpolant
-    of theta and its rate, then the step end."""
+    of theta and its rate; the step end is kept for the end of the record."""
     kind = 0
     if thd_a > 0 and thd_b <= 0:
         kind = 1
@@ -640,12 +642,12 @@ def _segment(s, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b, t1):
         sr = r2 if (r2 >= 0 and r2 <= 1) else r1
         sr = min(max(sr, 0.0), 1.0)
         _observe(s, t_a + sr * h, th_a + sr * (c1 + sr * (c2 + sr * c3)))
-    _observe(s, t_b, th_b)
     s[T_MAX_TILT] = max(s[T_MAX_TILT], tilt_b if math.isfinite(tilt_b) else math.inf)
     if t_b >= 0.5 * t1 and math.isnan(s[T_T_MID]):
         s[T_T_MID] = t_b
         s[T_Z_MID] = z_b
     s[T_T_LAST] = t_b
+    s[T_V_LAST] = th_b
     s[T_Z_LAST] = z_b
 
 
@@ -653,6 +655,7 @@ def _segment(s, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b, t1):
 def _finalize(s, final_alpha, solver_ok, out):
     """Metrics into ``out``: class, damping_ratio, period_s, amplitude_deg, cycles,
     descent_speed, final_alpha_deg, max_tilt_deg."""
+    _observe(s, s[T_T_LAST], s[T_V_LAST])  # the end of the record
     n = s[T_NCYC]
     has = n > 0
     damping = s[T_XI_SUM] / n if has else np.nan

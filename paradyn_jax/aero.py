@@ -8,6 +8,8 @@ differentiable. Tables are evaluated in degrees.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
 from jax import Array
 
@@ -102,6 +104,67 @@ def normal_coefficient_over_sin(alpha_deg_knots: Array, CN_knots: Array, alpha: 
     return jnp.where(in_head, head, jnp.where(in_tail, tail, body))
 
 
+class AeroPieces(NamedTuple):
+    """Both coefficient tables as cubic pieces on their common angle-of-attack grid, computed
+    once per system so that the vector field does no table work beyond one lookup.
+
+    Attributes:
+        interior_knots_deg: (K-2,) the knots that separate the pieces, deg.
+        pieces: (K-1, 9) per piece: its left knot (deg), then the power coefficients of
+            ``C_T`` and of ``C_N`` in ``alpha_deg - left knot`` (constant term first).
+        cn_tail: (3,) the linear, quadratic and cubic coefficients of the last ``C_N`` piece
+            in powers of ``alpha_deg - 180`` (its constant term is ``C_N(180) = 0``).
+    """
+
+    interior_knots_deg: Array
+    pieces: Array
+    cn_tail: Array
+
+
+def aero_pieces(alpha_deg_knots: Array, CT_knots: Array, CN_knots: Array) -> AeroPieces:
+    """The :class:`AeroPieces` of the PCHIP interpolants of the tables (MODEL.md section 6)."""
+    x = alpha_deg_knots
+    columns = [x[:-1]]
+    for y in (CT_knots, CN_knots):
+        d = pchip_slopes(x, y)
+        columns += list(_hermite_coefficients(x[:-1], y[:-1], d[:-1], x[1:], y[1:], d[1:]))
+    d = pchip_slopes(x, CN_knots)
+    y = CN_knots
+    _, b1, b2, b3 = _hermite_coefficients(x[-1], y[-1], d[-1], x[-2], y[-2], d[-2])
+    return AeroPieces(interior_knots_deg=x[1:-1], pieces=jnp.stack(columns, axis=-1),
+                      cn_tail=jnp.stack([b1, b2, b3]))
+
+
+def tabulated_coefficients(aero: AeroPieces, alpha: Array) -> tuple[Array, Array]:
+    """``(C_T, C_N / sin(alpha))`` at ``alpha`` in [0, pi] (rad), from :func:`aero_pieces`.
+
+    The same functions as :func:`pchip` and :func:`normal_coefficient_over_sin`: on the
+    first piece ``C_N = k a (c1 + c2 k a + c3 k^2 a^2)`` (``k = 180/pi``, ``C_N(0) = 0``), so
+    the ratio is that bracket times ``k a / sin a``, and the last piece is expanded about
+    180 deg in the same way; elsewhere ``sin(alpha)`` is bounded away from zero."""
+    alpha_deg = alpha * _DEG
+    i = jnp.sum(alpha_deg[..., None] >= aero.interior_knots_deg, axis=-1)
+    row = aero.pieces[i]
+    s = alpha_deg - row[..., 0]
+    CT = row[..., 1] + s * (row[..., 2] + s * (row[..., 3] + s * row[..., 4]))
+    CN_bracket = row[..., 6] + s * (row[..., 7] + s * row[..., 8])  # C_N = c0 + s * bracket
+    in_head = i == 0
+    in_tail = i == aero.pieces.shape[0] - 1
+    b1, b2, b3 = aero.cn_tail[0], aero.cn_tail[1], aero.cn_tail[2]
+    s_tail = alpha_deg - 180.0
+    tail_bracket = -(b1 + s_tail * (b2 + s_tail * b3))
+    # Distance (rad) to the nearer end of [0, pi]; u / sin(u) with its series near 0.
+    u = jnp.where(in_tail, jnp.pi - alpha, alpha)
+    small = u < 1e-3
+    sin_a = jnp.sin(jnp.where(small, 1.0, alpha))
+    u_over_sin = jnp.where(small, 1.0 + u**2 / 6.0 + 7.0 * u**4 / 360.0,
+                           jnp.where(small, 1.0, u) / sin_a)
+    end_ratio = _DEG * jnp.where(in_head, CN_bracket, tail_bracket) * u_over_sin
+    middle = ~(in_head | in_tail)
+    body = (row[..., 5] + s * CN_bracket) / jnp.where(middle, sin_a, 1.0)
+    return CT, jnp.where(middle, body, end_ratio)
+
+
 def _safe_norm(v: Array) -> Array:
     """Euclidean norm with a zero gradient (not NaN) at ``v = 0``."""
     sq = jnp.sum(v**2)
@@ -109,30 +172,30 @@ def _safe_norm(v: Array) -> Array:
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
-def aerodynamic_force(system, V_B: Array, omega_B: Array) -> Array:
+def aerodynamic_force(p, V_B: Array, omega_B: Array) -> Array:
     """Aerodynamic force and moment about O, body axes: ``(F_aero_B, M_aero_B)``, shape (6,),
     N and N m (MODEL.md section 5).
 
     Args:
+        p: the :class:`paradyn_jax.eom.PreparedSystem` (``prepare_system(system)``).
         V_B: air-relative velocity of O, body axes, m/s, shape (3,).
         omega_B: angular velocity, body axes, rad/s, shape (3,).
     """
-    r_cp = jnp.stack([jnp.zeros_like(system.z_cp), jnp.zeros_like(system.z_cp), system.z_cp])
-    v_c = V_B + jnp.cross(omega_B, r_cp)
+    z_cp = p.z_cp
+    # v_c = V_B + omega x (0, 0, z_cp)
+    v_c = jnp.stack([V_B[0] + omega_B[1] * z_cp, V_B[1] - omega_B[0] * z_cp, V_B[2]])
     lateral = _safe_norm(v_c[:2])
     speed = _safe_norm(v_c)
     alpha = jnp.arctan2(lateral, v_c[2])
-    CT = pchip(system.aero_alpha_deg, system.aero_CT, alpha * _DEG)
-    CN_over_sin = normal_coefficient_over_sin(system.aero_alpha_deg, system.aero_CN, alpha)
-    half_rho_S0 = 0.5 * system.rho * system.S0
+    CT, CN_over_sin = tabulated_coefficients(p.aero, alpha)
     # q S0 (C_N / sin a) v_cx / V_c = 1/2 rho S0 V_c (C_N / sin a) v_cx: no division by V_c.
-    F = -half_rho_S0 * jnp.stack([CN_over_sin * speed * v_c[0],
-                                  CN_over_sin * speed * v_c[1],
-                                  CT * speed**2])
-    # q S0 D0 Cmq D0 / (2 V_c) = 1/4 rho S0 D0^2 Cmq V_c.
-    damping = 0.25 * system.rho * system.S0 * system.D0**2 * system.Cmq * speed
-    M = jnp.cross(r_cp, F) + damping * jnp.stack([omega_B[0], omega_B[1],
-                                                  jnp.zeros_like(omega_B[2])])
+    F = -p.half_rho_S0 * jnp.stack([CN_over_sin * speed * v_c[0],
+                                    CN_over_sin * speed * v_c[1],
+                                    CT * speed**2])
+    # q S0 D0 Cmq D0 / (2 V_c) = 1/4 rho S0 D0^2 Cmq V_c; (0, 0, z_cp) x F.
+    damping = p.pitch_damping * speed
+    M = jnp.stack([-z_cp * F[1] + damping * omega_B[0], z_cp * F[0] + damping * omega_B[1],
+                   jnp.zeros_like(F[2])])
     return jnp.concatenate([F, M])
 
 

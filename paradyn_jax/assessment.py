@@ -19,7 +19,10 @@ Procedure:
 The record is fed in pieces (uniform samples for :func:`assess`, solver steps for the sweep):
 the turning point inside a piece is located on the cubic Hermite interpolant of theta and
 its rate, so the extremum values and times are accurate to the integration and move smoothly
-with the parameters.
+with the parameters. Between two turning points theta is monotone, so the hysteresis needs
+to see only the turning points and the end of the record: the running extremum is always a
+turning point, and the lowest (highest) point after a maximum (minimum) is the next turning
+point or the end. Each piece therefore costs one observation, not two.
 
 3. Classification (first rule that applies):
 
@@ -86,6 +89,7 @@ class TrackerState(NamedTuple):
     t_mid: Array             # first time in the second half of the record
     z_mid: Array             # z_D there, m
     t_last: Array            # newest time seen
+    v_last: Array            # theta there (observed by tracker_finalize)
     z_last: Array            # z_D there
 
 
@@ -103,12 +107,12 @@ def tracker_init(t0, theta0, z0=0.0) -> TrackerState:
                         n_cycles=jnp.zeros((), jnp.int32), last_xi=jnp.zeros(2, dtype),
                         last_amplitude=zero, max_tilt=jnp.abs(theta0) * 0,
                         t_mid=jnp.full((), jnp.nan, dtype), z_mid=jnp.full((), jnp.nan, dtype),
-                        t_last=t0, z_last=jnp.asarray(z0, dtype))
+                        t_last=t0, v_last=theta0, z_last=jnp.asarray(z0, dtype))
 
 
 def _observe(s: TrackerState, t, v, valid) -> TrackerState:
-    """Hysteresis on one observed point ``(t, v)`` of theta (an exact local extremum or the
-    end of a segment); ``valid`` False leaves the state unchanged."""
+    """Hysteresis on one observed point ``(t, v)`` of theta (a turning point or the end of
+    the record); ``valid`` False leaves the state unchanged."""
     swing = EXTREMUM_SWING_DEG * _DEG
     hi_better = valid & (s.direction >= 0) & (v > s.hi_v)
     lo_better = valid & (s.direction <= 0) & (v < s.lo_v)
@@ -119,6 +123,11 @@ def _observe(s: TrackerState, t, v, valid) -> TrackerState:
     confirm = confirm_hi | confirm_lo
     t_e = jnp.where(confirm_hi, hi_t, lo_t)
     v_e = jnp.where(confirm_hi, hi_v, lo_v)
+    # Computed once and stored: otherwise XLA recomputes these flags inside the update of
+    # every field of the state (measured: twice the cost of the whole update).
+    (hi_t, hi_v, lo_t, lo_v, confirm_hi, confirm_lo, confirm, t_e, v_e) = \
+        jax.lax.optimization_barrier((hi_t, hi_v, lo_t, lo_v, confirm_hi, confirm_lo, confirm,
+                                      t_e, v_e))
     # After a confirmed maximum, hunt a minimum from this point on (and vice versa).
     lo_t, lo_v = jnp.where(confirm_hi, t, lo_t), jnp.where(confirm_hi, v, lo_v)
     hi_t, hi_v = jnp.where(confirm_lo, t, hi_t), jnp.where(confirm_lo, v, hi_v)
@@ -177,12 +186,11 @@ def tracker_segment(s: TrackerState, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b,
     end of the record (s). Pieces may be solver steps or uniform samples."""
     t_e, v_e, kind = segment_extremum(t_a, th_a, thd_a, t_b, th_b, thd_b)
     s = _observe(s, t_e, v_e, kind != 0)
-    s = _observe(s, t_b, th_b, jnp.asarray(True))
     in_second_half = (t_b >= 0.5 * t1) & jnp.isnan(s.t_mid)
     return s._replace(
         max_tilt=jnp.maximum(s.max_tilt, jnp.where(jnp.isfinite(tilt_b), tilt_b, jnp.inf)),
         t_mid=jnp.where(in_second_half, t_b, s.t_mid),
-        z_mid=jnp.where(in_second_half, z_b, s.z_mid), t_last=t_b, z_last=z_b)
+        z_mid=jnp.where(in_second_half, z_b, s.z_mid), t_last=t_b, v_last=th_b, z_last=z_b)
 
 
 def pitch_rate(y: Array) -> Array:
@@ -209,6 +217,7 @@ def tracker_finalize(s: TrackerState, final_alpha: Array, solver_ok: Array) -> d
     ``descent_speed`` (mean over the second half of the record, m/s), ``final_alpha_deg``,
     ``max_tilt_deg``.
     """
+    s = _observe(s, s.t_last, s.v_last, jnp.asarray(True))  # the end of the record
     n = s.n_cycles
     has = n > 0
     damping = jnp.where(has, s.xi_sum / jnp.maximum(n, 1), jnp.nan)

@@ -7,21 +7,67 @@ position of O in NED, m.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
 
 from .added_mass import added_mass_tensor
-from .aero import aerodynamic_force
+from .aero import AeroPieces, aerodynamic_force, aero_pieces
 from .kinematics import quaternion_rate, rotation_matrix
 from .mass import AxisymmetricMass, rigid_body_mass
+
+
+class PreparedSystem(eqx.Module):
+    """The constants of the vector field of one system, computed once per solve instead of
+    once per call (:func:`prepare_system`); a pytree of differentiable arrays.
+
+    Attributes (SI units, body axes, about O):
+        rigid: ``M_B``; added: ``A``; inverse: ``(M_B + A)^-1``, all with the
+            :class:`~paradyn_jax.mass.AxisymmetricMass` block pattern.
+        weight: ``m g``, N.  z_G: m.  z_cp: m.
+        half_rho_S0: ``rho S0 / 2``, kg/m.
+        pitch_damping: ``rho S0 D0^2 Cmq / 4``, kg m (times ``V_c omega``: N m).
+        wind_ned: (3,) m/s.  aero: :class:`~paradyn_jax.aero.AeroPieces`.
+        formulation: as :class:`paradyn_jax.System` (static).
+    """
+
+    rigid: AxisymmetricMass
+    added: AxisymmetricMass
+    inverse: AxisymmetricMass
+    weight: Array
+    z_G: Array
+    z_cp: Array
+    half_rho_S0: Array
+    pitch_damping: Array
+    wind_ned: Array
+    aero: AeroPieces
+    formulation: str = eqx.field(static=True, default="kirchhoff")
+
+
+def prepare_system(system) -> PreparedSystem:
+    """The :class:`PreparedSystem` of a :class:`paradyn_jax.System` (returned unchanged if it
+    already is one). Differentiable: gradients flow back to the system's leaves."""
+    if isinstance(system, PreparedSystem):
+        return system
+    M_B = rigid_body_mass(system)
+    A = added_mass_tensor(system)
+    return PreparedSystem(
+        rigid=M_B, added=A, inverse=(M_B + A).inverse(),
+        weight=system.mass * system.g, z_G=system.z_G, z_cp=system.z_cp,
+        half_rho_S0=0.5 * system.rho * system.S0,
+        pitch_damping=0.25 * system.rho * system.S0 * system.D0**2 * system.Cmq,
+        wind_ned=system.wind_ned,
+        aero=aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN),
+        formulation=system.formulation)
 
 
 def gravity_force(system, R_EB: Array) -> Array:
     """Weight of the solid masses, body axes, moment about O: ``(F_g, r_G x F_g)``, (6,).
 
     The weight of the enclosed air is balanced by its buoyancy, so only solid mass counts."""
-    F = system.mass * system.g * R_EB[2, :]  # m R^T (0, 0, g)
-    z_G = system.z_G
+    p = prepare_system(system)
+    F = p.weight * R_EB[2, :]  # m R^T (0, 0, g)
+    z_G = p.z_G
     M = jnp.stack([-z_G * F[1], z_G * F[0], jnp.zeros_like(F[2])])  # (0, 0, z_G) x F
     return jnp.concatenate([F, M])
 
@@ -51,19 +97,19 @@ def tory_ayres_fluid_terms(A: AxisymmetricMass, nu: Array) -> Array:
 
 def generalized_acceleration(system, nu: Array, tau: Array) -> Array:
     """``nu_dot`` from the generalised force ``tau = (F, M)`` (body axes, about O)."""
-    M_B = rigid_body_mass(system)
-    A = added_mass_tensor(system)
-    if system.formulation == "tory_ayres":
-        rhs = tau - kirchhoff_terms(M_B, nu) - tory_ayres_fluid_terms(A, nu)
+    p = prepare_system(system)
+    if p.formulation == "tory_ayres":
+        rhs = tau - kirchhoff_terms(p.rigid, nu) - tory_ayres_fluid_terms(p.added, nu)
     else:  # kirchhoff, or none (A = 0)
-        rhs = tau - kirchhoff_terms(M_B + A, nu)
-    return (M_B + A).solve(rhs)
+        rhs = tau - kirchhoff_terms(p.rigid + p.added, nu)
+    return p.inverse.matvec(rhs)
 
 
 def generalized_force(system, y: Array) -> Array:
     """Total external force and moment about O, body axes, (6,): gravity plus aerodynamics."""
+    p = prepare_system(system)
     R_EB = rotation_matrix(y[6:10])
-    return gravity_force(system, R_EB) + aerodynamic_force(system, y[0:3], y[3:6])
+    return gravity_force(p, R_EB) + aerodynamic_force(p, y[0:3], y[3:6])
 
 
 def vector_field(t, y: Array, system) -> Array:
@@ -72,14 +118,17 @@ def vector_field(t, y: Array, system) -> Array:
     Args:
         t: time, s (the model is autonomous; present for diffrax's signature).
         y: state (13,), MODEL.md section 1; the quaternion need not be normalised.
-        system: a :class:`paradyn_jax.System`.
+        system: a :class:`paradyn_jax.System`, or its :class:`PreparedSystem` (the same
+            function; solvers pass the prepared form so that the constants are computed
+            once per solve).
     """
     del t
+    p = prepare_system(system)
     nu = y[0:6]
     q_wxyz = y[6:10]
     R_EB = rotation_matrix(q_wxyz)
-    tau = gravity_force(system, R_EB) + aerodynamic_force(system, y[0:3], y[3:6])
-    nu_dot = generalized_acceleration(system, nu, tau)
+    tau = gravity_force(p, R_EB) + aerodynamic_force(p, y[0:3], y[3:6])
+    nu_dot = generalized_acceleration(p, nu, tau)
     q_dot = quaternion_rate(q_wxyz, y[3:6])
-    x_dot = R_EB @ y[0:3] + system.wind_ned
+    x_dot = R_EB @ y[0:3] + p.wind_ned
     return jnp.concatenate([nu_dot, q_dot, x_dot])

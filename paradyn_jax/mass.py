@@ -50,6 +50,14 @@ class AxisymmetricMass(NamedTuple):
             b[5] / self.inertia_axial,
         ])
 
+    def inverse(self) -> "AxisymmetricMass":
+        """``M^-1``, which has the same pattern: each 2x2 block ``[[m, K], [K, I]]`` inverts
+        to ``[[I, -K], [-K, m]] / (m I - K^2)``."""
+        m, K, I = self.lateral, self.coupling, self.inertia_lateral
+        det = m * I - K * K
+        return AxisymmetricMass(I / det, 1.0 / self.axial, -K / det, m / det,
+                                1.0 / self.inertia_axial)
+
     def dense(self) -> Array:
         """The full 6x6 matrix (for tests and reports)."""
         z = jnp.zeros_like(self.lateral)

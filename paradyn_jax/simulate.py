@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from .aero import descent_speed
-from .eom import vector_field
+from .eom import prepare_system, vector_field
 from .kinematics import euler_angles, quaternion_from_euler, rotation_matrix, tilt
 
 SOLVERS = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
@@ -117,7 +117,7 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
     ts = jnp.asarray(ts)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field), make_solver(solver), t0=ts[0], t1=ts[-1], dt0=dt0,
-        y0=jnp.asarray(y0), args=system, saveat=diffrax.SaveAt(ts=ts),
+        y0=jnp.asarray(y0), args=prepare_system(system), saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         max_steps=max_steps, throw=throw,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint)

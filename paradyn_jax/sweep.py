@@ -39,7 +39,7 @@ from .assessment import (CLASSES, DIVERGENCE_TILT_DEG, DIVERGENT, angle_of_attac
                          assess_arrays, pitch_rate, tracker_finalize, tracker_init,
                          tracker_segment)
 from .config import validate_config, to_config
-from .eom import vector_field
+from .eom import prepare_system, vector_field
 from .kinematics import pitch, tilt
 from .simulate import initial_state, make_solver
 from .system import System, replace, replaceable_names, without_labels
@@ -223,7 +223,7 @@ class _Engine:
         """One attempted step of one lane (a no-op for an idle or finished lane). ``t1`` (s)
         and ``max_steps`` are traced, as is the base system ``base``, so changing them does
         not recompile."""
-        system = _system_of(base, lane.values)
+        system = prepare_system(_system_of(base, lane.values))
         active = (lane.case_id >= 0) & ~lane.pending
         t, tnext, y = lane.t, lane.tnext, lane.y
         if self.tableau is not None:
@@ -340,21 +340,23 @@ class _Engine:
         return lanes, out
 
     def empty_lanes(self) -> _Lanes:
-        """An idle pool for every device (leading axis: devices x lanes)."""
+        """An idle pool for every device (leading axis: devices x lanes), built on the host:
+        idle lanes are never stepped, so only their shapes matter (a unit quaternion keeps
+        their masked arithmetic finite)."""
+        n = self.mesh.devices.size * self.lanes
         if self._empty is None:
-            n = self.mesh.devices.size * self.lanes
-
-            @jax.jit
-            def make():
-                values = {k: jnp.zeros(n, self.dtype) for k in self.names}
-                fresh = jax.vmap(self._init_lane, in_axes=(0, None, None))(values, 1.0,
-                                                                            self.system)
-                return _Lanes(case_id=jnp.full(n, -1, jnp.int32), pending=jnp.zeros(n, bool),
-                              status=jnp.zeros(n, jnp.int32), values=values,
-                              steps=jnp.zeros(n, jnp.int32), **fresh)
-
-            self._empty = make  # compiled once per engine, not once per sweep
-        return jax.device_put(self._empty(), NamedSharding(self.mesh, P("cases")))
+            values = {k: jax.ShapeDtypeStruct((n,), self.dtype) for k in self.names}
+            self._empty = jax.eval_shape(
+                lambda v: jax.vmap(self._init_lane, in_axes=(0, None, None))(v, 1.0,
+                                                                          self.system),
+                values)
+        fresh = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), self._empty)
+        fresh["y"][:, 6] = 1.0
+        lanes = _Lanes(case_id=np.full(n, -1, np.int32), pending=np.zeros(n, bool),
+                       status=np.zeros(n, np.int32),
+                       values={k: np.zeros(n, self.dtype) for k in self.names},
+                       steps=np.zeros(n, np.int32), **fresh)
+        return jax.device_put(lanes, NamedSharding(self.mesh, P("cases")))
 
     def call(self, lanes, queue_ids, queue_values, drain: bool, t1, max_steps, system):
         if self._call is None:
@@ -362,10 +364,44 @@ class _Engine:
                                in_specs=(P("cases"), P("cases"), P("cases"), P(), P(), P(),
                                          P()),
                                out_specs=(P("cases"), P("cases")), check_vma=False)
-            self._call = jax.jit(fn, donate_argnums=(0,))
+            self._call = _jit_with_options(fn, donate_argnums=(0,))
         return self._call(lanes, queue_ids, queue_values, jnp.asarray(drain),
                           jnp.asarray(t1, self.dtype), jnp.asarray(max_steps, jnp.int32),
                           system)
+
+
+#: XLA CPU options for the pool program: the classic loop emitters compile this program of
+#: many small elementwise kernels about a quarter faster than the fusion emitters, with the
+#: same run time. Options this XLA does not know are dropped (see _jit_with_options).
+_POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+class _jit_with_options:
+    """``jax.jit`` compiled with :data:`_POOL_COMPILER_OPTIONS` on the CPU, falling back to
+    the default options where this jaxlib rejects them; one executable per input
+    signature (shapes, dtypes, shardings)."""
+
+    def __init__(self, fn, donate_argnums=()):
+        self.jitted = jax.jit(fn, donate_argnums=donate_argnums)
+        self.compiled = {}
+
+    def __call__(self, *args):
+        leaves, tree = jax.tree.flatten(args)
+        key = (tree, tuple((np.shape(x), str(getattr(x, "dtype", np.asarray(x).dtype)),
+                            getattr(x, "sharding", None)) for x in leaves))
+        exe = self.compiled.get(key)
+        if exe is None:
+            lowered = self.jitted.lower(*args)
+            exe = None
+            if jax.default_backend() == "cpu":
+                try:
+                    exe = lowered.compile(compiler_options=_POOL_COMPILER_OPTIONS)
+                except Exception:  # an XLA without these options: compile as usual
+                    exe = None
+            if exe is None:
+                exe = lowered.compile()
+            self.compiled[key] = exe
+        return exe(*args)
 
 
 # -- public entry point ------------------------------------------------------------------

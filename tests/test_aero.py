@@ -49,3 +49,30 @@ def test_normal_coefficient_over_sin(name):
     np.testing.assert_allclose(ends, [d(0.0) * 180 / np.pi, -d(180.0) * 180 / np.pi], rtol=1e-12)
     g = jax.grad(lambda a: normal_coefficient_over_sin(jnp.asarray(x), jnp.asarray(y), a))(0.0)
     assert np.isfinite(g)
+
+
+@pytest.mark.parametrize("name", sorted(AERO_PRESETS))
+def test_tabulated_pieces_match_scipy(name):
+    """The per-system piece table used by the vector field gives scipy's C_T and C_N / sin
+    alpha everywhere, the limits at 0 and 180 deg, and finite gradients at both ends."""
+    from paradyn_jax.aero import aero_pieces, tabulated_coefficients
+
+    x = np.array(PRESET_ALPHA_DEG)
+    CT, CN = (np.array(AERO_PRESETS[name][c]) for c in ("CT", "CN"))
+    pieces = aero_pieces(jnp.asarray(x), jnp.asarray(CT), jnp.asarray(CN))
+    alpha = np.deg2rad(np.concatenate([np.linspace(0.5, 179.5, 719), x[1:-1]]))
+    ct, cn_sin = (np.asarray(v) for v in tabulated_coefficients(pieces, jnp.asarray(alpha)))
+    np.testing.assert_allclose(ct, PchipInterpolator(x, CT)(np.rad2deg(alpha)), rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(cn_sin, PchipInterpolator(x, CN)(np.rad2deg(alpha)) / np.sin(alpha),
+                               rtol=1e-11, atol=1e-13)
+    d = PchipInterpolator(x, CN).derivative()
+    for a, limit in ((0.0, d(0.0)), (np.pi, -d(180.0))):
+        for da in (0.0, 1e-7, 2e-3):  # the series branch, and just beyond it
+            a_q = a + da if a == 0.0 else a - da
+            _, v = tabulated_coefficients(pieces, jnp.asarray(a_q))
+            want = (limit * 180 / np.pi if da < 1e-3
+                    else PchipInterpolator(x, CN)(np.rad2deg(a_q)) / np.sin(a_q))
+            np.testing.assert_allclose(float(v), want, rtol=1e-5 if da else 1e-12)
+        g = jax.grad(lambda q: tabulated_coefficients(pieces, q)[1])(jnp.asarray(a))
+        assert np.isfinite(float(g))
