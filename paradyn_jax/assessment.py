@@ -201,6 +201,27 @@ def pitch_rate(y: Array) -> Array:
     return y[..., 4] * jnp.cos(phi) - y[..., 5] * jnp.sin(phi)
 
 
+def pitch_terms(y: Array) -> tuple[Array, Array, Array]:
+    """``(theta, theta_dot, tilt)`` of a state (13,) in one pass: the pitch angle (rad), its
+    rate ``q cos(phi) - r sin(phi)`` (rad/s) and the tilt of the axis (rad). The same values
+    as :func:`paradyn_jax.kinematics.pitch`, :func:`pitch_rate` and
+    :func:`paradyn_jax.kinematics.tilt`, with ``cos(phi)`` and ``sin(phi)`` taken from the
+    quaternion directly instead of through ``phi = atan2(a, b)``."""
+    q = y[6:10]
+    q0, q1, q2, q3 = q / jnp.sqrt(jnp.sum(q**2))
+    theta = jnp.arcsin(jnp.clip(2 * (q0 * q2 - q3 * q1), -1.0, 1.0))
+    a = 2 * (q0 * q1 + q2 * q3)
+    b = 1 - 2 * (q1**2 + q2**2)
+    r2 = a**2 + b**2
+    ok = r2 > 0  # phi is undefined at theta = +-90 deg; atan2(0, 0) = 0 there
+    inv_r = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, r2, 1.0)), 0.0)
+    cos_phi = jnp.where(ok, b * inv_r, 1.0)
+    sin_phi = a * inv_r
+    theta_dot = y[4] * cos_phi - y[5] * sin_phi
+    tilt = jnp.arccos(jnp.clip(q0**2 - q1**2 - q2**2 + q3**2, -1.0, 1.0))
+    return theta, theta_dot, tilt
+
+
 def angle_of_attack(system, y_end: Array) -> Array:
     """Total angle of attack at the centre of pressure (rad) of a state."""
     r_cp = jnp.stack([0.0 * system.z_cp, 0.0 * system.z_cp, system.z_cp])

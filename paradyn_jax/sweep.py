@@ -36,11 +36,11 @@ from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from .assessment import (CLASSES, DIVERGENCE_TILT_DEG, DIVERGENT, angle_of_attack,
-                         assess_arrays, pitch_rate, tracker_finalize, tracker_init,
+                         assess_arrays, pitch_terms, tracker_finalize, tracker_init,
                          tracker_segment)
 from .config import validate_config, to_config
 from .eom import prepare_system, vector_field
-from .kinematics import pitch, tilt
+from .runge_kutta import explicit_step, explicit_tableau
 from .simulate import initial_state, make_solver
 from .system import System, replace, replaceable_names, without_labels
 
@@ -150,32 +150,6 @@ def _system_of(base: System, values: dict) -> System:
     return replace(base, **{k: v for k, v in values.items() if k != "theta0_deg"})
 
 
-def _explicit_fsal_step(tableau, t, y, f0, h, system):
-    """One step of an explicit FSAL Runge-Kutta method given by a diffrax ``ButcherTableau``
-    (Tsit5, Dopri5): ``(y1, y_error, f1)`` with ``f1 = f(t + h, y1)``.
-
-    Written out stage by stage so that XLA fuses each stage with its vector-field call; the
-    arithmetic is that of ``diffrax``'s own step with the same tableau."""
-    ks = [f0]
-    yi = y
-    for ci, a in zip(tableau.c, tableau.a_lower):
-        acc = None
-        for aj, kj in zip(np.asarray(a), ks):
-            if aj != 0:
-                acc = aj * kj if acc is None else acc + aj * kj
-        yi = y + h * acc
-        ks.append(vector_field(t + ci * h, yi, system))
-    if tableau.ssal:
-        y1 = yi
-    else:  # pragma: no cover - the solvers routed here are SSAL
-        y1 = y + h * sum(b * k for b, k in zip(np.asarray(tableau.b_sol), ks) if b != 0)
-    err = None
-    for bj, kj in zip(np.asarray(tableau.b_error), ks):
-        if bj != 0:
-            err = bj * kj if err is None else err + bj * kj
-    return y1, h * err, ks[-1]
-
-
 class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
@@ -188,11 +162,9 @@ class _Engine:
         self.burst = 16  # steps between refills
         self.theta0_deg = float(theta0_deg)
         self.solver = make_solver(solver)
-        tab = getattr(self.solver, "tableau", None)
-        # FSAL explicit tableaus (Tsit5, Dopri5) are stepped by the unrolled stepper below;
-        # any other solver by its own diffrax step.
-        self.tableau = tab if (tab is not None and not tab.implicit and tab.fsal
-                               and tab.ssal) else None
+        # FSAL explicit tableaus (Tsit5, Dopri5, Dopri8) are stepped stage by stage
+        # (paradyn_jax.runge_kutta); any other solver by its own diffrax step.
+        self.tableau = explicit_tableau(self.solver)
         self.controller = diffrax.PIDController(rtol=rtol, atol=atol)
         self.term = diffrax.ODETerm(vector_field)
         self.mesh = mesh
@@ -213,10 +185,10 @@ class _Engine:
             sstate = vector_field(t0, y0, system)  # the FSAL stage of the first step
         else:
             sstate = self.solver.init(self.term, t0, tnext, y0, system)
-        th = pitch(y0[6:10])
-        tr = tracker_init(t0, th, y0[12])._replace(max_tilt=tilt(y0[6:10]))
+        th, thd, tilt0 = pitch_terms(y0)
+        tr = tracker_init(t0, th, y0[12])._replace(max_tilt=tilt0)
         return dict(t=t0, tnext=jnp.minimum(tnext, t1), y=y0, theta=th,
-                    theta_dot=pitch_rate(y0), solver_state=sstate, controller_state=cstate,
+                    theta_dot=thd, solver_state=sstate, controller_state=cstate,
                     tracker=tr)
 
     def _step_lane(self, lane: _Lanes, t1, max_steps, base) -> _Lanes:
@@ -227,8 +199,9 @@ class _Engine:
         active = (lane.case_id >= 0) & ~lane.pending
         t, tnext, y = lane.t, lane.tnext, lane.y
         if self.tableau is not None:
-            y1, y_err, sstate = _explicit_fsal_step(self.tableau, t, y, lane.solver_state,
-                                                    tnext - t, system)
+            y1, y_err, fs = explicit_step(self.tableau, lambda ti, yi: vector_field(ti, yi, system),
+                                          t, y, lane.solver_state, tnext - t)
+            sstate = fs[-1]
         else:
             y1, y_err, _, sstate, _ = self.solver.step(self.term, t, tnext, y, system,
                                                        lane.solver_state, False)
@@ -241,9 +214,9 @@ class _Engine:
         scale = jnp.maximum(1.0, jnp.abs(t1))
         tn = jnp.where(tn > t1 - 1e-12 * scale,
                        jnp.where(keep, t1, t_new + 0.5 * (t1 - t_new)), tn)
-        th1, thd1 = pitch(y1[6:10]), pitch_rate(y1)
+        th1, thd1, tilt1 = pitch_terms(y1)
         tr = tracker_segment(lane.tracker, t, lane.theta, lane.theta_dot, tnext, th1, thd1,
-                             tilt(y1[6:10]), y1[12], t1)
+                             tilt1, y1[12], t1)
         sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
         tracker = jax.tree.map(sel, tr, lane.tracker)
         steps = lane.steps + active.astype(lane.steps.dtype)
@@ -425,7 +398,9 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
         solver: explicit Runge-Kutta solver name or instance (default Tsit5).
         max_steps: per case; a case that needs more gets status ``max_steps_reached``.
         method: ``"lanes"`` (the fast engine) or ``"vmap"`` (the plain reference).
-        lanes: lanes per device (default: 256 per device, fewer for small sweeps).
+        lanes: lanes per device (default: 128 per device, fewer for small sweeps; on two
+            CPU cores 64-128 lanes ran about 10 % faster than 256, their state staying in
+            cache).
         chunk_size: cases handed to the engine per call (default: 16 lanes' worth over all
             devices); bounds memory and sets the granularity of ``on_chunk``.
         devices: the devices to shard over (default: all local devices).
@@ -543,7 +518,7 @@ def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
     if lanes is None:
-        lanes = int(min(256, max(8, 2 ** math.ceil(math.log2(max(1, n / n_dev / 8))))))
+        lanes = int(min(128, max(8, 2 ** math.ceil(math.log2(max(1, n / n_dev / 8))))))
     if chunk_size is None:
         chunk_size = 16 * lanes * n_dev
     # The queue of every call has the same shape (the last chunk is padded), so one compiled

@@ -101,3 +101,19 @@ def test_metric_is_differentiable_in_the_signal():
     h = 1e-6
     fd = (ratio(0.05 + h) - ratio(0.05 - h)) / (2 * h)
     assert np.isfinite(g) and g == pytest.approx(float(fd), rel=1e-4)
+
+
+def test_pitch_terms_equal_the_separate_functions():
+    """The one-pass (theta, theta_dot, tilt) of the sweep equals pitch, pitch_rate and tilt,
+    including the gimbal-lock attitude theta = 90 deg (phi undefined, taken as 0)."""
+    import jax
+    from paradyn_jax.assessment import pitch_rate, pitch_terms
+    from paradyn_jax.kinematics import pitch, tilt
+
+    rng = np.random.default_rng(3)
+    Y = rng.normal(size=(500, 13))
+    Y[0, 6:10] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
+    got = jax.vmap(pitch_terms)(jnp.asarray(Y))
+    want = (pitch(jnp.asarray(Y[:, 6:10])), pitch_rate(jnp.asarray(Y)), tilt(jnp.asarray(Y[:, 6:10])))
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=0, atol=1e-12)
