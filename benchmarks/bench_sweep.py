@@ -277,7 +277,7 @@ def run_memory(args) -> dict:
     mu11, mu33 = cases(n)
     # Warm up (compile) on one full chunk, so that the big run uses the same compiled engine
     # (same lanes, same chunk shape).
-    lanes = 256
+    lanes = 128  # the engine's default for large sweeps
     chunk = 16 * lanes * _N_DEV
     warm_n = min(n, chunk)
     kw = dict(theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, lanes=lanes, chunk_size=chunk)

@@ -293,21 +293,20 @@ class _Engine:
         step_all = jax.vmap(self._step_lane, in_axes=(0, None, None, None))
 
         def body(carry):
-            # A burst of plain steps, then one refill: no conditional in the hot loop, and a
-            # finished lane waits at most one burst for its next case.
-            lanes, ptr, out, n_out = carry
+            # One refill, then a burst of plain steps: no conditional in the hot loop, and a
+            # finished lane waits at most one burst for its next case. The first refill fills
+            # the idle pool (or tops up lanes carried over from the previous call).
+            lanes, ptr, out, n_out = refill(carry)
             lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l, t1, max_steps, base),
                                       lanes)
-            return refill((lanes, ptr, out, n_out))
+            return lanes, ptr, out, n_out
 
         def cond(carry):
             lanes, ptr, out, n_out = carry
             running = jnp.any((lanes.case_id >= 0) & ~lanes.pending)
             return (ptr < n_valid) | (drain & running)
 
-        # The first refill fills the idle pool (or tops up lanes carried over from the
-        # previous call).
-        carry = refill((lanes, jnp.zeros((), jnp.int32), out, jnp.zeros((), jnp.int32)))
+        carry = (lanes, jnp.zeros((), jnp.int32), out, jnp.zeros((), jnp.int32))
         lanes, _, out, n_out = jax.lax.while_loop(cond, body, carry)
         lanes, out, _ = collect(lanes, out, n_out)
         return lanes, out
