@@ -66,44 +66,6 @@ def pchip(x: Array, y: Array, xq: Array, slopes: Array | None = None) -> Array:
     return c0 + s * (c1 + s * (c2 + s * c3))
 
 
-def _x_over_sin(x: Array) -> Array:
-    """``x / sin x`` for ``x`` in [0, pi/2], smooth through ``x = 0``."""
-    small = x < 1e-3
-    xs = jnp.where(small, 1.0, x)
-    series = 1.0 + x**2 / 6.0 + 7.0 * x**4 / 360.0
-    return jnp.where(small, series, xs / jnp.sin(xs))
-
-
-def normal_coefficient_over_sin(alpha_deg_knots: Array, CN_knots: Array, alpha: Array) -> Array:
-    """``C_N(alpha) / sin(alpha)`` for ``alpha`` in [0, pi] (rad), finite with finite
-    gradients at both ends of the table.
-
-    Near ``alpha = 0`` the first cubic piece, with ``C_N(0) = 0``, is
-    ``k a (c1 + c2 k a + c3 k^2 a^2)`` (``k = 180/pi``), so the ratio is that bracket times
-    ``k a / sin a``; its limit at 0 is ``C_N'(0)``. The last piece is expanded about 180 deg in
-    the same way. Validation guarantees ``C_N = 0`` at 0 and 180 deg.
-    """
-    x, y = alpha_deg_knots, CN_knots
-    d = pchip_slopes(x, y)
-    alpha_deg = alpha * _DEG
-    # First piece, in powers of alpha_deg - 0.
-    _, a1, a2, a3 = _hermite_coefficients(x[0], y[0], d[0], x[1], y[1], d[1])
-    t = alpha_deg - x[0]
-    head = _DEG * (a1 + t * (a2 + t * a3)) * _x_over_sin(jnp.minimum(alpha, jnp.pi / 2))
-    # Last piece, in powers of alpha_deg - 180 (<= 0); sin(alpha) = sin(pi - alpha).
-    _, b1, b2, b3 = _hermite_coefficients(x[-1], y[-1], d[-1], x[-2], y[-2], d[-2])
-    s = alpha_deg - x[-1]
-    beta = jnp.clip(jnp.pi - alpha, 0.0, jnp.pi / 2)
-    tail = -_DEG * (b1 + s * (b2 + s * b3)) * _x_over_sin(beta)
-    # Everywhere else sin(alpha) is bounded away from zero.
-    in_head = alpha_deg <= x[1]
-    in_tail = alpha_deg >= x[-2]
-    middle = ~(in_head | in_tail)
-    sin_safe = jnp.where(middle, jnp.sin(alpha), 1.0)
-    body = pchip(x, y, alpha_deg, d) / sin_safe
-    return jnp.where(in_head, head, jnp.where(in_tail, tail, body))
-
-
 class AeroPieces(NamedTuple):
     """Both coefficient tables as cubic pieces on their common angle-of-attack grid, computed
     once per system so that the vector field does no table work beyond one lookup.
@@ -128,8 +90,7 @@ def aero_pieces(alpha_deg_knots: Array, CT_knots: Array, CN_knots: Array) -> Aer
     for y in (CT_knots, CN_knots):
         d = pchip_slopes(x, y)
         columns += list(_hermite_coefficients(x[:-1], y[:-1], d[:-1], x[1:], y[1:], d[1:]))
-    d = pchip_slopes(x, CN_knots)
-    y = CN_knots
+    # y, d are now those of C_N: its last piece re-expanded about 180 deg.
     _, b1, b2, b3 = _hermite_coefficients(x[-1], y[-1], d[-1], x[-2], y[-2], d[-2])
     return AeroPieces(interior_knots_deg=x[1:-1], pieces=jnp.stack(columns, axis=-1),
                       cn_tail=jnp.stack([b1, b2, b3]))
@@ -163,6 +124,14 @@ def tabulated_coefficients(aero: AeroPieces, alpha: Array) -> tuple[Array, Array
     middle = ~(in_head | in_tail)
     body = (row[..., 5] + s * CN_bracket) / jnp.where(middle, sin_a, 1.0)
     return CT, jnp.where(middle, body, end_ratio)
+
+
+def normal_coefficient_over_sin(alpha_deg_knots: Array, CN_knots: Array, alpha: Array) -> Array:
+    """``C_N(alpha) / sin(alpha)`` for ``alpha`` in [0, pi] (rad) from the ``C_N`` table alone,
+    finite with finite gradients at both ends (:func:`tabulated_coefficients`; its limit at
+    0 is ``C_N'(0)``). Validation guarantees ``C_N = 0`` at 0 and 180 deg."""
+    pieces = aero_pieces(alpha_deg_knots, CN_knots, CN_knots)
+    return tabulated_coefficients(pieces, alpha)[1]
 
 
 def _safe_norm(v: Array) -> Array:

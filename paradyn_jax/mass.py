@@ -2,7 +2,7 @@
 sections 2-3).
 
 In ``nu = (u, v, w, p, q, r)`` the matrix couples only ``(u, q)`` and ``(v, p)``; ``w`` and
-``r`` stand alone. Products and solves use those four 2x2/1x1 blocks directly.
+``r`` stand alone. Products and the inverse use those four 2x2/1x1 blocks directly.
 """
 
 from __future__ import annotations
@@ -36,19 +36,6 @@ class AxisymmetricMass(NamedTuple):
         m, K, I = self.lateral, self.coupling, self.inertia_lateral
         return jnp.stack([m * u + K * q, m * v - K * p, self.axial * w,
                           -K * v + I * p, K * u + I * q, self.inertia_axial * r])
-
-    def solve(self, b: Array) -> Array:
-        """``M^-1 b`` by the closed-form inverse of each block, shape (6,)."""
-        m, K, I = self.lateral, self.coupling, self.inertia_lateral
-        det = m * I - K * K
-        return jnp.stack([
-            (I * b[0] - K * b[4]) / det,
-            (I * b[1] + K * b[3]) / det,
-            b[2] / self.axial,
-            (m * b[3] + K * b[1]) / det,
-            (m * b[4] - K * b[0]) / det,
-            b[5] / self.inertia_axial,
-        ])
 
     def inverse(self) -> "AxisymmetricMass":
         """``M^-1``, which has the same pattern: each 2x2 block ``[[m, K], [K, I]]`` inverts

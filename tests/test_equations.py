@@ -92,11 +92,12 @@ def test_none_is_the_rigid_body_alone():
                                    atol=1e-11 * np.abs(tau).max())
 
 
-def test_block_solve_equals_dense_solve():
+def test_block_inverse_equals_dense_solve():
     for system, y in random_cases("kirchhoff", n=4, seed=3):
         from paradyn_jax.mass import rigid_body_mass
         M = rigid_body_mass(system) + added_mass_tensor(system)
         b = y[:6]
-        np.testing.assert_allclose(M.solve(b), np.linalg.solve(np.asarray(M.dense()), b),
+        np.testing.assert_allclose(M.inverse().matvec(b), np.linalg.solve(np.asarray(M.dense()), b),
                                    rtol=1e-12)
         np.testing.assert_allclose(M.matvec(b), np.asarray(M.dense()) @ b, rtol=1e-13)
+
