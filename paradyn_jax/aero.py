@@ -168,7 +168,12 @@ def aerodynamic_force(p, V_B: Array, omega_B: Array) -> Array:
     return jnp.concatenate([F, M])
 
 
-def descent_speed(system) -> Array:
-    """Steady vertical descent speed ``V_e = sqrt(2 m g / (rho S0 C_T(0)))``, m/s."""
-    CT0 = pchip(system.aero_alpha_deg, system.aero_CT, jnp.zeros_like(system.D0))
+def descent_speed(system, aero: AeroPieces | None = None) -> Array:
+    """Steady vertical descent speed ``V_e = sqrt(2 m g / (rho S0 C_T(0)))``, m/s.
+
+    ``aero``: the system's :func:`aero_pieces`, if already computed (the same ``C_T``)."""
+    if aero is None:
+        CT0 = pchip(system.aero_alpha_deg, system.aero_CT, jnp.zeros_like(system.D0))
+    else:
+        CT0 = tabulated_coefficients(aero, jnp.zeros_like(system.D0))[0]
     return jnp.sqrt(2 * system.mass * system.g / (system.rho * system.S0 * CT0))

@@ -8,6 +8,7 @@ position of O in NED, m.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -44,9 +45,12 @@ class PreparedSystem(eqx.Module):
     formulation: str = eqx.field(static=True, default="kirchhoff")
 
 
-def prepare_system(system) -> PreparedSystem:
+def prepare_system(system, aero: AeroPieces | None = None) -> PreparedSystem:
     """The :class:`PreparedSystem` of a :class:`paradyn_jax.System` (returned unchanged if it
-    already is one). Differentiable: gradients flow back to the system's leaves."""
+    already is one). Differentiable: gradients flow back to the system's leaves.
+
+    ``aero``: the system's :func:`~paradyn_jax.aero.aero_pieces`, if already computed (a
+    sweep computes them once for all its cases, whose tables are those of the base)."""
     if isinstance(system, PreparedSystem):
         return system
     M_B = rigid_body_mass(system)
@@ -57,7 +61,8 @@ def prepare_system(system) -> PreparedSystem:
         half_rho_S0=0.5 * system.rho * system.S0,
         pitch_damping=0.25 * system.rho * system.S0 * system.D0**2 * system.Cmq,
         wind_ned=system.wind_ned,
-        aero=aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN),
+        aero=(aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
+              if aero is None else aero),
         formulation=system.formulation)
 
 
@@ -112,6 +117,7 @@ def generalized_force(system, y: Array) -> Array:
     return gravity_force(p, R_EB) + aerodynamic_force(p, y[0:3], y[3:6])
 
 
+@jax.jit
 def vector_field(t, y: Array, system) -> Array:
     """The state derivative ``dy/dt`` of MODEL.md, shape (13,).
 
@@ -121,6 +127,10 @@ def vector_field(t, y: Array, system) -> Array:
         system: a :class:`paradyn_jax.System`, or its :class:`PreparedSystem` (the same
             function; solvers pass the prepared form so that the constants are computed
             once per solve).
+
+    Jitted: inside a traced program (a solver's stages, the lanes of a sweep) every call
+    with the same shapes reuses one trace, so the program is traced and lowered once per
+    shape instead of once per stage; XLA inlines the calls, so run time is unchanged.
     """
     del t
     p = prepare_system(system)

@@ -35,6 +35,7 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from .aero import AeroPieces, aero_pieces, descent_speed
 from .assessment import (CLASSES, DIVERGENCE_TILT_DEG, DIVERGENT, angle_of_attack,
                          assess_arrays, pitch_terms, tracker_finalize, tracker_init,
                          tracker_segment)
@@ -150,6 +151,11 @@ def _system_of(base: System, values: dict) -> System:
     return replace(base, **{k: v for k, v in values.items() if k != "theta0_deg"})
 
 
+def _aero_of(system: System) -> AeroPieces:
+    """The coefficient pieces of a system's tables (swept cases never change the tables)."""
+    return aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
+
+
 class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
@@ -168,15 +174,19 @@ class _Engine:
         self.controller = diffrax.PIDController(rtol=rtol, atol=atol)
         self.term = diffrax.ODETerm(vector_field)
         self.mesh = mesh
+        # One jitted function for the batched lane initialisation: the idle pool's shapes
+        # (empty_lanes) and the refill inside the pool program then share one trace.
+        self._init_lanes = jax.jit(jax.vmap(self._init_lane, in_axes=(0, None, None, None)))
         self._call = None
         self._empty = None
         self.dtype = system.D0.dtype
 
     # per-lane pieces (vmapped) ----------------------------------------------------------
-    def _init_lane(self, values, t1, base):
+    def _init_lane(self, values, t1, base, aero):
         system = _system_of(base, values)
         theta0 = values.get("theta0_deg", jnp.asarray(self.theta0_deg, self.dtype))
-        y0 = initial_state(system, theta0)
+        y0 = initial_state(system, theta0, speed=descent_speed(system, aero))
+        system = prepare_system(system, aero)
         t0 = jnp.zeros((), self.dtype)
         error_order = self.solver.error_order(self.term)
         tnext, cstate = self.controller.init(self.term, t0, t1, y0, self.dt0, system,
@@ -191,11 +201,11 @@ class _Engine:
                     theta_dot=thd, solver_state=sstate, controller_state=cstate,
                     tracker=tr)
 
-    def _step_lane(self, lane: _Lanes, t1, max_steps, base) -> _Lanes:
+    def _step_lane(self, lane: _Lanes, t1, max_steps, base, aero) -> _Lanes:
         """One attempted step of one lane (a no-op for an idle or finished lane). ``t1`` (s)
         and ``max_steps`` are traced, as is the base system ``base``, so changing them does
-        not recompile."""
-        system = prepare_system(_system_of(base, lane.values))
+        not recompile; ``aero``: the base's coefficient pieces, computed once per call."""
+        system = prepare_system(_system_of(base, lane.values), aero)
         active = (lane.case_id >= 0) & ~lane.pending
         t, tnext, y = lane.t, lane.tnext, lane.y
         if self.tableau is not None:
@@ -249,10 +259,11 @@ class _Engine:
     # the pool loop (per device) ---------------------------------------------------------
     def _pool(self, lanes: _Lanes, queue_ids, queue_values, drain, t1, max_steps, base):
         """Run the pool on one device's queue. Finished lanes wait as *pending* until the
-        next refill, where their results are collected in one batch; with ``drain`` the
-        loop also runs the lanes still in flight to the end."""
+        end of the burst, where their results are collected in one batch; with ``drain``
+        the loop also runs the lanes still in flight to the end."""
         L = self.lanes
         C = queue_ids.shape[0]
+        aero = _aero_of(base)  # the cases share the base's tables: once per call
         n_valid = jnp.sum(queue_ids >= 0).astype(jnp.int32)
         out_n = C + L
         template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes),
@@ -271,15 +282,13 @@ class _Engine:
                                    pending=jnp.zeros_like(done))
             return lanes, out, n_out
 
-        def refill(carry):
-            lanes, ptr, out, n_out = carry
-            lanes, out, n_out = collect(lanes, out, n_out)
+        def refill(lanes, ptr):
             idle = lanes.case_id < 0
             pos = ptr + jnp.cumsum(idle).astype(jnp.int32) - 1
             take = idle & (pos < n_valid)
             posc = jnp.clip(pos, 0, C - 1)
             values = {k: v[posc] for k, v in queue_values.items()}
-            fresh = jax.vmap(self._init_lane, in_axes=(0, None, None))(values, t1, base)
+            fresh = self._init_lanes(values, t1, base, aero)
             fresh = lanes._replace(case_id=queue_ids[posc], values=values,
                                    status=jnp.zeros(L, jnp.int32),
                                    steps=jnp.zeros(L, jnp.int32), **fresh)
@@ -288,17 +297,20 @@ class _Engine:
                 return jnp.where(take.reshape((L,) + (1,) * (a.ndim - 1)), a, b)
 
             lanes = jax.tree.map(sel, fresh, lanes)
-            return lanes, ptr + jnp.sum(take).astype(jnp.int32), out, n_out
+            return lanes, ptr + jnp.sum(take).astype(jnp.int32)
 
-        step_all = jax.vmap(self._step_lane, in_axes=(0, None, None, None))
+        step_all = jax.vmap(self._step_lane, in_axes=(0, None, None, None, None))
 
         def body(carry):
-            # One refill, then a burst of plain steps: no conditional in the hot loop, and a
-            # finished lane waits at most one burst for its next case. The first refill fills
-            # the idle pool (or tops up lanes carried over from the previous call).
-            lanes, ptr, out, n_out = refill(carry)
-            lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l, t1, max_steps, base),
+            # Refill the idle lanes, a burst of plain steps (no conditional in the hot loop),
+            # then collect the lanes that finished: a finished lane waits at most one burst
+            # for its next case, and no lane is left pending when the loop ends, so the
+            # program holds one copy of the refill and one of the collection.
+            lanes, ptr, out, n_out = carry
+            lanes, ptr = refill(lanes, ptr)
+            lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l, t1, max_steps, base, aero),
                                       lanes)
+            lanes, out, n_out = collect(lanes, out, n_out)
             return lanes, ptr, out, n_out
 
         def cond(carry):
@@ -307,8 +319,7 @@ class _Engine:
             return (ptr < n_valid) | (drain & running)
 
         carry = (lanes, jnp.zeros((), jnp.int32), out, jnp.zeros((), jnp.int32))
-        lanes, _, out, n_out = jax.lax.while_loop(cond, body, carry)
-        lanes, out, _ = collect(lanes, out, n_out)
+        lanes, _, out, _ = jax.lax.while_loop(cond, body, carry)
         return lanes, out
 
     def empty_lanes(self) -> _Lanes:
@@ -317,11 +328,15 @@ class _Engine:
         their masked arithmetic finite)."""
         n = self.mesh.devices.size * self.lanes
         if self._empty is None:
+            # The shapes of a refill, traced as in the pool program (per device, under
+            # shard_map) so that the pool reuses this trace.
             values = {k: jax.ShapeDtypeStruct((n,), self.dtype) for k in self.names}
-            self._empty = jax.eval_shape(
-                lambda v: jax.vmap(self._init_lane, in_axes=(0, None, None))(v, 1.0,
-                                                                          self.system),
-                values)
+            t1 = jax.ShapeDtypeStruct((), self.dtype)
+            init = jax.shard_map(self._init_lanes, mesh=self.mesh,
+                                 in_specs=(P("cases"), P(), P(), P()), out_specs=P("cases"),
+                                 check_vma=False)
+            self._empty = jax.eval_shape(init, values, t1, self.system,
+                                         jax.eval_shape(_aero_of, self.system))
         fresh = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), self._empty)
         fresh["y"][:, 6] = 1.0
         lanes = _Lanes(case_id=np.full(n, -1, np.int32), pending=np.zeros(n, bool),
