@@ -18,7 +18,12 @@ Measured (cases/s; compile apart, warm runs the median of repeats):
 - the Numba comparator (``numba_model.run_cases``: DP5(4) with the tracker fed every accepted
   step, ``prange`` over cases) over all cases;
 - ``solve_ivp`` (RK45, NumPy right-hand side, dense output sampled every 0.01 s, then the same
-  tracker) on a few cases.
+  tracker) on a few cases;
+- nearer-matched accuracy: ``pj.sweep`` with the comparator's own method (Dopri5) at the
+  tighter tolerance ``MATCHED_RTOL`` (the two step-size controllers differ, so one tolerance is
+  not one accuracy: at 1e-6 Numba's takes more steps), round-robin with Numba again. Its median
+  errors and largest period error come out below Numba's at 1e-6; its largest damping-ratio
+  error (one case) does not, as for every JAX path: see the table.
 
 Accuracy: on 64 sampled cases, every method's damping ratio and period against a reference
 (Numba DP5 at rtol = atol = 1e-11, whose steps of a few ms make the Hermite location of the
@@ -66,6 +71,9 @@ from paradyn_jax import CLASSES  # noqa: E402
 T1, THETA0 = 60.0, 30.0
 RTOL, ATOL = 1e-6, 1e-8
 SEED = 0
+#: Tolerance of the nearer-matched-accuracy row (Dopri5 lanes; atol scaled alike).
+MATCHED_RTOL = 4e-7
+MATCHED_NAME = "pj.sweep (lanes) dopri5 rtol 4e-7"
 
 
 def cases(n, seed=SEED):
@@ -194,6 +202,27 @@ def run(args) -> dict:
     print(f"pj.sweep lanes: {n / warm:.0f} cases/s (first call {first:.1f} s); "
           f"numba: {n / nwarm:.0f} cases/s", flush=True)
 
+    # Nearer-matched accuracy: the lanes with the comparator's method (Dopri5) at the tighter
+    # tolerance MATCHED_RTOL (at one tolerance Numba's controller takes more steps than
+    # diffrax's PID controller with Dopri5), timed round-robin with Numba.
+    mkw = dict(kw, rtol=MATCHED_RTOL, atol=MATCHED_RTOL * ATOL / RTOL, solver="dopri5")
+    t0 = time.perf_counter()
+    sweep(system, sw_cases, **mkw)
+    mfirst = time.perf_counter() - t0
+
+    def run_matched():
+        res["matched"] = sweep(system, sw_cases, **mkw)
+
+    mtimes = interleaved({"numba": run_numba, "matched": run_matched}, repeats=R)
+    matched, mwarm = res["matched"], mtimes["matched"]["median_s"]
+    out["methods"][MATCHED_NAME] = {
+        "cases": n, "first_call_s": mfirst, "compile_s_est": max(mfirst - mwarm, 0.0),
+        "run_s": mwarm, "samples_s": mtimes["matched"]["samples_s"], "cases_per_s": n / mwarm,
+        "rtol": MATCHED_RTOL, "atol": MATCHED_RTOL * ATOL / RTOL, "solver": "dopri5",
+        "mean_steps": float(np.mean(matched["steps"])),
+        "numba_cases_per_s_same_rounds": n / mtimes["numba"]["median_s"]}
+    out["matched_over_numba_per_round"] = 1.0 / mtimes["matched"]["ratio_to_first"]
+
     # pj.sweep, plain vmap (on a subset).
     vcases = {"mu11": mu11[sub], "mu33": mu33[sub]}
     vchunk = min(128, n_sub)
@@ -255,6 +284,7 @@ def run(args) -> dict:
         "pj.sweep (lanes)": compare({k: fast[k][acc_idx] for k in fast}, ref),
         "pj.sweep (vmap)": compare({k: vm[k][:len(acc_idx)] for k in vm}, ref),
         "numba prange DP5": compare({k: nb[k][acc_idx] for k in nb}, ref),
+        MATCHED_NAME: compare({k: matched[k][acc_idx] for k in matched}, ref),
         "scipy solve_ivp RK45": compare(ivp, {k: ref[k][:len(ivp_idx)] for k in ref}),
     }
     c = {k: v["cases_per_s"] for k, v in out["methods"].items()}
@@ -265,6 +295,7 @@ def run(args) -> dict:
         "fast_over_solve_ivp": c["pj.sweep (lanes)"] / c["scipy solve_ivp RK45"],
         "numba_over_solve_ivp": c["numba prange DP5"] / c["scipy solve_ivp RK45"],
     }
+    out["ratios"]["matched_over_numba"] = out["matched_over_numba_per_round"]
     out["targets"] = {"fast_over_numba": ">= 0.5", "fast_over_solve_ivp": ">= 200"}
     out["class_counts"] = {k: int(np.sum(fast["class"] == k)) for k in CLASSES}
     return out
@@ -313,15 +344,22 @@ def report(r: dict) -> str:
                      if a["damping_ratio_max_abs_diff"] is not None else "-",
                      f"{a['period_s_max_abs_diff']:.1e}"
                      if a["period_s_max_abs_diff"] is not None else "-",
+                     f"{a['damping_ratio_median_abs_diff']:.1e}"
+                     if a["damping_ratio_median_abs_diff"] is not None else "-",
+                     f"{a['period_s_median_abs_diff']:.1e}"
+                     if a["period_s_median_abs_diff"] is not None else "-",
                      a["damping_ratio_nan_mismatch"] + a["period_s_nan_mismatch"],
                      f"{a['class_agreement']:.3f}"))
     text = table(rows, ("sweep method", "cases", "cases/s", "compile", "max|dxi|",
-                        "max|dT| s", "NaN mism.", "class agree"))
+                        "max|dT| s", "med|dxi|", "med|dT| s", "NaN mism.", "class agree"))
     rt = r["ratios"]
     text += (f"\nratios: fast/numba {rt['fast_over_numba']:.2f} (target >= 0.5; median of "
              f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
              f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
              f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")
+    if "matched_over_numba" in rt:
+        text += (f"\n{MATCHED_NAME} / numba: {rt['matched_over_numba']:.2f} (median of "
+                 "per-round ratios; Numba's own method, at a tolerance nearer its accuracy)")
     ref = r["reference"]
     text += f"\nreference: {ref['method']} on {ref['cases']} cases"
     for key in ("crosscheck", "lanes_dopri8_1e-11"):
