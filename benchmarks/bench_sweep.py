@@ -25,6 +25,9 @@ Measured (cases/s; compile apart, warm runs the median of repeats):
   errors and largest period error come out below Numba's at 1e-6; its largest damping-ratio
   error (one case) does not, as for every JAX path: see the table.
 
+Compile: the seconds JAX reports (``jax.monitoring``) for tracing, lowering and XLA-compiling
+during the first ``pj.sweep`` call, and, beside it, that first call minus a warm call.
+
 Accuracy: on 64 sampled cases, every method's damping ratio and period against a reference
 (Numba DP5 at rtol = atol = 1e-11, whose steps of a few ms make the Hermite location of the
 extrema exact to ~1e-9; cross-checked against ``pj.sweep(method="vmap")`` with Dopri8 at 1e-11,
@@ -39,6 +42,7 @@ the peak resident set size (``resource.getrusage``) and the throughput; nothing 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 
@@ -92,6 +96,31 @@ def peak_rss_mib() -> float:
 def sweep_fn():
     return getattr(pj, "sweep", None) or __import__("paradyn_jax.sweep",
                                                     fromlist=["sweep"]).sweep
+
+
+@contextlib.contextmanager
+def compile_events():
+    """Seconds JAX spends tracing, lowering and compiling (XLA) inside the block, by event
+    (``jax.monitoring``): the first call's compile measured directly, not as the first call
+    minus a warm one (whose run-time noise on this machine is ~0.5 s)."""
+    import jax.monitoring as mon
+
+    acc: dict = {}
+    names = ("/jax/core/compile/jaxpr_trace_duration",
+             "/jax/core/compile/jaxpr_to_mlir_module_duration",
+             "/jax/core/compile/backend_compile_duration")
+    active = [True]
+
+    def listen(name, secs, **_):
+        if active[0] and name in names:
+            key = name.rsplit("/", 1)[-1].replace("_duration", "")
+            acc[key] = acc.get(key, 0.0) + secs
+
+    mon.register_event_duration_secs_listener(listen)
+    try:
+        yield acc
+    finally:
+        active[0] = False
 
 
 def timed_runs(fn, repeats):
@@ -170,9 +199,10 @@ def run(args) -> dict:
 
     # pj.sweep, lane pool, and the Numba comparator: first calls (compile), then warm runs
     # round-robin (each round runs both; the ratio is the median of the per-round ratios).
-    t0 = time.perf_counter()
-    fast = sweep(system, sw_cases, **kw)
-    first = time.perf_counter() - t0
+    with compile_events() as ev:
+        t0 = time.perf_counter()
+        fast = sweep(system, sw_cases, **kw)
+        first = time.perf_counter() - t0
     nm.set_threads(_N_DEV)
     P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
     t0 = time.perf_counter()
@@ -191,6 +221,7 @@ def run(args) -> dict:
     warm, nwarm = times["fast"]["median_s"], times["numba"]["median_s"]
     out["methods"]["pj.sweep (lanes)"] = {
         "cases": n, "first_call_s": first, "compile_s_est": max(first - warm, 0.0),
+        "compile_s": sum(ev.values()), "compile_events_s": dict(ev),
         "run_s": warm, "samples_s": times["fast"]["samples_s"], "cases_per_s": n / warm,
         "mean_steps": float(np.mean(fast["steps"])),
         "status": {s: int(np.sum(fast["status"] == s)) for s in set(fast["status"])}}
@@ -357,6 +388,11 @@ def report(r: dict) -> str:
              f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
              f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
              f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")
+    lm = r["methods"].get("pj.sweep (lanes)", {})
+    if "compile_events_s" in lm:
+        parts = ", ".join(f"{k} {v:.2f}" for k, v in lm["compile_events_s"].items())
+        text += (f"\npj.sweep first-call compile: {lm['compile_s']:.2f} s ({parts}; target < 5 s); "
+                 f"first call minus a warm call: {lm['compile_s_est']:.2f} s")
     if "matched_over_numba" in rt:
         text += (f"\n{MATCHED_NAME} / numba: {rt['matched_over_numba']:.2f} (median of "
                  "per-round ratios; Numba's own method, at a tolerance nearer its accuracy)")
