@@ -76,3 +76,25 @@ def test_tabulated_pieces_match_scipy(name):
             np.testing.assert_allclose(float(v), want, rtol=1e-5 if da else 1e-12)
         g = jax.grad(lambda q: tabulated_coefficients(pieces, q)[1])(jnp.asarray(a))
         assert np.isfinite(float(g))
+
+
+@pytest.mark.parametrize("name", sorted(AERO_PRESETS))
+def test_descent_speed_from_pieces_matches_table(name):
+    """The sweep takes V_e from the precomputed pieces: the same C_T(0) as the table's PCHIP,
+    hence the same steady descent speed (and the same prepared system)."""
+    import paradyn_jax as pj
+    from paradyn_jax.aero import aero_pieces, descent_speed
+    from paradyn_jax.eom import prepare_system
+
+    system = pj.personnel(name)
+    aero = aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
+    V_table = float(descent_speed(system))
+    np.testing.assert_allclose(float(descent_speed(system, aero)), V_table, rtol=1e-15)
+    CT0 = float(PchipInterpolator(np.asarray(system.aero_alpha_deg),
+                                  np.asarray(system.aero_CT))(0.0))
+    V_scipy = np.sqrt(2 * float(system.mass) * float(system.g)
+                      / (float(system.rho) * float(system.S0) * CT0))
+    np.testing.assert_allclose(V_table, V_scipy, rtol=1e-13)
+    a, b = prepare_system(system, aero), prepare_system(system)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
