@@ -96,6 +96,11 @@ def aero_pieces(alpha_deg_knots: Array, CT_knots: Array, CN_knots: Array) -> Aer
                       cn_tail=jnp.stack([b1, b2, b3]))
 
 
+def system_aero_pieces(system) -> AeroPieces:
+    """The :class:`AeroPieces` of a :class:`paradyn_jax.System`'s coefficient tables."""
+    return aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
+
+
 def tabulated_coefficients(aero: AeroPieces, alpha: Array) -> tuple[Array, Array]:
     """``(C_T, C_N / sin(alpha))`` at ``alpha`` in [0, pi] (rad), from :func:`aero_pieces`.
 

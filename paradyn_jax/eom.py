@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from .added_mass import added_mass_tensor
-from .aero import AeroPieces, aerodynamic_force, aero_pieces
+from .aero import AeroPieces, aerodynamic_force, system_aero_pieces
 from .kinematics import quaternion_rate, rotation_matrix
 from .mass import AxisymmetricMass, rigid_body_mass
 
@@ -49,7 +49,7 @@ def prepare_system(system, aero: AeroPieces | None = None) -> PreparedSystem:
     """The :class:`PreparedSystem` of a :class:`paradyn_jax.System` (returned unchanged if it
     already is one). Differentiable: gradients flow back to the system's leaves.
 
-    ``aero``: the system's :func:`~paradyn_jax.aero.aero_pieces`, if already computed (a
+    ``aero``: the system's :func:`~paradyn_jax.aero.system_aero_pieces`, if already computed (a
     sweep computes them once for all its cases, whose tables are those of the base)."""
     if isinstance(system, PreparedSystem):
         return system
@@ -61,8 +61,7 @@ def prepare_system(system, aero: AeroPieces | None = None) -> PreparedSystem:
         half_rho_S0=0.5 * system.rho * system.S0,
         pitch_damping=0.25 * system.rho * system.S0 * system.D0**2 * system.Cmq,
         wind_ned=system.wind_ned,
-        aero=(aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
-              if aero is None else aero),
+        aero=system_aero_pieces(system) if aero is None else aero,
         formulation=system.formulation)
 
 

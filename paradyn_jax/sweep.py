@@ -35,7 +35,7 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from .aero import AeroPieces, aero_pieces, descent_speed
+from .aero import descent_speed, system_aero_pieces
 from .assessment import (CLASSES, DIVERGENCE_TILT_DEG, DIVERGENT, angle_of_attack,
                          assess_arrays, pitch_terms, tracker_finalize, tracker_init,
                          tracker_segment)
@@ -151,11 +151,6 @@ def _system_of(base: System, values: dict) -> System:
     return replace(base, **{k: v for k, v in values.items() if k != "theta0_deg"})
 
 
-def _aero_of(system: System) -> AeroPieces:
-    """The coefficient pieces of a system's tables (swept cases never change the tables)."""
-    return aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
-
-
 class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
@@ -263,7 +258,7 @@ class _Engine:
         the loop also runs the lanes still in flight to the end."""
         L = self.lanes
         C = queue_ids.shape[0]
-        aero = _aero_of(base)  # the cases share the base's tables: once per call
+        aero = system_aero_pieces(base)  # swept cases share the base's tables: once per call
         n_valid = jnp.sum(queue_ids >= 0).astype(jnp.int32)
         out_n = C + L
         template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes),
@@ -308,8 +303,8 @@ class _Engine:
             # program holds one copy of the refill and one of the collection.
             lanes, ptr, out, n_out = carry
             lanes, ptr = refill(lanes, ptr)
-            lanes = jax.lax.fori_loop(0, self.burst, lambda _, l: step_all(l, t1, max_steps, base, aero),
-                                      lanes)
+            lanes = jax.lax.fori_loop(
+                0, self.burst, lambda _, l: step_all(l, t1, max_steps, base, aero), lanes)
             lanes, out, n_out = collect(lanes, out, n_out)
             return lanes, ptr, out, n_out
 
@@ -336,7 +331,7 @@ class _Engine:
                                  in_specs=(P("cases"), P(), P(), P()), out_specs=P("cases"),
                                  check_vma=False)
             self._empty = jax.eval_shape(init, values, t1, self.system,
-                                         jax.eval_shape(_aero_of, self.system))
+                                         jax.eval_shape(system_aero_pieces, self.system))
         fresh = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), self._empty)
         fresh["y"][:, 6] = 1.0
         lanes = _Lanes(case_id=np.full(n, -1, np.int32), pending=np.zeros(n, bool),

@@ -83,11 +83,11 @@ def test_descent_speed_from_pieces_matches_table(name):
     """The sweep takes V_e from the precomputed pieces: the same C_T(0) as the table's PCHIP,
     hence the same steady descent speed (and the same prepared system)."""
     import paradyn_jax as pj
-    from paradyn_jax.aero import aero_pieces, descent_speed
+    from paradyn_jax.aero import descent_speed, system_aero_pieces
     from paradyn_jax.eom import prepare_system
 
     system = pj.personnel(name)
-    aero = aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
+    aero = system_aero_pieces(system)
     V_table = float(descent_speed(system))
     np.testing.assert_allclose(float(descent_speed(system, aero)), V_table, rtol=1e-15)
     CT0 = float(PchipInterpolator(np.asarray(system.aero_alpha_deg),
