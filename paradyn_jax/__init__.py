@@ -5,6 +5,7 @@ Parachutes", AIAA 82-4113). The model is ``docs/model.md``.
 float64 is the caller's choice: ``jax.config.update("jax_enable_x64", True)``.
 """
 
+from .adjoint import StageJacobianAdjoint as StageJacobianAdjoint
 from .aero import descent_speed as descent_speed
 from .assessment import CLASSES as CLASSES
 from .assessment import assess as assess
@@ -26,7 +27,7 @@ from .stability import sensitivities as sensitivities
 from .stability import large_disturbance_sensitivities as large_disturbance_sensitivities
 
 __all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config", "replace", "vector_field",
-           "initial_state", "simulate", "Solution",
+           "initial_state", "simulate", "Solution", "StageJacobianAdjoint",
            "descent_speed",
            "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
            "large_disturbance_sensitivities"]

@@ -17,6 +17,11 @@ from .aero import AeroPieces, aerodynamic_force, system_aero_pieces
 from .kinematics import quaternion_rate, rotation_matrix
 from .mass import AxisymmetricMass, rigid_body_mass
 
+#: The state components the vector field depends on: ``y[:ENTERING_STATE]`` (velocity,
+#: rates, attitude). The position does not enter (uniform air density, MODEL.md section 6),
+#: so ``d(dy/dt)/d(position) = 0`` (used by :mod:`paradyn_jax.adjoint`).
+ENTERING_STATE = 10
+
 
 class PreparedSystem(eqx.Module):
     """The constants of the vector field of one system, computed once per solve instead of

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jax import Array
 
+from .adjoint import StageJacobianAdjoint, solve_saved
 from .aero import descent_speed
 from .eom import prepare_system, vector_field
 from .kinematics import euler_angles, quaternion_from_euler, rotation_matrix, tilt
@@ -108,13 +110,26 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
         max_steps: the most steps before the solve stops with ``max_steps_reached``.
         dt0: first step, s (default: chosen by the controller).
         throw: if True a failed solve raises; if False the failure is ``Solution.result``.
-        adjoint: a diffrax adjoint for reverse-mode gradients (default
-            ``RecursiveCheckpointAdjoint``).
+        adjoint: how reverse-mode gradients are computed: a diffrax adjoint (default
+            ``RecursiveCheckpointAdjoint``), or
+            :class:`~paradyn_jax.adjoint.StageJacobianAdjoint` (the same gradient, several
+            times cheaper on a CPU; Tsit5 and Dopri5 only, and the solve is this package's
+            loop of diffrax's step-size controller rather than ``diffeqsolve``).
 
     Returns:
         :class:`Solution`.
     """
     ts = jnp.asarray(ts)
+    if isinstance(adjoint, StageJacobianAdjoint):
+        ys, result, (n, n_acc, n_rej) = solve_saved(
+            adjoint, make_solver(solver), ts, jnp.asarray(y0), prepare_system(system),
+            rtol=rtol, atol=atol, max_steps=max_steps, dt0=dt0)
+        # Integer outputs of a custom_vjp carry (zero) tangents; the error check needs none.
+        result, n, n_acc, n_rej = jax.lax.stop_gradient((result, n, n_acc, n_rej))
+        if throw:
+            ys = result.error_if(ys, result != diffrax.RESULTS.successful)
+        return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
+                        num_rejected_steps=n_rej)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field), make_solver(solver), t0=ts[0], t1=ts[-1], dt0=dt0,
         y0=jnp.asarray(y0), args=prepare_system(system), saveat=diffrax.SaveAt(ts=ts),
