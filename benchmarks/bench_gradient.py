@@ -4,12 +4,16 @@
 
 Loss: ``L(mu11, mu33, Cmq) = sum_k theta(t_k)^2`` over a 60 s trajectory of the flat circular
 personnel parachute (theta0 = 30 deg, Tsit5, rtol 1e-6, atol 1e-8), saved every 0.1 s.
-Measures the warm time of the loss alone, of ``jax.value_and_grad`` with diffrax's default
+Measures the warm time of the loss alone (diffrax's ``diffeqsolve``, and this package's own
+loop of the same method and controller, ``adjoint=StageJacobianAdjoint()`` without a
+gradient), of ``jax.value_and_grad`` with this package's ``StageJacobianAdjoint`` (the
+discrete adjoint with the stage Jacobians computed for blocks of steps at once), with diffrax's default
 ``RecursiveCheckpointAdjoint`` (``checkpoints=None``: the binomial schedule sized from
 ``max_steps``), with a tighter ``max_steps``, with one checkpoint per step (``checkpoints =
 max_steps = 4096``: no recomputation), with ``BacksolveAdjoint``, and of forward mode
-(``jax.jacfwd``; three parameters); the ratio gradient / forward (target < 4), timed
-round-robin (each round runs every variant once; the ratio is the median over rounds). Accuracy: the
+(``jax.jacfwd``; three parameters); the ratio gradient / forward (target < 4) against both
+forward solves, timed round-robin (each round runs every variant once; the ratio is the median
+over rounds). Accuracy: the
 gradient against central finite differences of the loss solved at rtol = atol = 1e-11.
 """
 
@@ -27,6 +31,8 @@ import paradyn_jax as pj  # noqa: E402
 from paradyn_jax.kinematics import pitch  # noqa: E402
 
 T1, DT = 60.0, 0.1
+OWN_FORWARD = "forward (loss only, this package's loop)"
+DIFFRAX_DEFAULT = "RecursiveCheckpointAdjoint() default, max_steps=100000"
 RTOL, ATOL = 1e-6, 1e-8
 X0 = np.array([0.2, 0.4, -0.08])   # mu11, mu33, Cmq
 NAMES = ("mu11", "mu33", "Cmq")
@@ -67,6 +73,8 @@ def run(args) -> dict:
                                            atol=ATOL).num_steps)
 
     variants = {
+        "StageJacobianAdjoint() (this package)":
+            dict(adjoint=pj.StageJacobianAdjoint()),
         "RecursiveCheckpointAdjoint() default, max_steps=100000":
             dict(adjoint=diffrax.RecursiveCheckpointAdjoint()),
         "RecursiveCheckpointAdjoint() default, max_steps=4096":
@@ -78,8 +86,11 @@ def run(args) -> dict:
                 stepsize_controller=diffrax.PIDController(rtol=RTOL, atol=ATOL))),
     }
     if args.quick:
-        variants = dict(list(variants.items())[:1])
-    fns = {"forward": lambda: fwd(x)}
+        variants = dict(list(variants.items())[:2])
+    own = jax.jit(make_loss(base, adjoint=pj.StageJacobianAdjoint()))
+    _, out["own_forward_compile_s"] = aot_compile(own, x)
+    own(x).block_until_ready()
+    fns = {"forward": lambda: fwd(x), OWN_FORWARD: lambda: own(x)}
     compile_s = {}
     for name, kw in variants.items():
         g = jax.jit(jax.value_and_grad(make_loss(base, **kw)))
@@ -97,9 +108,12 @@ def run(args) -> dict:
     times = interleaved(fns, repeats=R)
     out["forward_s"] = times["forward"]["median_s"]
     out["forward_samples_s"] = times["forward"]["samples_s"]
+    out["own_forward_s"] = times[OWN_FORWARD]["median_s"]
+    out["own_forward_samples_s"] = times[OWN_FORWARD]["samples_s"]
+    own_samples = times[OWN_FORWARD]["samples_s"]
     grads = {}
     for name in fns:
-        if name == "forward":
+        if name in ("forward", OWN_FORWARD):
             continue
         res = fns[name]()
         gr = np.asarray(res[1] if isinstance(res, tuple) else res)
@@ -109,6 +123,9 @@ def run(args) -> dict:
                                  "compile_s": compile_s[name],
                                  "ratio_to_forward": times[name]["ratio_to_first"],
                                  "ratio_of_min_to_forward": times[name]["ratio_of_min"],
+                                 "ratio_to_own_forward": float(np.median(
+                                     np.asarray(times[name]["samples_s"]) /
+                                     np.asarray(own_samples))),
                                  "grad": gr.tolist()}
 
     # Central finite differences of the tightly solved loss.
@@ -132,19 +149,22 @@ def run(args) -> dict:
     best = min(out["variants"].items(), key=lambda kv: kv[1]["run_s"])
     out["best"] = best[0]
     out["best_ratio"] = best[1]["ratio_to_forward"]
-    out["default_ratio"] = next(iter(out["variants"].values()))["ratio_to_forward"]
+    out["best_ratio_to_own_forward"] = best[1]["ratio_to_own_forward"]
+    out["diffrax_default_ratio"] = out["variants"][DIFFRAX_DEFAULT]["ratio_to_forward"]
     return out
 
 
 def report(r: dict) -> str:
-    rows = [("forward (loss only)", fmt_time(r["forward_s"]), fmt_time(r["forward_compile_s"]),
-             "1.00", "1.00", "-")]
+    rows = [("forward (loss only, diffeqsolve)", fmt_time(r["forward_s"]),
+             fmt_time(r["forward_compile_s"]), "1.00", "-", "-"),
+            (OWN_FORWARD, fmt_time(r["own_forward_s"]), fmt_time(r["own_forward_compile_s"]),
+             f"{r['own_forward_s'] / r['forward_s']:.2f}", "1.00", "-")]
     for name, v in r["variants"].items():
         rows.append((name, fmt_time(v["run_s"]), fmt_time(v["compile_s"]),
-                     f"{v['ratio_to_forward']:.2f}", f"{v['ratio_of_min_to_forward']:.2f}",
+                     f"{v['ratio_to_forward']:.2f}", f"{v['ratio_to_own_forward']:.2f}",
                      f"{v['rel_err_vs_fd']:.1e}"))
     text = table(rows, ("gradient of sum theta^2 (3 params)", "run (median)", "compile",
-                        "/ forward", "min / min", "err vs FD / |FD|"))
+                        "/ forward", "/ own forward", "err vs FD / |FD|"))
     text += (f"\nforward solve: {r['forward_steps']} steps; FD of the 1e-11 loss "
              f"{np.array(r['finite_difference']['grad'])}; reverse-mode gradient of the 1e-11 "
              f"loss vs FD: {r['rel_err_tight_grad_vs_fd']:.1e}")

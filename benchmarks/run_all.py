@@ -69,12 +69,14 @@ def summary_rows(results: dict):
                          f"final max|err| {m['max_abs_err']:.1e}, theta {m['theta_err_deg']:.1e} deg"))
     r = results.get("gradient")
     if r and "error" not in r:
-        rows.append(("gradient", "forward loss", f"{r['forward_s'] * 1e3:.1f} ms", "", ""))
+        rows.append(("gradient", "forward loss (diffeqsolve)", f"{r['forward_s'] * 1e3:.1f} ms",
+                     "", ""))
+        rows.append(("gradient", "forward loss (this package's loop)",
+                     f"{r['own_forward_s'] * 1e3:.1f} ms", "", ""))
         for name, v in r["variants"].items():
-            best = v.get("ratio_of_min_to_forward")
-            best = f", best/best {best:.2f}" if best is not None else ""
             rows.append(("gradient", name, f"{v['run_s'] * 1e3:.1f} ms",
-                         f"{v['ratio_to_forward']:.2f} x forward{best} (target < 4)",
+                         f"{v['ratio_to_forward']:.2f} x forward, "
+                         f"{v['ratio_to_own_forward']:.2f} x own loop (target < 4)",
                          f"err vs FD {v['rel_err_vs_fd']:.1e}"))
     r = results.get("sweep")
     if r and "error" not in r:
