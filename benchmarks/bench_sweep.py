@@ -19,21 +19,22 @@ Measured (cases/s; compile apart, warm runs the median of repeats):
   step, ``prange`` over cases) over all cases;
 - ``solve_ivp`` (RK45, NumPy right-hand side, dense output sampled every 0.01 s, then the same
   tracker) on a few cases;
-- nearer-matched accuracy: ``pj.sweep`` with the comparator's own method (Dopri5) at the
-  tighter tolerance ``MATCHED_RTOL`` (the two step-size controllers differ, so one tolerance is
-  not one accuracy: at 1e-6 Numba's takes more steps), round-robin with Numba again. Its median
-  errors and largest period error come out below Numba's at 1e-6; its largest damping-ratio
-  error (one case) does not, as for every JAX path: see the table.
+- matched accuracy: ``pj.sweep`` with the comparator's own method (Dopri5), diffrax's PI
+  step-size controller (``pcoeff=0.4, icoeff=0.3``) and the tighter tolerance ``MATCHED_RTOL``
+  (the two controllers differ, so one tolerance is not one accuracy: at 1e-6 Numba's takes more
+  steps), round-robin with Numba again: the row that answers "throughput at equal or better
+  accuracy" (its median, 90th-percentile and largest errors against those of Numba at 1e-6).
 
 Compile: the seconds JAX reports (``jax.monitoring``) for tracing, lowering and XLA-compiling
 during the first ``pj.sweep`` call, and, beside it, that first call minus a warm call.
 
-Accuracy: on 64 sampled cases, every method's damping ratio and period against a reference
+Accuracy: on 256 sampled cases (64 with ``--quick``), every method's damping ratio and period against a reference
 (Numba DP5 at rtol = atol = 1e-11, whose steps of a few ms make the Hermite location of the
 extrema exact to ~1e-9; cross-checked against ``pj.sweep(method="vmap")`` with Dopri8 at 1e-11,
 and, without ``--quick``, against the lane engine with Dopri8 at 1e-11, whose extrema sit on
 its own longer steps): the largest absolute difference, the cases where one side has no value
-(NaN), and the share of cases whose class agrees.
+(NaN), and the share of cases whose class agrees; the median and 90th percentile besides
+the largest difference (one hard case decides the largest).
 
 ``--memory`` runs ``--cases`` cases through ``pj.sweep`` (chunked by the engine) and reports
 the peak resident set size (``resource.getrusage``) and the throughput; nothing else.
@@ -76,8 +77,9 @@ T1, THETA0 = 60.0, 30.0
 RTOL, ATOL = 1e-6, 1e-8
 SEED = 0
 #: Tolerance of the nearer-matched-accuracy row (Dopri5 lanes; atol scaled alike).
-MATCHED_RTOL = 4e-7
-MATCHED_NAME = "pj.sweep (lanes) dopri5 rtol 4e-7"
+MATCHED_RTOL = 3e-7
+MATCHED_PID = dict(pcoeff=0.4, icoeff=0.3)  # diffrax's PI controller
+MATCHED_NAME = "pj.sweep (lanes) dopri5 PI rtol 3e-7"
 
 
 def cases(n, seed=SEED):
@@ -147,6 +149,8 @@ def compare(got: dict, ref: dict, idx=None) -> dict:
             else None
         out[f"{key}_median_abs_diff"] = float(np.median(np.abs(a[both] - b[both]))) \
             if both.any() else None
+        out[f"{key}_p90_abs_diff"] = float(np.percentile(np.abs(a[both] - b[both]), 90)) \
+            if both.any() else None
         out[f"{key}_nan_mismatch"] = int(np.sum(np.isfinite(a) != np.isfinite(b)))
     out["class_agreement"] = float(np.mean(np.asarray(got["class"]) == np.asarray(ref["class"])))
     return out
@@ -189,7 +193,7 @@ def run(args) -> dict:
     rng = np.random.default_rng(SEED + 1)
     n_sub = min(n, 64 if args.quick else 256)
     sub = rng.choice(n, n_sub, replace=False)
-    acc_idx = sub[:64]
+    acc_idx = sub  # 64 cases with --quick, else 256
     ivp_idx = sub[: (4 if args.quick else 16)]
     out = {"benchmark": "sweep", "machine": machine(), "cases": n, "devices": _N_DEV,
            "numba_threads": _N_DEV, "repeats": R, "t1": T1, "theta0_deg": THETA0,
@@ -236,7 +240,8 @@ def run(args) -> dict:
     # Nearer-matched accuracy: the lanes with the comparator's method (Dopri5) at the tighter
     # tolerance MATCHED_RTOL (at one tolerance Numba's controller takes more steps than
     # diffrax's PID controller with Dopri5), timed round-robin with Numba.
-    mkw = dict(kw, rtol=MATCHED_RTOL, atol=MATCHED_RTOL * ATOL / RTOL, solver="dopri5")
+    mkw = dict(kw, rtol=MATCHED_RTOL, atol=MATCHED_RTOL * ATOL / RTOL, solver="dopri5",
+               **MATCHED_PID)
     t0 = time.perf_counter()
     sweep(system, sw_cases, **mkw)
     mfirst = time.perf_counter() - t0
@@ -250,6 +255,7 @@ def run(args) -> dict:
         "cases": n, "first_call_s": mfirst, "compile_s_est": max(mfirst - mwarm, 0.0),
         "run_s": mwarm, "samples_s": mtimes["matched"]["samples_s"], "cases_per_s": n / mwarm,
         "rtol": MATCHED_RTOL, "atol": MATCHED_RTOL * ATOL / RTOL, "solver": "dopri5",
+        "controller": dict(MATCHED_PID),
         "mean_steps": float(np.mean(matched["steps"])),
         "numba_cases_per_s_same_rounds": n / mtimes["numba"]["median_s"]}
     out["matched_over_numba_per_round"] = 1.0 / mtimes["matched"]["ratio_to_first"]
@@ -379,10 +385,15 @@ def report(r: dict) -> str:
                      if a["damping_ratio_median_abs_diff"] is not None else "-",
                      f"{a['period_s_median_abs_diff']:.1e}"
                      if a["period_s_median_abs_diff"] is not None else "-",
+                     f"{a['damping_ratio_p90_abs_diff']:.1e}"
+                     if a.get("damping_ratio_p90_abs_diff") is not None else "-",
+                     f"{a['period_s_p90_abs_diff']:.1e}"
+                     if a.get("period_s_p90_abs_diff") is not None else "-",
                      a["damping_ratio_nan_mismatch"] + a["period_s_nan_mismatch"],
                      f"{a['class_agreement']:.3f}"))
     text = table(rows, ("sweep method", "cases", "cases/s", "compile", "max|dxi|",
-                        "max|dT| s", "med|dxi|", "med|dT| s", "NaN mism.", "class agree"))
+                        "max|dT| s", "med|dxi|", "med|dT| s", "p90|dxi|", "p90|dT| s",
+                        "NaN mism.", "class agree"))
     rt = r["ratios"]
     text += (f"\nratios: fast/numba {rt['fast_over_numba']:.2f} (target >= 0.5; median of "
              f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
@@ -395,7 +406,8 @@ def report(r: dict) -> str:
                  f"first call minus a warm call: {lm['compile_s_est']:.2f} s")
     if "matched_over_numba" in rt:
         text += (f"\n{MATCHED_NAME} / numba: {rt['matched_over_numba']:.2f} (median of "
-                 "per-round ratios; Numba's own method, at a tolerance nearer its accuracy)")
+                 "per-round ratios; Numba's own method with a PI controller, at a tolerance "
+                 "where every error statistic is at or below Numba's)")
     ref = r["reference"]
     text += f"\nreference: {ref['method']} on {ref['cases']} cases"
     for key in ("crosscheck", "lanes_dopri8_1e-11"):

@@ -299,7 +299,8 @@ def _make_solve(setup: _Setup):
 
 
 def solve_saved(adjoint: StageJacobianAdjoint, solver, ts: Array, y0: Array, args, *,
-                rtol, atol, max_steps: int, dt0, reverse_mode: bool = True):
+                rtol, atol, max_steps: int, dt0, reverse_mode: bool = True,
+                pcoeff: float = 0.0, icoeff: float = 1.0):
     """Solve from ``y0`` at ``ts[0]`` and save at ``ts``; differentiable in ``y0`` and in
     the prepared system ``args`` by :class:`StageJacobianAdjoint` (``ts`` gets no gradient).
 
@@ -311,7 +312,8 @@ def solve_saved(adjoint: StageJacobianAdjoint, solver, ts: Array, y0: Array, arg
     if not isinstance(solver, SUPPORTED_SOLVERS):
         raise ValueError(f"adjoint: StageJacobianAdjoint supports the solvers tsit5 and "
                          f"dopri5, got {type(solver).__name__}")
-    setup = _Setup(solver=solver, controller=diffrax.PIDController(rtol=rtol, atol=atol),
+    controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff)
+    setup = _Setup(solver=solver, controller=controller,
                    max_steps=int(max_steps), max_recorded=adjoint.max_recorded_steps,
                    block=adjoint.block, dt0=dt0)
     if not reverse_mode:

@@ -302,14 +302,16 @@ def metrics_from_samples(system, ts: Array, ys: Array, solver_ok=True) -> dict:
 
 
 def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, rtol=1e-8, atol=1e-10,
-                  solver="tsit5", max_steps=200_000) -> dict:
-    """:func:`assess` as a dict of JAX arrays (jittable; differentiable in ``system``)."""
+                  solver="tsit5", max_steps=200_000, pcoeff=0.0, icoeff=1.0) -> dict:
+    """:func:`assess` as a dict of JAX arrays (jittable; differentiable in ``system``);
+    ``pcoeff``, ``icoeff``: the step-size controller's gains (:func:`paradyn_jax.simulate`)."""
     from .simulate import initial_state, simulate
 
     n = int(round(float(t1) / dt)) + 1
     ts = jnp.linspace(0.0, t1, n)
     sol = simulate(system, initial_state(system, theta0_deg), ts, rtol=rtol, atol=atol,
-                   solver=solver, max_steps=max_steps, throw=False)
+                   solver=solver, max_steps=max_steps, throw=False, pcoeff=pcoeff,
+                   icoeff=icoeff)
     ys = jnp.where(jnp.isfinite(sol.ys), sol.ys, jnp.nan)
     out = metrics_from_samples(system, ts, ys, sol.ok)
     out["steps"] = sol.num_steps

@@ -245,7 +245,8 @@ class _ChunkCount:
 
 
 def run_on_cluster(client, system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
-                   method, lanes, chunk_size, dt0, dt, theta0_deg, retries: int = RETRIES):
+                   method, lanes, chunk_size, dt0, dt, theta0_deg, retries: int = RETRIES,
+                   pcoeff: float = 0.0, icoeff: float = 1.0):
     """Run the sweep's chunks as Dask tasks on ``client``'s cluster (called by
     :func:`paradyn_jax.sweep` with ``client=``).
 
@@ -271,6 +272,7 @@ def run_on_cluster(client, system, values, n, deliver, *, t1, rtol, atol, solver
     n_workers = _worker_threads(client)
     bounds, lanes, call_size = plan(n, n_workers, chunk_size, lanes)
     settings = dict(t1=float(t1), rtol=float(rtol), atol=float(atol), solver=solver,
+                    pcoeff=float(pcoeff), icoeff=float(icoeff),
                     max_steps=int(max_steps), method=method, lanes=lanes,
                     chunk_size=call_size, dt0=float(dt0), dt=float(dt),
                     theta0_deg=float(theta0_deg))

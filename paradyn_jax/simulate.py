@@ -97,7 +97,8 @@ def make_solver(solver):
 
 def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 1e-10,
              solver="tsit5", max_steps: int = 100_000, dt0: float | None = None,
-             throw: bool = True, adjoint=None) -> Solution:
+             throw: bool = True, adjoint=None, pcoeff: float = 0.0,
+             icoeff: float = 1.0) -> Solution:
     """Integrate MODEL.md from ``y0`` at ``ts[0]`` and save at every ``ts``.
 
     Args:
@@ -105,6 +106,8 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
         y0: initial state (13,).
         ts: (T,) increasing save times, s.
         rtol, atol: tolerances of diffrax's PID step-size controller.
+        pcoeff, icoeff: its proportional and integral gains (default: diffrax's I
+            controller, ``0, 1``; ``0.4, 0.3`` is a PI controller, fewer rejected steps).
         solver: an explicit Runge-Kutta solver, by name (``"tsit5"``, ``"dopri5"``,
             ``"dopri8"``...) or a diffrax solver instance.
         max_steps: the most steps before the solve stops with ``max_steps_reached``.
@@ -123,7 +126,7 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
     if isinstance(adjoint, StageJacobianAdjoint):
         ys, result, (n, n_acc, n_rej) = solve_saved(
             adjoint, make_solver(solver), ts, jnp.asarray(y0), prepare_system(system),
-            rtol=rtol, atol=atol, max_steps=max_steps, dt0=dt0)
+            rtol=rtol, atol=atol, max_steps=max_steps, dt0=dt0, pcoeff=pcoeff, icoeff=icoeff)
         # Integer outputs of a custom_vjp carry (zero) tangents; the error check needs none.
         result, n, n_acc, n_rej = jax.lax.stop_gradient((result, n, n_acc, n_rej))
         if throw:
@@ -133,7 +136,8 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field), make_solver(solver), t0=ts[0], t1=ts[-1], dt0=dt0,
         y0=jnp.asarray(y0), args=prepare_system(system), saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff,
+                                                  icoeff=icoeff),
         max_steps=max_steps, throw=throw,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint)
     return Solution(ts=sol.ts, ys=sol.ys, result=sol.result,

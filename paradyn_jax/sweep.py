@@ -155,7 +155,7 @@ class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
     def __init__(self, system: System, names: tuple, *, rtol, atol, solver, lanes, dt0,
-                 theta0_deg, mesh):
+                 theta0_deg, mesh, pcoeff=0.0, icoeff=1.0):
         self.system = system
         self.names = names
         self.lanes = int(lanes)
@@ -166,7 +166,8 @@ class _Engine:
         # FSAL explicit tableaus (Tsit5, Dopri5, Dopri8) are stepped stage by stage
         # (paradyn_jax.runge_kutta); any other solver by its own diffrax step.
         self.tableau = explicit_tableau(self.solver)
-        self.controller = diffrax.PIDController(rtol=rtol, atol=atol)
+        self.controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff,
+                                                icoeff=icoeff)
         self.term = diffrax.ODETerm(vector_field)
         self.mesh = mesh
         # One jitted function for the batched lane initialisation: the idle pool's shapes
@@ -394,7 +395,7 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
           method: str = "lanes", lanes: int | None = None, chunk_size: int | None = None,
           devices=None, dt0: float = 0.01, dt: float = 0.01,
           on_chunk: Callable[[dict], None] | None = None, progress: bool = False,
-          client=None) -> dict:
+          client=None, pcoeff: float = 0.0, icoeff: float = 1.0) -> dict:
     """Large-disturbance metrics (MODEL.md section 9) of many parameter cases.
 
     Args:
@@ -404,6 +405,8 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
             ``<body>_Izz`` (e.g. ``store_mass``), and ``theta0_deg`` (alias ``theta0``).
         theta0_deg: release pitch (deg) of cases that do not set their own.
         t1: end of each record, s.  rtol, atol: PID controller tolerances.
+        pcoeff, icoeff: the controller's proportional and integral gains (default: diffrax's
+            I controller, ``0, 1``; ``0.4, 0.3``, a PI controller, rejects fewer steps).
         solver: explicit Runge-Kutta solver name or instance (default Tsit5).
         max_steps: per case; a case that needs more gets status ``max_steps_reached``.
         method: ``"lanes"`` (the fast engine) or ``"vmap"`` (the plain reference).
@@ -469,14 +472,16 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
             from .distributed import run_on_cluster
             run_on_cluster(client, system, safe, n, deliver, t1=t1, rtol=rtol, atol=atol,
                            solver=solver, max_steps=max_steps, method=method, lanes=lanes,
-                           chunk_size=chunk_size, dt0=dt0, dt=dt, theta0_deg=theta0_deg)
+                           chunk_size=chunk_size, dt0=dt0, dt=dt, theta0_deg=theta0_deg,
+                           pcoeff=pcoeff, icoeff=icoeff)
         elif method == "lanes":
             _run_lanes(system, safe, n, deliver, t1=t1, rtol=rtol, atol=atol, solver=solver,
                        max_steps=max_steps, lanes=lanes, chunk_size=chunk_size, devices=devices,
-                       dt0=dt0, theta0_deg=theta0_deg)
+                       dt0=dt0, theta0_deg=theta0_deg, pcoeff=pcoeff, icoeff=icoeff)
         elif method == "vmap":
             _run_vmap(system, safe, n, deliver, t1=t1, rtol=rtol, atol=atol, solver=solver,
-                      max_steps=max_steps, chunk_size=chunk_size, dt=dt)
+                      max_steps=max_steps, chunk_size=chunk_size, dt=dt, pcoeff=pcoeff,
+                      icoeff=icoeff)
         else:
             raise ValueError(f"method: must be 'lanes' or 'vmap', got {method!r}")
     finally:
@@ -523,7 +528,7 @@ def _engine(system, names, mesh, **settings) -> _Engine:
 
 
 def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps, lanes,
-               chunk_size, devices, dt0, theta0_deg):
+               chunk_size, devices, dt0, theta0_deg, pcoeff=0.0, icoeff=1.0):
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
     if lanes is None:
@@ -536,7 +541,7 @@ def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
     names = tuple(sorted(values))
     system = without_labels(system)
     eng = _engine(system, names, mesh, rtol=rtol, atol=atol, solver=solver, lanes=lanes,
-                  dt0=dt0, theta0_deg=theta0_deg)
+                  dt0=dt0, theta0_deg=theta0_deg, pcoeff=float(pcoeff), icoeff=float(icoeff))
     dtype = eng.dtype
     state = eng.empty_lanes()
     sharding = NamedSharding(mesh, P("cases"))
@@ -571,7 +576,7 @@ def _deliver_out(out, deliver):
 
 
 def _run_vmap(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps, chunk_size,
-              dt):
+              dt, pcoeff=0.0, icoeff=1.0):
     chunk = int(chunk_size or 256)
     names = tuple(sorted(values))
     dtype = system.D0.dtype
@@ -581,7 +586,8 @@ def _run_vmap(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps, 
         def one(v):
             s = _system_of(system, v)
             return assess_arrays(s, v["theta0_deg"], t1, dt=dt, rtol=rtol, atol=atol,
-                                 solver=solver, max_steps=max_steps)
+                                 solver=solver, max_steps=max_steps, pcoeff=pcoeff,
+                                 icoeff=icoeff)
         return jax.vmap(one)(vals)
 
     for start in range(0, n, chunk):

@@ -47,6 +47,19 @@ def test_fast_path_equals_vmap_path(system, cases, fast):
     compare(fast, ref, xi_tol=2e-4, period_rtol=2e-4)
 
 
+def test_pi_controller_reaches_both_paths(system, cases, fast):
+    # The controller's gains are passed to the lanes and to the vmap reference alike: the
+    # two agree with each other, and the lanes' step counts change.
+    sub = {k: v[:8] for k, v in cases.items()}
+    pi = dict(pcoeff=0.4, icoeff=0.3)
+    lanes = sweep(system, sub, **SETTINGS, **pi)
+    ref = sweep(system, sub, method="vmap", t1=T1, rtol=1e-6, atol=1e-8, chunk_size=8, **pi)
+    compare(lanes, ref, xi_tol=2e-4, period_rtol=2e-4)
+    assert not np.array_equal(lanes["steps"], fast["steps"][:8])
+    assert not np.array_equal(ref["steps"], sweep(system, sub, method="vmap", t1=T1, rtol=1e-6,
+                                                  atol=1e-8, chunk_size=8)["steps"])
+
+
 def test_fast_path_equals_single_assess(system, cases, fast):
     for i in (0, 5, 11, 17):
         s = pj.replace(system, mu11=cases["mu11"][i], mu33=cases["mu33"][i])
