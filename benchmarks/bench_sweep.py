@@ -77,9 +77,9 @@ T1, THETA0 = 60.0, 30.0
 RTOL, ATOL = 1e-6, 1e-8
 SEED = 0
 #: Tolerance of the nearer-matched-accuracy row (Dopri5 lanes; atol scaled alike).
-MATCHED_RTOL = 3e-7
+MATCHED_RTOL = 7e-7
 MATCHED_PID = dict(pcoeff=0.4, icoeff=0.3)  # diffrax's PI controller
-MATCHED_NAME = "pj.sweep (lanes) dopri5 PI rtol 3e-7"
+MATCHED_NAME = "pj.sweep (lanes) dopri5 rtol 7e-7"
 
 
 def cases(n, seed=SEED):

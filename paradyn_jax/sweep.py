@@ -395,7 +395,7 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
           method: str = "lanes", lanes: int | None = None, chunk_size: int | None = None,
           devices=None, dt0: float = 0.01, dt: float = 0.01,
           on_chunk: Callable[[dict], None] | None = None, progress: bool = False,
-          client=None, pcoeff: float = 0.0, icoeff: float = 1.0) -> dict:
+          client=None, pcoeff: float = 0.4, icoeff: float = 0.3) -> dict:
     """Large-disturbance metrics (MODEL.md section 9) of many parameter cases.
 
     Args:
@@ -405,8 +405,10 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
             ``<body>_Izz`` (e.g. ``store_mass``), and ``theta0_deg`` (alias ``theta0``).
         theta0_deg: release pitch (deg) of cases that do not set their own.
         t1: end of each record, s.  rtol, atol: PID controller tolerances.
-        pcoeff, icoeff: the controller's proportional and integral gains (default: diffrax's
-            I controller, ``0, 1``; ``0.4, 0.3``, a PI controller, rejects fewer steps).
+        pcoeff, icoeff: the PID controller's proportional and integral gains. Default: a PI
+            controller (``0.4, 0.3``); on random (mu11, mu33) cases of this model it takes
+            ~7 % fewer steps than diffrax's I controller (``0, 1``) at rtol 1e-6, with smaller
+            median errors of the metrics (``benchmarks/README.md``).
         solver: explicit Runge-Kutta solver name or instance (default Tsit5).
         max_steps: per case; a case that needs more gets status ``max_steps_reached``.
         method: ``"lanes"`` (the fast engine) or ``"vmap"`` (the plain reference).

@@ -47,13 +47,13 @@ def test_fast_path_equals_vmap_path(system, cases, fast):
     compare(fast, ref, xi_tol=2e-4, period_rtol=2e-4)
 
 
-def test_pi_controller_reaches_both_paths(system, cases, fast):
-    # The controller's gains are passed to the lanes and to the vmap reference alike: the
-    # two agree with each other, and the lanes' step counts change.
+def test_controller_gains_reach_both_paths(system, cases, fast):
+    # The controller's gains (default PI) are passed to the lanes and to the vmap reference
+    # alike: with diffrax's I controller the two still agree, and the step counts change.
     sub = {k: v[:8] for k, v in cases.items()}
-    pi = dict(pcoeff=0.4, icoeff=0.3)
-    lanes = sweep(system, sub, **SETTINGS, **pi)
-    ref = sweep(system, sub, method="vmap", t1=T1, rtol=1e-6, atol=1e-8, chunk_size=8, **pi)
+    i_ctrl = dict(pcoeff=0.0, icoeff=1.0)
+    lanes = sweep(system, sub, **SETTINGS, **i_ctrl)
+    ref = sweep(system, sub, method="vmap", t1=T1, rtol=1e-6, atol=1e-8, chunk_size=8, **i_ctrl)
     compare(lanes, ref, xi_tol=2e-4, period_rtol=2e-4)
     assert not np.array_equal(lanes["steps"], fast["steps"][:8])
     assert not np.array_equal(ref["steps"], sweep(system, sub, method="vmap", t1=T1, rtol=1e-6,
