@@ -333,6 +333,14 @@ def run(args) -> dict:
         "numba_over_solve_ivp": c["numba prange DP5"] / c["scipy solve_ivp RK45"],
     }
     out["ratios"]["matched_over_numba"] = out["matched_over_numba_per_round"]
+    # "At equal or better accuracy": every error statistic of the matched row at or below
+    # Numba's (largest, median and 90th percentile of both metrics; class agreement).
+    ma, na = out["accuracy"][MATCHED_NAME], out["accuracy"]["numba prange DP5"]
+    stats = [f"{m}_{q}_abs_diff" for m in ("damping_ratio", "period_s")
+             for q in ("max", "median", "p90")]
+    out["matched_accuracy_vs_numba"] = {k: ma[k] / na[k] for k in stats}
+    out["matched_at_or_below_numba"] = bool(
+        all(ma[k] <= na[k] for k in stats) and ma["class_agreement"] >= na["class_agreement"])
     out["targets"] = {"fast_over_numba": ">= 0.5", "fast_over_solve_ivp": ">= 200"}
     out["class_counts"] = {k: int(np.sum(fast["class"] == k)) for k in CLASSES}
     return out
@@ -406,8 +414,11 @@ def report(r: dict) -> str:
                  f"first call minus a warm call: {lm['compile_s_est']:.2f} s")
     if "matched_over_numba" in rt:
         text += (f"\n{MATCHED_NAME} / numba: {rt['matched_over_numba']:.2f} (median of "
-                 "per-round ratios; Numba's own method with a PI controller, at a tolerance "
-                 "where every error statistic is at or below Numba's)")
+                 "per-round ratios; Numba's own method with a PI controller); every error "
+                 "statistic at or below Numba's: "
+                 f"{'yes' if r.get('matched_at_or_below_numba') else 'NO'} (ratios to Numba's: "
+                 + ", ".join(f"{k.replace('_abs_diff', '')} {v:.2f}"
+                             for k, v in r.get("matched_accuracy_vs_numba", {}).items()) + ")")
     ref = r["reference"]
     text += f"\nreference: {ref['method']} on {ref['cases']} cases"
     for key in ("crosscheck", "lanes_dopri8_1e-11"):
