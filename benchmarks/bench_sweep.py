@@ -403,7 +403,7 @@ def report(r: dict) -> str:
                         "max|dT| s", "med|dxi|", "med|dT| s", "p90|dxi|", "p90|dT| s",
                         "NaN mism.", "class agree"))
     rt = r["ratios"]
-    text += (f"\nratios: fast/numba {rt['fast_over_numba']:.2f} (target >= 0.5; median of "
+    text += (f"\nratios: fast (defaults: Tsit5, PI, rtol 1e-6)/numba {rt['fast_over_numba']:.2f} (median of "
              f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
              f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
              f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")
@@ -413,6 +413,9 @@ def report(r: dict) -> str:
         text += (f"\npj.sweep first-call compile: {lm['compile_s']:.2f} s ({parts}; target < 5 s); "
                  f"first call minus a warm call: {lm['compile_s_est']:.2f} s")
     if "matched_over_numba" in rt:
+        ok = rt["matched_over_numba"] >= 0.5 and r.get("matched_at_or_below_numba")
+        text += (f"\ntarget (>= 0.5x Numba at equal or better accuracy): "
+                 f"{'met' if ok else 'NOT met'} by {MATCHED_NAME}, {rt['matched_over_numba']:.2f}")
         text += (f"\n{MATCHED_NAME} / numba: {rt['matched_over_numba']:.2f} (median of "
                  "per-round ratios; Numba's own method with a PI controller); every error "
                  "statistic at or below Numba's: "
