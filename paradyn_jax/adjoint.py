@@ -3,20 +3,23 @@ steps, with the vector field's Jacobians computed in batches over all steps.
 
 Why: on a CPU the cost of this model is the number of small kernels XLA launches, not
 arithmetic. Reverse mode through diffrax's solve pulls the cotangent back through every step
-with a vector-Jacobian product of every stage (some thousands of small kernels a step,
-~5.5x the forward solve). Here the pull-back of one step is a handful of 13 x 13
-matrix-vector products; the matrices (the Jacobians ``df/dy`` at every stage point) and the
+with a vector-Jacobian product of every stage (about two thousand small kernels a step,
+~5.5x the forward solve). Here the pull-back of one step is a handful of 13 x 10
+matrix-vector products (the position does not enter the vector field); the matrices (the Jacobians ``df/dy`` at every stage point) and the
 parameter cotangent (one vector-Jacobian product over all stage points at once) are computed
 for a block of steps together, so their kernels are launched once per block instead of once
 per step.
 
 The forward pass is an explicit first-same-as-last Runge-Kutta method (Tsit5 or Dopri5) with
-diffrax's PID step-size controller, step for step the loop of ``diffrax.diffeqsolve``
-(the same controller calls, the clipping of the last step to ``t1``, dense output at the save
-times by the solver's own interpolation); it records the accepted steps' times and states.
-The gradient is that of this discrete solution with the step sizes held fixed, which is what
-diffrax's ``RecursiveCheckpointAdjoint`` differentiates as well (its controller stops
-gradients through the step size): the two agree to rounding (``tests/test_adjoint.py``).
+diffrax's PID step-size controller, written as the loop of ``diffrax.diffeqsolve`` is (the
+same controller calls and first step, the clipping of the last step to ``t1``, dense output at
+the save times by the solver's own interpolation); it records the accepted steps' times and
+states. Its step sequence parts from diffeqsolve's only through rounding in the error norm, so
+the two solutions agree to the integration tolerance. The gradient is that of this discrete
+solution with the step sizes held fixed, as diffrax's ``RecursiveCheckpointAdjoint`` takes it
+(its controller stops gradients through the step size): it equals JAX's forward-mode
+derivative of the same loop to rounding, and diffrax's reverse mode to the tolerance
+(``tests/test_adjoint.py``).
 
 The backward pass, for the accepted steps ``n = N-1, ..., 0`` of an ``s``-stage method with
 stage states ``Y_i = y_n + h sum_j a_ij f_j``, ``f_i = f(Y_i)``, ``Y_s = y_{n+1}``:
@@ -51,14 +54,16 @@ class StageJacobianAdjoint(eqx.Module):
     """Reverse-mode gradients by the discrete adjoint of the Runge-Kutta steps, with the
     stage Jacobians computed for ``block`` steps at a time (see the module docstring).
 
-    Pass as ``paradyn_jax.simulate(..., adjoint=StageJacobianAdjoint())``. The solution is
-    the same as diffrax's to rounding and the gradient the same as with
-    ``diffrax.RecursiveCheckpointAdjoint``; only Tsit5 and Dopri5 are supported.
+    Pass as ``paradyn_jax.simulate(..., adjoint=StageJacobianAdjoint())``. The solution and
+    the gradient equal diffeqsolve's with ``diffrax.RecursiveCheckpointAdjoint`` to the
+    integration tolerance (the step sequences part by rounding); only Tsit5 and Dopri5 are
+    supported. On this project's CPU the gradient costs ~2x one diffeqsolve forward solve,
+    against ~5.5x through diffeqsolve (``benchmarks/README.md``).
 
     Attributes:
-        block: steps whose Jacobians are computed together (memory ``~block x 13 x 13 x
-            stages`` floats); larger blocks launch fewer kernels, the last block of a solve
-            is padded to this size.
+        block: steps whose Jacobians are computed together (memory ``~block x stages x
+            13 x 10`` floats); larger blocks launch fewer kernels, the last block of a solve
+            is padded to this size (64 was the fastest of 8-256 here).
         max_recorded_steps: the most accepted steps a solve may take (their times and
             states are kept for the backward pass: 14 floats a step). A solve that needs
             more stops with ``max_steps_reached``, as it does at ``max_steps``.
