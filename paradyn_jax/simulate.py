@@ -115,9 +115,10 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
         throw: if True a failed solve raises; if False the failure is ``Solution.result``.
         adjoint: how reverse-mode gradients are computed: a diffrax adjoint (default
             ``RecursiveCheckpointAdjoint``), or
-            :class:`~paradyn_jax.adjoint.StageJacobianAdjoint` (the same gradient, several
-            times cheaper on a CPU; Tsit5 and Dopri5 only, and the solve is this package's
-            loop of diffrax's step-size controller rather than ``diffeqsolve``).
+            :class:`~paradyn_jax.adjoint.StageJacobianAdjoint` (~2.7x cheaper on a CPU;
+            Tsit5 and Dopri5 only; the solve is then this package's loop of the solver's
+            step and diffrax's controller rather than ``diffeqsolve``, equal to it to the
+            tolerance, and so is the gradient).
 
     Returns:
         :class:`Solution`.
