@@ -160,14 +160,17 @@ def run(args) -> int:
     grid = {"axes": [{"name": "mu11", "start": 0.0, "stop": 0.5, "n": n},
                      {"name": "mu33", "start": 0.0, "stop": 1.0, "n": n}], "shape": [n, n]}
     settings = {"theta0_deg": 30.0, "t1": t1, "rtol": 1e-6, "atol": 1e-8, "solver": "tsit5",
-                "max_steps": 100_000}
+                "max_steps": 100_000, "pcoeff": 0.4, "icoeff": 0.3}
     sweep_path = os.path.join(out, "sweep.h5")
     sweep_file.create(sweep_path, values, config=pj.to_config(system), grid=grid,
                       settings=settings)
     writer = sweep_file.Writer(sweep_path)
     t_sw = time.perf_counter()
     try:
-        pj.sweep(system, values, t1=t1, on_chunk=writer.write, progress=True)
+        pj.sweep(system, values, t1=t1, rtol=settings["rtol"], atol=settings["atol"],
+                 solver=settings["solver"], max_steps=settings["max_steps"],
+                 pcoeff=settings["pcoeff"], icoeff=settings["icoeff"],
+                 on_chunk=writer.write, progress=True)
     finally:
         writer.close()
     sweep_time = time.perf_counter() - t_sw

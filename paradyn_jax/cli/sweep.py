@@ -35,6 +35,10 @@ def register(sub) -> None:
     p.add_argument("--atol", type=float, default=1e-8, help="absolute tolerance (default 1e-8)")
     p.add_argument("--solver", default="tsit5", help="tsit5 (default), dopri5 or dopri8")
     p.add_argument("--max-steps", type=int, default=100_000, help="per case (default 100000)")
+    p.add_argument("--pcoeff", type=float, default=0.4,
+                   help="step-size controller's proportional gain (default 0.4: PI)")
+    p.add_argument("--icoeff", type=float, default=0.3,
+                   help="step-size controller's integral gain (default 0.3; 0 and 1: I)")
     p.add_argument("--lanes", type=int, default=None, help="lanes per device (default auto)")
     p.add_argument("--chunk", type=int, default=None,
                    help="cases per engine call and file write (default auto; with "
@@ -150,7 +154,8 @@ def _run_sweep(args, client) -> int:
                                args.seed)
     config = pj.to_config(system)
     settings = {"theta0_deg": args.theta0, "t1": args.t1, "rtol": args.rtol,
-                "atol": args.atol, "solver": args.solver, "max_steps": args.max_steps}
+                "atol": args.atol, "solver": args.solver, "max_steps": args.max_steps,
+                "pcoeff": args.pcoeff, "icoeff": args.icoeff}
     n = len(next(iter(values.values())))
     # Validate names and values before anything is written.
     from ..sweep import _case_arrays
@@ -190,7 +195,7 @@ def _run_sweep(args, client) -> int:
               t1=args.t1, rtol=args.rtol, atol=args.atol, solver=args.solver,
               max_steps=args.max_steps, method=args.method, lanes=args.lanes,
               chunk_size=args.chunk, on_chunk=on_chunk, progress=not args.quiet,
-              client=client)
+              client=client, pcoeff=args.pcoeff, icoeff=args.icoeff)
     finally:
         writer.close()
     res = sweep_file.read(args.out)
