@@ -131,7 +131,13 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
         # Integer outputs of a custom_vjp carry (zero) tangents; the error check needs none.
         result, n, n_acc, n_rej = jax.lax.stop_gradient((result, n, n_acc, n_rej))
         if throw:
-            ys = result.error_if(ys, result != diffrax.RESULTS.successful)
+            too_many = result == diffrax.RESULTS.max_steps_reached
+            ys = eqx.error_if(
+                ys, too_many,
+                f"simulate: the solve stopped before t1 after max_steps={max_steps} steps or "
+                f"StageJacobianAdjoint.max_recorded_steps={adjoint.max_recorded_steps} "
+                f"accepted steps; raise the one that binds")
+            ys = result.error_if(ys, (result != diffrax.RESULTS.successful) & ~too_many)
         return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
                         num_rejected_steps=n_rej)
     sol = diffrax.diffeqsolve(

@@ -143,7 +143,7 @@ def test_too_many_steps_is_reported_and_raised():
     assert sol.status == "max_steps_reached"
     assert int(sol.num_accepted_steps) == 20
     assert np.all(np.isinf(np.asarray(sol.ys[-1])))
-    with pytest.raises(Exception, match="maximum number of solver steps"):
+    with pytest.raises(Exception, match="max_recorded_steps=20 accepted steps"):
         pj.simulate(system, y0, TS, rtol=RTOL, atol=ATOL, adjoint=adjoint, throw=True)
 
 
