@@ -5,8 +5,8 @@ Why: on a CPU the cost of this model is the number of small kernels XLA launches
 arithmetic. Reverse mode through diffrax's solve pulls the cotangent back through every step
 with a vector-Jacobian product of every stage (about two thousand small kernels a step,
 ~5.5x the forward solve). Here the pull-back of one step is a handful of 13 x 10
-matrix-vector products (the position does not enter the vector field); the matrices (the Jacobians ``df/dy`` at every stage point) and the
-parameter cotangent (one vector-Jacobian product over all stage points at once) are computed
+matrix-vector products (the position does not enter the vector field); the matrices (the
+Jacobians ``df/dy`` at every stage point) and the parameter cotangent (one vector-Jacobian product over all stage points at once) are computed
 for a block of steps together, so their kernels are launched once per block instead of once
 per step.
 
@@ -250,7 +250,7 @@ def _backward(setup: _Setup, ts, y0, args, t_rec, y_rec, n_steps, ys_bar):
                 Js.append(J)
             return jnp.stack(Ys), jnp.stack(Js)
 
-        Ys, Js = jax.vmap(stages)(y_n, h)  # (B, s-1, 13), (B, s-1, 13, 13)
+        Ys, Js = jax.vmap(stages)(y_n, h)  # (B, s-1, 13), (B, s-1, 13, ENTERING_STATE)
 
         def step_back(lam, xs):
             J, hn, d0n, d1n, fext, ok = xs

@@ -245,8 +245,8 @@ class _ChunkCount:
 
 
 def run_on_cluster(client, system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
-                   method, lanes, chunk_size, dt0, dt, theta0_deg, retries: int = RETRIES,
-                   pcoeff: float = 0.0, icoeff: float = 1.0):
+                   method, lanes, chunk_size, dt0, dt, theta0_deg, pcoeff, icoeff,
+                   retries: int = RETRIES):
     """Run the sweep's chunks as Dask tasks on ``client``'s cluster (called by
     :func:`paradyn_jax.sweep` with ``client=``).
 

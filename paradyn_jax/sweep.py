@@ -155,7 +155,7 @@ class _Engine:
     """One compiled lane pool for a given base system, swept names and settings."""
 
     def __init__(self, system: System, names: tuple, *, rtol, atol, solver, lanes, dt0,
-                 theta0_deg, mesh, pcoeff=0.0, icoeff=1.0):
+                 theta0_deg, mesh, pcoeff, icoeff):
         self.system = system
         self.names = names
         self.lanes = int(lanes)
@@ -530,7 +530,7 @@ def _engine(system, names, mesh, **settings) -> _Engine:
 
 
 def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps, lanes,
-               chunk_size, devices, dt0, theta0_deg, pcoeff=0.0, icoeff=1.0):
+               chunk_size, devices, dt0, theta0_deg, pcoeff, icoeff):
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
     if lanes is None:
@@ -578,7 +578,7 @@ def _deliver_out(out, deliver):
 
 
 def _run_vmap(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps, chunk_size,
-              dt, pcoeff=0.0, icoeff=1.0):
+              dt, pcoeff, icoeff):
     chunk = int(chunk_size or 256)
     names = tuple(sorted(values))
     dtype = system.D0.dtype
