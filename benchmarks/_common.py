@@ -1,6 +1,6 @@
 """Shared helpers of the benchmark scripts: float64, timing, machine description, JSON.
 
-Timing rules (``../shared/STYLE.md``): warm-up first, compile time reported apart from run
+Timing rules (``benchmarks/README.md``): warm-up first, compile time reported apart from run
 time, ``block_until_ready`` on every JAX result, the median of repeats, the comparator run in
 the same process, accuracy stated beside speed.
 """

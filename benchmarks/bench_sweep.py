@@ -157,7 +157,7 @@ def compare(got: dict, ref: dict, idx=None) -> dict:
 
 
 def solve_ivp_cases(system, mu11, mu33):
-    """MODEL.md section 9 with solve_ivp RK45 and the tracker on 0.01 s samples."""
+    """docs/model.md section 9 with solve_ivp RK45 and the tracker on 0.01 s samples."""
     import numba_model as nm
     from scipy.integrate import solve_ivp
 

@@ -1,4 +1,4 @@
-"""Benchmark: the MODEL.md right-hand side ``pj.vector_field``, one call and batched, against
+"""Benchmark: the docs/model.md right-hand side ``pj.vector_field``, one call and batched, against
 the Numba comparator (``numba_model.rhs``) and the NumPy one (``numba_model.rhs_numpy``).
 
     python benchmarks/bench_vector_field.py [--quick] [--json FILE] [--batch 4096]

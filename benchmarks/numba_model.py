@@ -14,7 +14,7 @@ scalar code that Numba compiles.
   Norsett & Wanner (I.4): error norm the RMS of ``err / (atol + rtol max(|y0|, |y1|))``
   (the norm diffrax uses), ``h_new = h min(10, max(0.2, 0.9 err^(-1/5)))``, no growth after a
   rejected step, Hairer's starting step.
-- :func:`run_cases`: ``numba.prange`` over cases; each case integrates from the MODEL.md
+- :func:`run_cases`: ``numba.prange`` over cases; each case integrates from the docs/model.md
   section 9 release state to ``t1`` and feeds every accepted step to the online tracker of
   ``paradyn_jax/assessment.py`` (turning points on the cubic Hermite interpolant of theta and
   its rate, hysteresis, half-amplitudes, log decrement, classification), so no trajectory is
@@ -110,7 +110,7 @@ def pchip_slopes(x, y) -> np.ndarray:
 def params_from_values(*, body_mass, body_z, body_Ixx, body_Izz, store_index, D0, Cmq, z_cp,
                        alpha_deg, CT, CN, mu11, mu33, mu55, mu15, mu66, rho, g, wind_ned,
                        formulation) -> np.ndarray:
-    """The parameter vector (P,) from the numbers of MODEL.md sections 2-8."""
+    """The parameter vector (P,) from the numbers of docs/model.md sections 2-8."""
     bm = np.asarray(body_mass, float)
     bz = np.asarray(body_z, float)
     m = bm.sum()
@@ -248,7 +248,7 @@ def _cn_over_sin(p, K, alpha):
 
 @njit(cache=_CACHE)
 def _rhs_into(y, p, out):
-    """The MODEL.md state derivative of ``y`` (13,) into ``out`` (13,)."""
+    """The docs/model.md state derivative of ``y`` (13,) into ``out`` (13,)."""
     u, v, w = y[0], y[1], y[2]
     pp, qq, rr = y[3], y[4], y[5]
     qn = math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
@@ -378,7 +378,7 @@ def descent_speed(p):
 
 @njit(cache=_CACHE)
 def initial_state(p, theta0_deg):
-    """The MODEL.md section 9 release: pitched by ``theta0`` about ``y_B``, air-relative
+    """The docs/model.md section 9 release: pitched by ``theta0`` about ``y_B``, air-relative
     velocity vertical at ``V_e``, at rest, at the origin."""
     y = np.zeros(13)
     half = 0.5 * theta0_deg * RAD
@@ -866,7 +866,7 @@ def _to_dict(raw: np.ndarray) -> dict:
 
 def run_cases(params_array, theta0, t1=60.0, rtol=1e-6, atol=1e-8, *, max_steps=200_000,
               error_order=5.0, stop_on_tumble=True) -> dict:
-    """The MODEL.md section 9 assessment of N cases in parallel (``numba.prange``).
+    """The docs/model.md section 9 assessment of N cases in parallel (``numba.prange``).
 
     Args:
         params_array: (N, P) parameter vectors (:func:`params_for_cases`).

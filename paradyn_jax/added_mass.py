@@ -1,4 +1,4 @@
-"""The Kirchhoff added-mass tensor of a rigid body of revolution at O (MODEL.md section 3).
+"""The Kirchhoff added-mass tensor of a rigid body of revolution at O (docs/model.md section 3).
 
 ``A11 = mu11 m``, ``A33 = mu33 m``, ``A55 = mu55 m z_s^2``, ``A15 = mu15 m z_s``,
 ``A66 = mu66 Izz``, with ``A22 = A11``, ``A44 = A55`` and ``A24 = -A15`` (the paper's

@@ -1,4 +1,4 @@
-"""Canopy aerodynamics (MODEL.md sections 5-6): the shape-preserving cubic interpolant of the
+"""Canopy aerodynamics (docs/model.md sections 5-6): the shape-preserving cubic interpolant of the
 coefficient tables and the force and moment at the centre of pressure.
 
 The interpolant is Fritsch-Carlson PCHIP with the end-point rule of
@@ -84,7 +84,7 @@ class AeroPieces(NamedTuple):
 
 
 def aero_pieces(alpha_deg_knots: Array, CT_knots: Array, CN_knots: Array) -> AeroPieces:
-    """The :class:`AeroPieces` of the PCHIP interpolants of the tables (MODEL.md section 6)."""
+    """The :class:`AeroPieces` of the PCHIP interpolants of the tables (docs/model.md section 6)."""
     x = alpha_deg_knots
     columns = [x[:-1]]
     for y in (CT_knots, CN_knots):
@@ -148,7 +148,7 @@ def _safe_norm(v: Array) -> Array:
 
 def aerodynamic_force(p, V_B: Array, omega_B: Array) -> Array:
     """Aerodynamic force and moment about O, body axes: ``(F_aero_B, M_aero_B)``, shape (6,),
-    N and N m (MODEL.md section 5).
+    N and N m (docs/model.md section 5).
 
     Args:
         p: the :class:`paradyn_jax.eom.PreparedSystem` (``prepare_system(system)``).

@@ -1,4 +1,4 @@
-"""The large-disturbance assessment of MODEL.md section 9 (the paper's Table 1 procedure).
+"""The large-disturbance assessment of docs/model.md section 9 (the paper's Table 1 procedure).
 
 The metric is an *online tracker*: a small fixed-size state updated once per piece of the
 record of the pitch angle theta(t). :func:`assess` feeds it the saved samples of one trajectory
@@ -335,7 +335,7 @@ def to_python(metrics: dict) -> dict:
 
 def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.01,
            rtol: float = 1e-8, atol: float = 1e-10, solver="tsit5") -> dict:
-    """The large-disturbance assessment of MODEL.md section 9.
+    """The large-disturbance assessment of docs/model.md section 9.
 
     Starts pitched by ``theta0_deg`` about ``y_B`` with vertical air-relative velocity ``V_e``
     and integrates to ``t1`` s, sampling theta every ``dt`` s (<= 0.01 s).

@@ -1,4 +1,4 @@
-"""Reading and validating a system configuration (MODEL.md section 8).
+"""Reading and validating a system configuration (docs/model.md section 8).
 
 Validation happens here, once, in plain Python: a jitted function never checks a
 configuration. Every refusal is a :class:`ValueError` whose message starts with the key path of
@@ -180,7 +180,7 @@ def validate_config(config: Any) -> dict:
 
 
 def _check_mass_matrix(config: dict) -> None:
-    """``M_B + A`` must be positive definite; with the block pattern of MODEL.md section 3 that
+    """``M_B + A`` must be positive definite; with the block pattern of docs/model.md section 3 that
     is: axial mass, axial inertia and the two lateral 2x2 blocks positive definite."""
     m = sum(b["mass"] for b in config["bodies"])
     K1 = sum(b["mass"] * b["z"] for b in config["bodies"])
@@ -239,7 +239,7 @@ def system_from_config(config: dict, dtype=None) -> System:
 
 
 def load_system(source: str | os.PathLike | Mapping, *, dtype=None) -> System:
-    """Read, validate and build a system (MODEL.md section 8).
+    """Read, validate and build a system (docs/model.md section 8).
 
     Args:
         source: a path to a JSON file, or the configuration as a dictionary.
@@ -266,7 +266,7 @@ def load_system(source: str | os.PathLike | Mapping, *, dtype=None) -> System:
 
 
 def personnel(canopy: str = "flat_circular", *, dtype=None, **overrides) -> System:
-    """The reference 28 ft personnel parachute with a 100 kg store (MODEL.md section 7).
+    """The reference 28 ft personnel parachute with a 100 kg store (docs/model.md section 7).
 
     Args:
         canopy: ``"flat_circular"`` or ``"aeroconical"``.

@@ -1,4 +1,4 @@
-"""Equations of motion (MODEL.md section 4; the paper's Eqs. 1-12).
+"""Equations of motion (docs/model.md section 4; the paper's Eqs. 1-12).
 
 State ``y`` (13,): ``(u, v, w)`` air-relative velocity of O, body axes, m/s; ``(p, q, r)``
 body rates, rad/s; ``(q0, q1, q2, q3)`` attitude quaternion, body -> NED; ``(x_N, y_E, z_D)``
@@ -18,7 +18,7 @@ from .kinematics import quaternion_rate, rotation_matrix
 from .mass import AxisymmetricMass, rigid_body_mass
 
 #: The state components the vector field depends on: ``y[:ENTERING_STATE]`` (velocity,
-#: rates, attitude). The position does not enter (uniform air density, MODEL.md section 6),
+#: rates, attitude). The position does not enter (uniform air density, docs/model.md section 6),
 #: so ``d(dy/dt)/d(position) = 0`` (used by :mod:`paradyn_jax.adjoint`).
 ENTERING_STATE = 10
 
@@ -123,11 +123,11 @@ def generalized_force(system, y: Array) -> Array:
 
 @jax.jit
 def vector_field(t, y: Array, system) -> Array:
-    """The state derivative ``dy/dt`` of MODEL.md, shape (13,).
+    """The state derivative ``dy/dt`` of docs/model.md, shape (13,).
 
     Args:
         t: time, s (the model is autonomous; present for diffrax's signature).
-        y: state (13,), MODEL.md section 1; the quaternion need not be normalised.
+        y: state (13,), docs/model.md section 1; the quaternion need not be normalised.
         system: a :class:`paradyn_jax.System`, or its :class:`PreparedSystem` (the same
             function; solvers pass the prepared form so that the constants are computed
             once per solve).

@@ -1,5 +1,5 @@
 """Attitude kinematics: quaternion (scalar first, body -> NED), rotation matrix, 3-2-1 Euler
-angles and tilt (MODEL.md sections 1 and 4)."""
+angles and tilt (docs/model.md sections 1 and 4)."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def quaternion_from_euler(psi: Array, theta: Array, phi: Array) -> Array:
 def euler_angles(q_wxyz: Array) -> Array:
     """3-2-1 Euler angles ``(psi, theta, phi)`` in rad, shape (..., 3).
 
-    ``theta = asin(clip(2 (q0 q2 - q3 q1), -1, 1))`` (MODEL.md section 1)."""
+    ``theta = asin(clip(2 (q0 q2 - q3 q1), -1, 1))`` (docs/model.md section 1)."""
     q0, q1, q2, q3 = jnp.moveaxis(normalize(q_wxyz), -1, 0)
     psi = jnp.arctan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2**2 + q3**2))
     theta = jnp.arcsin(jnp.clip(2 * (q0 * q2 - q3 * q1), -1.0, 1.0))

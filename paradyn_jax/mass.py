@@ -1,4 +1,4 @@
-"""Generalised mass matrices with the block pattern of a body of revolution (MODEL.md
+"""Generalised mass matrices with the block pattern of a body of revolution (docs/model.md
 sections 2-3).
 
 In ``nu = (u, v, w, p, q, r)`` the matrix couples only ``(u, q)`` and ``(v, p)``; ``w`` and
@@ -54,6 +54,6 @@ class AxisymmetricMass(NamedTuple):
 
 
 def rigid_body_mass(system) -> AxisymmetricMass:
-    """``M_B`` about O (MODEL.md section 2): ``m``, ``K1 = sum m_i z_i``, ``Ixx``, ``Izz``."""
+    """``M_B`` about O (docs/model.md section 2): ``m``, ``K1 = sum m_i z_i``, ``Ixx``, ``Izz``."""
     m = system.mass
     return AxisymmetricMass(m, m, system.K1, system.Ixx, system.Izz)

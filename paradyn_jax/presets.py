@@ -1,5 +1,5 @@
-"""Data shipped with the package: the aerodynamic presets (MODEL.md section 6) and the
-reference system ``personnel`` (MODEL.md section 7).
+"""Data shipped with the package: the aerodynamic presets (docs/model.md section 6) and the
+reference system ``personnel`` (docs/model.md section 7).
 
 Coefficient tables are plain tuples, checked once when a configuration is loaded."""
 
@@ -39,7 +39,7 @@ PERSONNEL_D0 = 8.53  # m, nominal diameter of the 28 ft canopy
 
 
 def personnel_config(canopy: str = "flat_circular", **overrides) -> dict:
-    """The configuration dictionary (MODEL.md section 8) of the reference system.
+    """The configuration dictionary (docs/model.md section 8) of the reference system.
 
     ``overrides`` are flat names: any of ``mu11 mu33 mu55 mu15 mu66`` (added mass), ``D0 Cmq
     z_cp`` (canopy), ``rho g wind_ned`` (environment), ``formulation`` or ``name``.

@@ -1,4 +1,4 @@
-"""Integration of the equations of motion with diffrax (MODEL.md sections 4 and 9)."""
+"""Integration of the equations of motion with diffrax (docs/model.md sections 4 and 9)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ SOLVERS = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.D
 
 def initial_state(system, theta0_deg=30.0, *, phi0_deg=0.0, psi0_deg=0.0,
                   omega_B=(0.0, 0.0, 0.0), speed=None) -> Array:
-    """The release state of MODEL.md section 9, shape (13,).
+    """The release state of docs/model.md section 9, shape (13,).
 
     Attitude: 3-2-1 Euler angles ``psi0, theta0, phi0`` (deg; the Table 1 start is a pure
     pitch ``theta0`` about ``y_B``). Air-relative velocity of O: vertical (NED down) at
@@ -43,7 +43,7 @@ class Solution(eqx.Module):
 
     Attributes:
         ts: (T,) save times, s.
-        ys: (T, 13) states (MODEL.md layout); rows after a failure are ``inf``.
+        ys: (T, 13) states (docs/model.md layout); rows after a failure are ``inf``.
         result: diffrax ``RESULTS`` of the solve (``successful`` or why not).
         num_steps, num_accepted_steps, num_rejected_steps: step counts of the solve.
     """
@@ -99,7 +99,7 @@ def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 
              solver="tsit5", max_steps: int = 100_000, dt0: float | None = None,
              throw: bool = True, adjoint=None, pcoeff: float = 0.0,
              icoeff: float = 1.0) -> Solution:
-    """Integrate MODEL.md from ``y0`` at ``ts[0]`` and save at every ``ts``.
+    """Integrate docs/model.md from ``y0`` at ``ts[0]`` and save at every ``ts``.
 
     Args:
         system: the :class:`paradyn_jax.System` (a pytree; differentiable).

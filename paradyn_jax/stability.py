@@ -1,5 +1,5 @@
 """Linear stability: trim, small-disturbance modes and exact sensitivities (the linear half of
-the paper's stability study; MODEL.md sections 4-7).
+the paper's stability study; docs/model.md sections 4-7).
 
 Everything here is built on :func:`paradyn_jax.vector_field`, so it holds for every
 formulation (``kirchhoff``, Eqs. 9-10; ``tory_ayres``, Eqs. 11-12; ``none``).
@@ -11,7 +11,7 @@ accelerations ``(u_dot, w_dot, q_dot) = 0`` of the full model. With ``q = 0`` th
 velocity terms reduce to the steady Munk moment ``-(A33 - A11) u w`` (Eq. 10, third row), so the
 pitch equation balances that moment, the gravity moment ``z_G x F_g`` and the aerodynamic
 moment of the normal force at ``z_cp``, while the force equations balance weight, ``C_T`` and
-``C_N`` (MODEL.md section 5). A stable canopy (``C_N'(0) > 0``) trims in vertical descent
+``C_N`` (docs/model.md section 5). A stable canopy (``C_N'(0) > 0``) trims in vertical descent
 (``u = 0``, ``w = V_e``, ``theta = 0``); a canopy unstable at ``alpha = 0`` (the flat
 circular one) trims in a steady glide near the zero of ``C_N``, moved by the Munk moment when
 ``A33 != A11``. The solve is a damped Newton iteration (``lax.while_loop``, Jacobian by
@@ -87,7 +87,7 @@ class Trim(NamedTuple):
     """A planar steady state (all entries arrays; a pytree).
 
     Attributes:
-        state: (13,) the MODEL.md state at trim (position 0).
+        state: (13,) the docs/model.md state at trim (position 0).
         alpha_deg: total angle of attack of O, deg (0 in vertical descent).
         speed: air-relative speed of O, m/s.
         theta_deg: pitch of the symmetry axis from the vertical, deg.
@@ -117,7 +117,7 @@ def planar_state(u, w, theta) -> Array:
 
 
 def trim_residual(x: Array, system: System) -> Array:
-    """``(u_dot, w_dot, q_dot)`` of the full model (MODEL.md section 4) at the planar state
+    """``(u_dot, w_dot, q_dot)`` of the full model (docs/model.md section 4) at the planar state
     ``x = (u, w, theta)`` with ``q = 0``; zero at a trim."""
     y = planar_state(x[0], x[1], x[2])
     return vector_field(0.0, y, system)[jnp.array(_RESIDUAL_INDEX)]
@@ -206,7 +206,7 @@ def trim(system: System, alpha_guess_deg=None, *, tol: float | None = None,
     system by the implicit function theorem).
 
     Unknowns ``(u, w, theta)``, equations ``(u_dot, w_dot, q_dot) = 0`` with ``q = 0`` (the
-    planar rows of Eqs. 9-10 or 11-12, with gravity and the aerodynamics of MODEL.md section 5).
+    planar rows of Eqs. 9-10 or 11-12, with gravity and the aerodynamics of docs/model.md section 5).
 
     Args:
         system: the :class:`paradyn_jax.System`.
@@ -609,7 +609,7 @@ _LARGE_CACHE: dict = {}
 def large_disturbance_sensitivities(system: System, names: Sequence[str] | None = None,
                                     theta0_deg: float = 30.0, t1: float = 60.0, *,
                                     rtol: float = 1e-8, atol: float = 1e-10) -> dict:
-    """Derivatives of the large-disturbance **mean damping ratio** and **period** of MODEL.md
+    """Derivatives of the large-disturbance **mean damping ratio** and **period** of docs/model.md
     section 9 (the paper's Table 1 procedure, :func:`paradyn_jax.assess`) with respect to
     system values, by reverse-mode autodiff through the integration (diffrax) and the
     extremum tracker.

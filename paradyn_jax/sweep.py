@@ -1,4 +1,4 @@
-"""Batched large-disturbance sweeps (MODEL.md section 9 over many parameter cases).
+"""Batched large-disturbance sweeps (docs/model.md section 9 over many parameter cases).
 
 Two engines compute the same per-case metrics:
 
@@ -396,7 +396,7 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
           devices=None, dt0: float = 0.01, dt: float = 0.01,
           on_chunk: Callable[[dict], None] | None = None, progress: bool = False,
           client=None, pcoeff: float = 0.4, icoeff: float = 0.3) -> dict:
-    """Large-disturbance metrics (MODEL.md section 9) of many parameter cases.
+    """Large-disturbance metrics (docs/model.md section 9) of many parameter cases.
 
     Args:
         system: the base system; every case starts from it.

@@ -19,7 +19,7 @@ FORMULATIONS = ("kirchhoff", "tory_ayres", "none")
 
 class System(eqx.Module):
     """A fully deployed parachute: bodies on the symmetry axis, canopy aerodynamics, added-mass
-    ratios and environment (MODEL.md sections 2-5, 8).
+    ratios and environment (docs/model.md sections 2-5, 8).
 
     Attributes (SI units; body axes with origin O at the canopy reference point, ``z`` positive
     from the canopy towards the store):
@@ -32,7 +32,7 @@ class System(eqx.Module):
         z_cp: m, axial position of the centre of pressure from O.
         aero_alpha_deg: (K,) angle-of-attack knots, degrees, strictly increasing over [0, 180].
         aero_CT, aero_CN: (K,) tangential and normal force coefficients at the knots.
-        mu11, mu33, mu55, mu15, mu66: added-mass ratios (MODEL.md section 3).
+        mu11, mu33, mu55, mu15, mu66: added-mass ratios (docs/model.md section 3).
         rho: kg/m^3, air density.  g: m/s^2, gravity.  wind_ned: (3,) m/s, steady wind, NED.
         formulation: ``"kirchhoff"``, ``"tory_ayres"`` or ``"none"`` (static).
         body_names: names of the bodies (static); ``store_index`` is the one named ``store``.
@@ -64,7 +64,7 @@ class System(eqx.Module):
     aero_name: str | None = eqx.field(static=True, default=None)
     name: str = eqx.field(static=True, default="")
 
-    # -- derived mass properties (MODEL.md section 2) ---------------------------------------
+    # -- derived mass properties (docs/model.md section 2) ---------------------------------------
     @property
     def mass(self) -> Array:
         """Total solid mass ``m``, kg."""

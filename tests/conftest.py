@@ -13,13 +13,13 @@ DATA = pathlib.Path(__file__).parent / "data"
 
 @pytest.fixture(scope="session")
 def reference_vector_field():
-    """Independent NumPy answers of MODEL.md: 35 ``{config, t, y, dy}`` cases."""
+    """Independent NumPy answers of docs/model.md: 35 ``{config, t, y, dy}`` cases."""
     return json.loads((DATA / "vector_field.json").read_text())["cases"]
 
 
 @pytest.fixture(scope="session")
 def reference_trajectories():
-    """Two 20 s trajectories of MODEL.md integrated with DOP853 at rtol = atol = 1e-11."""
+    """Two 20 s trajectories of docs/model.md integrated with DOP853 at rtol = atol = 1e-11."""
     return json.loads((DATA / "trajectories.json").read_text())["trajectories"]
 
 # Two host devices, so that sharded code (the sweep) is exercised as on a multi-device

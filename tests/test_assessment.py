@@ -1,4 +1,4 @@
-"""The MODEL.md section 9 metric on signals with known answers."""
+"""The docs/model.md section 9 metric on signals with known answers."""
 
 import jax
 import jax.numpy as jnp

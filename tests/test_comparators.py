@@ -1,5 +1,5 @@
 """The benchmark comparators of ``benchmarks/numba_model.py`` (an independent NumPy + Numba
-implementation of MODEL.md) agree with the JAX simulator: right-hand side, trajectory and the
+implementation of docs/model.md) agree with the JAX simulator: right-hand side, trajectory and the
 section 9 metrics."""
 
 import pathlib

@@ -1,4 +1,4 @@
-"""Configuration loading (MODEL.md section 8): defaults, round trip, and every refusal with a
+"""Configuration loading (docs/model.md section 8): defaults, round trip, and every refusal with a
 message that names the key path."""
 
 import copy

@@ -1,5 +1,5 @@
 """The general Kirchhoff form against the paper's expanded equations typed out as printed:
-Eqs. (9)-(10) for the present model (with the errata of MODEL.md: the stray first row of
+Eqs. (9)-(10) for the present model (with the errata of docs/model.md: the stray first row of
 Eq. 10 dropped), Eqs. (5)-(6) + (11)-(12) for Tory-Ayres."""
 
 import numpy as np

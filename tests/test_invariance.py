@@ -1,4 +1,4 @@
-"""Origin-shift invariance (MODEL.md section 3) and steady descent (section 7)."""
+"""Origin-shift invariance (docs/model.md section 3) and steady descent (section 7)."""
 
 import jax.numpy as jnp
 import numpy as np

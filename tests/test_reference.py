@@ -1,4 +1,4 @@
-"""The model against an independent NumPy/SciPy implementation of MODEL.md
+"""The model against an independent NumPy/SciPy implementation of docs/model.md
 (tests/data, copied from the shared reference answers)."""
 
 import jax

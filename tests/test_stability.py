@@ -77,7 +77,7 @@ def test_aeroconical_trims_in_vertical_descent(aero, aero_report):
     assert tr["alpha_deg"] == pytest.approx(0.0, abs=1e-12)
     assert tr["theta_deg"] == pytest.approx(0.0, abs=1e-12)
     assert tr["u"] == pytest.approx(0.0, abs=1e-12)
-    assert tr["w"] == pytest.approx(5.825, abs=5e-4)                     # MODEL.md section 7
+    assert tr["w"] == pytest.approx(5.825, abs=5e-4)                     # docs/model.md section 7
     assert tr["speed"] == pytest.approx(float(pj.descent_speed(aero)), rel=1e-12)
     dy = _vector_field(0.0, jnp.asarray(tr["state"]), aero)
     assert np.max(np.abs(np.asarray(dy[:10]))) < 1e-10                   # at rest in the body
@@ -193,7 +193,7 @@ def test_flat_circular_vertical_descent_is_statically_unstable():
 @pytest.mark.slow
 def test_linear_pendulum_mode_matches_a_small_nonlinear_run(aero, aero_report):
     """Period and damping of the linear pendulum mode against a theta0 = 2 deg release of the
-    full model, measured from the theta(t) extrema (MODEL.md section 9 definitions)."""
+    full model, measured from the theta(t) extrema (docs/model.md section 9 definitions)."""
     zeta, T = aero_report["pendulum"]["damping_ratio"], aero_report["pendulum"]["period_s"]
     assert 0.1 < zeta < 0.5 and 3.0 < T < 8.0
     ts = np.arange(0.0, 20.0 + 1e-9, 0.002)

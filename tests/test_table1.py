@@ -1,5 +1,5 @@
 """The paper's Table 1 procedure: the shipped table, ``paradyn table1`` and ``paradyn assess``,
-and the paper's qualitative findings (MODEL.md section 9)."""
+and the paper's qualitative findings (docs/model.md section 9)."""
 
 import contextlib
 import io

@@ -15,9 +15,9 @@ STATE_NAMES = ("u", "v", "w", "p", "q", "r", "q0", "q1", "q2", "q3", "x_N", "y_E
 
 def register(sub) -> None:
     p = sub.add_parser("simulate", help="integrate one trajectory and write it to .h5 or .csv",
-                       description="Integrate one trajectory from the MODEL.md section 9 start "
+                       description="Integrate one trajectory from the docs/model.md section 9 start "
                                    "(pitched by --theta0, vertical air-relative velocity V_e).")
-    p.add_argument("config", help="system configuration (JSON, MODEL.md section 8)")
+    p.add_argument("config", help="system configuration (JSON, docs/model.md section 8)")
     p.add_argument("--theta0", type=float, default=30.0, help="release pitch, deg (default 30)")
     p.add_argument("--phi0", type=float, default=0.0, help="release roll, deg (default 0)")
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
@@ -67,7 +67,7 @@ def run(args) -> int:
                 f.attrs["solver"] = args.solver
                 f.attrs["rtol"], f.attrs["atol"] = args.rtol, args.atol
                 f.create_dataset("time", data=ts).attrs["units"] = "s"
-                f.create_dataset("state", data=ys).attrs["units"] = "MODEL.md section 1 layout (SI)"
+                f.create_dataset("state", data=ys).attrs["units"] = "docs/model.md section 1 layout (SI)"
                 for i, name in enumerate(("psi", "theta", "phi")):
                     f.create_dataset(name, data=euler[:, i]).attrs["units"] = "rad"
                 f.create_dataset("tilt", data=tilt).attrs["units"] = "rad"

@@ -3,7 +3,7 @@
 - ``paradyn stability CONFIG [--json FILE]``: trim, linear modes and exact sensitivities of
   the pendulum mode (and of the large-disturbance mean damping ratio);
 - ``paradyn assess CONFIG [--theta0 DEG] [--t1 S] [--json FILE]``: the large-disturbance
-  metrics and class of MODEL.md section 9;
+  metrics and class of docs/model.md section 9;
 - ``paradyn table1 [--json FILE] [--plots DIR]``: the paper's Table 1 cases beside the
   printed values, with a figure of theta(t) for every case.
 """
@@ -75,7 +75,7 @@ def _clean(obj):
 
 def _add_release_args(p) -> None:
     p.add_argument("--theta0", type=float, default=30.0,
-                   help="release pitch, deg (default 30; MODEL.md section 9)")
+                   help="release pitch, deg (default 30; docs/model.md section 9)")
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
 
 
@@ -86,8 +86,8 @@ def register(sub) -> None:
         description="Trim the system (vertical descent, or the steady glide of a canopy "
                     "unstable at alpha = 0), linearise about it, list the modes and the "
                     "exact derivatives of the pendulum mode's damping ratio and period, and "
-                    "of the large-disturbance mean damping ratio (MODEL.md section 9).")
-    p.add_argument("config", help="system configuration (JSON, MODEL.md section 8)")
+                    "of the large-disturbance mean damping ratio (docs/model.md section 9).")
+    p.add_argument("config", help="system configuration (JSON, docs/model.md section 8)")
     p.add_argument("--json", metavar="FILE", help="write the full report as JSON")
     p.add_argument("--alpha-guess", type=float, default=None, metavar="DEG",
                    help="starting angle of attack of the trim search, deg (default: 0 for a "
@@ -104,19 +104,19 @@ def register(sub) -> None:
     _add_release_args(p)
     p.set_defaults(run=run_stability)
 
-    p = sub.add_parser("assess", help="large-disturbance metrics and class (MODEL.md section 9)",
+    p = sub.add_parser("assess", help="large-disturbance metrics and class (docs/model.md section 9)",
                        description="Release the system pitched by --theta0 with vertical "
                                    "air-relative velocity V_e, integrate to --t1 and report "
                                    "the mean damping ratio, period, limit-cycle amplitude "
                                    "and class (the paper's Table 1 procedure).")
-    p.add_argument("config", help="system configuration (JSON, MODEL.md section 8)")
+    p.add_argument("config", help="system configuration (JSON, docs/model.md section 8)")
     _add_release_args(p)
     p.add_argument("--json", metavar="FILE", help="write the result as one JSON object")
     p.set_defaults(run=run_assess)
 
     p = sub.add_parser("table1", help="the paper's 11 Table 1 cases beside the printed values",
                        description="Run the 11 cases of the paper's Table 1 (personnel "
-                                   "system; mu55 = 0.01, mu15 = 0) through the MODEL.md "
+                                   "system; mu55 = 0.01, mu15 = 0) through the docs/model.md "
                                    "section 9 assessment and show them beside the printed "
                                    "values. The presets are representative tables, not "
                                    "Eaton's data: compare trends, not numbers.")
