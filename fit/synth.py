@@ -203,7 +203,7 @@ def synthesize(system, *, t1: float = 40.0, rate: float = 50.0, theta0_deg: floa
         dropout=dropout, rtol=float(rtol), atol=float(atol), solver=str(solver),
         config=json.dumps(true_config))
     if title is None:
-        title = (f"synthetic drop of {system.name or 'a system'}: theta0 {theta0:g} deg, "
+        title = (f"synthetic drop of a system: theta0 {theta0:g} deg, "
                  f"phi0 {phi0:g} deg, psi0 {psi0:g} deg, {t1:g} s at {rate:g} Hz, seed {seed}")
     drop = DropTest(time=ts, signals=out, config=config,
                     initial_state=np.asarray(y0, np.float64) if include_initial_state else None,

@@ -12,15 +12,23 @@ import jax.numpy as jnp
 from .mass import AxisymmetricMass
 
 
+def added_mass_components(mu11, mu33, mu55, mu15, mu66, m, z_store, Izz, formulation):
+    """``(A11, A33, A55, A15, A66)`` from the ratios (docs/model.md section 3):
+    ``A11 = mu11 m``, ``A33 = mu33 m``, ``A55 = mu55 m z_s^2``, ``A15 = mu15 m z_s``,
+    ``A66 = mu66 Izz`` (kg, kg m^2, kg m); all zero for the formulation ``"none"``, ``A15``
+    zero for ``"tory_ayres"``. Elementwise on NumPy or JAX arrays."""
+    s = 0.0 if formulation == "none" else 1.0
+    s15 = 0.0 if formulation in ("none", "tory_ayres") else 1.0
+    return (s * mu11 * m, s * mu33 * m, s * mu55 * m * z_store**2, s15 * mu15 * m * z_store,
+            s * mu66 * Izz)
+
+
 def added_mass_tensor(system) -> AxisymmetricMass:
     """``A`` for the system's formulation: the full tensor for ``kirchhoff``, the tensor
     without A15 for ``tory_ayres`` (Eqs. 11-12 have none), zero for ``none``."""
-    m, z_s = system.mass, system.z_store
-    A11 = system.mu11 * m
-    A33 = system.mu33 * m
-    A55 = system.mu55 * m * z_s**2
-    A15 = system.mu15 * m * z_s
-    A66 = system.mu66 * system.Izz
+    A11, A33, A55, A15, A66 = added_mass_components(
+        system.mu11, system.mu33, system.mu55, system.mu15, system.mu66, system.mass,
+        system.z_store, system.Izz, "kirchhoff")
     if system.formulation == "kirchhoff":
         return AxisymmetricMass(A11, A33, A15, A55, A66)
     if system.formulation == "tory_ayres":

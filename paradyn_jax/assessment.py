@@ -347,10 +347,8 @@ def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.
     """
     if not dt <= 0.01 + 1e-15:
         raise ValueError(f"dt: must be <= 0.01 s, got {dt}")
-    from .system import without_labels
-
     fn = _jitted_assess(float(t1), float(dt), float(rtol), float(atol), solver)
-    return to_python(fn(without_labels(system), jnp.asarray(theta0_deg, dtype=system.D0.dtype)))
+    return to_python(fn(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype)))
 
 
 _CACHE: dict = {}

@@ -1,8 +1,9 @@
 """Reading and validating a system configuration (docs/model.md section 8).
 
 Validation happens here, once, in plain Python: a jitted function never checks a
-configuration. Every refusal is a :class:`ValueError` whose message starts with the key path of
-the offending value, e.g. ``added_mass.mu33: must be a finite number, got "0.4x"``.
+configuration. Every refusal is a :class:`paradyn_jax.errors.ConfigError` (a ``ValueError``)
+whose message starts with the key path of the offending value, e.g.
+``added_mass.mu33: must be a finite number, got "0.4x"``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from typing import Any, Mapping
 import jax.numpy as jnp
 import numpy as np
 
+from .added_mass import added_mass_components
+from .errors import ConfigError
+from .mass import definiteness_margins
 from .presets import AERO_PRESETS, PRESET_ALPHA_DEG, personnel_config
 from .system import FORMULATIONS, System
 
@@ -39,7 +43,7 @@ def _show(value: Any) -> str:
 
 def _fail(path: str, what: str, value: Any = ...) -> None:
     got = "" if value is ... else f", got {_show(value)}"
-    raise ValueError(f"{path}: {what}{got}")
+    raise ConfigError(f"{path}: {what}{got}")
 
 
 def _check_keys(obj: Any, spec: Mapping[str, bool], path: str) -> None:
@@ -180,33 +184,21 @@ def validate_config(config: Any) -> dict:
 
 
 def _check_mass_matrix(config: dict) -> None:
-    """``M_B + A`` must be positive definite; with the block pattern of docs/model.md section 3 that
-    is: axial mass, axial inertia and the two lateral 2x2 blocks positive definite."""
-    m = sum(b["mass"] for b in config["bodies"])
-    K1 = sum(b["mass"] * b["z"] for b in config["bodies"])
-    Ixx = sum(b["Ixx"] + b["mass"] * b["z"] ** 2 for b in config["bodies"])
-    Izz = sum(b["Izz"] for b in config["bodies"])
-    z_s = next(b["z"] for b in config["bodies"] if b["name"] == "store")
+    """``M_B + A`` must be positive definite (:func:`paradyn_jax.mass.definiteness_margins`)."""
+    bodies = config["bodies"]
+    m = sum(b["mass"] for b in bodies)
+    K1 = sum(b["mass"] * b["z"] for b in bodies)
+    Ixx = sum(b["Ixx"] + b["mass"] * b["z"] ** 2 for b in bodies)
+    Izz = sum(b["Izz"] for b in bodies)
+    z_s = next(b["z"] for b in bodies if b["name"] == "store")
     am = config["added_mass"]
-    if config["formulation"] == "none":
-        A11 = A33 = A55 = A15 = A66 = 0.0
-    else:
-        A11, A33 = am["mu11"] * m, am["mu33"] * m
-        A55, A15, A66 = am["mu55"] * m * z_s**2, am["mu15"] * m * z_s, am["mu66"] * Izz
-    m_lat, I_lat, K = m + A11, Ixx + A55, K1 + A15
-    problems = []
-    if not m_lat > 0:
-        problems.append(f"m + A11 = {m_lat:.6g}")
-    if not m + A33 > 0:
-        problems.append(f"m + A33 = {m + A33:.6g}")
-    if not Izz + A66 > 0:
-        problems.append(f"Izz + A66 = {Izz + A66:.6g}")
-    det = m_lat * I_lat - K * K
-    if not det > 1e-12 * max(m_lat * I_lat, 1e-300):
-        problems.append(f"lateral block (m+A11)(Ixx+A55) - (K1+A15)^2 = {det:.6g}")
+    A = added_mass_components(am["mu11"], am["mu33"], am["mu55"], am["mu15"], am["mu66"], m,
+                              z_s, Izz, config["formulation"])
+    margins = definiteness_margins(m, K1, Ixx, Izz, *A)
+    problems = [f"{name} = {v:.6g}" for name, v in margins.items() if not v > 0]
     if problems:
-        raise ValueError("added_mass: M_B + A is not positive definite: "
-                         + "; ".join(problems) + " (must be > 0)")
+        raise ConfigError("added_mass: M_B + A is not positive definite: "
+                          + "; ".join(problems) + " (must be > 0)")
 
 
 def system_from_config(config: dict, dtype=None) -> System:
@@ -217,9 +209,9 @@ def system_from_config(config: dict, dtype=None) -> System:
     bodies = config["bodies"]
     aero = config["canopy"]["aero"]
     if isinstance(aero, str):
-        aero_name, table = aero, {"alpha_deg": PRESET_ALPHA_DEG, **AERO_PRESETS[aero]}
+        table = {"alpha_deg": PRESET_ALPHA_DEG, **AERO_PRESETS[aero]}
     else:
-        aero_name, table = None, aero
+        table = aero
     am, env, canopy = config["added_mass"], config["environment"], config["canopy"]
     names = tuple(b["name"] for b in bodies)
     return System(
@@ -234,7 +226,7 @@ def system_from_config(config: dict, dtype=None) -> System:
         mu15=arr(am["mu15"]), mu66=arr(am["mu66"]),
         rho=arr(env["rho"]), g=arr(env["g"]), wind_ned=arr(env["wind_ned"]),
         formulation=config["formulation"], body_names=names,
-        store_index=names.index("store"), aero_name=aero_name, name=config["name"],
+        store_index=names.index("store"),
     )
 
 
@@ -256,13 +248,13 @@ def load_system(source: str | os.PathLike | Mapping, *, dtype=None) -> System:
         with open(path, encoding="utf-8") as f:
             config = json.load(f)
     except OSError as e:
-        raise ValueError(f"{path}: cannot read configuration: {e.strerror or e}") from None
+        raise ConfigError(f"{path}: cannot read configuration: {e.strerror or e}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not valid JSON: {e}") from None
+        raise ConfigError(f"{path}: not valid JSON: {e}") from None
     try:
         return system_from_config(validate_config(config), dtype)
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
 
 
 def personnel(canopy: str = "flat_circular", *, dtype=None, **overrides) -> System:
@@ -276,23 +268,37 @@ def personnel(canopy: str = "flat_circular", *, dtype=None, **overrides) -> Syst
     return load_system(personnel_config(canopy, **overrides), dtype=dtype)
 
 
-def to_config(system: System) -> dict:
-    """The configuration dictionary of ``system`` (plain floats; round-trips
-    through :func:`load_system`)."""
+def preset_name(system: System) -> str | None:
+    """The name of the aerodynamic preset whose table ``system`` holds, or None."""
+    alpha = np.asarray(system.aero_alpha_deg, np.float64)
+    for name, table in AERO_PRESETS.items():
+        if (alpha.shape == (len(PRESET_ALPHA_DEG),)
+                and np.array_equal(alpha, np.asarray(PRESET_ALPHA_DEG, np.float64))
+                and np.array_equal(np.asarray(system.aero_CT, np.float64),
+                                   np.asarray(table["CT"], np.float64))
+                and np.array_equal(np.asarray(system.aero_CN, np.float64),
+                                   np.asarray(table["CN"], np.float64))):
+            return name
+    return None
+
+
+def to_config(system: System, name: str = "") -> dict:
+    """The configuration dictionary of ``system`` (plain floats; round-trips through
+    :func:`load_system`). A table equal to a preset's is written by the preset's name;
+    ``name`` is the configuration's free-text name."""
     def f(x):
         return float(np.asarray(x))
 
     bodies = [{"name": n, "mass": f(system.body_mass[i]), "z": f(system.body_z[i]),
                "Ixx": f(system.body_Ixx[i]), "Izz": f(system.body_Izz[i])}
               for i, n in enumerate(system.body_names)]
-    if system.aero_name is not None:
-        aero: Any = system.aero_name
-    else:
+    aero: Any = preset_name(system)
+    if aero is None:
         aero = {"alpha_deg": np.asarray(system.aero_alpha_deg, float).tolist(),
                 "CT": np.asarray(system.aero_CT, float).tolist(),
                 "CN": np.asarray(system.aero_CN, float).tolist()}
     return {
-        "name": system.name,
+        "name": str(name),
         "bodies": bodies,
         "canopy": {"D0": f(system.D0), "aero": aero, "Cmq": f(system.Cmq),
                    "z_cp": f(system.z_cp)},

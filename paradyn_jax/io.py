@@ -1,9 +1,11 @@
-"""Atomic file output: write to a temporary file in the destination folder, then rename, so a
-crash never leaves a half-written file under the final name."""
+"""Output files: atomic writes (a temporary file in the destination folder, then a rename, so
+a crash never leaves a half-written file under the final name) and the JSON rule of every
+``--json`` output (non-finite numbers as null)."""
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 
@@ -30,3 +32,40 @@ def atomic_path(path: str | os.PathLike, suffix: str = ""):
         with contextlib.suppress(OSError):
             os.remove(tmp)
         raise
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float (NaN, inf) as None and NumPy/JAX numbers and
+    arrays as plain Python values: what JSON can hold (``allow_nan=False``). The one
+    NaN-to-None rule of every ``--json`` output."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (str, bool)) or obj is None:
+        return obj
+    if isinstance(obj, int) and not isinstance(obj, bool):
+        return obj
+    arr = np.asarray(obj)
+    if arr.dtype.kind in "biu":
+        return arr.tolist()
+    if arr.dtype.kind == "f":
+        if arr.ndim == 0:
+            f = float(arr)
+            return f if math.isfinite(f) else None
+        return [json_safe(v) for v in arr]
+    if arr.dtype.kind in "OUS" and arr.ndim:
+        return [json_safe(v) for v in arr.tolist()]
+    return obj if arr.dtype.kind != "O" else str(obj)
+
+
+def write_json(path: str | os.PathLike, obj, *, indent: int | None = 2) -> None:
+    """Write ``json_safe(obj)`` to ``path`` atomically (:func:`atomic_path`)."""
+    import json
+
+    text = json.dumps(json_safe(obj), indent=indent, allow_nan=False) + "\n"
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)

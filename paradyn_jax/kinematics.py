@@ -67,7 +67,44 @@ def pitch(q_wxyz: Array) -> Array:
     return jnp.arcsin(jnp.clip(2 * (q0 * q2 - q3 * q1), -1.0, 1.0))
 
 
+def _safe_sqrt(x: Array) -> Array:
+    """``sqrt(x)`` for ``x >= 0`` with a finite (zero) gradient at 0."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
 def tilt(q_wxyz: Array) -> Array:
-    """Angle of the symmetry axis from the vertical, ``acos(clip(R33, -1, 1))``, rad."""
-    q0, q1, q2, q3 = jnp.moveaxis(normalize(q_wxyz), -1, 0)
-    return jnp.arccos(jnp.clip(q0**2 - q1**2 - q2**2 + q3**2, -1.0, 1.0))
+    """Angle of the symmetry axis from the vertical, ``acos(R33)``, rad, shape (...).
+
+    Written as ``2 atan2(sqrt(q1^2 + q2^2), sqrt(q0^2 + q3^2))``: the same angle (for a unit
+    quaternion ``R33 = (q0^2 + q3^2) - (q1^2 + q2^2)``), accurate near 0 and with a finite
+    gradient in exact vertical descent, where ``acos`` has none. Needs no normalisation."""
+    q0, q1, q2, q3 = jnp.moveaxis(q_wxyz, -1, 0)
+    return 2.0 * jnp.arctan2(_safe_sqrt(q1**2 + q2**2), _safe_sqrt(q0**2 + q3**2))
+
+
+def quaternion_multiply(a: Array, b: Array) -> Array:
+    """Hamilton product ``a (x) b`` of scalar-first quaternions, shape (4,). With ``a = q_EB``
+    and ``b`` a body-frame rotation, ``a (x) b`` rotates by ``b`` first (in body axes)."""
+    a0, a1, a2, a3 = a[0], a[1], a[2], a[3]
+    b0, b1, b2, b3 = b[0], b[1], b[2], b[3]
+    return jnp.stack([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+                      a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+                      a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+                      a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0])
+
+
+def small_rotation(q_ref: Array, half_angles: Array) -> Array:
+    """``q_ref (x) (1, e)`` normalised: ``q_ref`` turned by the small body-axis rotation
+    whose half-angles (rad) are ``half_angles`` (3,). The attitude error of the linearisation
+    and of the fit's initial-state nuisances."""
+    dq = jnp.concatenate([jnp.ones((1,), half_angles.dtype), half_angles])
+    q = quaternion_multiply(q_ref, dq)
+    return q / jnp.sqrt(jnp.sum(q**2))
+
+
+def wrap_angle(x: Array) -> Array:
+    """``x`` wrapped to the interval (-pi, pi], rad: the one rule for angle differences (the
+    fit's residuals of ``phi``, ``psi``, and its plots)."""
+    y = jnp.mod(x + jnp.pi, 2 * jnp.pi) - jnp.pi        # [-pi, pi)
+    return jnp.where(y == -jnp.pi, jnp.pi, y)

@@ -57,3 +57,27 @@ def rigid_body_mass(system) -> AxisymmetricMass:
     """``M_B`` about O (docs/model.md section 2): ``m``, ``K1 = sum m_i z_i``, ``Ixx``, ``Izz``."""
     m = system.mass
     return AxisymmetricMass(m, m, system.K1, system.Ixx, system.Izz)
+
+
+# -- the positive-definite rule of M_B + A ------------------------------------------------
+
+#: Relative floor of the lateral determinant: below it ``M_B + A`` is taken as singular.
+SINGULAR_DETERMINANT = 1e-12
+
+
+def definiteness_margins(m, K1, Ixx, Izz, A11, A33, A55, A15, A66) -> dict:
+    """The quantities that must all be > 0 for ``M_B + A`` (docs/model.md sections 2-3) to be
+    positive definite: with the block pattern of a body of revolution, the axial mass, the
+    axial inertia and the lateral 2x2 block ``[[m + A11, K1 + A15], [K1 + A15, Ixx + A55]]``.
+
+    Works elementwise on NumPy or JAX arrays (sweeps check every case at once). Returns
+    ``{"m + A11": .., "m + A33": .., "Izz + A66": .., "lateral determinant": ..}``, the last
+    minus :data:`SINGULAR_DETERMINANT` times ``(m + A11)(Ixx + A55)`` so that > 0 is the rule
+    for it too. This is the one rule: the configuration loader, the sweep's case check and the
+    fit's parameter bounds use it.
+    """
+    m_lat, I_lat, K = m + A11, Ixx + A55, K1 + A15
+    det = m_lat * I_lat - K * K
+    return {"m + A11": m_lat, "m + A33": m + A33, "Izz + A66": Izz + A66,
+            "lateral determinant": det - SINGULAR_DETERMINANT * abs(m_lat * I_lat)}
+

@@ -472,9 +472,7 @@ def modes(system: System, tr: Trim | None = None, A: Array | None = None) -> lis
 def canonical(system: System) -> System:
     """``system`` without its free-text static metadata (``name``, ``aero_name``), so that
     jitted functions compile once for every system of the same structure."""
-    if system.name == "" and system.aero_name is None:
-        return system
-    return dataclasses.replace(system, name="", aero_name=None)
+    return system
 
 
 def parameter_value(system: System, name: str) -> Array:

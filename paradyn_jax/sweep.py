@@ -43,7 +43,7 @@ from .config import validate_config, to_config
 from .eom import prepare_system, vector_field
 from .runge_kutta import explicit_step, explicit_tableau
 from .simulate import initial_state, make_solver
-from .system import System, replace, replaceable_names, without_labels
+from .system import System, replace, replaceable_names
 
 #: Status of a case, by code (the ``status`` output holds the names).
 STATUSES = ("successful", "max_steps_reached", "solver_failed", "stopped_tumbling",
@@ -541,7 +541,6 @@ def _run_lanes(system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
     # program serves every chunk of every sweep with these lanes and chunk size.
     per_dev = max(1, math.ceil(chunk_size / n_dev))
     names = tuple(sorted(values))
-    system = without_labels(system)
     eng = _engine(system, names, mesh, rtol=rtol, atol=atol, solver=solver, lanes=lanes,
                   dt0=dt0, theta0_deg=theta0_deg, pcoeff=float(pcoeff), icoeff=float(icoeff))
     dtype = eng.dtype

@@ -1,18 +1,20 @@
 """The parachute system as an immutable pytree.
 
 Every physical number is a differentiable array leaf; only what changes the program (the
-formulation, the body names, the index of the store) is static. Build one with
+formulation, the body names, the index of the store) is static. Free-text labels (a
+configuration's ``name``, the preset name of its aerodynamic table) are not part of the
+system: two systems with the same numbers are the same program, whatever they are called. Build one with
 :func:`paradyn_jax.load_system` or :func:`paradyn_jax.personnel`, which validate; the
 constructor itself does not.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
+
+from .errors import ParadynError
 
 FORMULATIONS = ("kirchhoff", "tory_ayres", "none")
 
@@ -36,8 +38,6 @@ class System(eqx.Module):
         rho: kg/m^3, air density.  g: m/s^2, gravity.  wind_ned: (3,) m/s, steady wind, NED.
         formulation: ``"kirchhoff"``, ``"tory_ayres"`` or ``"none"`` (static).
         body_names: names of the bodies (static); ``store_index`` is the one named ``store``.
-        aero_name: the preset name, or ``None`` for a user table (static).
-        name: free text (static).
     """
 
     body_mass: Array
@@ -61,8 +61,6 @@ class System(eqx.Module):
     formulation: str = eqx.field(static=True, default="kirchhoff")
     body_names: tuple = eqx.field(static=True, default=())
     store_index: int = eqx.field(static=True, default=-1)
-    aero_name: str | None = eqx.field(static=True, default=None)
-    name: str = eqx.field(static=True, default="")
 
     # -- derived mass properties (docs/model.md section 2) ---------------------------------------
     @property
@@ -101,46 +99,56 @@ class System(eqx.Module):
         return jnp.pi * self.D0**2 / 4.0
 
 
-def without_labels(system: System) -> System:
-    """``system`` with its free-text static fields (``name``, ``aero_name``) cleared, so that
-    jitted functions compile once for all systems of the same structure."""
-    if system.name == "" and system.aero_name is None:
-        return system
-    return dataclasses.replace(system, name="", aero_name=None)
-
-
 def replace(system: System, **values) -> System:
     """A copy of ``system`` with numeric values replaced (differentiable, jit- and vmap-safe).
 
     Names: ``mu11 mu33 mu55 mu15 mu66 D0 Cmq z_cp rho g wind_ned``, and per body
     ``<body>_mass``, ``<body>_z``, ``<body>_Ixx``, ``<body>_Izz`` (e.g. ``store_mass``).
     """
-    for key, value in values.items():
+    for key, new in values.items():
         if key in _SCALAR_FIELDS:
             old = getattr(system, key)
             system = eqx.tree_at(lambda s, k=key: getattr(s, k), system,
-                                 jnp.asarray(value, dtype=jnp.result_type(old, value)))
+                                 jnp.asarray(new, dtype=jnp.result_type(old, new)))
             continue
         body, _, quantity = key.rpartition("_")
-        if quantity in ("mass", "z", "Ixx", "Izz") and body in system.body_names:
+        if quantity in BODY_QUANTITIES and body in system.body_names:
             i = system.body_names.index(body)
             field = f"body_{quantity}"
             arr = getattr(system, field)
-            arr = arr.astype(jnp.result_type(arr, value)).at[i].set(value)
+            arr = arr.astype(jnp.result_type(arr, new)).at[i].set(new)
             system = eqx.tree_at(lambda s, f=field: getattr(s, f), system, arr)
             continue
-        raise ValueError(f"replace: unknown system value {key!r}; known: "
-                         f"{', '.join(replaceable_names(system))}")
+        raise ParadynError(f"replace: unknown system value {key!r}; known: "
+                           f"{', '.join(replaceable_names(system))}")
     return system
 
 
+def value(system: System, name: str) -> Array:
+    """The current value of a :func:`replace` name (``mu11``, ``Cmq``, ``store_mass``...):
+    a scalar array, or (3,) for ``wind_ned``. Differentiable; the inverse of :func:`replace`."""
+    if name in _SCALAR_FIELDS:
+        return getattr(system, name)
+    body, _, quantity = name.rpartition("_")
+    if quantity in BODY_QUANTITIES and body in system.body_names:
+        return getattr(system, f"body_{quantity}")[system.body_names.index(body)]
+    raise ParadynError(f"unknown system value {name!r}; known: "
+                       f"{', '.join(replaceable_names(system))}")
+
+
+#: Scalar (and, for the wind, vector) fields that :func:`replace` and :func:`value` name.
 _SCALAR_FIELDS = ("mu11", "mu33", "mu55", "mu15", "mu66", "D0", "Cmq", "z_cp", "rho", "g",
                   "wind_ned")
+#: Per-body quantities, named ``<body>_<quantity>``.
+BODY_QUANTITIES = ("mass", "z", "Ixx", "Izz")
 
 
 def replaceable_names(system: System) -> list[str]:
-    """The names :func:`replace` accepts for ``system``."""
-    names = list(_SCALAR_FIELDS)
-    for b in system.body_names:
-        names += [f"{b}_mass", f"{b}_z", f"{b}_Ixx", f"{b}_Izz"]
-    return names
+    """The names :func:`replace` and :func:`value` accept for ``system``."""
+    return list(_SCALAR_FIELDS) + [f"{b}_{q}" for b in system.body_names
+                                   for q in BODY_QUANTITIES]
+
+
+def scalar_names(system: System) -> list[str]:
+    """The scalar names of :func:`replaceable_names` (all but the wind vector)."""
+    return [n for n in replaceable_names(system) if n != "wind_ned"]

@@ -1,17 +1,119 @@
-"""Helpers shared by the subcommands."""
+"""What every command line shares: float64, the solver flags, the error rule, JSON output.
+
+The error rule: a :class:`paradyn_jax.errors.ParadynError` (bad input, a failed solve) is
+printed as one line ``PROG: error: MESSAGE`` with exit status 2; any other exception is a bug
+and raises with its traceback.
+"""
 
 from __future__ import annotations
 
-import jax
+import sys
+from typing import Callable
+
+from ..errors import CommandError, ParadynError, one_line
+from ..io import write_json as write_json  # noqa: F401  (the commands' JSON writer)
 
 
 def enable_x64() -> None:
-    """The command line computes in float64 (the library itself never flips this)."""
+    """The command lines compute in float64 (the library itself never flips this)."""
+    import jax
     jax.config.update("jax_enable_x64", True)
 
 
-def add_tolerance_args(parser, rtol=1e-8, atol=1e-10) -> None:
-    parser.add_argument("--rtol", type=float, default=rtol, help=f"relative tolerance (default {rtol:g})")
-    parser.add_argument("--atol", type=float, default=atol, help=f"absolute tolerance (default {atol:g})")
-    parser.add_argument("--solver", default="tsit5",
-                        help="explicit Runge-Kutta solver: tsit5, dopri5, dopri8 (default tsit5)")
+def run_command(label: str, fn: Callable[[], int | None]) -> int:
+    """Run ``fn`` under the error rule of this module; returns the exit status."""
+    try:
+        return int(fn() or 0)
+    except ParadynError as e:
+        print(f"{label}: error: {one_line(e)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{label}: interrupted", file=sys.stderr)
+        return 130
+
+
+def add_solver_args(parser, default) -> None:
+    """``--rtol --atol --solver --max-steps --pcoeff --icoeff`` with the defaults of the
+    :class:`paradyn_jax.SolverConfig` ``default``; :func:`solver_config` reads them back."""
+    s = default.settings()
+    parser.add_argument("--rtol", type=float, default=s["rtol"],
+                        help=f"relative tolerance (default {s['rtol']:g})")
+    parser.add_argument("--atol", type=float, default=s["atol"],
+                        help=f"absolute tolerance (default {s['atol']:g})")
+    parser.add_argument("--solver", default=s["solver"],
+                        help=f"explicit Runge-Kutta solver: tsit5, dopri5, dopri8 "
+                             f"(default {s['solver']})")
+    parser.add_argument("--max-steps", type=int, default=s["max_steps"],
+                        help=f"most solver steps per solve (default {s['max_steps']})")
+    parser.add_argument("--pcoeff", type=float, default=s["pcoeff"],
+                        help=f"PID controller: proportional gain (default {s['pcoeff']:g})")
+    parser.add_argument("--icoeff", type=float, default=s["icoeff"],
+                        help=f"PID controller: integral gain (default {s['icoeff']:g}; "
+                             "pcoeff 0, icoeff 1 is the I controller)")
+
+
+def solver_config(args):
+    """The :class:`paradyn_jax.SolverConfig` of the flags of :func:`add_solver_args`, with
+    a refusal that names the flag."""
+    import math
+
+    from ..solver_config import SolverConfig
+
+    for flag in ("rtol", "atol", "pcoeff", "icoeff"):
+        v = getattr(args, flag)
+        if not math.isfinite(v):
+            raise CommandError(f"--{flag}: must be finite, got {v}")
+    for flag in ("rtol", "atol"):
+        if not getattr(args, flag) > 0:
+            raise CommandError(f"--{flag}: must be > 0, got {getattr(args, flag)}")
+    if args.max_steps < 1:
+        raise CommandError(f"--max-steps: must be >= 1, got {args.max_steps}")
+    try:
+        return SolverConfig(args.solver, rtol=args.rtol, atol=args.atol, pcoeff=args.pcoeff,
+                            icoeff=args.icoeff, max_steps=args.max_steps)
+    except ParadynError as e:
+        raise CommandError(f"--{one_line(e)}") from None
+
+
+def parse_assignments(items, what: str) -> dict:
+    """``NAME=VALUE`` items to a dict: the one grammar of ``--sigma``, ``--guess``, ``--set``.
+
+    Items may be given as separate arguments or joined by commas; a comma-separated part
+    without ``=`` continues the value before it, which then is a vector
+    (``--sigma theta=0.01,pos_ned=1,1,2`` gives ``theta: 0.01`` and ``pos_ned: (1, 1, 2)``).
+    Values are floats (tuples of floats for vectors); a name given twice, a missing ``=``, a
+    non-number or a non-finite number is refused naming ``what`` (the flag).
+    """
+    import math
+
+    out: dict = {}
+    last = None
+    for item in items or ():
+        for part in str(item).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            name, sep, text = part.partition("=")
+            if sep:
+                name = name.strip()
+                if not name:
+                    raise CommandError(f"{what} {part}: expected NAME=VALUE")
+                if name in out:
+                    raise CommandError(f"{what} {name}: given twice")
+                last = name
+            elif last is None:
+                raise CommandError(f"{what} {part}: expected NAME=VALUE")
+            else:
+                text = part
+            try:
+                v = float(text)
+            except ValueError:
+                raise CommandError(f"{what} {last}: {text.strip()!r} is not a number") from None
+            if not math.isfinite(v):
+                raise CommandError(f"{what} {last}: must be finite, got {text.strip()}")
+            if sep:
+                out[last] = v
+            else:
+                prev = out[last]
+                out[last] = (prev if isinstance(prev, tuple) else (prev,)) + (v,)
+    return out

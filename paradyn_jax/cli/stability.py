@@ -131,7 +131,7 @@ def register(sub) -> None:
 # ----------------------------------------------------------------------- stability ----
 def _stability_text(report: dict, system) -> str:
     tr = report["trim"]
-    lines = [f"{system.name or 'system'} ({system.formulation})"]
+    lines = [f"{report.get('config', 'system')} ({system.formulation})"]
     if tr["kind"] == "vertical_descent":
         lines.append(f"trim: vertical descent at {tr['speed']:.4f} m/s "
                      f"(residual {tr['residual']:.1e})")
@@ -253,7 +253,7 @@ def run_assess(args) -> int:
     _check_out(args.json)
     system = pj.load_system(args.config)
     result = _clean(dict(pj.assess(canonical(system), theta0_deg=args.theta0, t1=args.t1)))
-    print(f"{system.name or args.config}: {_assess_line(result)}")
+    print(f"{args.config}: {_assess_line(result)}")
     if args.json:
         _write_json(args.json, result)
         print(f"wrote {args.json}")

@@ -1,0 +1,39 @@
+"""The project's errors: every failure that is the user's input, not the code's.
+
+One base, :class:`ParadynError`, for bad input and failed solves. The command lines catch
+only this base and print its message in one line; any other exception is a bug and shows its
+traceback. ``ParadynError`` is a ``ValueError`` so that code written against the first
+release (``except ValueError``) keeps working.
+
+Messages name what is wrong and where: a configuration key path
+(``added_mass.mu33: must be a finite number, got "0.4x"``), a file and dataset
+(``drop.h5: dataset /signals/theta: ...``), or a command-line flag.
+"""
+
+from __future__ import annotations
+
+
+class ParadynError(ValueError):
+    """Bad input or a failed solve, told to the user in one line."""
+
+
+class ConfigError(ParadynError):
+    """A system configuration (docs/model.md section 8) that cannot be used; the message
+    starts with the key path (and the file, when there is one)."""
+
+
+class SolveError(ParadynError):
+    """A solve that failed (too many steps, a non-finite state) where a result was needed."""
+
+
+class SweepFileError(ParadynError):
+    """A sweep file that is not one, or that does not match the sweep asked for."""
+
+
+class CommandError(ParadynError):
+    """A command-line option that cannot be used (the flag is named in the message)."""
+
+
+def one_line(text) -> str:
+    """``text`` with its whitespace runs (newlines included) folded to single spaces."""
+    return " ".join(str(text).split())
