@@ -6,8 +6,9 @@
     paradyn-fit synth CONFIG --out DROP.h5 ...   a synthetic drop test, truth recorded
     paradyn-fit DROP.h5 ... --free NAME,NAME     identify parameters (fit.fit_command)
 
-Errors are one line on stderr (no traceback) and a non-zero exit status; output files are
-written atomically. The command line computes in float64.
+Bad input is one line on stderr and exit status 2; any other exception is a bug and shows
+its traceback (:func:`paradyn_jax.cli.common.run_command`). Output files are written
+atomically. The command line computes in float64.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ import math
 import sys
 
 import numpy as np
+
+from paradyn_jax.cli.common import enable_x64, parse_assignments, run_command
+from paradyn_jax.errors import CommandError, one_line as _one_line
 
 PROG = "paradyn-fit"
 SUBCOMMANDS = ("info", "synth")
@@ -37,25 +41,11 @@ commands:
 """
 
 
-class CommandError(Exception):
-    """A user-facing failure: printed as one line, exit status 2."""
-
-
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error message (``prog: error: ...``) and exit status 2."""
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {_one_line(message)} (see --help)\n")
-
-
-def _one_line(text) -> str:
-    return " ".join(str(text).split())
-
-
-def enable_x64() -> None:
-    """The command line computes in float64 (the library never flips this)."""
-    import jax
-    jax.config.update("jax_enable_x64", True)
 
 
 # -- info ---------------------------------------------------------------------------------
@@ -142,24 +132,6 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return values
 
 
-def _assignments(items, what: str) -> dict:
-    out = {}
-    for item in items or ():
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            raise CommandError(f"{what} {item!r}: must be NAME=VALUE")
-        if name in out:
-            raise CommandError(f"{what} {name}: given twice")
-        if "," in value:
-            out[name] = _floats(value, 3, f"{what} {name}")
-        else:
-            try:
-                out[name] = float(value)
-            except ValueError:
-                raise CommandError(f"{what} {item!r}: VALUE must be a number") from None
-    return out
-
-
 def run_synth(args) -> int:
     import paradyn_jax as pj
 
@@ -174,8 +146,8 @@ def run_synth(args) -> int:
     system = pj.load_system(args.config)
     rates = _floats(args.rates, 3, "--rates") if args.rates else (0.0, 0.0, 0.0)
     signals = [s.strip() for s in args.signals.split(",") if s.strip()]
-    sigma = _assignments(args.sigma, "--sigma")
-    nominal = _assignments(args.guess, "--guess")
+    sigma = parse_assignments(args.sigma, "--sigma")
+    nominal = parse_assignments(args.guess, "--guess")
     drop = synthesize(system, t1=args.t1, rate=args.rate, theta0_deg=args.theta0,
                       phi0_deg=args.phi0, psi0_deg=args.psi0, omega_B=rates, sigma=sigma,
                       dropout=args.dropout, signals=signals, seed=args.seed,
@@ -293,15 +265,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     label = PROG if command == "fit" else f"{PROG} {command}"
     enable_x64()
-    from .errors import DropTestError
-    try:
-        return int(args.run(args) or 0)
-    except (CommandError, DropTestError, ValueError, OSError) as e:
-        print(f"{label}: error: {_one_line(e)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{label}: interrupted", file=sys.stderr)
-        return 130
+    return run_command(label, lambda: args.run(args))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from paradyn_jax.errors import ParadynError
 
-class DropTestError(ValueError):
+
+class DropTestError(ParadynError):
     """A drop-test file (docs/droptest.md) or a :class:`fit.droptest.DropTest` that breaks the
     format. The message is one line: ``"<file>: <dataset or attribute>: <what is wrong>"``."""

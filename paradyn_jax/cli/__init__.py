@@ -1,5 +1,7 @@
 """The ``paradyn`` command line. Each subcommand lives in its own module with a
-``register(subparsers)`` function; errors are one line on stderr and a non-zero exit."""
+``register(subparsers)`` function. Bad input (a :class:`paradyn_jax.errors.ParadynError`) is
+one line on stderr and exit status 2; anything else is a bug and shows its traceback
+(:func:`paradyn_jax.cli.common.run_command`)."""
 
 from __future__ import annotations
 
@@ -7,12 +9,11 @@ import argparse
 import importlib
 import sys
 
+from ..errors import CommandError as CommandError  # noqa: F401  (kept for the subcommands)
+from .common import run_command
+
 #: Subcommand modules of this package, in the order ``--help`` lists them.
 COMMAND_MODULES = ("simulate", "stability", "sweep", "demo")
-
-
-class CommandError(Exception):
-    """A user-facing failure: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,14 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.run(args) or 0)
-    except (CommandError, ValueError, OSError) as e:
-        print(f"paradyn {args.command}: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"paradyn {args.command}: interrupted", file=sys.stderr)
-        return 130
+    return run_command(f"paradyn {args.command}", lambda: args.run(args))
 
 
 if __name__ == "__main__":  # pragma: no cover
