@@ -13,12 +13,17 @@ from .config import load_system as load_system
 from .config import personnel as personnel
 from .config import to_config as to_config
 from .eom import vector_field as vector_field
+from .errors import ConfigError as ConfigError
+from .errors import ParadynError as ParadynError
+from .errors import SolveError as SolveError
+from .solver_config import SolverConfig as SolverConfig
 from .simulate import Solution as Solution
 from .simulate import initial_state as initial_state
 from .simulate import simulate as simulate
-from .sweep import sweep as sweep
+from .batch import sweep as sweep
 from .system import System as System
 from .system import replace as replace
+from .system import value as value
 from .stability import trim as trim
 from .stability import linearize as linearize
 from .stability import modes as modes
@@ -26,8 +31,9 @@ from .stability import pendulum_mode as pendulum_mode
 from .stability import sensitivities as sensitivities
 from .stability import large_disturbance_sensitivities as large_disturbance_sensitivities
 
-__all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config", "replace", "vector_field",
-           "initial_state", "simulate", "Solution", "StageJacobianAdjoint",
+__all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config",
+           "replace", "value", "vector_field", "initial_state", "simulate", "Solution",
+           "SolverConfig", "StageJacobianAdjoint", "ParadynError", "ConfigError", "SolveError",
            "descent_speed",
            "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
            "large_disturbance_sensitivities"]

@@ -44,7 +44,9 @@ import numpy as np
 from jax import Array
 
 from .eom import ENTERING_STATE, vector_field
-from .runge_kutta import explicit_step, explicit_tableau
+from .errors import ParadynError
+from .runge_kutta import (control_step, end_clip_floor, explicit_step, explicit_tableau,
+                          first_step)
 
 #: Solvers this adjoint supports (their dense output is linear in the stages).
 SUPPORTED_SOLVERS = (diffrax.Tsit5, diffrax.Dopri5)
@@ -54,7 +56,8 @@ class StageJacobianAdjoint(eqx.Module):
     """Reverse-mode gradients by the discrete adjoint of the Runge-Kutta steps, with the
     stage Jacobians computed for ``block`` steps at a time (see the module docstring).
 
-    Pass as ``paradyn_jax.simulate(..., adjoint=StageJacobianAdjoint())``. The solution and
+    Pass it in the solver configuration:
+    ``paradyn_jax.simulate(..., config=SolverConfig(adjoint=StageJacobianAdjoint()))``. The solution and
     the gradient equal diffeqsolve's with ``diffrax.RecursiveCheckpointAdjoint`` to the
     integration tolerance (the step sequences part by rounding); only Tsit5 and Dopri5 are
     supported. On this project's CPU the gradient costs ~2x one diffeqsolve forward solve,
@@ -74,14 +77,8 @@ class StageJacobianAdjoint(eqx.Module):
 
     def __check_init__(self):
         if self.block < 1 or self.max_recorded_steps < 1:
-            raise ValueError("StageJacobianAdjoint: block and max_recorded_steps must be >= 1")
-
-
-def _clip_to_end(tprev, tnext, t1, t1_clip_floor, keep_step):
-    """diffrax's rounding of a step end that falls within 100 ULP of ``t1``."""
-    clip = tnext > t1_clip_floor
-    tclip = jnp.where(keep_step, t1, tprev + 0.5 * (t1 - tprev))
-    return jnp.where(clip, tclip, tnext)
+            raise ParadynError("StageJacobianAdjoint: block and max_recorded_steps must be "
+                               ">= 1")
 
 
 class _Setup(eqx.Module):
@@ -99,14 +96,10 @@ def _integrate(setup: _Setup, ts: Array, y0: Array, args, record: bool):
     tableau = explicit_tableau(solver)
     term = diffrax.ODETerm(vector_field)
     t0, t1 = ts[0], ts[-1]
-    t1_clip_floor = t1
-    for _ in range(100):
-        t1_clip_floor = jnp.nextafter(t1_clip_floor, -jnp.inf)
+    t1_clip_floor = end_clip_floor(t1)
     error_order = solver.error_order(term)
-    # diffeqsolve hands its controller a wrapped term, for which the controller's initial
-    # step selection returns 0.01 s; the same first step keeps the two solves identical.
-    dt0 = 0.01 if setup.dt0 is None else setup.dt0
-    tnext, cstate = controller.init(term, t0, t1, y0, dt0, args, solver.func, error_order)
+    tnext, cstate = controller.init(term, t0, t1, y0, first_step(setup.dt0), args,
+                                    solver.func, error_order)
     tnext = jnp.minimum(tnext, t1)
     T = ts.shape[0]
     R = setup.max_recorded
@@ -130,11 +123,9 @@ def _integrate(setup: _Setup, ts: Array, y0: Array, args, record: bool):
         t, tn, y = c["t"], c["tnext"], c["y"]
         h = tn - t
         y1, y_err, fs = explicit_step(tableau, rhs, t, y, c["f0"], h)
-        y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
-        keep, t_new, tn_new, _, cstate, cres = controller.adapt_step_size(
-            t, tn, y, y1, args, y_err, error_order, c["cstate"])
-        t_new = jnp.minimum(t_new, t1)
-        tn_new = _clip_to_end(t_new, tn_new, t1, t1_clip_floor, keep)
+        ctl = control_step(controller, error_order, args, t, tn, y, y1, y_err, c["cstate"],
+                           t1, t1_clip_floor)
+        keep, t_new, tn_new, cstate, cres = ctl
 
         interp = solver.interpolation_cls(t0=t, t1=tn, y0=y, y1=y1,
                                           k=jnp.stack([h * f for f in fs]))
@@ -303,24 +294,23 @@ def _make_solve(setup: _Setup):
     return solve
 
 
-def solve_saved(adjoint: StageJacobianAdjoint, solver, ts: Array, y0: Array, args, *,
-                rtol, atol, max_steps: int, dt0, reverse_mode: bool = True,
-                pcoeff: float = 0.0, icoeff: float = 1.0):
-    """Solve from ``y0`` at ``ts[0]`` and save at ``ts``; differentiable in ``y0`` and in
-    the prepared system ``args`` by :class:`StageJacobianAdjoint` (``ts`` gets no gradient).
+def integrate_saved(adjoint: StageJacobianAdjoint, config, ts: Array, y0: Array, args, *,
+                    reverse_mode: bool = True):
+    """Solve from ``y0`` at ``ts[0]`` and save at ``ts`` with the solver and controller of
+    ``config`` (a :class:`paradyn_jax.SolverConfig`); differentiable in ``y0`` and in the
+    prepared system ``args`` by :class:`StageJacobianAdjoint` (``ts`` gets no gradient).
 
     ``reverse_mode=False`` returns the same loop without the custom gradient: JAX's forward
     mode then differentiates it directly (an independent check of the adjoint).
 
     Returns ``(ys, result, (num_steps, num_accepted_steps, num_rejected_steps))``.
     """
-    if not isinstance(solver, SUPPORTED_SOLVERS):
-        raise ValueError(f"adjoint: StageJacobianAdjoint supports the solvers tsit5 and "
-                         f"dopri5, got {type(solver).__name__}")
-    controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff)
-    setup = _Setup(solver=solver, controller=controller,
-                   max_steps=int(max_steps), max_recorded=adjoint.max_recorded_steps,
-                   block=adjoint.block, dt0=dt0)
+    if not isinstance(config.solver, SUPPORTED_SOLVERS):
+        raise ParadynError(f"adjoint: StageJacobianAdjoint supports the solvers tsit5 and "
+                           f"dopri5, got {type(config.solver).__name__}")
+    setup = _Setup(solver=config.solver, controller=config.stepsize_controller,
+                   max_steps=int(config.max_steps), max_recorded=adjoint.max_recorded_steps,
+                   block=adjoint.block, dt0=config.dt0)
     if not reverse_mode:
         return _integrate(setup, ts, y0, args, record=False)
     return _make_solve(setup)(ts, y0, args)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -301,17 +302,17 @@ def metrics_from_samples(system, ts: Array, ys: Array, solver_ok=True) -> dict:
                                final_alpha=angle_of_attack(system, ys[-1]), solver_ok=ok)
 
 
-def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, rtol=1e-8, atol=1e-10,
-                  solver="tsit5", max_steps=200_000, pcoeff=0.0, icoeff=1.0) -> dict:
-    """:func:`assess` as a dict of JAX arrays (jittable; differentiable in ``system``);
-    ``pcoeff``, ``icoeff``: the step-size controller's gains (:func:`paradyn_jax.simulate`)."""
+def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, config=None) -> dict:
+    """:func:`assess` as a dict of JAX arrays (jittable; differentiable in ``system``), the
+    solve configured by ``config`` (a :class:`paradyn_jax.SolverConfig`; default
+    :data:`paradyn_jax.solver_config.TRAJECTORY`)."""
     from .simulate import initial_state, simulate
+    from .solver_config import TRAJECTORY
 
     n = int(round(float(t1) / dt)) + 1
     ts = jnp.linspace(0.0, t1, n)
-    sol = simulate(system, initial_state(system, theta0_deg), ts, rtol=rtol, atol=atol,
-                   solver=solver, max_steps=max_steps, throw=False, pcoeff=pcoeff,
-                   icoeff=icoeff)
+    sol = simulate(system, initial_state(system, theta0_deg), ts,
+                   config=TRAJECTORY if config is None else config, throw=False)
     ys = jnp.where(jnp.isfinite(sol.ys), sol.ys, jnp.nan)
     out = metrics_from_samples(system, ts, ys, sol.ok)
     out["steps"] = sol.num_steps
@@ -334,29 +335,39 @@ def to_python(metrics: dict) -> dict:
 
 
 def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.01,
-           rtol: float = 1e-8, atol: float = 1e-10, solver="tsit5") -> dict:
+           config=None, rtol: float | None = None, atol: float | None = None,
+           **deprecated) -> dict:
     """The large-disturbance assessment of docs/model.md section 9.
 
     Starts pitched by ``theta0_deg`` about ``y_B`` with vertical air-relative velocity ``V_e``
     and integrates to ``t1`` s, sampling theta every ``dt`` s (<= 0.01 s).
+
+    Args:
+        config: the :class:`paradyn_jax.SolverConfig` (default
+            :data:`paradyn_jax.solver_config.TRAJECTORY`); ``rtol``, ``atol``: shorthand for
+            ``config.replace(rtol=..., atol=...)``; ``solver=`` and the other loose keywords
+            of the first release still work, with a ``DeprecationWarning``.
 
     Returns:
         ``{"class", "damping_ratio", "period_s", "amplitude_deg", "cycles", "descent_speed",
         "final_alpha_deg", "max_tilt_deg", "steps"}`` as Python values (the ``paradyn assess
         --json`` object; undefined values are None).
     """
+    from . import solver_config as configs
+    from .errors import ParadynError
+    from .simulate import _known_deprecated
+
     if not dt <= 0.01 + 1e-15:
-        raise ValueError(f"dt: must be <= 0.01 s, got {dt}")
-    fn = _jitted_assess(float(t1), float(dt), float(rtol), float(atol), solver)
-    return to_python(fn(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype)))
+        raise ParadynError(f"dt: must be <= 0.01 s, got {dt}")
+    config = configs.resolve(config, configs.TRAJECTORY, "assess", rtol=rtol, atol=atol,
+                             **_known_deprecated(deprecated, "assess"))
+    out = _assess_jit(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype), float(t1),
+                      float(dt), config)
+    return to_python(out)
 
 
-_CACHE: dict = {}
-
-
-def _jitted_assess(t1, dt, rtol, atol, solver):
-    key = (t1, dt, rtol, atol, solver)
-    if key not in _CACHE:
-        _CACHE[key] = jax.jit(lambda system, th: assess_arrays(
-            system, th, t1, dt=dt, rtol=rtol, atol=atol, solver=solver))
-    return _CACHE[key]
+@eqx.filter_jit
+def _assess_jit(system, theta0_deg, t1, dt, config):
+    # t1 and dt (Python floats) and the configuration's static parts select the program;
+    # the system and the release angle are traced.
+    return assess_arrays(system, theta0_deg, t1, dt=dt, config=config)

@@ -1,16 +1,17 @@
-"""One step of an explicit Runge-Kutta method written out stage by stage.
+"""Explicit Runge-Kutta steps written out stage by stage, and the adaptive-step rule.
 
-Used where the solver step sits inside a batched loop of this package (the lanes of
-:mod:`paradyn_jax.sweep`): the stages written out let XLA fuse each stage with its
-vector-field call (a loop over stages ran ~50 % slower), and the arithmetic is that of
-diffrax's own step with the same Butcher tableau.
+Used where the solver step sits inside a loop of this package (the lanes of
+:mod:`paradyn_jax.batch.engine`, the forward pass of :mod:`paradyn_jax.adjoint`): the stages
+written out let XLA fuse each stage with its vector-field call (a loop over stages ran ~50 %
+slower), and the arithmetic is that of diffrax's own step with the same Butcher tableau.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import diffrax
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
@@ -45,3 +46,56 @@ def explicit_step(tableau, rhs: Callable, t, y: Array, f0: Array, h):
         if bj != 0:
             err = bj * fj if err is None else err + bj * fj
     return y1, h * err, fs
+
+
+# -- the adaptive step: one rule for every loop of this package ----------------------------
+#
+# The lanes of the sweep engine (paradyn_jax.batch.engine) and the forward pass of
+# StageJacobianAdjoint (paradyn_jax.adjoint) step with diffrax's PID controller exactly as
+# diffrax.diffeqsolve does: the same first step, the same controller calls, the same
+# clipping of a step end that falls just short of t1. These functions are that rule.
+
+#: Step ends within this many ULP below ``t1`` are moved onto ``t1`` (diffrax's rule).
+END_CLIP_ULP = 100
+
+
+def first_step(dt0: float | None) -> float:
+    """The first step size, s: ``dt0``, or 0.01 s where it is None. ``diffeqsolve`` hands its
+    controller a wrapped term for which the controller's own initial-step selection returns
+    0.01 s; the same first step keeps every loop here step for step with it."""
+    return 0.01 if dt0 is None else float(dt0)
+
+
+def end_clip_floor(t1):
+    """The time :data:`END_CLIP_ULP` ULP below ``t1``; a step that would end above it ends
+    at ``t1`` instead."""
+    floor = t1
+    for _ in range(END_CLIP_ULP):
+        floor = jnp.nextafter(floor, -jnp.inf)
+    return floor
+
+
+class StepControl(NamedTuple):
+    """The controller's verdict on one attempted step."""
+
+    keep: Array            # accepted (error within tolerance, new state finite)
+    t: Array               # the time reached: the step's end if kept, else its start
+    tnext: Array           # the end of the next attempted step (clipped to t1)
+    controller_state: object
+    result: object         # diffrax RESULTS of the controller (successful unless it failed)
+
+
+def control_step(controller, error_order, args, t, tnext, y, y1, y_error, controller_state,
+                 t1, t1_floor) -> StepControl:
+    """Accept or reject the step ``[t, tnext]`` from ``y`` to ``y1`` with its embedded error
+    estimate ``y_error``, and choose the next step (diffrax's ``PIDController``), clipped to
+    end exactly at ``t1`` when it would end within :data:`END_CLIP_ULP` ULP of it. A NaN
+    error estimate, or a non-finite ``y1``, rejects the step."""
+    y_error = jnp.where(jnp.isnan(y_error), jnp.inf, y_error)
+    keep, t_new, tn, _, cstate, cres = controller.adapt_step_size(
+        t, tnext, y, y1, args, y_error, error_order, controller_state)
+    keep = keep & jnp.all(jnp.isfinite(y1))
+    t_new = jnp.minimum(jnp.where(keep, t_new, t), t1)
+    clip = tn > t1_floor
+    tn = jnp.where(clip, jnp.where(keep, t1, t_new + 0.5 * (t1 - t_new)), tn)
+    return StepControl(keep=keep, t=t_new, tnext=tn, controller_state=cstate, result=cres)

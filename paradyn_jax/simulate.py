@@ -1,6 +1,14 @@
-"""Integration of the equations of motion with diffrax (docs/model.md sections 4 and 9)."""
+"""Integration of the equations of motion (docs/model.md sections 4 and 9).
+
+:func:`simulate` hands the solve to the configuration's adjoint: every adjoint type has a
+``solve_saved`` rule registered with :func:`solve_saved` (diffrax's adjoints: ``diffeqsolve``;
+:class:`paradyn_jax.StageJacobianAdjoint`: this package's loop of the same steps with its
+discrete adjoint), so ``simulate`` itself never asks which one it has.
+"""
 
 from __future__ import annotations
+
+import functools
 
 import diffrax
 import equinox as eqx
@@ -8,13 +16,13 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .adjoint import StageJacobianAdjoint, solve_saved
+from . import solver_config as _configs
+from .adjoint import StageJacobianAdjoint, integrate_saved
 from .aero import descent_speed
 from .eom import prepare_system, vector_field
 from .kinematics import euler_angles, quaternion_from_euler, rotation_matrix, tilt
-
-SOLVERS = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
-           "heun": diffrax.Heun, "bosh3": diffrax.Bosh3}
+from .solver_config import SOLVERS as SOLVERS  # noqa: F401  (kept for callers of the 0.1 API)
+from .solver_config import SolverConfig, make_solver as make_solver  # noqa: F401
 
 
 def initial_state(system, theta0_deg=30.0, *, phi0_deg=0.0, psi0_deg=0.0,
@@ -84,70 +92,81 @@ def result_name(result) -> str:
     return "failed"
 
 
-def make_solver(solver):
-    """A diffrax solver from a name in :data:`SOLVERS` or an instance."""
-    if isinstance(solver, str):
-        try:
-            return SOLVERS[solver]()
-        except KeyError:
-            raise ValueError(f"solver: must be one of {', '.join(SOLVERS)}, "
-                             f"got {solver!r}") from None
-    return solver
+@functools.singledispatch
+def solve_saved(adjoint, config: SolverConfig, ts: Array, y0: Array, args):
+    """Solve from ``y0`` at ``ts[0]`` and save at every ``ts``, the rule of ``adjoint``'s
+    type. Returns ``(ys, result, (num_steps, num_accepted_steps, num_rejected_steps))`` with
+    ``throw=False`` semantics (a failure is the result, rows after it ``inf``)."""
+    raise TypeError(f"adjoint: {type(adjoint).__name__} is neither a diffrax adjoint nor "
+                    "paradyn_jax.StageJacobianAdjoint")
 
 
-def simulate(system, y0: Array, ts: Array, *, rtol: float = 1e-8, atol: float = 1e-10,
-             solver="tsit5", max_steps: int = 100_000, dt0: float | None = None,
-             throw: bool = True, adjoint=None, pcoeff: float = 0.0,
-             icoeff: float = 1.0) -> Solution:
+@solve_saved.register
+def _(adjoint: diffrax.AbstractAdjoint, config, ts, y0, args):
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field), config.solver, t0=ts[0], t1=ts[-1], dt0=config.dt0,
+        y0=y0, args=args, saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=config.stepsize_controller, max_steps=config.max_steps,
+        throw=False, adjoint=adjoint)
+    stats = (sol.stats["num_steps"], sol.stats["num_accepted_steps"],
+             sol.stats["num_rejected_steps"])
+    return sol.ys, sol.result, stats
+
+
+@solve_saved.register
+def _(adjoint: StageJacobianAdjoint, config, ts, y0, args):
+    ys, result, stats = integrate_saved(adjoint, config, ts, y0, args)
+    # Integer outputs of a custom_vjp carry (zero) tangents; the error check needs none.
+    return ys, jax.lax.stop_gradient(result), jax.lax.stop_gradient(stats)
+
+
+def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None,
+             throw: bool = True, rtol: float | None = None, atol: float | None = None,
+             **deprecated) -> Solution:
     """Integrate docs/model.md from ``y0`` at ``ts[0]`` and save at every ``ts``.
 
     Args:
         system: the :class:`paradyn_jax.System` (a pytree; differentiable).
-        y0: initial state (13,).
+        y0: initial state (13,), docs/model.md section 1 layout.
         ts: (T,) increasing save times, s.
-        rtol, atol: tolerances of diffrax's PID step-size controller.
-        pcoeff, icoeff: its proportional and integral gains (default: diffrax's I
-            controller, ``0, 1``; ``0.4, 0.3`` is a PI controller, fewer rejected steps).
-        solver: an explicit Runge-Kutta solver, by name (``"tsit5"``, ``"dopri5"``,
-            ``"dopri8"``...) or a diffrax solver instance.
-        max_steps: the most steps before the solve stops with ``max_steps_reached``.
-        dt0: first step, s (default: chosen by the controller).
+        config: the :class:`paradyn_jax.SolverConfig` (solver, step-size controller,
+            ``max_steps``, ``dt0``, adjoint); default
+            :data:`paradyn_jax.solver_config.TRAJECTORY` (Tsit5, rtol 1e-8, atol 1e-10).
+            With ``adjoint=paradyn_jax.StageJacobianAdjoint()`` reverse-mode gradients cost
+            ~2x a forward solve (Tsit5 and Dopri5).
         throw: if True a failed solve raises; if False the failure is ``Solution.result``.
-        adjoint: how reverse-mode gradients are computed: a diffrax adjoint (default
-            ``RecursiveCheckpointAdjoint``), or
-            :class:`~paradyn_jax.adjoint.StageJacobianAdjoint` (~2.7x cheaper on a CPU;
-            Tsit5 and Dopri5 only; the solve is then this package's loop of the solver's
-            step and diffrax's controller rather than ``diffeqsolve``, equal to it to the
-            tolerance, and so is the gradient).
+        rtol, atol: shorthand for ``config.replace(rtol=..., atol=...)``.
+        **deprecated: the loose keywords of the first release (``solver``, ``max_steps``,
+            ``dt0``, ``adjoint``, ``pcoeff``, ``icoeff``), folded into ``config`` with a
+            ``DeprecationWarning``.
 
     Returns:
         :class:`Solution`.
     """
+    config = _configs.resolve(config, _configs.TRAJECTORY, "simulate", rtol=rtol, atol=atol,
+                              **_known_deprecated(deprecated, "simulate"))
     ts = jnp.asarray(ts)
-    if isinstance(adjoint, StageJacobianAdjoint):
-        ys, result, (n, n_acc, n_rej) = solve_saved(
-            adjoint, make_solver(solver), ts, jnp.asarray(y0), prepare_system(system),
-            rtol=rtol, atol=atol, max_steps=max_steps, dt0=dt0, pcoeff=pcoeff, icoeff=icoeff)
-        # Integer outputs of a custom_vjp carry (zero) tangents; the error check needs none.
-        result, n, n_acc, n_rej = jax.lax.stop_gradient((result, n, n_acc, n_rej))
-        if throw:
-            too_many = result == diffrax.RESULTS.max_steps_reached
-            ys = eqx.error_if(
-                ys, too_many,
-                f"simulate: the solve stopped before t1 after max_steps={max_steps} steps or "
-                f"StageJacobianAdjoint.max_recorded_steps={adjoint.max_recorded_steps} "
-                f"accepted steps; raise the one that binds")
-            ys = result.error_if(ys, (result != diffrax.RESULTS.successful) & ~too_many)
-        return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
-                        num_rejected_steps=n_rej)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field), make_solver(solver), t0=ts[0], t1=ts[-1], dt0=dt0,
-        y0=jnp.asarray(y0), args=prepare_system(system), saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff,
-                                                  icoeff=icoeff),
-        max_steps=max_steps, throw=throw,
-        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint)
-    return Solution(ts=sol.ts, ys=sol.ys, result=sol.result,
-                    num_steps=sol.stats["num_steps"],
-                    num_accepted_steps=sol.stats["num_accepted_steps"],
-                    num_rejected_steps=sol.stats["num_rejected_steps"])
+    ys, result, (n, n_acc, n_rej) = solve_saved(config.adjoint, config, ts, jnp.asarray(y0),
+                                                prepare_system(system))
+    if throw:
+        too_many = result == diffrax.RESULTS.max_steps_reached
+        ys = eqx.error_if(ys, too_many, _max_steps_message(config))
+        ys = result.error_if(ys, (result != diffrax.RESULTS.successful) & ~too_many)
+    return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
+                    num_rejected_steps=n_rej)
+
+
+def _max_steps_message(config: SolverConfig) -> str:
+    limit = f"SolverConfig.max_steps={config.max_steps} steps"
+    if isinstance(config.adjoint, StageJacobianAdjoint):
+        limit += (f" or StageJacobianAdjoint.max_recorded_steps="
+                  f"{config.adjoint.max_recorded_steps} accepted steps; raise the one that "
+                  "binds")
+    return f"simulate: the solve stopped before t1 after {limit}"
+
+
+def _known_deprecated(kw: dict, where: str) -> dict:
+    unknown = sorted(set(kw) - set(_configs.SETTINGS))
+    if unknown:
+        raise TypeError(f"{where}() got an unexpected keyword argument {unknown[0]!r}")
+    return kw

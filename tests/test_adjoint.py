@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import paradyn_jax as pj
-from paradyn_jax.adjoint import StageJacobianAdjoint, solve_saved
+from paradyn_jax.adjoint import StageJacobianAdjoint, integrate_saved
 from paradyn_jax.eom import ENTERING_STATE, prepare_system
 from paradyn_jax.kinematics import pitch
 from paradyn_jax.simulate import make_solver
@@ -30,6 +30,22 @@ def _loss_of_ys(ys):
     return jnp.sum(pitch(ys[:, 6:10]) ** 2) + 1e-3 * jnp.sum(WEIGHTS * ys ** 2)
 
 
+def config(solver):
+    """The solver configuration of these tests (10 000 steps at most)."""
+    return pj.SolverConfig(solver, rtol=RTOL, atol=ATOL, max_steps=10_000)
+
+
+def test_old_keywords_warn_and_give_the_same_solve():
+    # The first release's loose keywords still work for one release, with a warning.
+    system = _system()
+    y0 = pj.initial_state(system, 30.0)
+    new = pj.simulate(system, y0, TS, config=config("dopri5"))
+    with pytest.warns(DeprecationWarning, match="max_steps, solver"):
+        old = pj.simulate(system, y0, TS, rtol=RTOL, atol=ATOL, solver="dopri5",
+                          max_steps=10_000)
+    np.testing.assert_array_equal(np.asarray(old.ys), np.asarray(new.ys))
+
+
 def _split(system):
     return eqx.partition(system, eqx.is_inexact_array)
 
@@ -47,14 +63,12 @@ def gradients(request):
 
     def loss(params, y0, reverse_mode=True):
         prepared = prepare_system(eqx.combine(params, static))
-        ys, result, _ = solve_saved(adjoint, make_solver(solver), TS, y0, prepared,
-                                    rtol=RTOL, atol=ATOL, max_steps=10_000, dt0=None,
-                                    reverse_mode=reverse_mode)
+        ys, result, _ = integrate_saved(adjoint, config(solver), TS, y0, prepared,
+                                        reverse_mode=reverse_mode)
         return _loss_of_ys(ys)
 
     def loss_diffrax(params, y0):
-        sol = pj.simulate(eqx.combine(params, static), y0, TS, rtol=RTOL, atol=ATOL,
-                          solver=solver)
+        sol = pj.simulate(eqx.combine(params, static), y0, TS, config=config(solver))
         return _loss_of_ys(sol.ys)
 
     rev = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, y0)
@@ -106,12 +120,11 @@ def test_every_leaf_gets_a_gradient(gradients):
 
 def test_block_size_does_not_change_the_gradient(gradients):
     params, static, y0 = gradients["params"], gradients["static"], gradients["y0"]
-    solver = make_solver(gradients["solver"])
+    cfg = config(gradients["solver"])
 
     def loss(params, block):
         prepared = prepare_system(eqx.combine(params, static))
-        ys, _, _ = solve_saved(StageJacobianAdjoint(block=block), solver, TS, y0, prepared,
-                               rtol=RTOL, atol=ATOL, max_steps=10_000, dt0=None)
+        ys, _, _ = integrate_saved(StageJacobianAdjoint(block=block), cfg, TS, y0, prepared)
         return _loss_of_ys(ys)
 
     g = jax.jit(jax.grad(lambda p: loss(p, 64)))(params)
@@ -125,9 +138,11 @@ def test_solution_is_as_accurate_as_diffrax():
     system = _system()
     y0 = pj.initial_state(system, 30.0)
     ts = jnp.linspace(0.0, 20.0, 201)
-    ours = pj.simulate(system, y0, ts, rtol=1e-7, atol=1e-9, adjoint=StageJacobianAdjoint())
-    ref = pj.simulate(system, y0, ts, rtol=1e-7, atol=1e-9)
-    tight = pj.simulate(system, y0, ts, rtol=1e-12, atol=1e-14, solver="dopri8")
+    cfg = pj.SolverConfig(rtol=1e-7, atol=1e-9)
+    ours = pj.simulate(system, y0, ts, config=cfg.replace(adjoint=StageJacobianAdjoint()))
+    ref = pj.simulate(system, y0, ts, config=cfg)
+    tight = pj.simulate(system, y0, ts, config=pj.SolverConfig("dopri8", rtol=1e-12,
+                                                               atol=1e-14))
     assert ours.status == "successful"
     err_ours = float(jnp.max(jnp.abs(ours.ys - tight.ys)))
     err_ref = float(jnp.max(jnp.abs(ref.ys - tight.ys)))
@@ -138,21 +153,22 @@ def test_solution_is_as_accurate_as_diffrax():
 def test_too_many_steps_is_reported_and_raised():
     system = _system()
     y0 = pj.initial_state(system, 30.0)
-    adjoint = StageJacobianAdjoint(max_recorded_steps=20)
-    sol = pj.simulate(system, y0, TS, rtol=RTOL, atol=ATOL, adjoint=adjoint, throw=False)
+    cfg = config("tsit5").replace(adjoint=StageJacobianAdjoint(max_recorded_steps=20))
+    sol = pj.simulate(system, y0, TS, config=cfg, throw=False)
     assert sol.status == "max_steps_reached"
     assert int(sol.num_accepted_steps) == 20
     assert np.all(np.isinf(np.asarray(sol.ys[-1])))
     with pytest.raises(Exception, match="max_recorded_steps=20 accepted steps"):
-        pj.simulate(system, y0, TS, rtol=RTOL, atol=ATOL, adjoint=adjoint, throw=True)
+        pj.simulate(system, y0, TS, config=cfg, throw=True)
 
 
 def test_unsupported_solver_is_refused():
     system = _system()
     y0 = pj.initial_state(system, 30.0)
-    with pytest.raises(ValueError, match="supports the solvers tsit5 and dopri5"):
-        pj.simulate(system, y0, TS, solver="heun", adjoint=StageJacobianAdjoint())
-    with pytest.raises(ValueError, match="block"):
+    with pytest.raises(pj.ParadynError, match="supports the solvers tsit5 and dopri5"):
+        pj.simulate(system, y0, TS,
+                    config=pj.SolverConfig("heun", adjoint=StageJacobianAdjoint()))
+    with pytest.raises(pj.ParadynError, match="block"):
         StageJacobianAdjoint(block=0)
 
 

@@ -7,10 +7,15 @@ import pytest
 
 import paradyn_jax as pj
 from paradyn_jax.assessment import assess
-from paradyn_jax.sweep import sweep
+from paradyn_jax.batch import LanesExecutor, VmapExecutor
+from paradyn_jax.solver_config import SWEEP
 
+sweep = pj.sweep
 T1 = 40.0
-SETTINGS = dict(t1=T1, rtol=1e-6, atol=1e-8, lanes=8, chunk_size=16)
+LANES = LanesExecutor(lanes=8, chunk_size=16)
+SETTINGS = dict(t1=T1, config=SWEEP, executor=LANES)
+VMAP = dict(t1=T1, config=SWEEP, executor=VmapExecutor(chunk_size=8))
+I_CONTROLLER = SWEEP.replace(pcoeff=0.0, icoeff=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +46,7 @@ def compare(a, b, *, xi_tol, period_rtol):
 
 
 def test_fast_path_equals_vmap_path(system, cases, fast):
-    ref = sweep(system, cases, method="vmap", t1=T1, rtol=1e-6, atol=1e-8, chunk_size=8)
+    ref = sweep(system, cases, **VMAP)
     assert set(fast["status"]) == {"successful"}
     assert len(set(fast["class"])) >= 2  # the sample spans more than one behaviour
     compare(fast, ref, xi_tol=2e-4, period_rtol=2e-4)
@@ -51,19 +56,44 @@ def test_controller_gains_reach_both_paths(system, cases, fast):
     # The controller's gains (default PI) are passed to the lanes and to the vmap reference
     # alike: with diffrax's I controller the two still agree, and the step counts change.
     sub = {k: v[:8] for k, v in cases.items()}
-    i_ctrl = dict(pcoeff=0.0, icoeff=1.0)
-    lanes = sweep(system, sub, **SETTINGS, **i_ctrl)
-    ref = sweep(system, sub, method="vmap", t1=T1, rtol=1e-6, atol=1e-8, chunk_size=8, **i_ctrl)
+    lanes = sweep(system, sub, **{**SETTINGS, "config": I_CONTROLLER})
+    ref = sweep(system, sub, **{**VMAP, "config": I_CONTROLLER})
     compare(lanes, ref, xi_tol=2e-4, period_rtol=2e-4)
     assert not np.array_equal(lanes["steps"], fast["steps"][:8])
-    assert not np.array_equal(ref["steps"], sweep(system, sub, method="vmap", t1=T1, rtol=1e-6,
-                                                  atol=1e-8, chunk_size=8)["steps"])
+    assert not np.array_equal(ref["steps"], sweep(system, sub, **VMAP)["steps"])
+
+
+def test_one_configuration_gives_the_same_solve_in_simulate_and_sweep(system):
+    # The lanes step with the adaptive-step rule of paradyn_jax.runge_kutta (diffeqsolve's
+    # controller calls, first step and clipping at t1): the same SolverConfig gives
+    # simulate's step count to the rounding of the error norm, which moves a few steps in
+    # five hundred (3 % here, about as much as diffeqsolve and StageJacobianAdjoint's loop
+    # differ), and the same metrics as assess to the tolerance.
+    cfg = SWEEP.replace(pcoeff=0.0, icoeff=1.0)
+    s = pj.replace(system, mu11=0.25, mu33=0.5)
+    sol = pj.simulate(s, pj.initial_state(s, 30.0), np.linspace(0.0, T1, 5), config=cfg)
+    out = sweep(system, {"mu11": [0.25], "mu33": [0.5]}, theta0_deg=30.0, t1=T1, config=cfg,
+                executor=LanesExecutor(lanes=8))
+    assert abs(int(out["steps"][0]) - int(sol.num_steps)) <= 0.03 * int(sol.num_steps)
+    one = assess(s, 30.0, T1, config=cfg)
+    assert out["class"][0] == one["class"]
+    assert out["damping_ratio"][0] == pytest.approx(one["damping_ratio"], abs=2e-4)
+    assert out["period_s"][0] == pytest.approx(one["period_s"], rel=2e-4)
+
+
+def test_old_keywords_still_work_with_a_warning(system, cases, fast):
+    sub = {k: v[:8] for k, v in cases.items()}
+    with pytest.warns(DeprecationWarning, match="chunk_size, lanes"):
+        old = sweep(system, sub, t1=T1, rtol=1e-6, atol=1e-8, lanes=8, chunk_size=16)
+    for key in ("damping_ratio", "period_s", "steps"):
+        np.testing.assert_array_equal(old[key], fast[key][:8])
 
 
 def test_fast_path_equals_single_assess(system, cases, fast):
     for i in (0, 5, 11, 17):
         s = pj.replace(system, mu11=cases["mu11"][i], mu33=cases["mu33"][i])
-        one = assess(s, cases["theta0_deg"][i], T1, rtol=1e-10, atol=1e-12)
+        one = assess(s, cases["theta0_deg"][i], T1, config=pj.SolverConfig(rtol=1e-10,
+                                                                           atol=1e-12))
         assert fast["class"][i] == one["class"]
         assert fast["cycles"][i] == one["cycles"]
         assert fast["damping_ratio"][i] == pytest.approx(one["damping_ratio"], abs=2e-4)
@@ -72,7 +102,8 @@ def test_fast_path_equals_single_assess(system, cases, fast):
 
 def test_two_devices_equal_one(system, cases, fast):
     assert len(jax.devices()) == 2
-    one = sweep(system, cases, devices=jax.devices()[:1], **SETTINGS)
+    one = sweep(system, cases, **{**SETTINGS, "executor": LanesExecutor(
+        lanes=8, chunk_size=16, devices=tuple(jax.devices()[:1]))})
     # The one- and two-device programs are compiled apart and may round differently, so
     # they agree to the integration tolerance (a case's result does not depend on its lane
     # or chunk: see the next test).
@@ -82,7 +113,7 @@ def test_two_devices_equal_one(system, cases, fast):
 def test_results_do_not_depend_on_lane_or_chunk(system, cases, fast):
     order = np.random.default_rng(0).permutation(len(cases["mu11"]))
     other = sweep(system, {k: v[order] for k, v in cases.items()},
-                  **{**SETTINGS, "chunk_size": 40})
+                  **{**SETTINGS, "executor": LanesExecutor(lanes=8, chunk_size=40)})
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
         np.testing.assert_array_equal(other[key], fast[key][order])
 
@@ -98,7 +129,8 @@ def test_failing_cases_are_recorded_and_the_sweep_goes_on(system):
     assert np.isnan(out["damping_ratio"][1]) and out["class"][1] == "divergent"
     assert np.isfinite(out["damping_ratio"][0])
     few = sweep(system, {"mu11": np.array([0.2, 0.3]), "mu33": np.array([0.4, 0.4]),
-                         "theta0_deg": np.full(2, 30.0)}, max_steps=50, **SETTINGS)
+                         "theta0_deg": np.full(2, 30.0)},
+                **{**SETTINGS, "config": SWEEP.replace(max_steps=50)})
     assert list(few["status"]) == ["max_steps_reached"] * 2
     assert list(few["class"]) == ["divergent"] * 2
     assert np.all(few["steps"] == 50)
@@ -112,7 +144,7 @@ def test_tumbling_case_stops_early_as_divergent():
 
 
 def test_bad_case_names_are_refused(system):
-    with pytest.raises(ValueError, match="cases.mu12: unknown sweep value"):
+    with pytest.raises(pj.ParadynError, match="cases.mu12: unknown sweep value"):
         sweep(system, {"mu12": [0.1]})
-    with pytest.raises(ValueError, match="cases.mu33: has 2 entries, others have 1"):
+    with pytest.raises(pj.ParadynError, match="cases.mu33: has 2 entries, others have 1"):
         sweep(system, {"mu11": [0.1], "mu33": [0.1, 0.2]})

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from . import CommandError
+from ..errors import CommandError
 from .common import enable_x64
 
 BASELINE = {"mu11": 0.2, "mu33": 0.4, "Cmq": -0.08}
@@ -116,9 +116,10 @@ def run(args) -> int:
     import matplotlib.pyplot as plt
 
     import paradyn_jax as pj
-    from .. import sweep_file
     from ..assessment import CLASSES
-    from ..io import atomic_path
+    from ..batch import file as sweep_file
+    from ..io import atomic_path, write_json
+    from ..solver_config import SWEEP
     from ..stability import analyse
     from .stability import _plot_table1, _table1_text, run_table1_cases
     from .sweep import plot_sweep_figure
@@ -139,9 +140,7 @@ def run(args) -> int:
     # 1. Table 1 ------------------------------------------------------------------------
     steps.start(f"Table 1: the paper's 11 cases, both formulations, t1 = {t1:g} s")
     rows = run_table1_cases(30.0, t1)
-    with atomic_path(os.path.join(out, "table1.json")) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(rows, f, indent=1)
+    write_json(os.path.join(out, "table1.json"), rows, indent=1)
     table_text = _table1_text(rows)
     with atomic_path(os.path.join(out, "table1.txt")) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
@@ -159,17 +158,14 @@ def run(args) -> int:
     values = {"mu11": g11.reshape(-1), "mu33": g33.reshape(-1)}
     grid = {"axes": [{"name": "mu11", "start": 0.0, "stop": 0.5, "n": n},
                      {"name": "mu33", "start": 0.0, "stop": 1.0, "n": n}], "shape": [n, n]}
-    settings = {"theta0_deg": 30.0, "t1": t1, "rtol": 1e-6, "atol": 1e-8, "solver": "tsit5",
-                "max_steps": 100_000, "pcoeff": 0.4, "icoeff": 0.3}
+    settings = sweep_file.sweep_settings(30.0, t1, SWEEP)
     sweep_path = os.path.join(out, "sweep.h5")
     sweep_file.create(sweep_path, values, config=pj.to_config(system), grid=grid,
                       settings=settings)
     writer = sweep_file.Writer(sweep_path)
     t_sw = time.perf_counter()
     try:
-        pj.sweep(system, values, t1=t1, rtol=settings["rtol"], atol=settings["atol"],
-                 solver=settings["solver"], max_steps=settings["max_steps"],
-                 pcoeff=settings["pcoeff"], icoeff=settings["icoeff"],
+        pj.sweep(system, values, theta0_deg=30.0, t1=t1, config=SWEEP,
                  on_chunk=writer.write, progress=True)
     finally:
         writer.close()
@@ -190,9 +186,7 @@ def run(args) -> int:
     steps.start("stability of the baseline (mu11 0.2, mu33 0.4, Cmq -0.08): trim, modes, "
                 "sensitivities")
     report = analyse(system, large_disturbance=False)
-    with atomic_path(os.path.join(out, "stability.json")) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(report, f, indent=1, default=float)
+    write_json(os.path.join(out, "stability.json"), report, indent=1)
     pend = report["pendulum"]
     summary["stability"] = {"trim": report["trim"], "pendulum": pend,
                             "sensitivities": report.get("sensitivities", {})}
@@ -217,9 +211,7 @@ def run(args) -> int:
     with atomic_path(os.path.join(out, "report.md")) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(_report_md(summary, table_text, figures, out))
-    with atomic_path(os.path.join(out, "summary.json")) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=1, default=float)
+    write_json(os.path.join(out, "summary.json"), summary, indent=1)
     steps.done(os.path.join(out, "report.md"))
     print()
     print(text)

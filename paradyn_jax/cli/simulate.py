@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 
-from . import CommandError
-from .common import add_tolerance_args, enable_x64
+from ..errors import CommandError, SolveError
+from ..solver_config import TRAJECTORY
+from .common import add_solver_args, enable_x64, solver_config
 
 STATE_NAMES = ("u", "v", "w", "p", "q", "r", "q0", "q1", "q2", "q3", "x_N", "y_E", "z_D")
 
@@ -23,9 +24,7 @@ def register(sub) -> None:
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
     p.add_argument("--dt", type=float, default=0.01, help="output interval, s (default 0.01)")
     p.add_argument("--out", required=True, help="output file: .h5 or .csv")
-    p.add_argument("--max-steps", type=int, default=100_000,
-                   help="most solver steps before giving up (default 100000)")
-    add_tolerance_args(p)
+    add_solver_args(p, TRAJECTORY)
     p.set_defaults(run=run)
 
 
@@ -42,19 +41,19 @@ def run(args) -> int:
             raise CommandError(f"--{name}: must be finite")
     if not args.t1 > 0 or not args.dt > 0:
         raise CommandError("--t1 and --dt must be > 0")
+    config = solver_config(args)
     system = pj.load_system(args.config)
     n = int(round(args.t1 / args.dt)) + 1
     ts = np.linspace(0.0, args.t1, n)
     y0 = pj.initial_state(system, args.theta0, phi0_deg=args.phi0)
-    sol = pj.simulate(system, y0, ts, rtol=args.rtol, atol=args.atol, solver=args.solver,
-                      max_steps=args.max_steps, throw=False)
+    sol = pj.simulate(system, y0, ts, config=config, throw=False)
     if not bool(sol.ok):
-        raise CommandError(f"{args.config}: the solve failed ({sol.status}); nothing written")
+        raise SolveError(f"{args.config}: the solve failed ({sol.status}); nothing written")
     ys = np.asarray(sol.ys)
     euler = np.asarray(sol.euler_angles())
     tilt = np.asarray(sol.tilt())
     if not np.all(np.isfinite(ys)):
-        raise CommandError(f"{args.config}: the trajectory is not finite; nothing written")
+        raise SolveError(f"{args.config}: the trajectory is not finite; nothing written")
     config = json.dumps(pj.to_config(system))
     if out.endswith(".h5"):
         import h5py
@@ -64,8 +63,9 @@ def run(args) -> int:
                 f.attrs["theta0_deg"] = args.theta0
                 f.attrs["phi0_deg"] = args.phi0
                 f.attrs["state_names"] = json.dumps(STATE_NAMES)
-                f.attrs["solver"] = args.solver
-                f.attrs["rtol"], f.attrs["atol"] = args.rtol, args.atol
+                f.attrs["solver_config"] = json.dumps(config.to_record())
+                f.attrs["solver"] = config.solver_name
+                f.attrs["rtol"], f.attrs["atol"] = config.rtol, config.atol
                 f.create_dataset("time", data=ts).attrs["units"] = "s"
                 f.create_dataset("state", data=ys).attrs["units"] = "docs/model.md section 1 layout (SI)"
                 for i, name in enumerate(("psi", "theta", "phi")):

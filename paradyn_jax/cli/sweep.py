@@ -8,8 +8,9 @@ import os
 
 import numpy as np
 
-from . import CommandError
-from .common import enable_x64
+from ..errors import CommandError
+from ..solver_config import SWEEP
+from .common import add_solver_args, enable_x64, solver_config
 
 
 def register(sub) -> None:
@@ -31,14 +32,7 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--theta0", type=float, default=30.0, help="release pitch, deg (default 30)")
     p.add_argument("--t1", type=float, default=60.0, help="record length, s (default 60)")
-    p.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (default 1e-6)")
-    p.add_argument("--atol", type=float, default=1e-8, help="absolute tolerance (default 1e-8)")
-    p.add_argument("--solver", default="tsit5", help="tsit5 (default), dopri5 or dopri8")
-    p.add_argument("--max-steps", type=int, default=100_000, help="per case (default 100000)")
-    p.add_argument("--pcoeff", type=float, default=0.4,
-                   help="step-size controller's proportional gain (default 0.4: PI)")
-    p.add_argument("--icoeff", type=float, default=0.3,
-                   help="step-size controller's integral gain (default 0.3; 0 and 1: I)")
+    add_solver_args(p, SWEEP)
     p.add_argument("--lanes", type=int, default=None, help="lanes per device (default auto)")
     p.add_argument("--chunk", type=int, default=None,
                    help="cases per engine call and file write (default auto; with "
@@ -64,36 +58,52 @@ def register(sub) -> None:
     q.set_defaults(run=run_plot)
 
 
+def _parse_spec(spec: str, flag: str, form: str, count: int) -> tuple[str, list[str]]:
+    """``NAME=A:B[:C]`` split into the name and ``count`` fields, or a refusal naming the
+    flag and the expected ``form``."""
+    name, eq, rest = spec.partition("=")
+    parts = rest.split(":")
+    if not eq or len(parts) != count or not name.strip():
+        raise CommandError(f"{flag} {spec}: expected {form}")
+    return name.strip(), parts
+
+
+def _finite_float(text: str, spec: str, flag: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise CommandError(f"{flag} {spec}: {what} must be a number") from None
+    if not math.isfinite(v):
+        raise CommandError(f"{flag} {spec}: {what} must be finite")
+    return v
+
+
 def parse_grid(specs) -> list[dict]:
+    """``--grid NAME=START:STOP:N`` axes."""
     axes = []
     for spec in specs:
-        name, eq, rest = spec.partition("=")
-        parts = rest.split(":")
-        if not eq or len(parts) != 3 or not name:
-            raise CommandError(f"--grid {spec}: expected NAME=START:STOP:N")
+        name, (a, b, c) = _parse_spec(spec, "--grid", "NAME=START:STOP:N", 3)
+        start = _finite_float(a, spec, "--grid", "START")
+        stop = _finite_float(b, spec, "--grid", "STOP")
         try:
-            start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
+            n = int(c)
         except ValueError:
-            raise CommandError(f"--grid {spec}: START and STOP must be numbers, N an integer") from None
-        if not (math.isfinite(start) and math.isfinite(stop)) or n < 1:
-            raise CommandError(f"--grid {spec}: START, STOP must be finite and N >= 1")
+            raise CommandError(f"--grid {spec}: N must be an integer") from None
+        if n < 1:
+            raise CommandError(f"--grid {spec}: N must be >= 1")
         axes.append({"name": name, "start": start, "stop": stop, "n": n})
     return axes
 
 
 def parse_random(specs) -> list[dict]:
+    """``--random NAME=LO:HI`` ranges."""
     out = []
     for spec in specs:
-        name, eq, rest = spec.partition("=")
-        parts = rest.split(":")
-        if not eq or len(parts) != 2 or not name:
-            raise CommandError(f"--random {spec}: expected NAME=LO:HI")
-        try:
-            lo, hi = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise CommandError(f"--random {spec}: LO and HI must be numbers") from None
-        if not (math.isfinite(lo) and math.isfinite(hi)) or not hi >= lo:
-            raise CommandError(f"--random {spec}: need finite LO <= HI")
+        name, (a, b) = _parse_spec(spec, "--random", "NAME=LO:HI", 2)
+        lo = _finite_float(a, spec, "--random", "LO")
+        hi = _finite_float(b, spec, "--random", "HI")
+        if not hi >= lo:
+            raise CommandError(f"--random {spec}: need LO <= HI")
         out.append({"name": name, "lo": lo, "hi": hi})
     return out
 
@@ -124,11 +134,8 @@ def case_values(axes, randoms, n_random, seed) -> tuple[dict, dict]:
 def run_sweep(args) -> int:
     if args.scheduler is None:
         return _run_sweep(args, None)
-    try:
-        from ..distributed import connect
-        client, close = connect(args.scheduler)
-    except ImportError as e:
-        raise CommandError(str(e)) from None
+    from ..batch.dask import connect
+    client, close = connect(args.scheduler)
     try:
         return _run_sweep(args, client)
     finally:
@@ -144,22 +151,26 @@ def _run_sweep(args, client) -> int:
         pass  # the backend is already up (in-process callers); use what it has
     enable_x64()
     import paradyn_jax as pj
-    from .. import sweep_file
-    from ..sweep import sweep
+    from ..batch import DaskExecutor, LanesExecutor, VmapExecutor, file as sweep_file
+    from ..batch.cases import case_arrays
 
     if not args.out.endswith(".h5"):
         raise CommandError(f"--out {args.out}: must end in .h5")
+    solve = solver_config(args)
     system = pj.load_system(args.config)
     values, grid = case_values(parse_grid(args.grid), parse_random(args.random), args.cases,
                                args.seed)
-    config = pj.to_config(system)
-    settings = {"theta0_deg": args.theta0, "t1": args.t1, "rtol": args.rtol,
-                "atol": args.atol, "solver": args.solver, "max_steps": args.max_steps,
-                "pcoeff": args.pcoeff, "icoeff": args.icoeff}
+    config = pj.to_config(system, name=_config_name(args.config))
+    settings = sweep_file.sweep_settings(args.theta0, args.t1, solve)
     n = len(next(iter(values.values())))
     # Validate names and values before anything is written.
-    from ..sweep import _case_arrays
-    _case_arrays(system, values)
+    case_arrays(system, values)
+    if client is not None:
+        executor = DaskExecutor(client, chunk_size=args.chunk, lanes=args.lanes)
+    elif args.method == "vmap":
+        executor = VmapExecutor(chunk_size=args.chunk or 256)
+    else:
+        executor = LanesExecutor(lanes=args.lanes, chunk_size=args.chunk)
     if os.path.exists(args.out):
         if args.resume:
             done = sweep_file.check_compatible(args.out, config=config, grid=grid,
@@ -191,11 +202,9 @@ def _run_sweep(args, client) -> int:
                   + (f" ({written[1]} chunks)" if client is not None else ""), flush=True)
 
     try:
-        sweep(system, {k: v[todo] for k, v in values.items()}, theta0_deg=args.theta0,
-              t1=args.t1, rtol=args.rtol, atol=args.atol, solver=args.solver,
-              max_steps=args.max_steps, method=args.method, lanes=args.lanes,
-              chunk_size=args.chunk, on_chunk=on_chunk, progress=not args.quiet,
-              client=client, pcoeff=args.pcoeff, icoeff=args.icoeff)
+        pj.sweep(system, {k: v[todo] for k, v in values.items()}, theta0_deg=args.theta0,
+                 t1=args.t1, config=solve, executor=executor, on_chunk=on_chunk,
+                 progress=not args.quiet)
     finally:
         writer.close()
     res = sweep_file.read(args.out)
@@ -207,8 +216,19 @@ def _run_sweep(args, client) -> int:
     return 0
 
 
+def _config_name(path: str) -> str:
+    """The ``name`` of a configuration file (labels are not part of the system)."""
+    import json
+    try:
+        with open(path, encoding="utf-8") as f:
+            name = json.load(f).get("name", "")
+    except (OSError, ValueError, AttributeError):
+        return ""
+    return name if isinstance(name, str) else ""
+
+
 def run_plot(args) -> int:
-    from .. import sweep_file
+    from ..batch import file as sweep_file
     from ..io import atomic_path
 
     res = sweep_file.read(args.file)

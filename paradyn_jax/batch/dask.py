@@ -1,18 +1,19 @@
-"""Sweeps on a Dask cluster (``pj.sweep(..., client=client)``, ``paradyn sweep --scheduler``).
+"""Sweeps on a Dask cluster: :class:`DaskExecutor` (``pj.sweep(..., executor=
+DaskExecutor(client))``, ``paradyn sweep --scheduler``).
 
-The case list is cut into chunks and every chunk is one Dask task. A task runs the
-single-machine lane engine (:func:`paradyn_jax.sweep`) on its worker's local devices, in
-float64, and returns plain NumPy arrays; the client hands each chunk to the sweep's
-``deliver`` as it completes (``distributed.as_completed``), so only the client writes
-results. Dask reschedules the tasks of a lost worker; a task that raises is retried
-(``retries``). A chunk's results do not depend on which worker ran it, or how often.
+The case list is cut into chunks and every chunk is one Dask task. A task runs the lane
+engine (:func:`paradyn_jax.batch.engine.run_lanes`, directly: the cases were checked once,
+by the front end) on its worker's local devices, in float64, and returns plain NumPy arrays;
+the client hands each chunk to the sweep's ``deliver`` as it completes
+(``distributed.as_completed``), so only the client writes results. Dask reschedules the tasks
+of a lost worker; a task that raises is retried (``retries``). A chunk's results do not depend
+on which worker ran it, or how often.
 
 Compile once per worker: the task keeps the system it rebuilt from the configuration (one
 per configuration), so every chunk a worker process runs finds the same cached engine
-(``paradyn_jax.sweep._engine`` is keyed by the system's leaves and the settings). All
-chunks of one sweep are given the same lane count and the same engine call size (no larger
-than the smallest chunk), so the engine's input shapes, and with them its compiled program,
-are the same for every chunk.
+(keyed by the system's structure and the settings). All chunks of one sweep are given the
+same lane count and the same engine call size (no larger than the smallest chunk), so the
+engine's input shapes, and with them its compiled program, are the same for every chunk.
 
 Dask is imported only here, and only when a cluster is used.
 """
@@ -29,7 +30,14 @@ import time
 import uuid
 from contextlib import nullcontext
 
+import dataclasses
+
 import numpy as np
+
+from ..errors import CommandError, ParadynError
+from .cases import FLOAT_OUTPUTS as _FLOAT_OUT
+from .cases import INT_OUTPUTS as _INT_OUT
+from .engine import BURST, default_lanes
 
 MISSING_EXTRA = "--scheduler needs the cluster extra: pip install 'paradyn-jax[cluster]'"
 
@@ -42,26 +50,16 @@ MIN_CHUNK = 2048
 #: Retries of a task that raises (a lost worker's tasks are rescheduled regardless).
 RETRIES = 2
 
-_FLOAT_OUT = ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg",
-              "descent_speed")
-_INT_OUT = ("cycles", "steps")
-
 
 def _distributed():
     try:
         import distributed
     except ImportError:
-        raise ImportError(MISSING_EXTRA) from None
+        raise CommandError(MISSING_EXTRA) from None
     return distributed
 
 
 # -- planning ----------------------------------------------------------------------------
-
-
-def default_lanes(cases_per_task: int) -> int:
-    """Lanes per device for chunks of this size (the rule of the local engine, for one
-    device per worker): a power of two, 8 to 256, about 8 cases per lane."""
-    return int(min(256, max(8, 2 ** math.ceil(math.log2(max(1, cases_per_task / 8))))))
 
 
 def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | None = None):
@@ -74,7 +72,7 @@ def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | Non
     smallest chunk, so every engine call of every chunk has the same shape).
     """
     if n < 1:
-        raise ValueError("a sweep needs at least one case")
+        raise ParadynError("a sweep needs at least one case")
     w = max(1, int(n_workers))
     if chunk_size is None:
         chunk_size = min(MAX_CHUNK, max(MIN_CHUNK, math.ceil(n / (4 * w))), math.ceil(n / w))
@@ -84,14 +82,14 @@ def plan(n: int, n_workers: int, chunk_size: int | None = None, lanes: int | Non
     else:
         chunk_size = int(chunk_size)
         if chunk_size < 1:
-            raise ValueError(f"chunk_size: must be >= 1, got {chunk_size}")
+            raise ParadynError(f"chunk_size: must be >= 1, got {chunk_size}")
         k = math.ceil(n / chunk_size)
     sizes = np.full(k, n // k, np.int64)
     sizes[: n % k] += 1
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     smallest = int(sizes.min())
     lanes = default_lanes(smallest) if lanes is None else int(lanes)
-    call_size = max(1, min(smallest, 16 * lanes))
+    call_size = max(1, min(smallest, BURST * lanes))
     return bounds, lanes, call_size
 
 
@@ -129,7 +127,7 @@ def _system(config_json: str):
     if system is None:
         import jax.numpy as jnp
 
-        from .config import load_system
+        from ..config import load_system
         system = _SYSTEMS[config_json] = load_system(json.loads(config_json),
                                                      dtype=jnp.float64)
     return system
@@ -140,39 +138,44 @@ def _cpu_s() -> float:
     return t.user + t.system
 
 
-def _codes(names, table) -> np.ndarray:
-    index = {name: i for i, name in enumerate(table)}
-    return np.fromiter((index[s] for s in names), np.int64, count=len(names))
-
-
 def run_chunk(config_json: str, values: dict, settings: dict) -> dict:
-    """One task: the sweep of one chunk of cases on this worker's local devices.
+    """One task: the lane engine over one chunk of (checked) cases on this worker's local
+    devices. ``settings``: ``t1``, ``theta0_deg``, ``lanes``, ``chunk_size`` and ``solver``
+    (a :meth:`paradyn_jax.SolverConfig.to_record`).
 
     Returns the per-case outputs as NumPy arrays, ``class`` and ``status`` as integer
-    codes (indices into :data:`paradyn_jax.CLASSES` and :data:`paradyn_jax.sweep.STATUSES`).
+    codes (indices into :data:`paradyn_jax.CLASSES` and
+    :data:`paradyn_jax.batch.cases.STATUSES`), in the order of the chunk's cases.
     """
     import jax
     jax.config.update("jax_enable_x64", True)
     _count_compiles()
-    from .assessment import CLASSES
-    from .sweep import STATUSES, sweep
+    from ..solver_config import SolverConfig
+    from .engine import run_lanes
 
-    key = (config_json, repr(sorted(settings.items())))
+    key = (config_json, json.dumps(settings, sort_keys=True))
+    n = len(next(iter(values.values())))
+    res = {k: np.full(n, np.nan) for k in _FLOAT_OUT}
+    res.update({k: np.zeros(n, np.int64) for k in _INT_OUT + ("class", "status")})
+
+    def deliver(idx, chunk):
+        for k in res:
+            res[k][idx] = chunk[k]
+
     # The first chunk of a kind compiles the engine; worker threads that get one at the
     # same moment wait for it instead of compiling it again.
     with nullcontext() if key in _WARM else _FIRST:
         t0, c0 = time.perf_counter(), _cpu_s()
         system = _system(config_json)
-        out = sweep(system, values, devices=None, progress=False, **settings)
+        run_lanes(system, values, n, deliver, t1=settings["t1"],
+                  config=SolverConfig.from_record(settings["solver"]),
+                  theta0_deg=settings["theta0_deg"], lanes=settings["lanes"],
+                  chunk_size=settings["chunk_size"])
         _WARM.add(key)
         _STATS["busy_s"] += time.perf_counter() - t0
         _STATS["busy_cpu_s"] += _cpu_s() - c0
-    res = {k: np.asarray(out[k], np.float64) for k in _FLOAT_OUT}
-    res.update({k: np.asarray(out[k], np.int64) for k in _INT_OUT})
-    res["class"] = _codes(out["class"], CLASSES)
-    res["status"] = _codes(out["status"], STATUSES)
     _STATS["chunks"] += 1
-    _STATS["cases"] += len(res["steps"])
+    _STATS["cases"] += n
     return res
 
 
@@ -186,10 +189,10 @@ def worker_status() -> dict:
 
     import jax
 
-    from .sweep import _ENGINES
+    from .engine import engine_count
     return {"pid": os.getpid(), "devices": len(jax.local_devices()),
             "x64": bool(jax.config.jax_enable_x64), "systems": len(_SYSTEMS),
-            "engines": len(_ENGINES), **_STATS,
+            "engines": engine_count(), **_STATS,
             "compiles": {k: v[0] for k, v in _COMPILES.items()},
             "compile_s": {k: round(v[1], 3) for k, v in _COMPILES.items()}}
 
@@ -200,16 +203,16 @@ def worker_status() -> dict:
 def _check_round_trip(system, config) -> None:
     import jax
 
-    from .config import load_system
+    from ..config import load_system
     other = load_system(config)
     a, b = jax.tree.leaves(system), jax.tree.leaves(other)
     same = jax.tree.structure(system) == jax.tree.structure(other) and all(
         np.array_equal(np.asarray(x, np.float64), np.asarray(y, np.float64))
         for x, y in zip(a, b))
     if not same:
-        raise ValueError("system: does not round-trip through its configuration "
-                         "(to_config/load_system); a cluster sweep rebuilds it on the workers "
-                         "from the configuration")
+        raise ParadynError("system: does not round-trip through its configuration "
+                           "(to_config/load_system); a cluster sweep rebuilds it on the "
+                           "workers from the configuration")
 
 
 def _worker_threads(client) -> int:
@@ -219,84 +222,67 @@ def _worker_threads(client) -> int:
         return 1
 
 
-class _ChunkCount:
-    """Chunks done, shown in the postfix of the sweep's progress bar (when there is one)."""
+@dataclasses.dataclass(frozen=True)
+class DaskExecutor:
+    """Run a sweep's chunks as Dask tasks on ``client``'s cluster.
 
-    def __init__(self, n_cases, n_chunks, n_workers):
-        self.n_chunks, self.n_workers, self.done = n_chunks, n_workers, 0
-        self.bar = None
-        try:
-            from tqdm import tqdm
-            for bar in list(getattr(tqdm, "_instances", ())):
-                if getattr(bar, "total", None) == n_cases and not getattr(bar, "disable", True):
-                    self.bar = bar
-        except ImportError:  # pragma: no cover
-            pass
-        self.show()
-
-    def show(self):
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"chunk {self.done}/{self.n_chunks}, "
-                                     f"{self.n_workers} workers", refresh=False)
-
-    def step(self):
-        self.done += 1
-        self.show()
-
-
-def run_on_cluster(client, system, values, n, deliver, *, t1, rtol, atol, solver, max_steps,
-                   method, lanes, chunk_size, dt0, dt, theta0_deg, pcoeff, icoeff,
-                   retries: int = RETRIES):
-    """Run the sweep's chunks as Dask tasks on ``client``'s cluster (called by
-    :func:`paradyn_jax.sweep` with ``client=``).
-
-    Args:
+    Attributes:
         client: a ``distributed.Client``.
-        system: the base system (rebuilt on the workers from its configuration).
-        values: name -> (n,) case values (valid cases only; ``theta0_deg`` included).
-        deliver: called on the client as ``deliver(idx, chunk)`` for every finished chunk,
-            in completion order, with ``idx`` (int64 case indices) and ``chunk`` (name ->
-            array: the sweep outputs, ``class``/``status`` as integer codes).
         chunk_size: cases per task (default: 2048 to 4096 cases, about four tasks per
             worker thread, and at least one task per worker thread while each has 1 case).
-        lanes: lanes per worker device (default from the chunk size).
+        lanes: lanes per worker device (default from the chunk size,
+            :func:`paradyn_jax.batch.engine.default_lanes`).
         retries: reruns of a task that raises.
-    Other arguments are the sweep's settings, passed to the engine on the workers.
     """
-    distributed = _distributed()
-    from .config import to_config
 
-    config = to_config(system)
-    _check_round_trip(system, config)
-    config_json = json.dumps(config, sort_keys=True)
-    n_workers = _worker_threads(client)
-    bounds, lanes, call_size = plan(n, n_workers, chunk_size, lanes)
-    settings = dict(t1=float(t1), rtol=float(rtol), atol=float(atol), solver=solver,
-                    pcoeff=float(pcoeff), icoeff=float(icoeff),
-                    max_steps=int(max_steps), method=method, lanes=lanes,
-                    chunk_size=call_size, dt0=float(dt0), dt=float(dt),
-                    theta0_deg=float(theta0_deg))
-    names = sorted(values)
-    token = uuid.uuid4().hex[:10]
-    pending = {}
-    span = {}
-    for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-        part = {k: np.ascontiguousarray(values[k][a:b], np.float64) for k in names}
-        fut = client.submit(run_chunk, config_json, part, settings,
-                            key=f"paradyn-sweep-{token}-{i}", pure=False, retries=retries)
-        pending[fut.key] = fut
-        span[fut.key] = (int(a), int(b))
-    count = _ChunkCount(n, len(pending), n_workers)
-    try:
-        for fut, chunk in distributed.as_completed(list(pending.values()), with_results=True):
-            a, b = span[fut.key]
-            del pending[fut.key]
-            count.step()
-            deliver(np.arange(a, b, dtype=np.int64), chunk)
-            fut.release()
-    finally:
-        if pending:
-            client.cancel(list(pending.values()))
+    client: object
+    chunk_size: int | None = None
+    lanes: int | None = None
+    retries: int = RETRIES
+
+    def run(self, system, values, n, deliver, *, t1, config, theta0_deg, progress=None):
+        """The executor interface (:mod:`paradyn_jax.batch.executors`); ``progress``: a
+        :class:`paradyn_jax.progress.ProgressBar` whose note shows the chunks done."""
+        distributed = _distributed()
+        from ..config import to_config
+
+        client = self.client
+        cfg = to_config(system)
+        _check_round_trip(system, cfg)
+        config_json = json.dumps(cfg, sort_keys=True)
+        n_workers = _worker_threads(client)
+        bounds, lanes, call_size = plan(n, n_workers, self.chunk_size, self.lanes)
+        settings = dict(t1=float(t1), theta0_deg=float(theta0_deg), lanes=lanes,
+                        chunk_size=call_size, solver=config.to_record())
+        names = sorted(values)
+        token = uuid.uuid4().hex[:10]
+        pending, span = {}, {}
+        for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+            part = {k: np.ascontiguousarray(values[k][a:b], np.float64) for k in names}
+            fut = client.submit(run_chunk, config_json, part, settings,
+                                key=f"paradyn-sweep-{token}-{i}", pure=False,
+                                retries=self.retries)
+            pending[fut.key] = fut
+            span[fut.key] = (int(a), int(b))
+        n_chunks, done = len(pending), 0
+
+        def note():
+            if progress is not None:
+                progress.note(f"chunk {done}/{n_chunks}, {n_workers} workers")
+
+        note()
+        try:
+            for fut, chunk in distributed.as_completed(list(pending.values()),
+                                                       with_results=True):
+                a, b = span[fut.key]
+                del pending[fut.key]
+                done += 1
+                note()
+                deliver(np.arange(a, b, dtype=np.int64), chunk)
+                fut.release()
+        finally:
+            if pending:
+                client.cancel(list(pending.values()))
 
 
 # -- connecting --------------------------------------------------------------------------
@@ -314,7 +300,7 @@ def connect(spec: str):
         except ValueError:
             n = 0
         if n < 1:
-            raise ValueError(f"--scheduler {spec}: expected local:N with N >= 1 workers")
+            raise CommandError(f"--scheduler {spec}: expected local:N with N >= 1 workers")
         # The workers share a JAX persistent compilation cache (a temporary one unless
         # JAX_COMPILATION_CACHE_DIR is set): later chunks then load, instead of compile, the
         # small programs that every sweep call builds again.
@@ -340,10 +326,10 @@ def connect(spec: str):
                     shutil.rmtree(cache, ignore_errors=True)
         return client, close
     if not spec:
-        raise ValueError("--scheduler: expected an address (tcp://HOST:PORT) or local:N")
+        raise CommandError("--scheduler: expected an address (tcp://HOST:PORT) or local:N")
     try:
         client = distributed.Client(spec)
     except (OSError, ValueError) as e:
         msg = (str(e).splitlines() or [type(e).__name__])[0]
-        raise OSError(f"--scheduler {spec}: cannot connect ({msg})") from None
+        raise CommandError(f"--scheduler {spec}: cannot connect ({msg})") from None
     return client, client.close

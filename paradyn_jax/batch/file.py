@@ -5,7 +5,8 @@ Layout (format ``paradyn-sweep``, version 1; every dataset has one entry per cas
 ```
 /                 attrs: format, format_version, config (JSON of the base system),
                          grid (JSON: axes, random ranges, shape, seed, number of cases),
-                         settings (JSON: theta0_deg, t1, rtol, atol, solver, max_steps)
+                         settings (JSON: theta0_deg, t1 and the solver configuration's
+                         record: solver, rtol, atol, pcoeff, icoeff, max_steps, dt0)
 /<name>           float64 (N,): the value of each swept quantity per case (one per axis)
 /damping_ratio /period_s /amplitude_deg /final_alpha_deg /descent_speed   float64 (N,)
 /cycles /steps    int64 (N,)
@@ -27,19 +28,22 @@ import os
 
 import numpy as np
 
-from .io import atomic_path
+from ..errors import SweepFileError
+from ..io import atomic_path
+from .cases import FLOAT_OUTPUTS, INT_OUTPUTS
+from .cases import NAMED_OUTPUTS as STRING_OUTPUTS
 
 FORMAT = "paradyn-sweep"
 FORMAT_VERSION = 1
-FLOAT_OUTPUTS = ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg",
-                 "descent_speed")
-INT_OUTPUTS = ("cycles", "steps")
-STRING_OUTPUTS = ("class", "status")
 _STR = "S20"
+#: Settings that files written before they were recorded hold implicitly.
+_IMPLICIT_SETTINGS = {"dt0": None}
 
 
-class SweepFileError(ValueError):
-    """A sweep file that cannot be used; the message names the file."""
+def sweep_settings(theta0_deg: float, t1: float, config) -> dict:
+    """The ``settings`` attribute of a sweep: the release angle, the record length and the
+    solver configuration's record (:meth:`paradyn_jax.SolverConfig.to_record`)."""
+    return {"theta0_deg": float(theta0_deg), "t1": float(t1), **config.to_record()}
 
 
 def create(path: str, values: dict, *, config: dict, grid: dict, settings: dict) -> None:
@@ -79,6 +83,8 @@ def check_compatible(path: str, *, config: dict, grid: dict, settings: dict) -> 
                                      f"{f.attrs.get('format_version')!r}")
             for key, want in (("config", config), ("grid", grid), ("settings", settings)):
                 have = json.loads(f.attrs[key])
+                if key == "settings":
+                    have = {**_IMPLICIT_SETTINGS, **have}
                 if have != json.loads(json.dumps(want, sort_keys=True)):
                     raise SweepFileError(
                         f"{path}: attribute '{key}' differs from this sweep's; --resume "

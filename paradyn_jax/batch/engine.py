@@ -1,0 +1,406 @@
+"""The lane engine: many sweep cases stepped at once, each at its own pace.
+
+A pool of *lanes*. Each lane steps its own case with the solver's Butcher tableau (for FSAL
+explicit methods such as Tsit5 the stages are written out, which XLA fuses far better than a
+loop over stages; other solvers use their own diffrax step) and diffrax's PID step-size
+controller with the adaptive-step rule of :mod:`paradyn_jax.runge_kutta` (the one the adjoint
+uses too), feeds every accepted step to the online tracker of :mod:`paradyn_jax.assessment`
+(no trajectory is kept), and takes the next case from the queue as soon as its case
+finishes. Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest
+finishes (the slowest case of a random (mu11, mu33) batch takes about 4x the mean number of
+steps); lanes keep the hardware busy instead. Lanes carry over from one chunk of cases to the
+next, so the pool drains once per sweep, not per chunk. The batch is sharded over the given
+devices (``jax.shard_map``): each device runs its own pool on its share of every chunk.
+
+:func:`run_lanes` is the entry point of every executor that runs cases on this process's
+devices (the local sweep, and each Dask task on its worker).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from ..aero import descent_speed, system_aero_pieces
+from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_terms,
+                          tracker_finalize, tracker_init, tracker_segment)
+from ..eom import prepare_system, vector_field
+from ..runge_kutta import (control_step, end_clip_floor, explicit_step, explicit_tableau,
+                           first_step)
+from ..simulate import initial_state
+from ..solver_config import SolverConfig
+from ..system import System
+from .cases import MAX_STEPS, SOLVER_FAILED, STOPPED_TUMBLING, SUCCESSFUL, system_of
+
+#: Lanes per device: at most this many (on two CPU cores 64-128 lanes ran ~10 % faster
+#: than 256, their state staying in cache), at least 8.
+MAX_LANES = 128
+MIN_LANES = 8
+#: Cases per lane that the default lane count aims at (a lane's refill has a cost).
+CASES_PER_LANE = 8
+#: Attempted steps between refills of the idle lanes.
+BURST = 16
+
+
+def default_lanes(cases_per_device: float) -> int:
+    """The one lane-count rule: a power of two between :data:`MIN_LANES` and
+    :data:`MAX_LANES`, about :data:`CASES_PER_LANE` cases per lane."""
+    want = max(1.0, cases_per_device / CASES_PER_LANE)
+    return int(min(MAX_LANES, max(MIN_LANES, 2 ** math.ceil(math.log2(want)))))
+
+
+# -- the lane engine ---------------------------------------------------------------------
+
+
+class _Lanes(NamedTuple):
+    """The pool: every field has a leading lane axis."""
+
+    case_id: Array        # int32, -1 when idle
+    pending: Array        # bool: finished, result not yet collected
+    status: Array         # int32 status code once finished
+    values: dict          # the case's swept values
+    t: Array
+    tnext: Array
+    y: Array              # (L, 13)
+    theta: Array          # pitch and its rate at y (kept to avoid recomputing them)
+    theta_dot: Array
+    solver_state: object
+    controller_state: object
+    tracker: object
+    steps: Array
+
+
+class _Engine:
+    """One compiled lane pool for a given base system, swept names and settings."""
+
+    def __init__(self, system: System, names: tuple, *, config: SolverConfig, lanes,
+                 theta0_deg, mesh):
+        import diffrax
+
+        self.system = system
+        self.names = names
+        self.lanes = int(lanes)
+        self.dt0 = first_step(config.dt0)
+        self.burst = BURST
+        self.theta0_deg = float(theta0_deg)
+        self.solver = config.solver
+        # FSAL explicit tableaus (Tsit5, Dopri5, Dopri8) are stepped stage by stage
+        # (paradyn_jax.runge_kutta); any other solver by its own diffrax step.
+        self.tableau = explicit_tableau(self.solver)
+        self.controller = config.stepsize_controller
+        self.term = diffrax.ODETerm(vector_field)
+        self.mesh = mesh
+        # One jitted function for the batched lane initialisation: the idle pool's shapes
+        # (empty_lanes) and the refill inside the pool program then share one trace.
+        self._init_lanes = jax.jit(jax.vmap(self._init_lane, in_axes=(0, None, None, None)))
+        self._call = None
+        self._empty = None
+        self.dtype = system.D0.dtype
+
+    # per-lane pieces (vmapped) ----------------------------------------------------------
+    def _init_lane(self, values, t1, base, aero):
+        system = system_of(base, values)
+        theta0 = values.get("theta0_deg", jnp.asarray(self.theta0_deg, self.dtype))
+        y0 = initial_state(system, theta0, speed=descent_speed(system, aero))
+        system = prepare_system(system, aero)
+        t0 = jnp.zeros((), self.dtype)
+        error_order = self.solver.error_order(self.term)
+        tnext, cstate = self.controller.init(self.term, t0, t1, y0, self.dt0, system,
+                                             self.solver.func, error_order)
+        if self.tableau is not None:
+            sstate = vector_field(t0, y0, system)  # the FSAL stage of the first step
+        else:
+            sstate = self.solver.init(self.term, t0, tnext, y0, system)
+        th, thd, tilt0 = pitch_terms(y0)
+        tr = tracker_init(t0, th, y0[12])._replace(max_tilt=tilt0)
+        return dict(t=t0, tnext=jnp.minimum(tnext, t1), y=y0, theta=th,
+                    theta_dot=thd, solver_state=sstate, controller_state=cstate,
+                    tracker=tr)
+
+    def _step_lane(self, lane: _Lanes, t1, t1_floor, max_steps, base, aero) -> _Lanes:
+        """One attempted step of one lane (a no-op for an idle or finished lane). ``t1`` (s),
+        its clipping floor and ``max_steps`` are traced, as is the base system ``base``, so
+        changing them does not recompile; ``aero``: the base's coefficient pieces, computed
+        once per call."""
+        system = prepare_system(system_of(base, lane.values), aero)
+        active = (lane.case_id >= 0) & ~lane.pending
+        t, tnext, y = lane.t, lane.tnext, lane.y
+        if self.tableau is not None:
+            y1, y_err, fs = explicit_step(self.tableau, lambda ti, yi: vector_field(ti, yi, system),
+                                          t, y, lane.solver_state, tnext - t)
+            sstate = fs[-1]
+        else:
+            y1, y_err, _, sstate, _ = self.solver.step(self.term, t, tnext, y, system,
+                                                       lane.solver_state, False)
+        error_order = self.solver.error_order(self.term)
+        ctl = control_step(self.controller, error_order, system, t, tnext, y, y1, y_err,
+                           lane.controller_state, t1, t1_floor)
+        keep = ctl.keep & active
+        t_new, tn, cstate = jnp.where(keep, ctl.t, t), ctl.tnext, ctl.controller_state
+        scale = jnp.maximum(1.0, jnp.abs(t1))
+        th1, thd1, tilt1 = pitch_terms(y1)
+        tr = tracker_segment(lane.tracker, t, lane.theta, lane.theta_dot, tnext, th1, thd1,
+                             tilt1, y1[12], t1)
+        sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
+        tracker = jax.tree.map(sel, tr, lane.tracker)
+        steps = lane.steps + active.astype(lane.steps.dtype)
+        done = keep & (t_new >= t1)
+        tumbled = tracker.max_tilt > DIVERGENCE_TILT_DEG * np.pi / 180
+        too_many = steps >= max_steps
+        stalled = (tn - t_new) < 1e-10 * scale
+        status = jnp.where(done, SUCCESSFUL,
+                           jnp.where(tumbled, STOPPED_TUMBLING,
+                                     jnp.where(too_many, MAX_STEPS, SOLVER_FAILED)))
+        finished = active & (done | tumbled | too_many | stalled)
+        return lane._replace(
+            pending=lane.pending | finished,
+            status=jnp.where(finished, status, lane.status),
+            t=t_new, tnext=jnp.where(active, tn, tnext), y=sel(y1, y),
+            theta=sel(th1, lane.theta), theta_dot=sel(thd1, lane.theta_dot),
+            solver_state=jax.tree.map(sel, sstate, lane.solver_state),
+            controller_state=jax.tree.map(lambda a, b: jnp.where(active, a, b), cstate,
+                                          lane.controller_state),
+            tracker=tracker, steps=steps)
+
+    def _result_lane(self, lane: _Lanes, base):
+        system = system_of(base, lane.values)
+        ok = (lane.status == SUCCESSFUL) | (lane.status == STOPPED_TUMBLING)
+        m = tracker_finalize(lane.tracker, angle_of_attack(system, lane.y), ok)
+        m["steps"] = lane.steps
+        m["status"] = lane.status
+        return m
+
+    # the pool loop (per device) ---------------------------------------------------------
+    def _pool(self, lanes: _Lanes, queue_ids, queue_values, drain, t1, max_steps, base):
+        """Run the pool on one device's queue. Finished lanes wait as *pending* until the
+        end of the burst, where their results are collected in one batch; with ``drain``
+        the loop also runs the lanes still in flight to the end."""
+        L = self.lanes
+        C = queue_ids.shape[0]
+        aero = system_aero_pieces(base)  # swept cases share the base's tables: once per call
+        t1_floor = end_clip_floor(t1)
+        n_valid = jnp.sum(queue_ids >= 0).astype(jnp.int32)
+        out_n = C + L
+        template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes),
+                                                            base))
+        out = {k: jnp.zeros((out_n,) + v.shape, v.dtype) for k, v in template.items()}
+        out["case_id"] = jnp.full((out_n,), -1, jnp.int32)
+
+        def collect(lanes, out, n_out):
+            res = jax.vmap(self._result_lane, in_axes=(0, None))(lanes, base)
+            done = lanes.pending
+            slot = jnp.where(done, n_out + jnp.cumsum(done).astype(jnp.int32) - 1, out_n)
+            out = {k: v.at[slot].set(lanes.case_id if k == "case_id" else res[k], mode="drop")
+                   for k, v in out.items()}
+            n_out = n_out + jnp.sum(done).astype(jnp.int32)
+            lanes = lanes._replace(case_id=jnp.where(done, -1, lanes.case_id),
+                                   pending=jnp.zeros_like(done))
+            return lanes, out, n_out
+
+        def refill(lanes, ptr):
+            idle = lanes.case_id < 0
+            pos = ptr + jnp.cumsum(idle).astype(jnp.int32) - 1
+            take = idle & (pos < n_valid)
+            posc = jnp.clip(pos, 0, C - 1)
+            values = {k: v[posc] for k, v in queue_values.items()}
+            fresh = self._init_lanes(values, t1, base, aero)
+            fresh = lanes._replace(case_id=queue_ids[posc], values=values,
+                                   status=jnp.zeros(L, jnp.int32),
+                                   steps=jnp.zeros(L, jnp.int32), **fresh)
+
+            def sel(a, b):
+                return jnp.where(take.reshape((L,) + (1,) * (a.ndim - 1)), a, b)
+
+            lanes = jax.tree.map(sel, fresh, lanes)
+            return lanes, ptr + jnp.sum(take).astype(jnp.int32)
+
+        step_all = jax.vmap(self._step_lane, in_axes=(0, None, None, None, None, None))
+
+        def body(carry):
+            # Refill the idle lanes, a burst of plain steps (no conditional in the hot loop),
+            # then collect the lanes that finished: a finished lane waits at most one burst
+            # for its next case, and no lane is left pending when the loop ends, so the
+            # program holds one copy of the refill and one of the collection.
+            lanes, ptr, out, n_out = carry
+            lanes, ptr = refill(lanes, ptr)
+            lanes = jax.lax.fori_loop(
+                0, self.burst, lambda _, l: step_all(l, t1, t1_floor, max_steps, base, aero),
+                lanes)
+            lanes, out, n_out = collect(lanes, out, n_out)
+            return lanes, ptr, out, n_out
+
+        def cond(carry):
+            lanes, ptr, out, n_out = carry
+            running = jnp.any((lanes.case_id >= 0) & ~lanes.pending)
+            return (ptr < n_valid) | (drain & running)
+
+        carry = (lanes, jnp.zeros((), jnp.int32), out, jnp.zeros((), jnp.int32))
+        lanes, _, out, _ = jax.lax.while_loop(cond, body, carry)
+        return lanes, out
+
+    def empty_lanes(self) -> _Lanes:
+        """An idle pool for every device (leading axis: devices x lanes), built on the host:
+        idle lanes are never stepped, so only their shapes matter (a unit quaternion keeps
+        their masked arithmetic finite)."""
+        n = self.mesh.devices.size * self.lanes
+        if self._empty is None:
+            # The shapes of a refill, traced as in the pool program (per device, under
+            # shard_map) so that the pool reuses this trace.
+            values = {k: jax.ShapeDtypeStruct((n,), self.dtype) for k in self.names}
+            t1 = jax.ShapeDtypeStruct((), self.dtype)
+            init = jax.shard_map(self._init_lanes, mesh=self.mesh,
+                                 in_specs=(P("cases"), P(), P(), P()), out_specs=P("cases"),
+                                 check_vma=False)
+            self._empty = jax.eval_shape(init, values, t1, self.system,
+                                         jax.eval_shape(system_aero_pieces, self.system))
+        fresh = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), self._empty)
+        fresh["y"][:, 6] = 1.0
+        lanes = _Lanes(case_id=np.full(n, -1, np.int32), pending=np.zeros(n, bool),
+                       status=np.zeros(n, np.int32),
+                       values={k: np.zeros(n, self.dtype) for k in self.names},
+                       steps=np.zeros(n, np.int32), **fresh)
+        return jax.device_put(lanes, NamedSharding(self.mesh, P("cases")))
+
+    def call(self, lanes, queue_ids, queue_values, drain: bool, t1, max_steps, system):
+        if self._call is None:
+            fn = jax.shard_map(self._pool, mesh=self.mesh,
+                               in_specs=(P("cases"), P("cases"), P("cases"), P(), P(), P(),
+                                         P()),
+                               out_specs=(P("cases"), P("cases")), check_vma=False)
+            self._call = _jit_with_options(fn, donate_argnums=(0,))
+        return self._call(lanes, queue_ids, queue_values, jnp.asarray(drain),
+                          jnp.asarray(t1, self.dtype), jnp.asarray(max_steps, jnp.int32),
+                          system)
+
+
+#: XLA CPU options for the pool program: the classic loop emitters compile this program of
+#: many small elementwise kernels about a quarter faster than the fusion emitters, with the
+#: same run time. Options this XLA does not know are dropped (see _jit_with_options).
+_POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+class _jit_with_options:
+    """``jax.jit`` compiled with :data:`_POOL_COMPILER_OPTIONS` on the CPU, falling back to
+    the default options where this jaxlib rejects them; one executable per input
+    signature (shapes, dtypes, shardings)."""
+
+    def __init__(self, fn, donate_argnums=()):
+        self.jitted = jax.jit(fn, donate_argnums=donate_argnums)
+        self.compiled = {}
+
+    def __call__(self, *args):
+        leaves, tree = jax.tree.flatten(args)
+        key = (tree, tuple((np.shape(x), str(getattr(x, "dtype", np.asarray(x).dtype)),
+                            getattr(x, "sharding", None)) for x in leaves))
+        exe = self.compiled.get(key)
+        if exe is None:
+            lowered = self.jitted.lower(*args)
+            exe = None
+            if jax.default_backend() == "cpu":
+                try:
+                    exe = lowered.compile(compiler_options=_POOL_COMPILER_OPTIONS)
+                except Exception:  # an XLA without these options: compile as usual
+                    exe = None
+            if exe is None:
+                exe = lowered.compile()
+            self.compiled[key] = exe
+        return exe(*args)
+
+
+# -- running cases on this process's devices ---------------------------------------------
+
+
+def _mesh(devices) -> Mesh:
+    devices = list(jax.local_devices() if devices is None else devices)
+    return Mesh(np.array(devices), ("cases",))
+
+
+#: Engines by structure and settings. Not eqx.filter_jit: the pool program is compiled with
+#: its own XLA options (_jit_with_options), which filter_jit cannot pass.
+_ENGINES: dict = {}
+
+
+def _engine(system, names, mesh, *, config: SolverConfig, lanes, theta0_deg) -> _Engine:
+    """Engines are cached so that sweeps of one structure compile once: the base system's
+    values, ``t1`` and ``max_steps`` are arguments of the compiled program, not constants;
+    the configuration's solver, controller (tolerances, gains) and first step are part of
+    the program."""
+    settings = (config.solver, config.stepsize_controller, config.dt0)
+    key = (jax.tree.structure(system), tuple((np.shape(x), np.asarray(x).dtype.str)
+                                             for x in jax.tree.leaves(system)),
+           names, tuple(mesh.devices.flat), settings, int(lanes), float(theta0_deg))
+    if key not in _ENGINES:
+        _ENGINES[key] = _Engine(system, names, mesh=mesh, config=config, lanes=lanes,
+                                theta0_deg=theta0_deg)
+    return _ENGINES[key]
+
+
+def engine_count() -> int:
+    """How many engines (compiled lane pools) this process holds."""
+    return len(_ENGINES)
+
+
+def run_lanes(system: System, values: dict, n: int, deliver: Callable, *, t1: float,
+              config: SolverConfig, theta0_deg: float, lanes: int | None = None,
+              chunk_size: int | None = None, devices=None) -> None:
+    """Run ``n`` cases on the lane engine of this process's ``devices`` (default all local
+    devices), calling ``deliver(idx, chunk)`` as cases finish.
+
+    Args:
+        system: the base system; ``values``: name -> (n,) float64 case values (physical
+            cases only; ``theta0_deg`` included).
+        deliver: ``deliver(idx, chunk)`` with ``idx`` (int64 case indices) and ``chunk``
+            (output name -> array; ``class`` and ``status`` as integer codes).
+        t1: end of each record, s; ``config``: the solve (``max_steps`` per case).
+        lanes: lanes per device (default :func:`default_lanes`); ``chunk_size``: cases per
+            engine call (default ``BURST`` lanes' worth over all devices).
+    """
+    mesh = _mesh(devices)
+    n_dev = mesh.devices.size
+    if lanes is None:
+        lanes = default_lanes(n / n_dev)
+    if chunk_size is None:
+        chunk_size = BURST * lanes * n_dev
+    # The queue of every call has the same shape (the last chunk is padded), so one compiled
+    # program serves every chunk of every sweep with these lanes and chunk size.
+    per_dev = max(1, math.ceil(chunk_size / n_dev))
+    names = tuple(sorted(values))
+    max_steps = config.max_steps
+    eng = _engine(system, names, mesh, config=config, lanes=lanes, theta0_deg=theta0_deg)
+    dtype = eng.dtype
+    state = eng.empty_lanes()
+    sharding = NamedSharding(mesh, P("cases"))
+    starts = list(range(0, n, per_dev * n_dev))
+    for i, start in enumerate(starts):
+        stop = min(n, start + per_dev * n_dev)
+        ids = np.full(per_dev * n_dev, -1, np.int32)
+        ids[: stop - start] = np.arange(start, stop, dtype=np.int32)
+        # Deal cases round-robin so every device gets a similar mix.
+        order = np.arange(per_dev * n_dev).reshape(per_dev, n_dev).T.reshape(-1)
+        ids = ids[order]
+        idx = np.clip(ids, 0, n - 1)
+        qv = {k: jnp.asarray(values[k][idx], dtype) for k in names}
+        qids = jax.device_put(jnp.asarray(ids), sharding)
+        qv = jax.device_put(qv, sharding)
+        last = i == len(starts) - 1
+        state, out = eng.call(state, qids, qv, last, t1, max_steps, system)
+        _deliver_out(out, deliver)
+    if not starts:
+        return
+
+
+def _deliver_out(out, deliver):
+    out = jax.device_get(out)
+    ids = np.asarray(out["case_id"])
+    keep = ids >= 0
+    if not keep.any():
+        return
+    chunk = {k: np.asarray(v)[keep] for k, v in out.items() if k != "case_id"}
+    chunk["class"] = chunk["class"].astype(np.int64)
+    deliver(ids[keep].astype(np.int64), chunk)
