@@ -12,7 +12,7 @@ import pytest
 
 from paradyn_jax.cli import main
 from paradyn_jax.presets import personnel_config
-from paradyn_jax.sweep_file import read
+from paradyn_jax.batch.file import read
 
 ARGS = ["--grid", "mu11=0:0.5:4", "--grid", "mu33=0.2:1:4", "--t1", "30", "--devices", "2",
         "--lanes", "4", "--chunk", "4"]
@@ -92,3 +92,15 @@ def test_bad_sweep_arguments(config, tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_file_records_the_solver_configuration(config, full, capsys):
+    # The settings are the release, the record length and SolverConfig.to_record(): the
+    # file says how it was computed, and a resume with another solve is refused.
+    from paradyn_jax.solver_config import SWEEP, SolverConfig
+
+    settings = read(full)["attrs"]["settings"]
+    assert settings == {"theta0_deg": 30.0, "t1": 30.0, **SWEEP.to_record()}
+    assert SolverConfig.from_record(settings) == SWEEP
+    assert main(["sweep", config, *ARGS, "--rtol", "1e-7", "--out", full, "--resume"]) == 2
+    assert "attribute 'settings' differs" in capsys.readouterr().err

@@ -82,8 +82,8 @@ def test_dp5_trajectory_equals_simulate():
     ts = np.linspace(0.0, 20.0, 11)
     ys, status, (steps, accepted, rejected) = nm.solve(p, y0, ts, rtol=1e-10, atol=1e-12)
     assert status == 0 and steps == accepted + rejected
-    ref = pj.simulate(system, jnp.asarray(y0), jnp.asarray(ts), rtol=1e-10, atol=1e-12,
-                      solver="tsit5")
+    ref = pj.simulate(system, jnp.asarray(y0), jnp.asarray(ts),
+                      config=pj.SolverConfig("tsit5", rtol=1e-10, atol=1e-12))
     np.testing.assert_allclose(ys, np.asarray(ref.ys), rtol=0, atol=1e-6)
     # At the benchmark tolerance the solve is still close to it (error, not agreement).
     ys6, status, _ = nm.solve(p, y0, ts, rtol=1e-6, atol=1e-8)
@@ -112,7 +112,8 @@ def test_run_cases_metrics_equal_assess_arrays():
     params = nm.params_for_cases(base, mu11=[c["mu11"] for c in CASES],
                                  mu33=[c["mu33"] for c in CASES])
     got = nm.run_cases(params, 30.0, 60.0, rtol=1e-10, atol=1e-12)
-    fn = jax.jit(lambda s: assessment.assess_arrays(s, 30.0, 60.0, rtol=1e-10, atol=1e-12))
+    cfg = pj.SolverConfig(rtol=1e-10, atol=1e-12)
+    fn = jax.jit(lambda s: assessment.assess_arrays(s, 30.0, 60.0, config=cfg))
     for i, case in enumerate(CASES):
         ref = fn(pj.replace(base, **case))
         assert int(got["class"][i]) == int(ref["class"]), case

@@ -22,7 +22,7 @@ def tumbling(formulation):
                           rho=0.0, g=0.0)
     y0 = jnp.array([1.0, -0.5, 6.0, 0.4, -0.7, 0.9, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     ts = jnp.linspace(0.0, 20.0, 401)
-    sol = pj.simulate(system, y0, ts, rtol=1e-12, atol=1e-12, solver="dopri8")
+    sol = pj.simulate(system, y0, ts, config=pj.SolverConfig("dopri8", rtol=1e-12, atol=1e-12))
     assert bool(sol.ok)
     M = rigid_body_mass(system) + added_mass_tensor(system)
     nu = np.asarray(sol.ys[:, :6])

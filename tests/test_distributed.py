@@ -22,14 +22,15 @@ distributed = pytest.importorskip("distributed")
 
 import paradyn_jax as pj  # noqa: E402
 from paradyn_jax.cli import main  # noqa: E402
-from paradyn_jax.distributed import MISSING_EXTRA, plan, worker_status  # noqa: E402
+from paradyn_jax.batch import DaskExecutor  # noqa: E402
+from paradyn_jax.batch.dask import MISSING_EXTRA, plan, worker_status  # noqa: E402
 from paradyn_jax.presets import personnel_config  # noqa: E402
-from paradyn_jax.sweep_file import read  # noqa: E402
+from paradyn_jax.batch.file import read  # noqa: E402
 
 N = 32
 ARGS = ["--grid", "mu11=0:0.5:8", "--grid", "mu33=0.2:1:4", "--t1", "30", "--lanes", "4",
         "--chunk", "4"]
-SETTINGS = dict(theta0_deg=30.0, t1=30.0, lanes=4, chunk_size=4)  # the same, for pj.sweep
+SETTINGS = dict(theta0_deg=30.0, t1=30.0)  # the same, for pj.sweep (lanes 4, chunks of 4)
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +111,8 @@ def test_lost_worker_loses_no_case(config, reference, client):
         killed.append((worker, busy[worker]))
         os.kill(pid, signal.SIGKILL)
 
-    out = pj.sweep(system, cases, client=client, on_chunk=on_chunk, **SETTINGS)
+    out = pj.sweep(system, cases, executor=DaskExecutor(client, chunk_size=4, lanes=4),
+                   on_chunk=on_chunk, **SETTINGS)
     assert killed and killed[0][1]  # the killed worker held at least one chunk
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg",
                 "descent_speed", "cycles", "steps", "class", "status"):
@@ -160,8 +162,9 @@ def test_plan():
         assert bounds[0] == 0 and bounds[-1] == n
         assert sizes.max() - sizes.min() <= 1 and sizes.max() <= 4096
         assert len(sizes) % workers == 0  # whole rounds: every worker gets a chunk
-        assert call <= sizes.min() and 8 <= lanes <= 256
-    assert plan(10_000, 2)[1] == 256  # large chunks, the full lane count
+        assert call <= sizes.min() and 8 <= lanes <= 128
+    # Large chunks get the engine's full lane count (the one rule, batch.default_lanes).
+    assert plan(10_000, 2)[1] == 128
     assert len(plan(1_000_000, 64)[0]) - 1 == 256
     bounds, lanes, call = plan(10, 4, chunk_size=4, lanes=4)  # as given
     assert list(np.diff(bounds)) == [4, 3, 3] and lanes == 4 and call == 3

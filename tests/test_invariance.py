@@ -41,8 +41,9 @@ def test_origin_shift_gives_the_same_motion(d):
     y2[0:3] = y1[0:3] + np.cross(y1[3:6], offset)
     y2[10:13] = y1[10:13] + np.asarray(rotation_matrix(y1[6:10])) @ offset
     ts = jnp.linspace(0.0, 10.0, 101)
-    a = pj.simulate(s1, y1, ts, rtol=1e-11, atol=1e-11, solver="dopri8").ys
-    b = pj.simulate(s2, y2, ts, rtol=1e-11, atol=1e-11, solver="dopri8").ys
+    cfg = pj.SolverConfig("dopri8", rtol=1e-11, atol=1e-11)
+    a = pj.simulate(s1, y1, ts, config=cfg).ys
+    b = pj.simulate(s2, y2, ts, config=cfg).ys
     a, b = np.asarray(a), np.asarray(b)
     np.testing.assert_allclose(b[:, 3:10], a[:, 3:10], atol=1e-7)  # rates and attitude
     pos_O_from_b = np.stack([y[10:13] - np.asarray(rotation_matrix(y[6:10])) @ offset for y in b])

@@ -39,7 +39,7 @@ def test_trajectories_match_reference(reference_trajectories, index):
     ref = np.asarray(traj["ys"])
     y0 = pj.initial_state(system, traj["theta0_deg"])
     np.testing.assert_allclose(y0, ref[0], atol=1e-13)
-    sol = pj.simulate(system, y0, ts, rtol=1e-11, atol=1e-11, solver="dopri8")
+    sol = pj.simulate(system, y0, ts, config=pj.SolverConfig("dopri8", rtol=1e-11, atol=1e-11))
     assert bool(sol.ok)
     err = np.abs(np.asarray(sol.ys) - ref)
     assert err.max() < 1e-6, err.max(axis=0)
