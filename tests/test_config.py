@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import paradyn_jax as pj
+from paradyn_jax.config import preset_name
 from paradyn_jax.presets import personnel_config
 
 BASE = personnel_config("flat_circular", Cmq=-0.08)
@@ -38,7 +39,7 @@ def test_round_trip_through_to_config(tmp_path):
     assert pj.to_config(s2) == pj.to_config(s)
     table = {"alpha_deg": [0, 30, 90, 180], "CT": [0.8, 0.6, 0.0, -0.4], "CN": [0, 0.2, 0.3, 0]}
     s3 = pj.load_system(edited(lambda c: c["canopy"].__setitem__("aero", table)))
-    assert s3.aero_name is None
+    assert preset_name(s3) is None and preset_name(s) == "aeroconical"
     assert pj.to_config(s3)["canopy"]["aero"] == {k: [float(v) for v in vs] for k, vs in table.items()}
 
 
@@ -72,22 +73,22 @@ REFUSALS = [
     ("unknown preset", lambda c: c["canopy"].__setitem__("aero", "ringsail"), 'canopy.aero: unknown preset'),
     ("table short of 180", lambda c: c["canopy"].__setitem__(
         "aero", {"alpha_deg": [0, 30, 90], "CT": [0.8, 0.6, 0], "CN": [0, 0.2, 0]}),
-     "canopy.aero.alpha_deg: must cover [0, 180]"),
+     "canopy.aero.alpha_deg[2]: must be 180"),
     ("table not increasing", lambda c: c["canopy"].__setitem__(
         "aero", {"alpha_deg": [0, 30, 30, 180], "CT": [0.8, 0.6, 0.5, -0.4], "CN": [0, 0.2, 0.2, 0]}),
-     "canopy.aero.alpha_deg[2]: must be strictly increasing"),
+     "canopy.aero.alpha_deg[1], canopy.aero.alpha_deg[2]: must be strictly increasing"),
     ("table lengths", lambda c: c["canopy"].__setitem__(
         "aero", {"alpha_deg": [0, 30, 180], "CT": [0.8, 0.6], "CN": [0, 0.2, 0]}),
      "canopy.aero.CT: must have 3 entries"),
     ("CN at zero", lambda c: c["canopy"].__setitem__(
         "aero", {"alpha_deg": [0, 30, 180], "CT": [0.8, 0.6, -0.4], "CN": [0.1, 0.2, 0]}),
-     "canopy.aero.CN: must be 0 at alpha 0 and 180"),
+     "canopy.aero.CN[0]: must be 0"),
     ("mu15 with tory_ayres", lambda c: (c.__setitem__("formulation", "tory_ayres"),
                                         c["added_mass"].__setitem__("mu15", 0.01)),
      'added_mass.mu15: must be 0 with formulation "tory_ayres"'),
     ("unknown formulation", lambda c: c.__setitem__("formulation", "lester"), "formulation: must be one of"),
     ("not positive definite", lambda c: c["added_mass"].__setitem__("mu15", 2.0),
-     "added_mass: M_B + A is not positive definite"),
+     "added_mass.mu15: M_B + A is not positive definite: lateral determinant"),
     ("negative ratio", lambda c: c["added_mass"].__setitem__("mu11", -0.1), "added_mass.mu11: must be >= 0"),
     ("zero diameter", lambda c: c["canopy"].__setitem__("D0", 0.0), "canopy.D0: must be > 0"),
     ("bodies not a list", lambda c: c.__setitem__("bodies", {}), "bodies: must be a non-empty list"),
