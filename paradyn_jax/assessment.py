@@ -320,7 +320,10 @@ def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, config=None) -> 
 
 
 def to_python(metrics: dict) -> dict:
-    """Arrays of one case to plain Python values, the class as its name, NaN as None."""
+    """Arrays of one case to plain Python values: the class by its name, counts as ints,
+    undefined (non-finite) numbers as None (:func:`paradyn_jax.io.json_safe`)."""
+    from .io import json_safe
+
     out = {}
     for key, value in metrics.items():
         v = np.asarray(value)
@@ -329,8 +332,7 @@ def to_python(metrics: dict) -> dict:
         elif key in ("cycles", "steps"):
             out[key] = int(v)
         else:
-            f = float(v)
-            out[key] = f if np.isfinite(f) else None
+            out[key] = json_safe(float(v))
     return out
 
 

@@ -22,6 +22,16 @@ def reference_trajectories():
     """Two 20 s trajectories of docs/model.md integrated with DOP853 at rtol = atol = 1e-11."""
     return json.loads((DATA / "trajectories.json").read_text())["trajectories"]
 
+@pytest.fixture(scope="module")
+def flat_circular_config(tmp_path_factory):
+    """A configuration file of the flat circular personnel parachute (Cmq -0.08)."""
+    from paradyn_jax.presets import personnel_config
+
+    path = tmp_path_factory.mktemp("config") / "system.json"
+    path.write_text(json.dumps(personnel_config("flat_circular", Cmq=-0.08)))
+    return str(path)
+
+
 # Two host devices, so that sharded code (the sweep) is exercised as on a multi-device
 # machine; everything else runs on the first device as usual.
 jax.config.update("jax_num_cpu_devices", 2)

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from paradyn_jax.cli import main
-from paradyn_jax.presets import personnel_config
 from paradyn_jax.batch.file import read
 
 ARGS = ["--grid", "mu11=0:0.5:4", "--grid", "mu33=0.2:1:4", "--t1", "30", "--devices", "2",
@@ -19,10 +18,8 @@ ARGS = ["--grid", "mu11=0:0.5:4", "--grid", "mu33=0.2:1:4", "--t1", "30", "--dev
 
 
 @pytest.fixture(scope="module")
-def config(tmp_path_factory):
-    path = tmp_path_factory.mktemp("sweep") / "system.json"
-    path.write_text(json.dumps(personnel_config("flat_circular", Cmq=-0.08)))
-    return str(path)
+def config(flat_circular_config):
+    return flat_circular_config
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,10 @@ TORY_AYRES_ENERGY_CHANGE_MIN = 1e-2
 def tumbling(formulation):
     system = pj.personnel("flat_circular", formulation=formulation, mu11=0.35, mu33=0.6,
                           mu55=0.02, mu66=0.0, mu15=0.02 if formulation == "kirchhoff" else 0.0,
-                          rho=0.0, g=0.0)
+                          g=0.0)
+    # No air: a configuration file describes a parachute in air (the loader wants rho > 0,
+    # for a finite descent speed), so the vacuum is made by replace(), which does not check.
+    system = pj.replace(system, rho=0.0)
     y0 = jnp.array([1.0, -0.5, 6.0, 0.4, -0.7, 0.9, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     ts = jnp.linspace(0.0, 20.0, 401)
     sol = pj.simulate(system, y0, ts, config=pj.SolverConfig("dopri8", rtol=1e-12, atol=1e-12))

@@ -9,7 +9,6 @@ The reference process and the workers share a JAX persistent compilation cache i
 temporary folder, so the engine is compiled once for the module (the workers load it).
 """
 
-import json
 import os
 import signal
 import subprocess
@@ -24,7 +23,6 @@ import paradyn_jax as pj  # noqa: E402
 from paradyn_jax.cli import main  # noqa: E402
 from paradyn_jax.batch import DaskExecutor  # noqa: E402
 from paradyn_jax.batch.dask import MISSING_EXTRA, plan, worker_status  # noqa: E402
-from paradyn_jax.presets import personnel_config  # noqa: E402
 from paradyn_jax.batch.file import read  # noqa: E402
 
 N = 32
@@ -40,10 +38,8 @@ def env(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def config(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cluster") / "system.json"
-    path.write_text(json.dumps(personnel_config("flat_circular", Cmq=-0.08)))
-    return str(path)
+def config(flat_circular_config):
+    return flat_circular_config
 
 
 @pytest.fixture(scope="module")

@@ -75,6 +75,19 @@ def solver_config(args):
         raise CommandError(f"--{one_line(e)}") from None
 
 
+def finite_float(text: str, where: str) -> float:
+    """``text`` as a finite float, or a refusal ``WHERE: ... is not a number / finite``."""
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise CommandError(f"{where}: {text.strip()!r} is not a number") from None
+    if not math.isfinite(v):
+        raise CommandError(f"{where}: must be finite, got {text.strip()}")
+    return v
+
+
 def parse_assignments(items, what: str) -> dict:
     """``NAME=VALUE`` items to a dict: the one grammar of ``--sigma``, ``--guess``, ``--set``.
 
@@ -84,8 +97,6 @@ def parse_assignments(items, what: str) -> dict:
     Values are floats (tuples of floats for vectors); a name given twice, a missing ``=``, a
     non-number or a non-finite number is refused naming ``what`` (the flag).
     """
-    import math
-
     out: dict = {}
     last = None
     for item in items or ():
@@ -105,12 +116,7 @@ def parse_assignments(items, what: str) -> dict:
                 raise CommandError(f"{what} {part}: expected NAME=VALUE")
             else:
                 text = part
-            try:
-                v = float(text)
-            except ValueError:
-                raise CommandError(f"{what} {last}: {text.strip()!r} is not a number") from None
-            if not math.isfinite(v):
-                raise CommandError(f"{what} {last}: must be finite, got {text.strip()}")
+            v = finite_float(text, f"{what} {last}")
             if sep:
                 out[last] = v
             else:

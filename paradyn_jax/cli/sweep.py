@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import math
 import os
 
 import numpy as np
 
 from ..errors import CommandError
 from ..solver_config import SWEEP
-from .common import add_solver_args, enable_x64, solver_config
+from .common import add_solver_args, enable_x64, finite_float, solver_config
 
 
 def register(sub) -> None:
@@ -68,23 +67,13 @@ def _parse_spec(spec: str, flag: str, form: str, count: int) -> tuple[str, list[
     return name.strip(), parts
 
 
-def _finite_float(text: str, spec: str, flag: str, what: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise CommandError(f"{flag} {spec}: {what} must be a number") from None
-    if not math.isfinite(v):
-        raise CommandError(f"{flag} {spec}: {what} must be finite")
-    return v
-
-
 def parse_grid(specs) -> list[dict]:
     """``--grid NAME=START:STOP:N`` axes."""
     axes = []
     for spec in specs:
         name, (a, b, c) = _parse_spec(spec, "--grid", "NAME=START:STOP:N", 3)
-        start = _finite_float(a, spec, "--grid", "START")
-        stop = _finite_float(b, spec, "--grid", "STOP")
+        start = finite_float(a, f"--grid {spec}: START")
+        stop = finite_float(b, f"--grid {spec}: STOP")
         try:
             n = int(c)
         except ValueError:
@@ -100,8 +89,8 @@ def parse_random(specs) -> list[dict]:
     out = []
     for spec in specs:
         name, (a, b) = _parse_spec(spec, "--random", "NAME=LO:HI", 2)
-        lo = _finite_float(a, spec, "--random", "LO")
-        hi = _finite_float(b, spec, "--random", "HI")
+        lo = finite_float(a, f"--random {spec}: LO")
+        hi = finite_float(b, f"--random {spec}: HI")
         if not hi >= lo:
             raise CommandError(f"--random {spec}: need LO <= HI")
         out.append({"name": name, "lo": lo, "hi": hi})
