@@ -14,21 +14,22 @@ import paradyn_jax as pj
 from paradyn_jax import stability as st
 from paradyn_jax.aero import pchip
 from paradyn_jax.cli import main
+from paradyn_jax.cli.stability import analyse
 from paradyn_jax.kinematics import pitch
 from paradyn_jax.presets import personnel_config
 
 
 def _trim(system, alpha_guess_deg=None):
-    """The trim part of :func:`stability.analyse`: one compiled program (trim, linearisation,
-    eigenvalues and their derivatives) serves every system and start in this module."""
-    return st.analyse(system, alpha_guess_deg)["trim"]
+    """The trim part of :func:`paradyn_jax.cli.stability.analyse`: one compiled program (trim,
+    linearisation, eigenvalues and their derivatives) serves every system and start here."""
+    return analyse(system, alpha_guess_deg)["trim"]
 
 
 _vector_field = jax.jit(pj.vector_field)
 
 
 def _system(canopy="flat_circular", **kw):
-    return st.canonical(pj.personnel(canopy, **kw))
+    return pj.personnel(canopy, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -45,12 +46,12 @@ def flat():
 
 @pytest.fixture(scope="module")
 def flat_report(flat):
-    return st.analyse(flat)
+    return analyse(flat)
 
 
 @pytest.fixture(scope="module")
 def aero_report(aero):
-    return st.analyse(aero)
+    return analyse(aero)
 
 
 def _extrema(ts, th, t_skip):
@@ -104,7 +105,7 @@ def test_flat_circular_without_munk_moment_trims_at_the_zero_of_cn():
              "CN": list(np.asarray(s.aero_CN))}
     table["CN"][3] += 0.015
     cfg["canopy"]["aero"] = table
-    u = st.canonical(pj.load_system(cfg))
+    u = pj.load_system(cfg)
     root = _cn_root(u, 11.0, 19.0)
     assert 10.5 < root < 14.9
     tr = _trim(u)
@@ -184,7 +185,7 @@ def test_modes_of_vertical_descent(aero, aero_report):
 
 
 def test_flat_circular_vertical_descent_is_statically_unstable():
-    report = st.analyse(_system("flat_circular", Cmq=-0.08), 0.0)
+    report = analyse(_system("flat_circular", Cmq=-0.08), 0.0)
     assert report["trim"]["alpha_deg"] == pytest.approx(0.0, abs=1e-12)
     lon = [m for m in report["modes"] if m["plane"] == "longitudinal"]
     assert any(m["kind"] == "real" and not m["stable"] for m in lon)   # divergence in alpha

@@ -11,7 +11,6 @@ import paradyn_jax as pj
 from paradyn_jax.cli import main
 from paradyn_jax.cli.stability import load_table1, table1_system
 from paradyn_jax.presets import personnel_config
-from paradyn_jax.stability import canonical
 
 # (case, canopy, model, mu11, mu33, l_p, printed damping ratio, period s, amplitude deg) as
 # printed in the paper's Table 1; None where it prints words.
@@ -118,7 +117,7 @@ def test_tory_ayres_is_more_damped_than_kirchhoff(table1_run):
 
 
 def _mean_damping_and_period(mu11, mu33):
-    r = pj.assess(canonical(pj.personnel("flat_circular", mu11=mu11, mu33=mu33, Cmq=-0.08)))
+    r = pj.assess(pj.personnel("flat_circular", mu11=mu11, mu33=mu33, Cmq=-0.08))
     assert r["class"] in ("convergent", "limit_cycle"), (mu11, mu33, r["class"])
     return r["damping_ratio"], r["period_s"]
 

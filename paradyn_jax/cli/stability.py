@@ -14,7 +14,9 @@ import json
 import math
 import os
 
-from . import CommandError
+from ..errors import CommandError, ParadynError
+from ..io import json_safe, write_json
+from ..solver_config import TRAJECTORY
 from .common import enable_x64
 
 
@@ -34,15 +36,6 @@ def _check_release(args) -> None:
         raise CommandError(f"--theta0: must be within (-90, 90) deg, got {args.theta0:g}")
 
 
-def _write_json(path: str, obj) -> None:
-    from ..io import atomic_path
-
-    text = json.dumps(obj, indent=2, allow_nan=False) + "\n"
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-
-
 def _check_out(path: str | None, flag: str = "--json") -> None:
     """Refuse an output path whose folder is missing before any work is done."""
     if path is None:
@@ -60,17 +53,6 @@ def _fmt(x, spec=".4g", none="-"):
     if isinstance(x, float) and not math.isfinite(x):
         return none
     return format(x, spec)
-
-
-def _clean(obj):
-    """NaN and infinities to None, recursively (JSON has neither)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
 
 
 def _add_release_args(p) -> None:
@@ -129,9 +111,93 @@ def register(sub) -> None:
 
 
 # ----------------------------------------------------------------------- stability ----
-def _stability_text(report: dict, system) -> str:
+def analyse(system, alpha_guess_deg=None, sensitivity_names=None,
+            with_sensitivities: bool = True, large_disturbance: bool = False,
+            theta0_deg: float = 30.0, t1: float = 60.0, config=None) -> dict:
+    """Trim, modes and pendulum sensitivities of ``system`` as one JSON-ready dictionary
+    (the ``paradyn stability --json`` report; :func:`paradyn_jax.io.json_safe`, so undefined
+    numbers are None): ``trim``, ``pendulum``, ``modes`` (see
+    :func:`paradyn_jax.stability.modes`), ``state_names``, ``A`` (9x9,
+    :data:`paradyn_jax.stability.STATE_NAMES`), ``sensitivities`` (the ``parameters`` of
+    :func:`paradyn_jax.stability.sensitivities`) and, with ``large_disturbance``,
+    ``large_disturbance`` (:func:`paradyn_jax.stability.large_disturbance_sensitivities` from
+    a ``theta0_deg`` release integrated to ``t1`` s with the solver ``config``, default
+    :data:`paradyn_jax.solver_config.TRAJECTORY`)."""
+    import equinox as eqx
+    import numpy as np
+
+    from .. import stability as st
+
+    if with_sensitivities:
+        sens, mode = st.sensitivities_with_mode(system, sensitivity_names, alpha_guess_deg)
+    else:
+        mode = eqx.filter_jit(st.pendulum_mode)(system,
+                                                st.alpha_guess_array(system, alpha_guess_deg))
+    tr = mode.trim
+    alpha = float(tr.alpha_deg)
+    glide = alpha > 1e-6
+    cn0 = float(eqx.filter_jit(st.cn_zero_deg)(system, tr.alpha_deg)) if glide else math.nan
+    start = (float(eqx.filter_jit(st.default_alpha_guess_deg)(system))
+             if alpha_guess_deg is None else float(alpha_guess_deg))
+    report = {
+        "trim": {
+            "kind": "steady_glide" if glide else "vertical_descent",
+            "alpha_deg": alpha,
+            "speed": float(tr.speed),
+            "theta_deg": float(tr.theta_deg),
+            "glide_angle_deg": float(tr.glide_angle_deg),
+            "u": float(tr.state[0]), "w": float(tr.state[2]),
+            "state": np.asarray(tr.state, dtype=float),
+            "cn_zero_deg": cn0,
+            "alpha_shift_deg": alpha - cn0,
+            "start_alpha_deg": start,
+            "converged": bool(tr.converged),
+            "residual": float(tr.residual),
+            "iterations": int(tr.iterations),
+        },
+        "pendulum": {
+            "eigenvalue": [float(mode.eigenvalue.real), float(mode.eigenvalue.imag)],
+            "damping_ratio": float(mode.damping_ratio),
+            "period_s": float(mode.period_s),
+            "oscillatory": bool(mode.oscillatory),
+        },
+        "modes": st.modes(system, tr, mode.A),
+        "state_names": list(st.STATE_NAMES),
+        "A": np.asarray(mode.A, dtype=float),
+    }
+    if with_sensitivities:
+        report["sensitivities"] = sens["parameters"]
+    if large_disturbance:
+        report["large_disturbance"] = st.large_disturbance_sensitivities(
+            system, sensitivity_names, theta0_deg=theta0_deg, t1=t1, config=config)
+        report["large_disturbance"].update(theta0_deg=float(theta0_deg), t1=float(t1))
+    return json_safe(report)
+
+
+def _sensitivity_lines(report: dict) -> list[str]:
+    """The table of exact derivatives, one row per parameter; the large-disturbance and
+    finite-difference columns where the report has them."""
+    large, check = report.get("large_disturbance"), report.get("check")
+    columns = [("value", 10, lambda n, d: format(d["value"], ".4g")),
+               ("dzeta/dp", 12, lambda n, d: _fmt(d["dzeta"], ".5g")),
+               ("dT/dp", 12, lambda n, d: _fmt(d["dT"], ".5g")),
+               ("p/zeta dzeta/dp", 16, lambda n, d: _fmt(d["normalised_dzeta"], ".4f")),
+               ("p/T dT/dp", 10, lambda n, d: _fmt(d["normalised_dT"], ".4f"))]
+    if large:
+        columns.append(("dxi_mean/dp", 12,
+                        lambda n, d: _fmt(large["parameters"][n]["dxi"], ".5g")))
+    if check:
+        columns.append(("fd rel err", 10, lambda n, d: _fmt(check[n]["max_rel_err"], ".1e")))
+    lines = [f"  {'parameter':12s}" + "".join(f" {head:>{width}s}" for head, width, _ in columns)]
+    for name, d in report["sensitivities"].items():
+        lines.append(f"  {name:12s}" + "".join(f" {cell(name, d):>{width}s}"
+                                               for _, width, cell in columns))
+    return lines
+
+
+def _stability_text(report: dict, label: str, formulation: str) -> str:
     tr = report["trim"]
-    lines = [f"{report.get('config', 'system')} ({system.formulation})"]
+    lines = [f"{label} ({formulation})"]
     if tr["kind"] == "vertical_descent":
         lines.append(f"trim: vertical descent at {tr['speed']:.4f} m/s "
                      f"(residual {tr['residual']:.1e})")
@@ -153,27 +219,11 @@ def _stability_text(report: dict, system) -> str:
                      f"{_fmt(m['damping_ratio'], '.4f'):>8s} {_fmt(m['period_s'], '.3f'):>9s} "
                      f"{_fmt(m['time_to_half_s'], '.3g'):>8s}  {' '.join(m['dominant'])}")
     pend = report["pendulum"]
-    sens = report.get("sensitivities")
-    large = report.get("large_disturbance")
-    if sens:
+    if report.get("sensitivities"):
         lines.append(f"pendulum mode: zeta {pend['damping_ratio']:.5f}, period "
                      f"{_fmt(pend['period_s'], '.4f')} s; exact derivatives (autodiff):")
-        head = (f"  {'parameter':12s} {'value':>10s} {'dzeta/dp':>12s} {'dT/dp':>12s} "
-                f"{'p/zeta dzeta/dp':>16s} {'p/T dT/dp':>10s}")
-        if large:
-            head += f" {'dxi_mean/dp':>12s}"
-        if "check" in report:
-            head += f" {'fd rel err':>10s}"
-        lines.append(head)
-        for name, d in sens.items():
-            row = (f"  {name:12s} {d['value']:>10.4g} {_fmt(d['dzeta'], '.5g'):>12s} "
-                   f"{_fmt(d['dT'], '.5g'):>12s} {_fmt(d['normalised_dzeta'], '.4f'):>16s} "
-                   f"{_fmt(d['normalised_dT'], '.4f'):>10s}")
-            if large:
-                row += f" {_fmt(large['parameters'][name]['dxi'], '.5g'):>12s}"
-            if "check" in report:
-                row += f" {_fmt(report['check'][name]['max_rel_err'], '.1e'):>10s}"
-            lines.append(row)
+        lines += _sensitivity_lines(report)
+    large = report.get("large_disturbance")
     if large:
         lines.append(f"large disturbance (theta0 {large['theta0_deg']:g} deg, t1 "
                      f"{large['t1']:g} s): {large['class']}, mean damping ratio "
@@ -199,30 +249,29 @@ def run_stability(args) -> int:
         names = tuple(n.strip() for n in args.params.split(",") if n.strip())
         if not names:
             raise CommandError("--params: give at least one name")
-        for n in names:
-            try:
-                st.parameter_value(system, n)
-            except ValueError as e:
-                raise CommandError(f"--params: {e}") from None
-    report = st.analyse(system, args.alpha_guess, names, large_disturbance=not args.no_large,
-                        theta0_deg=args.theta0, t1=args.t1)
+        try:
+            names = st.parameter_names(system, names)
+        except ParadynError as e:
+            raise CommandError(f"--params: {e}") from None
+    report = analyse(system, args.alpha_guess, names, large_disturbance=not args.no_large,
+                     theta0_deg=args.theta0, t1=args.t1, config=TRAJECTORY)
     if not report["trim"]["converged"]:
         raise CommandError(f"{args.config}: the trim did not converge (residual "
                            f"{report['trim']['residual']:.3g}); try another --alpha-guess")
     if args.check:
         fd = st.finite_difference_sensitivities(system, names, args.alpha_guess)
-        report["check"] = {}
+        check = {}
         for n, (dz, dT, h) in fd.items():
             a = report["sensitivities"][n]
             errs = [abs(x - y) / max(abs(y), 1e-12) for x, y in ((a["dzeta"], dz), (a["dT"], dT))
                     if x is not None]
-            report["check"][n] = {"dzeta_fd": dz, "dT_fd": dT, "step": h,
-                                  "max_rel_err": max(errs) if errs else None}
-    report = _clean(report)
+            check[n] = {"dzeta_fd": dz, "dT_fd": dT, "step": h,
+                        "max_rel_err": max(errs) if errs else None}
+        report["check"] = json_safe(check)
     report["config"] = pj.to_config(system)
-    print(_stability_text(report, system))
+    print(_stability_text(report, args.config, system.formulation))
     if args.json:
-        _write_json(args.json, report)
+        write_json(args.json, report)
         print(f"wrote {args.json}")
     return 0
 
@@ -247,15 +296,14 @@ def _assess_line(r: dict) -> str:
 def run_assess(args) -> int:
     enable_x64()
     import paradyn_jax as pj
-    from ..stability import canonical
 
     _check_release(args)
     _check_out(args.json)
     system = pj.load_system(args.config)
-    result = _clean(dict(pj.assess(canonical(system), theta0_deg=args.theta0, t1=args.t1)))
+    result = pj.assess(system, theta0_deg=args.theta0, t1=args.t1, config=TRAJECTORY)
     print(f"{args.config}: {_assess_line(result)}")
     if args.json:
-        _write_json(args.json, result)
+        write_json(args.json, result)
         print(f"wrote {args.json}")
     return 0
 
@@ -277,8 +325,7 @@ def table1_system(case: dict, table: dict | None = None):
     table = load_table1() if table is None else table
     return pj.personnel(case["canopy"], mu11=case["mu11"], mu33=case["mu33"],
                         mu55=table["mu55"], mu15=table["mu15"], Cmq=case["l_p"],
-                        formulation=case["formulation"],
-                        name=f"table1-case{case['case']}")
+                        formulation=case["formulation"])
 
 
 def run_table1_cases(theta0_deg: float = 30.0, t1: float = 60.0) -> list[dict]:
@@ -286,20 +333,19 @@ def run_table1_cases(theta0_deg: float = 30.0, t1: float = 60.0) -> list[dict]:
     dictionaries with ``case``, ``canopy``, ``model``, ``formulation``, ``mu11``, ``mu33``,
     ``l_p`` and the printed values under ``paper`` added."""
     import paradyn_jax as pj
-    from ..stability import canonical
 
     table = load_table1()
     rows = []
     for case in table["cases"]:
-        system = canonical(table1_system(case, table))
-        result = dict(pj.assess(system, theta0_deg=theta0_deg, t1=t1))
+        system = table1_system(case, table)
+        result = pj.assess(system, theta0_deg=theta0_deg, t1=t1, config=TRAJECTORY)
         row = {"case": case["case"], "canopy": case["canopy"], "model": case["model"],
                "formulation": case["formulation"], "mu11": case["mu11"],
                "mu33": case["mu33"], "mu55": table["mu55"], "mu15": table["mu15"],
                "l_p": case["l_p"]}
         row.update(result)
         row["paper"] = dict(case["printed"])
-        rows.append(_clean(row))
+        rows.append(json_safe(row))
     return rows
 
 
@@ -326,16 +372,15 @@ def _trajectories(rows, theta0_deg, t1):
 
     import paradyn_jax as pj
     from ..kinematics import pitch
-    from ..stability import canonical
 
     table = load_table1()
     n = int(round(t1 / 0.01)) + 1
     ts = np.linspace(0.0, t1, n)
     out = {}
     for case in table["cases"]:
-        system = canonical(table1_system(case, table))
-        sol = pj.simulate(system, pj.initial_state(system, theta0_deg), ts, rtol=1e-8,
-                          atol=1e-10, throw=False, max_steps=200_000)
+        system = table1_system(case, table)
+        sol = pj.simulate(system, pj.initial_state(system, theta0_deg), ts, config=TRAJECTORY,
+                          throw=False)
         th = np.degrees(np.asarray(pitch(sol.ys[:, 6:10])))
         out[case["case"]] = (ts, np.where(np.isfinite(th), th, np.nan))
     return out
@@ -409,7 +454,7 @@ def run_table1(args) -> int:
     rows = run_table1_cases(args.theta0, args.t1)
     print(_table1_text(rows))
     if args.json:
-        _write_json(args.json, rows)
+        write_json(args.json, rows)
         print(f"wrote {args.json}")
     if args.plots:
         written = _plot_table1(rows, args.plots, args.theta0, args.t1)

@@ -1,0 +1,76 @@
+"""Linear stability: trim, small-disturbance modes and exact sensitivities (the linear half of
+the paper's stability study; docs/model.md sections 4-7).
+
+Everything here is built on :func:`paradyn_jax.vector_field`, so it holds for every
+formulation (``kirchhoff``, Eqs. 9-10; ``tory_ayres``, Eqs. 11-12; ``none``). One module per
+step of the study:
+
+- :mod:`.equilibrium`: the planar steady state (:func:`trim`; vertical descent, or the steady
+  glide of a canopy unstable at ``alpha = 0``), differentiable by the implicit function
+  theorem;
+- :mod:`.linearisation`: the exact nine-state Jacobian about it (:func:`linearize`) and its
+  longitudinal and lateral blocks;
+- :mod:`.modal`: eigenvalues with their derivative, the pendulum mode
+  (:func:`pendulum_mode`) and the table of every mode (:func:`modes`);
+- :mod:`.sensitivity`: exact derivatives of the pendulum mode (:func:`sensitivities`) and of
+  the large-disturbance metrics (:func:`large_disturbance_sensitivities`).
+
+The ``paradyn stability`` report (JSON) is built by :mod:`paradyn_jax.cli.stability`.
+"""
+
+from ..system import value as parameter_value  # the name of the first release
+from .equilibrium import Trim as Trim
+from .equilibrium import alpha_guess_array as alpha_guess_array
+from .equilibrium import cn_zero_deg as cn_zero_deg
+from .equilibrium import default_alpha_guess_deg as default_alpha_guess_deg
+from .equilibrium import planar_state as planar_state
+from .equilibrium import trim as trim
+from .equilibrium import trim_residual as trim_residual
+from .linearisation import LATERAL as LATERAL
+from .linearisation import LONGITUDINAL as LONGITUDINAL
+from .linearisation import STATE_NAMES as STATE_NAMES
+from .linearisation import STATE_UNITS as STATE_UNITS
+from .linearisation import blocks as blocks
+from .linearisation import linearize as linearize
+from .linearisation import reduced_vector_field as reduced_vector_field
+from .modal import PendulumMode as PendulumMode
+from .modal import eig as eig
+from .modal import eigvals as eigvals
+from .modal import modes as modes
+from .modal import pendulum_mode as pendulum_mode
+from .sensitivity import SENSITIVITY_PARAMETERS as SENSITIVITY_PARAMETERS
+from .sensitivity import default_parameters as default_parameters
+from .sensitivity import finite_difference_sensitivities as finite_difference_sensitivities
+from .sensitivity import large_disturbance_sensitivities as large_disturbance_sensitivities
+from .sensitivity import parameter_names as parameter_names
+from .sensitivity import sensitivities as sensitivities
+from .sensitivity import sensitivities_with_mode as sensitivities_with_mode
+
+__all__ = [
+    # equilibrium
+    "Trim", "trim", "trim_residual", "planar_state", "default_alpha_guess_deg",
+    "alpha_guess_array", "cn_zero_deg",
+    # linearisation
+    "STATE_NAMES", "STATE_UNITS", "LONGITUDINAL", "LATERAL", "linearize",
+    "reduced_vector_field", "blocks",
+    # modal
+    "eig", "eigvals", "PendulumMode", "pendulum_mode", "modes",
+    # sensitivity
+    "SENSITIVITY_PARAMETERS", "default_parameters", "parameter_names", "parameter_value",
+    "sensitivities", "sensitivities_with_mode", "finite_difference_sensitivities",
+    "large_disturbance_sensitivities",
+]
+
+
+def __getattr__(name):
+    # ``analyse`` (the command's JSON report) moved to paradyn_jax.cli.stability; kept here,
+    # with a warning, for the callers of the first release (paradyn_jax/cli/demo.py).
+    if name == "analyse":
+        import warnings
+
+        from ..cli.stability import analyse
+
+        warnings.warn("paradyn_jax.stability.analyse moved to paradyn_jax.cli.stability.analyse",
+                      DeprecationWarning, stacklevel=2)
+        return analyse
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
