@@ -67,6 +67,7 @@ def _eigvals_jvp(primals, tangents):
     return w, jnp.diagonal(F, axis1=-2, axis2=-1)
 
 
+# ----------------------------------------------------------------- pendulum mode ----
 def _scaled_components(w, V, speed, velocity_rows, rate_rows, xp=jnp):
     """|eigenvector| components made comparable (velocities / speed, rates / |lambda|),
     normalised to a largest component of 1 per mode; shape like ``V`` (``xp``: jnp or np)."""
