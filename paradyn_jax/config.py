@@ -121,8 +121,11 @@ def _aero_table(aero: Any, path: str) -> tuple[str | None, list, list, list]:
     n = len(alpha)
     if n < 3:
         _fail(f"{path}.alpha_deg", f"needs at least 3 points, has {n}")
-    CT = _numbers(aero["CT"], f"{path}.CT", n)
-    CN = _numbers(aero["CN"], f"{path}.CN", n)
+    CT, CN = (_numbers(aero[c], f"{path}.{c}") for c in ("CT", "CN"))
+    for c, values in (("CT", CT), ("CN", CN)):
+        if len(values) != n:
+            _fail(f"{path}.alpha_deg, {path}.{c}", f"must have as many entries, "
+                  f"have {n} and {len(values)}")
     # The grid covers [0, 180] exactly: first 0, last 180, strictly increasing between.
     for i, end in ((0, 0.0), (n - 1, 180.0)):
         if alpha[i] != end:

@@ -5,6 +5,8 @@ Coefficient tables are plain tuples, checked once when a configuration is loaded
 
 from __future__ import annotations
 
+from .errors import ConfigError
+
 #: Angle-of-attack grid of both presets, degrees.
 PRESET_ALPHA_DEG = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0,
                     120.0, 150.0, 180.0)
@@ -44,8 +46,8 @@ def personnel_config(canopy: str = "flat_circular", **overrides) -> dict:
     ``overrides`` are flat names: any of ``mu11 mu33 mu55 mu15 mu66`` (added mass), ``D0 Cmq
     z_cp`` (canopy), ``rho g wind_ned`` (environment), ``formulation`` or ``name``.
     """
-    if canopy not in AERO_PRESETS:
-        raise ValueError(f"canopy: must be one of {sorted(AERO_PRESETS)}, got {canopy!r}")
+    if not isinstance(canopy, str) or canopy not in AERO_PRESETS:
+        raise ConfigError(f"canopy: must be one of {', '.join(AERO_PRESETS)}, got {canopy!r}")
     config = {
         "name": f"personnel-{canopy}",
         "bodies": [dict(b) for b in PERSONNEL_BODIES],
@@ -66,5 +68,7 @@ def personnel_config(canopy: str = "flat_circular", **overrides) -> dict:
             if key in ("formulation", "name"):
                 config[key] = value
             else:
-                raise ValueError(f"personnel: unknown override {key!r}")
+                raise ConfigError(f"{key}: unknown override of personnel (known: "
+                                  f"{', '.join(n for ns in sections.values() for n in ns)}, "
+                                  "formulation, name)")
     return config

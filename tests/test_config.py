@@ -79,7 +79,7 @@ REFUSALS = [
      "canopy.aero.alpha_deg[1], canopy.aero.alpha_deg[2]: must be strictly increasing"),
     ("table lengths", lambda c: c["canopy"].__setitem__(
         "aero", {"alpha_deg": [0, 30, 180], "CT": [0.8, 0.6], "CN": [0, 0.2, 0]}),
-     "canopy.aero.CT: must have 3 entries"),
+     "canopy.aero.alpha_deg, canopy.aero.CT: must have as many entries, have 3 and 2"),
     ("CN at zero", lambda c: c["canopy"].__setitem__(
         "aero", {"alpha_deg": [0, 30, 180], "CT": [0.8, 0.6, -0.4], "CN": [0.1, 0.2, 0]}),
      "canopy.aero.CN[0]: must be 0"),
