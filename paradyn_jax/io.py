@@ -9,25 +9,43 @@ import math
 import os
 import tempfile
 
+from .errors import ParadynError
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = ""):
     """Yield a temporary path beside ``path``; on success rename it onto ``path``, on error
-    delete it."""
+    delete it.
+
+    Raises:
+        ParadynError: naming ``path`` when its folder does not exist or is not a folder, or
+            when the temporary file cannot be created or renamed onto ``path`` (an
+            ``OSError`` there is the user's path, not a bug). Errors raised by the body of
+            the ``with`` pass through unchanged.
+    """
     path = os.fspath(path)
+    shown = os.path.dirname(path) or "."
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
-        raise OSError(f"{path}: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=suffix + ".tmp",
-                               dir=folder)
+        what = "is not a folder" if os.path.exists(folder) else "does not exist"
+        raise ParadynError(f"{path}: cannot write: folder {shown} {what}")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.",
+                                   suffix=suffix + ".tmp", dir=folder)
+    except OSError as e:
+        raise ParadynError(f"{path}: cannot write: cannot create a temporary file in "
+                           f"{shown}: {e.strerror or e}") from None
     os.close(fd)
     try:
         yield tmp
         # mkstemp creates 0600; give the result the mode a plain open() would.
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        try:
+            os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, path)
+        except OSError as e:
+            raise ParadynError(f"{path}: cannot write: {e.strerror or e}") from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.remove(tmp)
