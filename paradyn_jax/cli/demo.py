@@ -120,7 +120,7 @@ def run(args) -> int:
     from ..batch import file as sweep_file
     from ..io import atomic_path, write_json
     from ..solver_config import SWEEP
-    from ..stability import analyse
+    from .stability import analyse
     from .stability import _plot_table1, _table1_text, run_table1_cases
     from .sweep import plot_sweep_figure
 

@@ -41,12 +41,12 @@ def run(args) -> int:
             raise CommandError(f"--{name}: must be finite")
     if not args.t1 > 0 or not args.dt > 0:
         raise CommandError("--t1 and --dt must be > 0")
-    config = solver_config(args)
+    solve = solver_config(args)
     system = pj.load_system(args.config)
     n = int(round(args.t1 / args.dt)) + 1
     ts = np.linspace(0.0, args.t1, n)
     y0 = pj.initial_state(system, args.theta0, phi0_deg=args.phi0)
-    sol = pj.simulate(system, y0, ts, config=config, throw=False)
+    sol = pj.simulate(system, y0, ts, config=solve, throw=False)
     if not bool(sol.ok):
         raise SolveError(f"{args.config}: the solve failed ({sol.status}); nothing written")
     ys = np.asarray(sol.ys)
@@ -63,9 +63,9 @@ def run(args) -> int:
                 f.attrs["theta0_deg"] = args.theta0
                 f.attrs["phi0_deg"] = args.phi0
                 f.attrs["state_names"] = json.dumps(STATE_NAMES)
-                f.attrs["solver_config"] = json.dumps(config.to_record())
-                f.attrs["solver"] = config.solver_name
-                f.attrs["rtol"], f.attrs["atol"] = config.rtol, config.atol
+                f.attrs["solver_config"] = json.dumps(solve.to_record())
+                f.attrs["solver"] = solve.solver_name
+                f.attrs["rtol"], f.attrs["atol"] = solve.rtol, solve.atol
                 f.create_dataset("time", data=ts).attrs["units"] = "s"
                 f.create_dataset("state", data=ys).attrs["units"] = "docs/model.md section 1 layout (SI)"
                 for i, name in enumerate(("psi", "theta", "phi")):

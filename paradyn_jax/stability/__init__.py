@@ -60,17 +60,3 @@ __all__ = [
     "sensitivities", "sensitivities_with_mode", "finite_difference_sensitivities",
     "large_disturbance_sensitivities",
 ]
-
-
-def __getattr__(name):
-    # ``analyse`` (the command's JSON report) moved to paradyn_jax.cli.stability; kept here,
-    # with a warning, for the callers of the first release (paradyn_jax/cli/demo.py).
-    if name == "analyse":
-        import warnings
-
-        from ..cli.stability import analyse
-
-        warnings.warn("paradyn_jax.stability.analyse moved to paradyn_jax.cli.stability.analyse",
-                      DeprecationWarning, stacklevel=2)
-        return analyse
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
