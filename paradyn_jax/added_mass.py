@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .errors import ConfigError
 from .mass import AxisymmetricMass
 
 
@@ -36,7 +37,8 @@ def added_mass_tensor(system) -> AxisymmetricMass:
     if system.formulation == "none":
         zero = jnp.zeros_like(A11)
         return AxisymmetricMass(zero, zero, zero, zero, zero)
-    raise ValueError(f"formulation: unknown {system.formulation!r}")
+    raise ConfigError(f"formulation: must be one of kirchhoff, tory_ayres, none, got "
+                      f"{system.formulation!r}")
 
 
 def shift_origin(A11, A33, A55, A15, d):
