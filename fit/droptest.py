@@ -504,27 +504,17 @@ def _numeric_dataset(ds, where: str) -> np.ndarray:
     return np.asarray(ds[()], dtype=np.float64)
 
 
-def _dataset(f, name: str, where: str, required: bool = True):
+def _member(f, name: str, where: str, kind: str, required: bool = True):
+    """``f[name]`` if it is an HDF5 ``kind`` (``"dataset"`` or ``"group"``); ``None`` when it
+    is absent and not ``required``."""
     import h5py
     if name not in f:
         if required:
-            raise _Problem(where, "missing required dataset")
+            raise _Problem(where, f"missing required {kind}")
         return None
     obj = f[name]
-    if not isinstance(obj, h5py.Dataset):
-        raise _Problem(where, f"must be a dataset, is a {type(obj).__name__}")
-    return obj
-
-
-def _group(f, name: str, where: str, required: bool = True):
-    import h5py
-    if name not in f:
-        if required:
-            raise _Problem(where, "missing required group")
-        return None
-    obj = f[name]
-    if not isinstance(obj, h5py.Group):
-        raise _Problem(where, f"must be a group, is a {type(obj).__name__}")
+    if not isinstance(obj, h5py.Dataset if kind == "dataset" else h5py.Group):
+        raise _Problem(where, f"must be a {kind}, is a {type(obj).__name__}")
     return obj
 
 
@@ -540,7 +530,7 @@ def _read_file(f) -> DropTest:
     source = None if source is None else _string(source, "attribute 'source' of /")
     created = _string(f.attrs.get("created", ""), "attribute 'created' of /")
 
-    system = _group(f, "system", "group /system")
+    system = _member(f, "system", "group /system", "group")
     text = _string(_require_attr(system, "config", "/system"), "attribute 'config' of /system")
     try:
         config = json.loads(text)
@@ -548,7 +538,7 @@ def _read_file(f) -> DropTest:
         raise _Problem("attribute 'config' of /system", f"not valid JSON: {e}") from None
     config = _check_config(config)
 
-    ds = _dataset(f, "time", "dataset /time")
+    ds = _member(f, "time", "dataset /time", "dataset")
     time = _check_time(_numeric_dataset(ds, "dataset /time"))
     if "units" in ds.attrs:
         units = _string(ds.attrs["units"], "attribute 'units' of /time")
@@ -556,7 +546,7 @@ def _read_file(f) -> DropTest:
             raise _Problem("attribute 'units' of /time", f"must be 's', got {units!r}")
     n = time.shape[0]
 
-    group = _group(f, "signals", "group /signals")
+    group = _member(f, "signals", "group /signals", "group")
     signals: dict[str, Signal] = {}
     extras: dict[str, ExtraSignal] = {}
     for name in [k for k in KNOWN_SIGNALS if k in group] + [k for k in group
@@ -590,11 +580,11 @@ def _read_file(f) -> DropTest:
         raise _Problem("group /signals", f"has no known signal (this version knows "
                                          f"{', '.join(KNOWN_SIGNALS)})")
 
-    ds = _dataset(f, "initial_state", "dataset /initial_state", required=False)
+    ds = _member(f, "initial_state", "dataset /initial_state", "dataset", required=False)
     y0 = None if ds is None else _check_initial_state(
         _numeric_dataset(ds, "dataset /initial_state"))
 
-    group = _group(f, "truth", "group /truth", required=False)
+    group = _member(f, "truth", "group /truth", "group", required=False)
     truth = None
     if group is not None:
         truth = _check_attrs(dict(group.attrs.items()), "group /truth")

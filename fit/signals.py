@@ -15,7 +15,9 @@ from typing import Iterable, Mapping
 import jax.numpy as jnp
 from jax import Array
 
-from paradyn_jax.kinematics import euler_angles, rotation_matrix
+from paradyn_jax.kinematics import euler_angles, rotation_matrix, tilt, wrap_angle
+
+from .errors import FitError
 
 #: name -> (number of columns, ``None`` for a (N,) signal; required ``units`` string; meaning).
 KNOWN_SIGNALS: Mapping[str, tuple[int | None, str, str]] = {
@@ -30,7 +32,11 @@ KNOWN_SIGNALS: Mapping[str, tuple[int | None, str, str]] = {
     "vel_ned": (3, "m/s", "ground velocity of O, NED"),
 }
 
-#: Signals whose value is an angle defined modulo 2 pi (residuals are wrapped to (-pi, pi]).
+#: Signals whose value is an angle defined modulo 2 pi: their residuals are wrapped to
+#: (-pi, pi] (:func:`signal_residual`), and so are their noisy samples. The one list: the
+#: fit's residuals, its statistics, its plots and the synthetic noise all read it. ``theta``
+#: (in [-pi/2, pi/2]) and ``tilt`` (in [0, pi]) are angles too but cannot jump by 2 pi, so a
+#: difference of two of them never needs wrapping.
 WRAPPED_SIGNALS = frozenset({"phi", "psi"})
 
 #: Default 1-sigma measurement noise of :func:`fit.synth.synthesize`, in each signal's units.
@@ -53,32 +59,13 @@ def columns_of(name: str) -> int | None:
 
 
 def check_names(names: Iterable[str]) -> tuple[str, ...]:
-    """``names`` as a tuple; a :class:`ValueError` for a name this version does not know."""
+    """``names`` as a tuple; a :class:`fit.errors.FitError` for a name this version does not
+    know."""
     names = tuple(names)
     for name in names:
         if name not in KNOWN_SIGNALS:
-            raise ValueError(f"signal {name!r}: unknown (known: {', '.join(KNOWN_SIGNALS)})")
+            raise FitError(f"signal {name!r}: unknown (known: {', '.join(KNOWN_SIGNALS)})")
     return names
-
-
-def wrap_angle(x: Array) -> Array:
-    """``x`` wrapped to the interval (-pi, pi], rad."""
-    y = jnp.mod(x + jnp.pi, 2 * jnp.pi) - jnp.pi        # [-pi, pi)
-    return jnp.where(y == -jnp.pi, jnp.pi, y)
-
-
-def _safe_sqrt(x: Array) -> Array:
-    """``sqrt(x)`` for ``x >= 0`` with a finite (zero) gradient at 0."""
-    positive = x > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
-
-
-def _tilt(q_wxyz: Array) -> Array:
-    """``acos(R33)`` written as ``2 atan2(sqrt(q1^2 + q2^2), sqrt(q0^2 + q3^2))``: the same
-    angle (``R33 = (q0^2 + q3^2) - (q1^2 + q2^2)`` for a unit quaternion), accurate near 0 and
-    with a finite gradient in exact vertical descent."""
-    q0, q1, q2, q3 = jnp.moveaxis(q_wxyz, -1, 0)
-    return 2.0 * jnp.arctan2(_safe_sqrt(q1**2 + q2**2), _safe_sqrt(q0**2 + q3**2))
 
 
 def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS)
@@ -111,8 +98,7 @@ def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS)
         elif name == "phi":
             out[name] = euler[..., 2]
         elif name == "tilt":
-            norm = jnp.sqrt(jnp.sum(quat**2, axis=-1, keepdims=True))
-            out[name] = _tilt(quat / norm)
+            out[name] = tilt(quat)
         elif name in ("p", "q", "r"):
             out[name] = ys[..., 3 + "pqr".index(name)]
         elif name == "pos_ned":
@@ -125,9 +111,10 @@ def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS)
 
 
 def signal_residual(name: str, measured: Array, predicted: Array) -> Array:
-    """``measured - predicted`` in the signal's units; for ``phi`` and ``psi`` the difference is
-    wrapped to (-pi, pi] so that a jump of 2 pi is no error. NaN (a missing sample) stays NaN:
-    mask it (``jnp.isfinite(measured)``) before summing."""
+    """``measured - predicted`` in the signal's units; for the :data:`WRAPPED_SIGNALS`
+    (``phi``, ``psi``) the difference is wrapped to (-pi, pi]
+    (:func:`paradyn_jax.kinematics.wrap_angle`) so that a jump of 2 pi is no error. NaN (a
+    missing sample) stays NaN: mask it (``jnp.isfinite(measured)``) before summing."""
     check_names((name,))
     d = jnp.asarray(measured) - jnp.asarray(predicted)
     return wrap_angle(d) if name in WRAPPED_SIGNALS else d

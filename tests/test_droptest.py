@@ -128,7 +128,10 @@ def test_drop_is_frozen_and_read_only():
         drop.time[0] = 1.0                                # arrays are read-only
     assert drop.n_samples == N
     assert drop.rate == pytest.approx((N - 1) / 0.78)
-    assert drop.system().name == "personnel-flat_circular"
+    # The system of the file's configuration; its name stays in the configuration (a label
+    # is not part of a System).
+    assert float(drop.system().mu11) == drop.config["added_mass"]["mu11"]
+    assert drop.config["name"] == "personnel-flat_circular"
 
 
 # -- refusals: one crafted file per rule ----------------------------------------------------
