@@ -1,4 +1,6 @@
-"""Shared helpers of the benchmark scripts: float64, timing, machine description, JSON.
+"""Shared pieces of the benchmark scripts: the command line, host devices, float64, the
+benchmark parachute and sweep cases, timing, the header (machine, device, solver
+configuration), JSON.
 
 Timing rules (``benchmarks/README.md``): warm-up first, compile time reported apart from run
 time, ``block_until_ready`` on every JAX result, the median of repeats, the comparator run in
@@ -22,6 +24,26 @@ if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
 
+#: Host devices (``jax_num_cpu_devices``) and Numba threads of the sweep benchmarks.
+DEFAULT_DEVICES = 2
+#: The sweep benchmarks' cases: seed, release pitch (deg), end of each record (s).
+SEED, THETA0, T1 = 0, 30.0, 60.0
+
+
+def host_devices(argv=None) -> int:
+    """Read ``--devices`` from the command line and give JAX that many host (CPU) devices.
+
+    Call before JAX computes anything (the count is fixed when its backend starts), so before
+    :func:`main` parses the rest."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--devices", type=int, default=DEFAULT_DEVICES)
+    known, _ = p.parse_known_args(sys.argv[1:] if argv is None else argv)
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", known.devices)
+    return known.devices
+
+
 def enable_x64():
     import jax
 
@@ -29,13 +51,62 @@ def enable_x64():
     return jax
 
 
-def parser(description: str) -> argparse.ArgumentParser:
+def parser(description: str, *, cases=None, devices=False) -> argparse.ArgumentParser:
+    """The options every script takes; ``cases=(full, quick)`` adds ``--cases`` with those
+    defaults, ``devices`` adds ``--devices`` (read early by :func:`host_devices`)."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--quick", action="store_true", help="a short smoke run (fewer repeats)")
     p.add_argument("--json", metavar="FILE", help="write the results to FILE (JSON)")
     p.add_argument("--repeats", type=int, default=None,
                    help="timed repeats per measurement (default 5, 3 with --quick)")
+    if cases:
+        p.add_argument("--cases", type=int, default=None,
+                       help=f"number of cases (default {cases[0]}, {cases[1]} with --quick)")
+    if devices:
+        p.add_argument("--devices", type=int, default=DEFAULT_DEVICES,
+                       help=f"host devices (and Numba threads) (default {DEFAULT_DEVICES})")
     return p
+
+
+def main(name: str, doc: str, run, report, argv=None, *, configs=None, cases=None,
+         devices=False, arguments=None) -> int:
+    """The command line of a benchmark script: parse the options (:func:`parser`; ``arguments``
+    adds the script's own), print the header (:func:`header`), ``run(args)``, print
+    ``report(result)`` and write the result (with the configurations) to ``--json``.
+
+    ``configs``: name -> :class:`paradyn_jax.SolverConfig` the script solves with, or a
+    function of the parsed options that returns them."""
+    p = parser(doc.splitlines()[0], cases=cases, devices=devices)
+    if arguments is not None:
+        arguments(p)
+    args = p.parse_args(argv)
+    if cases and args.cases is None:
+        args.cases = cases[1] if args.quick else cases[0]
+    configs = configs(args) if callable(configs) else (configs or {})
+    print(header(f"bench_{name}", configs), flush=True)
+    r = run(args)
+    r["configs"] = {k: config_record(c) for k, c in configs.items()}
+    print(report(r))
+    write_json(args.json, r)
+    return 0
+
+
+def parachute():
+    """The benchmark system: the flat circular personnel parachute, Cmq = -0.08, the
+    ``kirchhoff`` added-mass formulation."""
+    import paradyn_jax as pj
+
+    return pj.personnel("flat_circular", Cmq=-0.08, formulation="kirchhoff")
+
+
+def sweep_cases(n: int, seed: int = SEED) -> dict:
+    """The sweep benchmarks' ``n`` cases: ``mu11`` uniform in [0, 0.5], ``mu33`` uniform in
+    [0, 1] (NumPy's default generator, ``seed``)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    mu11 = rng.uniform(0.0, 0.5, n)
+    return {"mu11": mu11, "mu33": rng.uniform(0.0, 1.0, n)}
 
 
 def repeats(args, default=5, quick=3) -> int:
@@ -117,13 +188,37 @@ def machine() -> dict:
             info[name] = getattr(mod, "__version__", "?")
         except ImportError:
             info[name] = None
-    try:
-        import jax
-
-        info["jax_devices"] = [str(d) for d in jax.devices()]
-    except Exception:  # pragma: no cover
-        pass
+    info.update(device())
     return info
+
+
+def device() -> dict:
+    """The JAX devices the benchmark runs on: platform, kind and count."""
+    import jax
+
+    ds = jax.devices()
+    return {"platform": ds[0].platform, "device_kind": ds[0].device_kind,
+            "device_count": len(ds), "jax_devices": [str(d) for d in ds]}
+
+
+def config_record(config) -> dict:
+    """The settings of a :class:`paradyn_jax.SolverConfig`, the adjoint by its type."""
+    rec = config.settings()
+    rec["adjoint"] = type(rec["adjoint"]).__name__
+    return rec
+
+
+def header(title: str, configs: dict | None = None) -> str:
+    """The first lines a script prints: devices, machine, load, versions and, unless
+    ``configs`` is None, every solver configuration it uses (``repr``)."""
+    m = machine()
+    load = f", load {m['loadavg_1_5_15'][0]:.1f}" if m["loadavg_1_5_15"] else ""
+    lines = [f"{title}: {m['device_count']} x {m['device_kind']} ({m['platform']}); "
+             f"{m['cpu']}, {m['cores']} cores{load}",
+             f"  jax {m['jax']}, diffrax {m['diffrax']}, numba {m['numba']}; {m['date']}"]
+    if configs is not None:
+        lines += [f"  {k}: {c!r}" for k, c in configs.items()] or ["  solver: none (no solve)"]
+    return "\n".join(lines)
 
 
 def write_json(path, results: dict) -> None:
