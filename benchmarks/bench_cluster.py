@@ -1,14 +1,16 @@
 """Benchmark: one sweep on this machine, locally (one process sharded over ``--devices`` host
 devices) and on a Dask ``LocalCluster`` of ``--workers`` single-threaded worker processes
 (one device each, started as ``paradyn sweep --scheduler local:N`` does), through
-``pj.sweep(..., client=...)``.
+``pj.sweep(..., executor=DaskExecutor(client))``.
 
     python benchmarks/bench_cluster.py [--quick] [--json FILE] [--cases 1024] [--devices 2]
         [--workers 2] [--chunk 256 --chunk 512 ...]
 
-Cases (as ``bench_sweep.py``): the flat circular personnel parachute, Cmq = -0.08, ``mu11``
-uniform in [0, 0.5] and ``mu33`` uniform in [0, 1] (seed 0), theta0 = 30 deg, t1 = 60 s,
-rtol 1e-6, atol 1e-8, float64, default lanes.
+Cases (as ``bench_sweep.py``: ``_common.parachute``, ``_common.sweep_cases``): the flat
+circular personnel parachute, Cmq = -0.08, ``mu11`` uniform in [0, 0.5] and ``mu33`` uniform
+in [0, 1] (seed 0), theta0 = 30 deg, t1 = 60 s, float64, the sweep default configuration
+(``paradyn_jax.solver_config.SWEEP``: Tsit5, rtol 1e-6, atol 1e-8, PI controller), default
+lanes.
 
 Measured (cases/s): the first sweep (local: compile + run; cluster: worker start-up, import,
 compile + run, the cluster itself already up) and warm sweeps (median of repeats, run
@@ -24,38 +26,21 @@ steadier measure of the work each path does.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
-import sys
 import time
 
+import _common
+from _common import T1, THETA0, enable_x64, machine, parachute, repeats, sweep_cases, table
 
-def _devices_from_argv(argv) -> int:
-    p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--devices", type=int, default=2)
-    known, _ = p.parse_known_args(argv)
-    return known.devices
-
-
-_N_DEV = _devices_from_argv(sys.argv[1:])
-import jax  # noqa: E402
-
-jax.config.update("jax_num_cpu_devices", _N_DEV)
-
-from _common import enable_x64, machine, parser, table, write_json  # noqa: E402
-
+# Host devices must be set before JAX computes anything.
+_N_DEV = _common.host_devices()
 enable_x64()
 import numpy as np  # noqa: E402
 
 import paradyn_jax as pj  # noqa: E402
-
-SEED, THETA0, T1, RTOL, ATOL = 0, 30.0, 60.0, 1e-6, 1e-8
-
-
-def cases(n):
-    rng = np.random.default_rng(SEED)
-    return {"mu11": rng.uniform(0.0, 0.5, n), "mu33": rng.uniform(0.0, 1.0, n)}
+from paradyn_jax.batch import DaskExecutor  # noqa: E402
+from paradyn_jax.solver_config import SWEEP  # noqa: E402
 
 
 def cpu_s() -> float:
@@ -69,10 +54,12 @@ def cpu_total(client) -> float:
     return cpu_s() + (sum(client.run(cpu_s).values()) if client is not None else 0.0)
 
 
-def one(system, c, client=None, **kw):
+def one(system, c, executor=None):
+    """One sweep on ``executor`` (default: this process's lane engine): wall and CPU
+    seconds (with a Dask executor, its workers' too) and the result."""
+    client = getattr(executor, "client", None)
     c0, t0 = cpu_total(client), time.perf_counter()
-    out = pj.sweep(system, c, theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, client=client,
-                   **kw)
+    out = pj.sweep(system, c, theta0_deg=THETA0, t1=T1, config=SWEEP, executor=executor)
     wall = time.perf_counter() - t0
     return wall, cpu_total(client) - c0, out
 
@@ -96,15 +83,15 @@ def agreement(a, b):
 
 
 def run(args) -> dict:
-    from paradyn_jax.distributed import connect, plan
+    from paradyn_jax.batch.dask import connect, plan
 
-    system = pj.personnel("flat_circular", Cmq=-0.08)
-    c = cases(args.cases)
+    system = parachute()
+    c = sweep_cases(args.cases)
     n = args.cases
-    reps = args.repeats or (1 if args.quick else 3)
+    reps = repeats(args, default=3, quick=1)
     r = {"machine": machine(), "cases": n, "devices": _N_DEV, "workers": args.workers,
-         "settings": {"theta0_deg": THETA0, "t1": T1, "rtol": RTOL, "atol": ATOL}}
-    runs = {"local": {}}  # name -> sweep keywords
+         "settings": {"theta0_deg": THETA0, "t1": T1, "rtol": SWEEP.rtol, "atol": SWEEP.atol}}
+    runs = {"local": None}  # name -> executor (None: the local lane engine)
     first = {}
     load = {}
     w, p, ref = one(system, c)
@@ -117,15 +104,15 @@ def run(args) -> dict:
         for chunk in [None] + list(args.chunk):
             bounds, lanes, call = plan(n, args.workers, chunk)
             name = f"chunk {np.diff(bounds).max()} x {len(bounds) - 1}, lanes {lanes}"
-            runs[name] = {"client": client, "chunk_size": chunk}
-            w, p, outs[name] = one(system, c, **runs[name])
+            runs[name] = DaskExecutor(client, chunk_size=chunk)
+            w, p, outs[name] = one(system, c, runs[name])
             first[name], load[name] = (w, p), [os.getloadavg()[0]]
         # Warm runs round-robin, so that a change of the machine's load hits every variant.
         warm = {name: [] for name in runs}
         ratio = {name: [] for name in runs if name != "local"}
         for _ in range(reps):
-            for name, kw in runs.items():
-                w, p, _ = one(system, c, **kw)
+            for name, executor in runs.items():
+                w, p, _ = one(system, c, executor)
                 warm[name].append((w, p))
                 load[name].append(os.getloadavg()[0])
             for name in ratio:
@@ -160,20 +147,13 @@ def report(r) -> str:
 
 
 def main(argv=None) -> int:
-    p = parser(__doc__.splitlines()[0])
-    p.add_argument("--cases", type=int, default=None,
-                   help="number of cases (default 1024, 256 with --quick)")
-    p.add_argument("--devices", type=int, default=2, help="host devices of the local sweep")
-    p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
-    p.add_argument("--chunk", type=int, action="append", default=[],
-                   help="also time the cluster with this chunk size (repeat)")
-    args = p.parse_args(argv)
-    if args.cases is None:
-        args.cases = 256 if args.quick else 1024
-    r = run(args)
-    print(report(r))
-    write_json(args.json, r)
-    return 0
+    def arguments(p):
+        p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
+        p.add_argument("--chunk", type=int, action="append", default=[],
+                       help="also time the cluster with this chunk size (repeat)")
+
+    return _common.main("cluster", __doc__, run, report, argv, configs={"sweep": SWEEP},
+                        cases=(1024, 256), devices=True, arguments=arguments)
 
 
 if __name__ == "__main__":

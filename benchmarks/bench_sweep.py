@@ -4,22 +4,23 @@ the Numba ``prange`` comparator and ``scipy.integrate.solve_ivp``.
     python benchmarks/bench_sweep.py [--quick] [--json FILE] [--cases 4096] [--devices 2]
     python benchmarks/bench_sweep.py --cases 1000000 --memory [--json FILE]   # long
 
-Cases: the flat circular personnel parachute, ``kirchhoff``, Cmq = -0.08, ``mu11`` uniform in
-[0, 0.5] and ``mu33`` uniform in [0, 1] (seed 0), theta0 = 30 deg, t1 = 60 s, rtol 1e-6,
-atol 1e-8, float64. JAX runs on ``--devices`` host devices (``jax_num_cpu_devices``; the sweep
+Cases (``_common.parachute``, ``_common.sweep_cases``): the flat circular personnel parachute,
+``kirchhoff``, Cmq = -0.08, ``mu11`` uniform in [0, 0.5] and ``mu33`` uniform in [0, 1]
+(seed 0), theta0 = 30 deg, t1 = 60 s, float64, the sweep default ``paradyn_jax.solver_config.
+SWEEP`` (Tsit5, rtol 1e-6, atol 1e-8, PI controller 0.4/0.3). JAX runs on ``--devices`` host devices (``jax_num_cpu_devices``; the sweep
 shards over them) and Numba on as many threads, so both use the same cores.
 
 Measured (cases/s; compile apart, warm runs the median of repeats):
 
 - ``pj.sweep`` (lane pool, Tsit5): first call (compile + run) and warm runs over all cases,
   round-robin with the Numba runs (each round runs both);
-- ``pj.sweep(method="vmap")`` (``vmap`` of ``assess_arrays``: samples every 0.01 s, every case
-  in lockstep) on a random subset;
+- ``pj.sweep(executor=VmapExecutor(...))`` (``vmap`` of ``assess_arrays``: samples every
+  0.01 s, every case in lockstep) on a random subset;
 - the Numba comparator (``numba_model.run_cases``: DP5(4) with the tracker fed every accepted
   step, ``prange`` over cases) over all cases;
 - ``solve_ivp`` (RK45, NumPy right-hand side, dense output sampled every 0.01 s, then the same
   tracker) on a few cases;
-- matched accuracy: ``pj.sweep`` with the comparator's own method (Dopri5), diffrax's PI
+- matched accuracy: ``pj.sweep`` with the comparator's own method (Dopri5), the same PI
   step-size controller (``pcoeff=0.4, icoeff=0.3``) and the tighter tolerance ``MATCHED_RTOL``
   (the two controllers differ, so one tolerance is not one accuracy: at 1e-6 Numba's takes more
   steps), round-robin with Numba again: the row that answers "throughput at equal or better
@@ -30,7 +31,7 @@ during the first ``pj.sweep`` call, and, beside it, that first call minus a warm
 
 Accuracy: on 256 sampled cases (64 with ``--quick``), every method's damping ratio and period against a reference
 (Numba DP5 at rtol = atol = 1e-11, whose steps of a few ms make the Hermite location of the
-extrema exact to ~1e-9; cross-checked against ``pj.sweep(method="vmap")`` with Dopri8 at 1e-11,
+extrema exact to ~1e-9; cross-checked against the ``vmap`` path with Dopri8 at 1e-11,
 and, without ``--quick``, against the lane engine with Dopri8 at 1e-11, whose extrema sit on
 its own longer steps): the largest absolute difference, the cases where one side has no value
 (NaN), and the share of cases whose class agrees; the median and 90th percentile besides
@@ -42,62 +43,37 @@ the peak resident set size (``resource.getrusage``) and the throughput; nothing 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import os
-import sys
+import resource
+import time
 
-
-def _devices_from_argv(argv) -> int:
-    p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--devices", type=int, default=2)
-    known, _ = p.parse_known_args(argv)
-    return known.devices
-
+import _common
+from _common import (SEED, T1, THETA0, enable_x64, interleaved, machine, parachute,
+                     repeats, sweep_cases, table, timed)
 
 # Host devices must be set before JAX computes anything.
-_N_DEV = _devices_from_argv(sys.argv[1:])
-import jax  # noqa: E402
-
-jax.config.update("jax_num_cpu_devices", _N_DEV)
-
-import resource  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-
-from _common import enable_x64, interleaved, machine, parser, table, write_json  # noqa: E402
-
+_N_DEV = _common.host_devices()
 enable_x64()
 import numpy as np  # noqa: E402
 
 import paradyn_jax as pj  # noqa: E402
 from paradyn_jax import CLASSES  # noqa: E402
+from paradyn_jax.batch import LanesExecutor, VmapExecutor  # noqa: E402
+from paradyn_jax.batch.engine import BURST, MAX_LANES  # noqa: E402
+from paradyn_jax.solver_config import SWEEP  # noqa: E402
 
-T1, THETA0 = 60.0, 30.0
-RTOL, ATOL = 1e-6, 1e-8
-SEED = 0
-#: Tolerance of the nearer-matched-accuracy row (Dopri5 lanes; atol scaled alike).
+#: The nearer-matched-accuracy row: Numba's own method (Dopri5) with the sweep's PI controller
+#: at a tighter tolerance (atol scaled alike).
 MATCHED_RTOL = 7e-7
-MATCHED_PID = dict(pcoeff=0.4, icoeff=0.3)  # diffrax's PI controller
+MATCHED = SWEEP.replace(solver="dopri5", rtol=MATCHED_RTOL,
+                        atol=MATCHED_RTOL * SWEEP.atol / SWEEP.rtol)
 MATCHED_NAME = "pj.sweep (lanes) dopri5 rtol 7e-7"
-
-
-def cases(n, seed=SEED):
-    rng = np.random.default_rng(seed)
-    return rng.uniform(0.0, 0.5, n), rng.uniform(0.0, 1.0, n)
-
-
-def base_system():
-    return pj.personnel("flat_circular", Cmq=-0.08, formulation="kirchhoff")
+#: The cross-checks of the reference: Dopri8 at rtol = atol = 1e-11.
+TIGHT = SWEEP.replace(solver="dopri8", rtol=1e-11, atol=1e-11, max_steps=1_000_000)
 
 
 def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
-
-
-def sweep_fn():
-    return getattr(pj, "sweep", None) or __import__("paradyn_jax.sweep",
-                                                    fromlist=["sweep"]).sweep
 
 
 @contextlib.contextmanager
@@ -123,15 +99,6 @@ def compile_events():
         yield acc
     finally:
         active[0] = False
-
-
-def timed_runs(fn, repeats):
-    samples, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        samples.append(time.perf_counter() - t0)
-    return statistics.median(samples), samples, out
 
 
 def class_index(names) -> np.ndarray:
@@ -166,14 +133,19 @@ def solve_ivp_cases(system, mu11, mu33):
     res = {k: [] for k in ("class", "damping_ratio", "period_s", "steps")}
     for p in P:
         y0 = nm.initial_state(p, THETA0)
-        sol = solve_ivp(nm.rhs_numpy, (0.0, T1), y0, method="RK45", rtol=RTOL, atol=ATOL,
-                        args=(p,), dense_output=True)
+        sol = solve_ivp(nm.rhs_numpy, (0.0, T1), y0, method="RK45", rtol=SWEEP.rtol,
+                        atol=SWEEP.atol, args=(p,), dense_output=True)
         m = nm.metrics_from_samples(p, ts, sol.sol(ts).T, sol.success)
         res["class"].append(CLASSES[m["class"]])
         res["damping_ratio"].append(m["damping_ratio"])
         res["period_s"].append(m["period_s"])
         res["steps"].append(int(sol.nfev))
     return {k: np.asarray(v) for k, v in res.items()}
+
+
+def counts(names, keys=None) -> dict:
+    """How many cases have each name (of ``keys``, default those that occur)."""
+    return {k: int(np.sum(names == k)) for k in (sorted(set(names)) if keys is None else keys)}
 
 
 def numba_named(r: dict) -> dict:
@@ -185,11 +157,11 @@ def numba_named(r: dict) -> dict:
 def run(args) -> dict:
     import numba_model as nm
 
-    sweep = sweep_fn()
-    system = base_system()
+    system = parachute()
     n = args.cases
-    R = args.repeats or (2 if args.quick else 3)
-    mu11, mu33 = cases(n)
+    R = repeats(args, default=3, quick=2)
+    sw_cases = sweep_cases(n)
+    mu11, mu33 = sw_cases["mu11"], sw_cases["mu33"]
     rng = np.random.default_rng(SEED + 1)
     n_sub = min(n, 64 if args.quick else 256)
     sub = rng.choice(n, n_sub, replace=False)
@@ -197,9 +169,9 @@ def run(args) -> dict:
     ivp_idx = sub[: (4 if args.quick else 16)]
     out = {"benchmark": "sweep", "machine": machine(), "cases": n, "devices": _N_DEV,
            "numba_threads": _N_DEV, "repeats": R, "t1": T1, "theta0_deg": THETA0,
-           "rtol": RTOL, "atol": ATOL, "seed": SEED, "methods": {}}
-    sw_cases = {"mu11": mu11, "mu33": mu33}
-    kw = dict(theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL)
+           "rtol": SWEEP.rtol, "atol": SWEEP.atol, "seed": SEED, "methods": {}}
+    kw = dict(theta0_deg=THETA0, t1=T1, config=SWEEP)
+    sweep = pj.sweep
 
     # pj.sweep, lane pool, and the Numba comparator: first calls (compile), then warm runs
     # round-robin (each round runs both; the ratio is the median of the per-round ratios).
@@ -210,7 +182,7 @@ def run(args) -> dict:
     nm.set_threads(_N_DEV)
     P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
     t0 = time.perf_counter()
-    nm.run_cases(P[:2], THETA0, T1, RTOL, ATOL)
+    nm.run_cases(P[:2], THETA0, T1, SWEEP.rtol, SWEEP.atol)
     nb_compile = time.perf_counter() - t0
     res = {}
 
@@ -218,7 +190,7 @@ def run(args) -> dict:
         res["fast"] = sweep(system, sw_cases, **kw)
 
     def run_numba():
-        res["numba"] = nm.run_cases(P, THETA0, T1, RTOL, ATOL)
+        res["numba"] = nm.run_cases(P, THETA0, T1, SWEEP.rtol, SWEEP.atol)
 
     times = interleaved({"numba": run_numba, "fast": run_fast}, repeats=R)
     fast, nb = res["fast"], numba_named(res["numba"])
@@ -228,7 +200,7 @@ def run(args) -> dict:
         "compile_s": sum(ev.values()), "compile_events_s": dict(ev),
         "run_s": warm, "samples_s": times["fast"]["samples_s"], "cases_per_s": n / warm,
         "mean_steps": float(np.mean(fast["steps"])),
-        "status": {s: int(np.sum(fast["status"] == s)) for s in set(fast["status"])}}
+        "status": counts(fast["status"])}
     out["methods"]["numba prange DP5"] = {
         "cases": n, "compile_s": nb_compile, "run_s": nwarm,
         "samples_s": times["numba"]["samples_s"], "cases_per_s": n / nwarm,
@@ -240,8 +212,7 @@ def run(args) -> dict:
     # Nearer-matched accuracy: the lanes with the comparator's method (Dopri5) at the tighter
     # tolerance MATCHED_RTOL (at one tolerance Numba's controller takes more steps than
     # diffrax's PID controller with Dopri5), timed round-robin with Numba.
-    mkw = dict(kw, rtol=MATCHED_RTOL, atol=MATCHED_RTOL * ATOL / RTOL, solver="dopri5",
-               **MATCHED_PID)
+    mkw = dict(kw, config=MATCHED)
     t0 = time.perf_counter()
     sweep(system, sw_cases, **mkw)
     mfirst = time.perf_counter() - t0
@@ -254,8 +225,8 @@ def run(args) -> dict:
     out["methods"][MATCHED_NAME] = {
         "cases": n, "first_call_s": mfirst, "compile_s_est": max(mfirst - mwarm, 0.0),
         "run_s": mwarm, "samples_s": mtimes["matched"]["samples_s"], "cases_per_s": n / mwarm,
-        "rtol": MATCHED_RTOL, "atol": MATCHED_RTOL * ATOL / RTOL, "solver": "dopri5",
-        "controller": dict(MATCHED_PID),
+        "rtol": MATCHED.rtol, "atol": MATCHED.atol, "solver": MATCHED.solver_name,
+        "controller": {"pcoeff": MATCHED.pcoeff, "icoeff": MATCHED.icoeff},
         "mean_steps": float(np.mean(matched["steps"])),
         "numba_cases_per_s_same_rounds": n / mtimes["numba"]["median_s"]}
     out["matched_over_numba_per_round"] = 1.0 / mtimes["matched"]["ratio_to_first"]
@@ -263,13 +234,12 @@ def run(args) -> dict:
     # pj.sweep, plain vmap (on a subset).
     vcases = {"mu11": mu11[sub], "mu33": mu33[sub]}
     vchunk = min(128, n_sub)
+    vmap = VmapExecutor(chunk_size=vchunk)
     t0 = time.perf_counter()
-    sweep(system, {k: v[:vchunk] for k, v in vcases.items()}, method="vmap",
-          chunk_size=vchunk, **kw)
+    sweep(system, {k: v[:vchunk] for k, v in vcases.items()}, executor=vmap, **kw)
     vfirst = time.perf_counter() - t0
-    vwarm, vsamples, vm = timed_runs(
-        lambda: sweep(system, vcases, method="vmap", chunk_size=vchunk, **kw),
-        max(1, R - 1) if n_sub > 64 else R)
+    vwarm, vsamples, vm = timed(lambda: sweep(system, vcases, executor=vmap, **kw),
+                                repeats=max(1, R - 1) if n_sub > 64 else R)
     out["methods"]["pj.sweep (vmap)"] = {
         "cases": n_sub, "chunk_size": vchunk, "first_call_s": vfirst,
         "compile_s_est": max(vfirst - vwarm * vchunk / n_sub, 0.0), "run_s": vwarm,
@@ -289,7 +259,7 @@ def run(args) -> dict:
     # Reference on the sampled cases: the metrics are located on the cubic Hermite interpolant
     # of each solver step (or sample), whose error grows as h^4, so the reference needs small
     # steps as well as tight tolerances: Numba DP5 at rtol = atol = 1e-11 (steps of a few ms),
-    # cross-checked against pj.sweep(method="vmap") with Dopri8 at 1e-11 (samples every
+    # cross-checked against the vmap path with Dopri8 at 1e-11 (samples every
     # 0.01 s) on the first cases.
     t0 = time.perf_counter()
     ref = numba_named(nm.run_cases(P[acc_idx], THETA0, T1, 1e-11, 1e-11,
@@ -300,8 +270,8 @@ def run(args) -> dict:
     n_x = 8 if args.quick else 16
     t0 = time.perf_counter()
     xref = sweep(system, {"mu11": mu11[acc_idx[:n_x]], "mu33": mu33[acc_idx[:n_x]]},
-                 method="vmap", chunk_size=n_x, theta0_deg=THETA0, t1=T1, rtol=1e-11,
-                 atol=1e-11, solver="dopri8", max_steps=1_000_000)
+                 executor=VmapExecutor(chunk_size=n_x), theta0_deg=THETA0, t1=T1,
+                 config=TIGHT)
     out["reference"]["crosscheck"] = {
         "method": "pj.sweep vmap dopri8 rtol=atol=1e-11 (samples every 0.01 s)",
         "time_s": time.perf_counter() - t0,
@@ -311,8 +281,7 @@ def run(args) -> dict:
         # (longer) Dopri8 steps.
         t0 = time.perf_counter()
         lref = sweep(system, {"mu11": mu11[acc_idx], "mu33": mu33[acc_idx]},
-                     theta0_deg=THETA0, t1=T1, rtol=1e-11, atol=1e-11, solver="dopri8",
-                     max_steps=1_000_000)
+                     theta0_deg=THETA0, t1=T1, config=TIGHT)
         out["reference"]["lanes_dopri8_1e-11"] = {
             "time_s": time.perf_counter() - t0, "mean_steps": float(np.mean(lref["steps"])),
             **compare(lref, ref)}
@@ -342,36 +311,35 @@ def run(args) -> dict:
     out["matched_at_or_below_numba"] = bool(
         all(ma[k] <= na[k] for k in stats) and ma["class_agreement"] >= na["class_agreement"])
     out["targets"] = {"fast_over_numba": ">= 0.5", "fast_over_solve_ivp": ">= 200"}
-    out["class_counts"] = {k: int(np.sum(fast["class"] == k)) for k in CLASSES}
+    out["class_counts"] = counts(fast["class"], CLASSES)
     return out
 
 
 def run_memory(args) -> dict:
-    sweep = sweep_fn()
-    system = base_system()
+    system = parachute()
     n = args.cases
-    mu11, mu33 = cases(n)
+    c = sweep_cases(n)
     # Warm up (compile) on one full chunk, so that the big run uses the same compiled engine
-    # (same lanes, same chunk shape).
-    lanes = 128  # the engine's default for large sweeps
-    chunk = 16 * lanes * _N_DEV
+    # (same lanes, same chunk shape): the engine's lanes for large sweeps, its default chunk.
+    lanes = MAX_LANES
+    chunk = BURST * lanes * _N_DEV
     warm_n = min(n, chunk)
-    kw = dict(theta0_deg=THETA0, t1=T1, rtol=RTOL, atol=ATOL, lanes=lanes, chunk_size=chunk)
+    kw = dict(theta0_deg=THETA0, t1=T1, config=SWEEP,
+              executor=LanesExecutor(lanes=lanes, chunk_size=chunk))
     rss0 = peak_rss_mib()
     t0 = time.perf_counter()
-    sweep(system, {"mu11": mu11[:warm_n], "mu33": mu33[:warm_n]}, **kw)
+    pj.sweep(system, {k: v[:warm_n] for k, v in c.items()}, **kw)
     warm_s = time.perf_counter() - t0
     rss_warm = peak_rss_mib()
     t0 = time.perf_counter()
-    res = sweep(system, {"mu11": mu11, "mu33": mu33}, progress=not args.json, **kw)
+    res = pj.sweep(system, c, progress=not args.json, **kw)
     run_s = time.perf_counter() - t0
     return {"benchmark": "sweep_memory", "machine": machine(), "cases": n, "devices": _N_DEV,
             "lanes_per_device": lanes, "chunk_size": chunk,
             "warmup_cases": warm_n, "warmup_s": warm_s, "run_s": run_s,
             "cases_per_s": n / run_s, "peak_rss_mib_before": rss0,
             "peak_rss_mib_after_warmup": rss_warm, "peak_rss_mib": peak_rss_mib(),
-            "status": {s: int(np.sum(res["status"] == s)) for s in set(res["status"])},
-            "class_counts": {k: int(np.sum(res["class"] == k)) for k in CLASSES}}
+            "status": counts(res["status"]), "class_counts": counts(res["class"], CLASSES)}
 
 
 def report(r: dict) -> str:
@@ -436,19 +404,17 @@ def report(r: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = parser(__doc__.splitlines()[0])
-    p.add_argument("--cases", type=int, default=None, help="number of cases (default 4096, "
-                   "512 with --quick)")
-    p.add_argument("--devices", type=int, default=2, help="host devices / Numba threads")
-    p.add_argument("--memory", action="store_true",
-                   help="only run --cases cases through pj.sweep and report peak RSS")
-    args = p.parse_args(argv)
-    if args.cases is None:
-        args.cases = 512 if args.quick else 4096
-    r = run_memory(args) if args.memory else run(args)
-    print(report(r))
-    write_json(args.json, r)
-    return 0
+    def arguments(p):
+        p.add_argument("--memory", action="store_true",
+                       help="only run --cases cases through pj.sweep and report peak RSS")
+
+    def configs(args):
+        return {"sweep": SWEEP} if args.memory else {
+            "sweep": SWEEP, "matched": MATCHED, "reference cross-checks": TIGHT}
+
+    return _common.main("sweep", __doc__, lambda a: run_memory(a) if a.memory else run(a),
+                        report, argv, configs=configs, cases=(4096, 512), devices=True,
+                        arguments=arguments)
 
 
 if __name__ == "__main__":
