@@ -19,8 +19,9 @@ gradient against central finite differences of the loss solved at rtol = atol = 
 
 from __future__ import annotations
 
-from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
-                     interleaved, write_json)
+import _common
+from _common import (aot_compile, enable_x64, fmt_time, interleaved, machine, parachute,
+                     repeats, table)
 
 jax = enable_x64()
 import diffrax  # noqa: E402
@@ -33,33 +34,53 @@ from paradyn_jax.kinematics import pitch  # noqa: E402
 T1, DT = 60.0, 0.1
 OWN_FORWARD = "forward (loss only, this package's loop)"
 DIFFRAX_DEFAULT = "RecursiveCheckpointAdjoint() default, max_steps=100000"
-RTOL, ATOL = 1e-6, 1e-8
+#: The loss's solve: Tsit5, the I controller, diffrax's default adjoint; each variant below
+#: changes its adjoint (and max_steps).
+CONFIG = pj.SolverConfig("tsit5", rtol=1e-6, atol=1e-8, max_steps=100_000)
+#: The loss that the finite differences take: Dopri8 at rtol = atol = 1e-11.
+TIGHT = CONFIG.replace(solver="dopri8", rtol=1e-11, atol=1e-11, max_steps=1_000_000)
 X0 = np.array([0.2, 0.4, -0.08])   # mu11, mu33, Cmq
 NAMES = ("mu11", "mu33", "Cmq")
 
 
-def make_loss(base, *, rtol=RTOL, atol=ATOL, solver="tsit5", max_steps=100_000,
-              adjoint=None):
+def make_loss(base, config=CONFIG):
     ts = jnp.linspace(0.0, T1, int(round(T1 / DT)) + 1)
 
     def loss(x):
         system = pj.replace(base, mu11=x[0], mu33=x[1], Cmq=x[2])
         y0 = pj.initial_state(system, 30.0)
-        sol = pj.simulate(system, y0, ts, rtol=rtol, atol=atol, solver=solver,
-                          max_steps=max_steps, adjoint=adjoint)
+        sol = pj.simulate(system, y0, ts, config=config)
         return jnp.sum(pitch(sol.ys[:, 6:10]) ** 2)
 
     return loss
 
 
+#: The reverse-mode variants: the loss's configuration with another adjoint (and max_steps).
+VARIANTS = {
+    "StageJacobianAdjoint() (this package)":
+        CONFIG.replace(adjoint=pj.StageJacobianAdjoint()),
+    DIFFRAX_DEFAULT: CONFIG,
+    "RecursiveCheckpointAdjoint() default, max_steps=4096": CONFIG.replace(max_steps=4096),
+    "RecursiveCheckpointAdjoint(checkpoints=4096), max_steps=4096":
+        CONFIG.replace(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=4096),
+                       max_steps=4096),
+    "BacksolveAdjoint (continuous adjoint, same tolerances)":
+        CONFIG.replace(adjoint=diffrax.BacksolveAdjoint(
+            stepsize_controller=CONFIG.stepsize_controller)),
+}
+#: This package's loop without a gradient (its forward), and forward mode (``jax.jacfwd``).
+OWN = VARIANTS["StageJacobianAdjoint() (this package)"]
+FORWARD_MODE = CONFIG.replace(adjoint=diffrax.ForwardMode())
+
+
 def run(args) -> dict:
     R = repeats(args)
-    base = pj.personnel("flat_circular", Cmq=-0.08)
+    base = parachute()
     x = jnp.asarray(X0)
 
     out = {"benchmark": "gradient", "machine": machine(), "repeats": R,
            "loss": "sum theta(t_k)^2, t_k every 0.1 s over 60 s", "parameters": NAMES,
-           "point": X0.tolist(), "rtol": RTOL, "atol": ATOL, "variants": {}}
+           "point": X0.tolist(), "rtol": CONFIG.rtol, "atol": CONFIG.atol, "variants": {}}
 
     fwd = jax.jit(make_loss(base))
     _, c = aot_compile(fwd, x)
@@ -69,37 +90,24 @@ def run(args) -> dict:
     # Steps of the forward solve.
     sysx = pj.replace(base, mu11=X0[0], mu33=X0[1], Cmq=X0[2])
     out["forward_steps"] = int(pj.simulate(sysx, pj.initial_state(sysx, 30.0),
-                                           jnp.array([0.0, T1]), rtol=RTOL,
-                                           atol=ATOL).num_steps)
+                                           jnp.array([0.0, T1]), config=CONFIG).num_steps)
 
-    variants = {
-        "StageJacobianAdjoint() (this package)":
-            dict(adjoint=pj.StageJacobianAdjoint()),
-        "RecursiveCheckpointAdjoint() default, max_steps=100000":
-            dict(adjoint=diffrax.RecursiveCheckpointAdjoint()),
-        "RecursiveCheckpointAdjoint() default, max_steps=4096":
-            dict(adjoint=diffrax.RecursiveCheckpointAdjoint(), max_steps=4096),
-        "RecursiveCheckpointAdjoint(checkpoints=4096), max_steps=4096":
-            dict(adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=4096), max_steps=4096),
-        "BacksolveAdjoint (continuous adjoint, same tolerances)":
-            dict(adjoint=diffrax.BacksolveAdjoint(
-                stepsize_controller=diffrax.PIDController(rtol=RTOL, atol=ATOL))),
-    }
+    variants = VARIANTS
     if args.quick:
         variants = dict(list(variants.items())[:2])
-    own = jax.jit(make_loss(base, adjoint=pj.StageJacobianAdjoint()))
+    own = jax.jit(make_loss(base, OWN))
     _, out["own_forward_compile_s"] = aot_compile(own, x)
     own(x).block_until_ready()
     fns = {"forward": lambda: fwd(x), OWN_FORWARD: lambda: own(x)}
     compile_s = {}
-    for name, kw in variants.items():
-        g = jax.jit(jax.value_and_grad(make_loss(base, **kw)))
+    for name, config in variants.items():
+        g = jax.jit(jax.value_and_grad(make_loss(base, config)))
         _, compile_s[name] = aot_compile(g, x)
         g(x)
         fns[name] = (lambda g=g: g(x))
     # Forward mode: 3 tangents through the solve (no adjoint needed).
     name = "jacfwd (ForwardMode)"
-    jf = jax.jit(jax.jacfwd(make_loss(base, adjoint=diffrax.ForwardMode())))
+    jf = jax.jit(jax.jacfwd(make_loss(base, FORWARD_MODE)))
     _, compile_s[name] = aot_compile(jf, x)
     jf(x)
     fns[name] = lambda: jf(x)
@@ -129,8 +137,7 @@ def run(args) -> dict:
                                  "grad": gr.tolist()}
 
     # Central finite differences of the tightly solved loss.
-    tight = jax.jit(make_loss(base, rtol=1e-11, atol=1e-11, solver="dopri8",
-                              max_steps=1_000_000))
+    tight = jax.jit(make_loss(base, TIGHT))
     h = np.array([1e-4, 1e-4, 1e-5]) if not args.quick else np.array([1e-3, 1e-3, 1e-4])
     fd = np.empty(3)
     for i in range(3):
@@ -172,11 +179,9 @@ def report(r: dict) -> str:
 
 
 def main(argv=None) -> int:
-    args = parser(__doc__.splitlines()[0]).parse_args(argv)
-    r = run(args)
-    print(report(r))
-    write_json(args.json, r)
-    return 0
+    return _common.main("gradient", __doc__, run, report, argv,
+                        configs={"loss": CONFIG, **VARIANTS, OWN_FORWARD: OWN,
+                                 "jacfwd": FORWARD_MODE, "finite differences": TIGHT})
 
 
 if __name__ == "__main__":

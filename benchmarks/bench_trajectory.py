@@ -15,22 +15,27 @@ from __future__ import annotations
 
 import time
 
-from _common import (aot_compile, enable_x64, fmt_time, machine, parser, repeats, table,
-                     interleaved, write_json)
+import _common
+from _common import (aot_compile, enable_x64, fmt_time, interleaved, machine, parachute,
+                     repeats, table)
 
 jax = enable_x64()
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import paradyn_jax as pj  # noqa: E402
+from paradyn_jax.kinematics import pitch  # noqa: E402
 
 T1 = 60.0
-RTOL, ATOL = 1e-6, 1e-8
+#: The timed solves (Tsit5, and Dopri5 with the same controller) and the reference.
+CONFIGS = {"tsit5": pj.SolverConfig("tsit5", rtol=1e-6, atol=1e-8, max_steps=1_000_000)}
+CONFIGS["dopri5"] = CONFIGS["tsit5"].replace(solver="dopri5")
+REFERENCE = CONFIGS["tsit5"].replace(solver="dopri8", rtol=1e-11, atol=1e-11)
+RTOL, ATOL = CONFIGS["tsit5"].rtol, CONFIGS["tsit5"].atol  # of the comparators too
 
 
 def theta_deg(y):
-    q = np.asarray(y[6:10]) / np.linalg.norm(y[6:10])
-    return np.degrees(np.arcsin(np.clip(2 * (q[0] * q[2] - q[3] * q[1]), -1, 1)))
+    return float(np.degrees(pitch(jnp.asarray(y[6:10]))))
 
 
 def errors(y, ref):
@@ -43,21 +48,20 @@ def run(args) -> dict:
     from scipy.integrate import solve_ivp
 
     R = repeats(args)
-    system = pj.personnel("flat_circular", Cmq=-0.08)
+    system = parachute()
     y0 = pj.initial_state(system, 30.0)
     ts = jnp.array([0.0, T1])
     p = nm.params_from_system(system)
     y0n = np.asarray(y0)
 
-    def solve_jax(solver, rtol, atol):
+    def solve_jax(config):
         def f(system, y0):
-            sol = pj.simulate(system, y0, ts, rtol=rtol, atol=atol, solver=solver,
-                              max_steps=1_000_000)
+            sol = pj.simulate(system, y0, ts, config=config)
             return sol.ys[-1], sol.num_steps, sol.num_accepted_steps
         return jax.jit(f)
 
     t0 = time.perf_counter()
-    ref = np.asarray(solve_jax("dopri8", 1e-11, 1e-11)(system, y0)[0])
+    ref = np.asarray(solve_jax(REFERENCE)(system, y0)[0])
     t_ref = time.perf_counter() - t0
     ref_scipy = solve_ivp(nm.rhs_numpy, (0.0, T1), y0n, method="DOP853", rtol=1e-11,
                           atol=1e-11, args=(p,)).y[:, -1] if not args.quick else None
@@ -68,8 +72,8 @@ def run(args) -> dict:
         out["reference_vs_scipy_dop853_max_abs"] = float(np.max(np.abs(ref - ref_scipy)))
 
     fns, compile_s = {}, {}
-    for solver in ("tsit5", "dopri5"):
-        fn = solve_jax(solver, RTOL, ATOL)
+    for solver, config in CONFIGS.items():
+        fn = solve_jax(config)
         _, compile_s[solver] = aot_compile(fn, system, y0)
         fn(system, y0)  # warm the jit cache
         fns[f"pj.simulate {solver}"] = lambda fn=fn: fn(system, y0)
@@ -87,7 +91,7 @@ def run(args) -> dict:
     # Round-robin timing: every round runs each method once (ratios per round).
     times = interleaved(fns, repeats=R)
 
-    for solver in ("tsit5", "dopri5"):
+    for solver in CONFIGS:
         name = f"pj.simulate {solver}"
         y, steps, acc = fns[name]()
         out["methods"][name] = {
@@ -125,11 +129,8 @@ def report(r: dict) -> str:
 
 
 def main(argv=None) -> int:
-    args = parser(__doc__.splitlines()[0]).parse_args(argv)
-    r = run(args)
-    print(report(r))
-    write_json(args.json, r)
-    return 0
+    return _common.main("trajectory", __doc__, run, report, argv,
+                        configs={**CONFIGS, "reference": REFERENCE})
 
 
 if __name__ == "__main__":

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import time
 
-from _common import (aot_compile, enable_x64, fmt_time, interleaved, machine, parser,
-                     repeats, table, timed, write_json)
+import _common
+from _common import (aot_compile, enable_x64, fmt_time, interleaved, machine, parachute,
+                     repeats, table, timed)
 
 jax = enable_x64()
 import jax.numpy as jnp  # noqa: E402
@@ -42,7 +43,7 @@ def run(args) -> dict:
 
     R = repeats(args)
     n = args.batch if not args.quick else min(args.batch, 1024)
-    system = pj.personnel("flat_circular", Cmq=-0.08)
+    system = parachute()
     p = nm.params_from_system(system)
     ys = random_states(system, n)
     y1 = jnp.asarray(ys[1])
@@ -128,13 +129,8 @@ def report(r: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = parser(__doc__.splitlines()[0])
-    p.add_argument("--batch", type=int, default=4096)
-    args = p.parse_args(argv)
-    r = run(args)
-    print(report(r))
-    write_json(args.json, r)
-    return 0
+    return _common.main("vector_field", __doc__, run, report, argv,
+                        arguments=lambda p: p.add_argument("--batch", type=int, default=4096))
 
 
 if __name__ == "__main__":
