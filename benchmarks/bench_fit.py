@@ -5,28 +5,26 @@
 One joint fit of the shared ``mu11``, ``mu33`` with the initial state of every drop whose file
 has none (``dropout_theta40_noinit.h5``) free, from the first guess ``--guess`` (default the far
 guess ``mu11 = 0.05, mu33 = 0.9``; ``--guess nominal`` uses the files' configuration), then each
-drop alone. Wall times include compilation. Prints the estimates with their standard
-deviations against the truth in the files' ``/truth`` (read here only, never by the fitter)
-and the deviation in standard deviations; ``--json FILE`` writes the numbers.
+drop alone, with the fit's default solver configuration (``paradyn_jax.solver_config.FIT``:
+Tsit5, rtol 1e-6, atol 1e-8). Wall times include compilation. Prints the estimates with their
+standard deviations against the truth in the files' ``/truth`` (read here only, never by the
+fitter) and the deviation in standard deviations; ``--json FILE`` writes the numbers.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import pathlib
 import sys
 import time
 
-import jax
+from _common import HERE, config_record, enable_x64, header, machine, write_json
 
-jax.config.update("jax_enable_x64", True)
+enable_x64()
+from paradyn_jax.solver_config import FIT  # noqa: E402
 
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-DROPS = ROOT / "data" / "drops"
+DROPS = HERE.parent / "data" / "drops"
 
 
 def _guess(text: str) -> dict | None:
@@ -68,11 +66,12 @@ def main(argv=None) -> int:
     truth = {k: float(drops[0].truth[k]) for k in ("mu11", "mu33")} if drops[0].truth else {}
     guess = _guess(args.guess)
     free = ["mu11", "mu33"]
-    print(f"bench_fit: {len(paths)} drops ({', '.join(os.path.basename(p) for p in paths)}), "
+    print(header("bench_fit", {"fit (identify's default)": FIT}))
+    print(f"  {len(paths)} drops ({', '.join(os.path.basename(p) for p in paths)}), "
           f"free {', '.join(free)} + missing initial states, guess "
-          f"{guess if guess else 'nominal'}; JAX {jax.__version__} on "
-          f"{jax.devices()[0].platform}, {os.cpu_count()} CPUs")
-    results = {"guess": guess, "truth": truth, "files": [os.path.basename(p) for p in paths]}
+          f"{guess if guess else 'nominal'}")
+    results = {"benchmark": "fit", "machine": machine(), "configs": {"fit": config_record(FIT)},
+               "guess": guess, "truth": truth, "files": [os.path.basename(p) for p in paths]}
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = identify(drops, free, guess=guess, progress=args.progress,
@@ -113,10 +112,7 @@ def main(argv=None) -> int:
         print(f"joint standard deviations below every single drop's: {better}")
         results["joint_beats_single"] = better
     if args.json:
-        from paradyn_jax.io import atomic_path
-        with atomic_path(args.json) as tmp:
-            with open(tmp, "w") as f:
-                json.dump(results, f, indent=2, default=float)
+        write_json(args.json, results)
         print(f"wrote {args.json}")
     return 0
 

@@ -5,8 +5,9 @@ one file and print a summary table.
     python benchmarks/run_all.py --from-json benchmarks/results.json --markdown
 
 Each script runs alone in a fresh interpreter (``bench_sweep.py`` must set its host device count
-before JAX starts). ``--quick`` passes ``--quick`` on for a short smoke run. The fit benchmark
-(``bench_fit.py``) is included with ``--only fit``.
+before JAX starts). ``--quick`` passes ``--quick`` on for a short smoke run. The cluster and
+fit benchmarks (``bench_cluster.py``, which needs the ``cluster`` extra, and ``bench_fit.py``,
+which has no quick mode) run only when named: ``--only cluster fit``.
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ import time
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from _common import machine, table, write_json  # noqa: E402
+from _common import header, machine, table, write_json  # noqa: E402
 
 BENCHMARKS = ("vector_field", "trajectory", "gradient", "sweep")
+#: Run only when named with ``--only``.
+OPTIONAL = ("cluster", "fit")
 
 
 def run_one(name: str, quick: bool, extra=()) -> dict:
@@ -90,6 +93,12 @@ def summary_rows(results: dict):
         rt = r["ratios"]
         rows.append(("sweep", "fast / numba", f"{rt['fast_over_numba']:.2f}", "target >= 0.5",
                      ""))
+        if "matched_over_numba" in rt:
+            rows.append(("sweep", "matched accuracy (dopri5 7e-7) / numba",
+                         f"{rt['matched_over_numba']:.2f}",
+                         "target >= 0.5 at equal or better accuracy",
+                         "every error statistic at or below Numba's: "
+                         + ("yes" if r.get("matched_at_or_below_numba") else "no")))
         rows.append(("sweep", "vmap / numba", f"{rt['vmap_over_numba']:.3f}", "", ""))
         rows.append(("sweep", "fast / solve_ivp", f"{rt['fast_over_solve_ivp']:.0f}",
                      "target >= 200", ""))
@@ -113,7 +122,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="short smoke run of every benchmark")
     p.add_argument("--json", default=str(HERE / "results.json"),
                    help="where to write the collected results (default benchmarks/results.json)")
-    p.add_argument("--only", nargs="+", choices=BENCHMARKS + ("fit",),
+    p.add_argument("--only", nargs="+", choices=BENCHMARKS + OPTIONAL,
                    help="run only these benchmarks")
     p.add_argument("--markdown", action="store_true",
                    help="print the summary as a Markdown table (for README.md)")
@@ -126,6 +135,7 @@ def main(argv=None) -> int:
         print(markdown(rows, HEADERS) if args.markdown else table(rows, HEADERS))
         return 0
     names = args.only or BENCHMARKS
+    print(header("run_all.py"), flush=True)
     results = {}
     for name in names:
         print(f"== bench_{name}.py{' --quick' if args.quick else ''}", flush=True)
