@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .loss import ANGLE_SIGNALS
+from .signals import KNOWN_SIGNALS, WRAPPED_SIGNALS
 
 _DEG = 180.0 / math.pi
 _UNITS = {"rad": "deg", "rad/s": "deg/s", "m": "m", "m/s": "m/s"}
@@ -35,7 +35,6 @@ def plot_paths(path: str, labels: Sequence[str]) -> list[str]:
 
 
 def _scale(name: str) -> tuple[float, str]:
-    from .signals import KNOWN_SIGNALS
     units = KNOWN_SIGNALS[name][1]
     if units.startswith("rad"):
         return _DEG, _UNITS[units]
@@ -43,9 +42,10 @@ def _scale(name: str) -> tuple[float, str]:
 
 
 def plot_drop(drop_fit, path: str, title: str | None = None) -> str:
-    """One figure for a :class:`fit.identify.DropFit`: per signal, the measured samples and
-    the fitted model (left) and the residual ``y - yhat`` (right; angles wrapped), angles in
-    degrees. Written atomically to ``path`` (format from its extension, default PNG)."""
+    """One figure for a :class:`fit.result.DropFit`: per signal, the measured samples and
+    the fitted model (left) and the residual ``y - yhat`` (right; the angles of
+    :data:`fit.signals.WRAPPED_SIGNALS` wrapped), angles in degrees. Written atomically to
+    ``path`` (format from its extension, default PNG)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -69,7 +69,7 @@ def plot_drop(drop_fit, path: str, title: str | None = None) -> str:
             comps = [name]
         else:
             comps = [f"{name}[{c}]" for c in "NED"]
-        if name in ANGLE_SIGNALS:
+        if name in WRAPPED_SIGNALS:
             # Show the model on the measured branch of a wrapped angle.
             yhat = y - d
             yhat = np.where(np.isfinite(yhat), yhat, np.asarray(drop_fit.predicted[name]
@@ -103,7 +103,7 @@ def plot_drop(drop_fit, path: str, title: str | None = None) -> str:
 
 
 def plot_fit(result, path: str) -> list[str]:
-    """Figures of every drop of a :class:`fit.identify.FitResult` (see :func:`plot_paths`
+    """Figures of every drop of a :class:`fit.result.FitResult` (see :func:`plot_paths`
     for the file names); returns the paths written."""
     labels = [d.label for d in result.drops]
     paths = plot_paths(path, labels)

@@ -13,10 +13,17 @@ import pytest
 
 import paradyn_jax as pj
 from fit.droptest import write_droptest
+from fit.errors import FitError
 from fit.identify import identify
-from fit.loss import FAIL_RESIDUAL, FitError, ParameterSpec, Problem, apply_physical, \
-    physical_to_internal
+from fit.options import FitOptions
+from fit.parameters import ParameterSpec, apply_physical, physical_to_internal
+from fit.problem import Problem
+from fit.residuals import FAIL_RESIDUAL
 from fit.synth import synthesize
+from paradyn_jax.added_mass import added_mass_components
+from paradyn_jax.errors import ParadynError
+from paradyn_jax.mass import definiteness_margins
+from paradyn_jax.solver_config import FIT
 
 TRUTH = {"mu11": 0.2, "mu33": 0.4}
 NOMINAL = {"mu11": 0.25, "mu33": 0.45}      # the files' /system: the "nominal" first guess
@@ -100,7 +107,7 @@ def test_recovery_from_far_guess(fit_a_far):
 
 def test_multi_drop_fit_beats_each_single_drop(drop_a, drop_b, fit_a, fit_b):
     _check_recovery(fit_b)
-    joint = identify([drop_a, drop_b], ["mu11", "mu33"], method="lm")
+    joint = identify([drop_a, drop_b], ["mu11", "mu33"], options=FitOptions(method="lm"))
     _check_recovery(joint)
     for name in TRUTH:
         assert joint.std[name] < min(fit_a.std[name], fit_b.std[name]), name
@@ -128,7 +135,7 @@ def test_unidentifiable_free_set_warns(truth_system):
     """A planar release measured through psi alone: psi stays 0 whatever mu11 and mu33."""
     drop = synthesize(truth_system, theta0_deg=30.0, seed=14, signals=("psi",),
                       include_initial_state=True, nominal=NOMINAL, **SHORT)
-    res = identify([drop], ["mu11", "mu33"], method="lm", scan=False)
+    res = identify([drop], ["mu11", "mu33"], options=FitOptions(method="lm", scan=False))
     assert not res.identifiable
     assert any("not identifiable" in w for w in res.warnings)
     assert res.condition_number > 1e10 or not all(math.isfinite(s) and s < 0.5 * abs(v)
@@ -141,7 +148,8 @@ def test_unidentifiable_free_set_warns(truth_system):
 def tight_problem(drop_a):
     """Tight tolerances so that central differences are not swamped by the step-size
     controller's jitter."""
-    return Problem([drop_a], ["mu11", "mu33"], rtol=1e-10, atol=1e-12, max_steps=3000)
+    return Problem([drop_a], ["mu11", "mu33"],
+                   config=FIT.replace(rtol=1e-10, atol=1e-12, max_steps=3000))
 
 
 def test_loss_gradient_matches_central_differences(tight_problem):
@@ -193,10 +201,49 @@ def test_parameter_transforms(truth_system):
         A55 = float(s.mu55) * m * float(s.z_store) ** 2
         A15 = float(s.mu15) * m * float(s.z_store)
         assert (m + A11) * (float(s.Ixx) + A55) - (K + A15) ** 2 > 0
+        # ... and the one positive-definite rule of the configuration loader agrees.
+        A = added_mass_components(s.mu11, s.mu33, s.mu55, s.mu15, s.mu66, s.mass, s.z_store,
+                                  s.Izz, s.formulation)
+        margins = definiteness_margins(s.mass, s.K1, s.Ixx, s.Izz, *A)
+        assert all(float(v) > 0 for v in margins.values()), (x15, margins)
     with pytest.raises(FitError, match="unknown"):
         ParameterSpec.of("mu99", truth_system)
     with pytest.raises(FitError, match="> 0"):
         physical_to_internal(truth_system, specs[:1], {"mu11": 0.0})
+
+
+def test_options_defaults_checks_and_first_release_keywords():
+    import warnings
+
+    from fit.options import fold_legacy
+    defaults = FitOptions()
+    assert (defaults.first_horizon, defaults.growth, defaults.method, defaults.starts,
+            defaults.tol, defaults.stage_tol, defaults.scan) == (5.0, 2.0, "lbfgs", 2, 0.05,
+                                                                  1.0, True)
+    assert defaults.solver_config is FIT
+    for bad in (dict(method="newton"), dict(growth=1.0), dict(starts=0), dict(tol=-1.0),
+                dict(lm_iterations=2.5), dict(search={"mu11": (1.0, 0.1)}),
+                dict(solver_config="tsit5")):
+        with pytest.raises(FitError):
+            FitOptions(**bad)
+    assert issubclass(FitError, ParadynError)
+    # The loose keywords fold into the options; all but rtol/atol warn, naming FitOptions.
+    with pytest.warns(DeprecationWarning, match="FitOptions"):
+        opts = fold_legacy(None, {"method": "lm", "starts": 3, "solver": "dopri5",
+                                  "max_steps": 5000, "rtol": 1e-7})
+    assert (opts.method, opts.starts) == ("lm", 3)
+    cfg = opts.solver_config
+    assert (cfg.solver_name, cfg.max_steps, cfg.rtol, cfg.atol) == ("dopri5", 5000, 1e-7,
+                                                                    FIT.atol)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        quiet = fold_legacy(defaults, {"rtol": 1e-7, "atol": 1e-9})
+    assert (quiet.solver_config.rtol, quiet.solver_config.atol) == (1e-7, 1e-9)
+    with pytest.raises(TypeError, match="horizon"):
+        fold_legacy(None, {"horizon": 3.0})
+    with pytest.warns(DeprecationWarning, match="FitOptions"), \
+            pytest.raises(FitError, match="no drop"):
+        identify([], method="lm")
 
 
 def test_cli_fit_writes_documented_json(drop_a, tmp_path, capsys):
@@ -231,7 +278,7 @@ def test_cli_bad_input_is_one_line_error(drop_a, tmp_path, capsys):
     for argv, where in (([str(bad), "--free", "mu11,mu33"], str(bad)),
                         ([str(tmp_path / "missing.h5")], "missing.h5"),
                         ([str(good), "--free", "mu11,mu99"], "mu99"),
-                        ([str(good), "--guess", "mu11=abc"], "mu11=abc")):
+                        ([str(good), "--guess", "mu11=abc"], "mu11: 'abc'")):
         rc = main(argv)
         err = capsys.readouterr().err
         assert rc != 0

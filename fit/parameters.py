@@ -1,0 +1,173 @@
+"""The numbers a fit adjusts and the internal coordinates the optimiser sees.
+
+Everything the optimiser sees lives in *internal* coordinates, which map smoothly onto the
+admissible set (see :class:`ParameterSpec`):
+
+- added-mass ratios ``mu11 mu33 mu55 mu66`` and positive body numbers: ``mu = exp(x)`` (> 0);
+- ``mu15``: ``K1 + A15 = c tanh(x)``, ``c`` the bound of the one positive-definite rule of
+  ``M_B + A`` (:func:`paradyn_jax.mass.definiteness_margins`): the lateral determinant
+  ``(m + A11)(Ixx + A55) - (K1 + A15)^2`` stays above its floor whatever ``x`` (the other
+  blocks are positive with the ratios);
+- everything else (``Cmq``, ``z_cp``, body ``z``): the value itself.
+
+Per drop the 15 nuisance entries (:data:`NUISANCE_NAMES`) are: a rotation ``delta`` (3, rad,
+body axes) of the initial attitude from a reference quaternion ``q_ref``,
+``q0 = q_ref (x) (1, delta/2) / |.|`` (:func:`paradyn_jax.kinematics.small_rotation`); the
+initial body rates (p, q, r) (3, rad/s); the initial air-relative velocity of O in body axes
+(u, v, w) (3, m/s); the initial position of O, NED (3, m); the steady wind, NED (3, m/s).
+Which of them are free depends on what the file says and what it measures
+(:func:`fit.prepare.prepare_drop`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .errors import FitError
+
+#: Names of the per-drop nuisance entries, in their order in a drop's nuisance vector.
+NUISANCE_NAMES = ("att_x", "att_y", "att_z", "p0", "q0", "r0", "u0", "v0", "w0",
+                  "x0", "y0", "z0", "wind_n", "wind_e", "wind_d")
+NUISANCE_SIZE = len(NUISANCE_NAMES)
+ATT, RATES, VEL, POS, WIND = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
+                              slice(12, 15))
+
+_LOG_NAMES = {"mu11", "mu33", "mu55", "mu66", "D0", "rho", "g"}
+#: Scale of an identity-coordinate parameter for the identifiability measure: a standard
+#: deviation above ``max(|value|, floor)`` means the data do not determine it.
+_SCALE_FLOOR = {"Cmq": 0.01, "z_cp": 0.1}
+#: How far inside the positive-definite bound ``mu15`` stays (relative), so that the
+#: determinant never reaches its floor in floating point (``tanh`` rounds to 1 for x > 19).
+_MU15_INSIDE = 1e-9
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """How one shared physical parameter maps to its internal coordinate.
+
+    Attributes:
+        name: the :func:`paradyn_jax.replace` name (``mu11``, ``Cmq``, ``store_mass``...).
+        kind: ``"log"`` (value = exp(x), > 0), ``"identity"`` (value = x) or ``"mu15"``
+            (bounded so that ``M_B + A`` stays positive definite).
+    """
+
+    name: str
+    kind: str
+
+    @staticmethod
+    def of(name: str, system) -> "ParameterSpec":
+        """The spec of ``name`` for ``system``.
+
+        Raises:
+            FitError: ``name`` is not a :func:`paradyn_jax.replace` name, is the wind (a
+                per-drop nuisance), or is ``mu15`` of a formulation without ``A15``."""
+        from paradyn_jax.system import scalar_names
+        if name == "wind_ned":
+            raise FitError("free wind_ned: the wind is a per-drop nuisance; use "
+                           "FitOptions(wind=True) (--wind) instead")
+        if name not in scalar_names(system):
+            raise FitError(f"free parameter {name!r}: unknown; known: "
+                           f"{', '.join(scalar_names(system))}")
+        if name == "mu15":
+            if system.formulation != "kirchhoff":
+                raise FitError(f"free parameter mu15: the {system.formulation} formulation has "
+                               f"no A15")
+            return ParameterSpec(name, "mu15")
+        if name in _LOG_NAMES or name.endswith(("_mass", "_Ixx", "_Izz")):
+            return ParameterSpec(name, "log")
+        return ParameterSpec(name, "identity")
+
+
+def mu15_bound(system):
+    """``c``, kg m: ``|K1 + A15| < c`` is the positive-definite rule of ``M_B + A`` for the
+    coupled lateral blocks, from :func:`paradyn_jax.mass.definiteness_margins` (its lateral
+    margin is ``c_0^2 - (K1 + A15)^2``, ``c_0^2`` the margin at ``K1 + A15 = 0``), taken a
+    hair inside (:data:`_MU15_INSIDE`). Differentiable."""
+    import jax.numpy as jnp
+    from paradyn_jax.added_mass import added_mass_components
+    from paradyn_jax.mass import definiteness_margins
+    A11, A33, A55, _, A66 = added_mass_components(
+        system.mu11, system.mu33, system.mu55, 0.0, system.mu66, system.mass, system.z_store,
+        system.Izz, system.formulation)
+    uncoupled = definiteness_margins(system.mass, 0.0, system.Ixx, system.Izz, A11, A33, A55,
+                                     0.0, A66)["lateral determinant"]
+    return jnp.sqrt(uncoupled) * (1.0 - _MU15_INSIDE)
+
+
+def apply_physical(system, specs: Sequence[ParameterSpec], xi):
+    """The system with the shared parameters set from internal coordinates ``xi`` (P,).
+
+    Returns ``(system, values)`` with ``values`` name -> physical value (jax scalars).
+    Differentiable and jit-safe."""
+    import jax.numpy as jnp
+    import paradyn_jax as pj
+    values = {}
+    for i, spec in enumerate(specs):
+        if spec.kind == "log":
+            values[spec.name] = jnp.exp(xi[i])
+        elif spec.kind == "identity":
+            values[spec.name] = xi[i]
+    if values:
+        system = pj.replace(system, **values)
+    for i, spec in enumerate(specs):
+        if spec.kind == "mu15":
+            c = mu15_bound(system)
+            mu15 = (c * jnp.tanh(xi[i]) - system.K1) / (system.mass * system.z_store)
+            system = pj.replace(system, mu15=mu15)
+            values["mu15"] = mu15
+    return system, values
+
+
+def physical_to_internal(system, specs: Sequence[ParameterSpec],
+                         values: Mapping[str, float]) -> np.ndarray:
+    """Internal coordinates of physical ``values`` (the inverse of :func:`apply_physical`).
+
+    Raises:
+        FitError: a value outside the admissible set (a ratio <= 0 on a log scale, a ``mu15``
+            that breaks positive definiteness)."""
+    import paradyn_jax as pj
+    xi = np.zeros(len(specs))
+    plain = {s.name: float(values[s.name]) for s in specs if s.kind != "mu15"}
+    for i, spec in enumerate(specs):
+        v = float(values[spec.name])
+        if not math.isfinite(v):
+            raise FitError(f"{spec.name}: first guess must be finite, got {v!r}")
+        if spec.kind == "log":
+            if not v > 0:
+                raise FitError(f"{spec.name}: first guess must be > 0 (it is fitted on a log "
+                               f"scale), got {v!r}")
+            xi[i] = math.log(v)
+        elif spec.kind == "identity":
+            xi[i] = v
+    for i, spec in enumerate(specs):
+        if spec.kind == "mu15":
+            s = pj.replace(system, **plain) if plain else system
+            ratio = (float(values["mu15"]) * float(s.mass) * float(s.z_store)
+                     + float(s.K1)) / float(mu15_bound(s))
+            if not abs(ratio) < 1:
+                raise FitError(f"mu15: first guess {values['mu15']!r} makes M_B + A "
+                               f"indefinite")
+            xi[i] = math.atanh(ratio)
+    return xi
+
+
+def parameter_scale(spec: ParameterSpec, value: float) -> float:
+    """Scale of the internal coordinate for the identifiability measure: 1 for log and
+    ``mu15`` coordinates (a relative change), ``max(|value|, floor)`` for identity ones."""
+    if spec.kind != "identity":
+        return 1.0
+    floor = _SCALE_FLOOR.get(spec.name, 0.1)
+    return max(abs(value), floor)
+
+
+def initial_state_from_nuisance(eta, q_ref):
+    """The (13,) state at the first sample from a nuisance vector ``eta`` (15,) and the
+    reference attitude ``q_ref`` (4,): ``(u, v, w, p, q, r, q0..q3, x, y, z)``."""
+    import jax.numpy as jnp
+    from paradyn_jax.kinematics import small_rotation
+    q = small_rotation(q_ref, 0.5 * eta[ATT])
+    return jnp.concatenate([eta[VEL], eta[RATES], q, eta[POS]])
