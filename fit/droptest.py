@@ -650,7 +650,8 @@ def write_droptest(path: str | os.PathLike, drop: DropTest, *, compression: str 
 
     Raises:
         DropTestError: ``drop`` is not a :class:`DropTest`.
-        OSError: the folder does not exist or cannot be written.
+        paradyn_jax.errors.ParadynError: the folder does not exist or cannot be written
+            (:func:`paradyn_jax.io.atomic_path`).
     """
     import h5py
     from paradyn_jax.io import atomic_path

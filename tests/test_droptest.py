@@ -17,7 +17,9 @@ import paradyn_jax as pj
 from fit.cli import main
 from fit.droptest import DropTest, ExtraSignal, Signal, read_droptest, write_droptest
 from fit.errors import DropTestError
-from fit.signals import KNOWN_SIGNALS, model_signals, signal_residual, wrap_angle
+from fit.signals import KNOWN_SIGNALS, model_signals, signal_residual
+from paradyn_jax.errors import ParadynError
+from paradyn_jax.kinematics import wrap_angle
 from paradyn_jax.presets import personnel_config
 
 N = 40
@@ -115,7 +117,7 @@ def test_writer_is_atomic(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask  # not the private temp-file mode
-    with pytest.raises(OSError):
+    with pytest.raises(ParadynError, match="does not exist"):
         write_droptest(tmp_path / "no" / "such" / "d.h5", make_drop())
     assert sorted(os.listdir(tmp_path)) == ["d.h5"]
 
