@@ -630,7 +630,8 @@ def read_droptest(path: str | os.PathLike) -> DropTest:
         raise DropTestError(f"{name}: {p}") from None
     except DropTestError as e:
         msg = str(e)
-        raise DropTestError(f"{name}: {msg[len('DropTest: '):] if msg.startswith('DropTest: ') else msg}") from None
+        msg = msg[len("DropTest: "):] if msg.startswith("DropTest: ") else msg
+        raise DropTestError(f"{name}: {msg}") from None
     except (OSError, RuntimeError, KeyError, TypeError, ValueError) as e:
         raise DropTestError(f"{name}: cannot read (truncated or corrupt file?): "
                             f"{_one_line(e)}") from None

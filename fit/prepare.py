@@ -209,7 +209,11 @@ def prepare_drop(drop: DropTest | str | os.PathLike, *, label: str | None = None
             s, src = user[name], "user"
         elif s is None:
             s, src = DEFAULT_SIGMA[name], "default"
-        arr = np.broadcast_to(np.asarray(s, dtype=np.float64), (ncol,)).copy()
+        try:
+            arr = np.broadcast_to(np.asarray(s, dtype=np.float64), (ncol,)).copy()
+        except (TypeError, ValueError):
+            raise FitError(f"{label}: sigma of {name} must be one number"
+                           + (f" or {ncol}" if ncol > 1 else "") + f", got {s!r}") from None
         if not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
             raise FitError(f"{label}: sigma of {name} must be finite and > 0, got {s!r}")
         sig[name], source[name] = arr, src

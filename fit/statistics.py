@@ -120,7 +120,7 @@ def drop_fits(problem: Problem, x: np.ndarray, out: Mapping) -> list[DropFit]:
     """The :class:`fit.result.DropFit` of each drop at ``x`` (``out`` as for
     :func:`parameter_statistics`): residuals in the signals' units (wrapped as
     :func:`fit.signals.signal_residual` wraps them), rms, NRMSE fit, predictions."""
-    r, used = np.asarray(out["r"]), np.asarray(out["used"], bool)
+    r = np.asarray(out["r"])
     oks = dict(zip(problem.drop_order(), np.asarray(out["ok"], bool)))
     fits = []
     blocks = dict(problem.row_blocks())
