@@ -18,7 +18,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import paradyn_jax as pj  # noqa: E402
+from paradyn_jax.presets import personnel_config  # noqa: E402
 
 from fit.droptest import read_droptest, write_droptest  # noqa: E402
 from fit.synth import synthesize  # noqa: E402
@@ -43,8 +43,8 @@ DROPS = {
 
 
 def truth_system():
-    """The system the drops were made with."""
-    return pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
+    """The configuration the drops were made with (a configuration keeps its name)."""
+    return personnel_config("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
 
 
 def make(name: str):

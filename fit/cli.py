@@ -14,7 +14,6 @@ atomically. The command line computes in float64.
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import sys
 
@@ -213,16 +212,6 @@ def _synth_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fit_module():
-    """``fit.fit_command``, or ``None`` while it does not exist."""
-    try:
-        return importlib.import_module("fit.fit_command")
-    except ModuleNotFoundError as e:
-        if e.name in ("fit.fit_command", "fit"):
-            return None
-        raise
-
-
 def _fit_parser(module) -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Identify parameters from drop tests "
                                        "(docs/droptest.md).",
@@ -243,21 +232,7 @@ def main(argv=None) -> int:
         argv = argv[1:]
     else:
         command = "fit"
-        try:
-            module = _fit_module()
-        except Exception as e:  # a broken fit module: still one line
-            print(f"{PROG}: error: cannot load the fitting command: {_one_line(e)}",
-                  file=sys.stderr)
-            return 2
-        if module is None:
-            if not argv or argv[0] in ("-h", "--help"):
-                print(USAGE, end="")
-                print("(the fitting command is not installed in this version)")
-                return 0 if argv else 2
-            print(f"{PROG}: error: the fitting command is not available in this version "
-                  f"(fit.fit_command is missing); use '{PROG} info' or '{PROG} synth'",
-                  file=sys.stderr)
-            return 2
+        from . import fit_command as module
         if not argv:
             print(USAGE, end="", file=sys.stderr)
             return 2

@@ -2,7 +2,6 @@
 integration tolerance, and its reverse-mode gradient equals forward-mode differentiation of
 the same discrete solve (JAX's own JVP through the loop) and diffrax's own reverse mode."""
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -13,7 +12,6 @@ import paradyn_jax as pj
 from paradyn_jax.adjoint import StageJacobianAdjoint, integrate_saved
 from paradyn_jax.eom import ENTERING_STATE, prepare_system
 from paradyn_jax.kinematics import pitch
-from paradyn_jax.simulate import make_solver
 
 TS = jnp.linspace(0.0, 8.0, 81)
 RTOL, ATOL = 1e-7, 1e-9

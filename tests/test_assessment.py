@@ -94,7 +94,6 @@ def test_solver_failure_is_divergent():
 
 def test_metric_is_differentiable_in_the_signal():
     def ratio(scale):
-        t = np.asarray(TS)
         x = jnp.exp(-scale * TS) * jnp.cos(2 * np.pi * TS / 5.0)
         return metrics_from_signal(TS, 0.5 * x)["damping_ratio"]
     g = jax.grad(ratio)(0.05)

@@ -440,14 +440,3 @@ def test_cli_help_and_usage_errors(capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
-
-
-def test_fit_command_dispatch(drop_file, capsys):
-    try:
-        import fit.fit_command  # noqa: F401
-    except ModuleNotFoundError:
-        assert main([str(drop_file), "--free", "mu11"]) == 2
-        err = capsys.readouterr().err
-        assert err.count("\n") == 1 and "fit_command" in err
-    else:
-        pytest.skip("fit.fit_command exists; its own tests cover it")
