@@ -22,6 +22,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
+from paradyn_jax.errors import positive_number
 from paradyn_jax.solver_config import FIT, SolverConfig
 
 from .errors import FitError
@@ -177,13 +178,7 @@ def _new_form(key: str) -> str:
 
 
 def _positive(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise FitError(f"{name}: must be a number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise FitError(f"{name}: must be a finite number > 0, got {value!r}")
-    return v
+    return positive_number(name, value, FitError)
 
 
 def _count(name: str, value, least: int) -> int:

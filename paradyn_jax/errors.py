@@ -34,6 +34,20 @@ class CommandError(ParadynError):
     """A command-line option that cannot be used (the flag is named in the message)."""
 
 
+def positive_number(name: str, value, error: type = ParadynError) -> float:
+    """``value`` as a finite float > 0, or ``error("NAME: must be ...")``: the check of every
+    tolerance, step size and scale an option takes."""
+    import math
+
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name}: must be a number, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise error(f"{name}: must be a finite number > 0, got {value!r}")
+    return v
+
+
 def one_line(text) -> str:
     """``text`` with its whitespace runs (newlines included) folded to single spaces."""
     return " ".join(str(text).split())

@@ -25,13 +25,12 @@ All use Tsit5, ``dt0=None`` (diffeqsolve's first step: 0.01 s for this model, se
 
 from __future__ import annotations
 
-import math
 from typing import Any, Mapping
 
 import diffrax
 import equinox as eqx
 
-from .errors import ParadynError
+from .errors import ParadynError, positive_number
 
 #: Explicit Runge-Kutta solvers by name (``SolverConfig(solver="dopri5")``).
 SOLVERS = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
@@ -61,16 +60,6 @@ def solver_name(solver: diffrax.AbstractSolver) -> str:
         if type(solver) is cls:
             return name
     return type(solver).__name__
-
-
-def _positive_finite(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParadynError(f"{name}: must be a number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ParadynError(f"{name}: must be a finite number > 0, got {value!r}")
-    return v
 
 
 class SolverConfig(eqx.Module):
@@ -109,7 +98,7 @@ class SolverConfig(eqx.Module):
         self.solver = make_solver(solver)
         if stepsize_controller is None:
             stepsize_controller = diffrax.PIDController(
-                rtol=_positive_finite("rtol", rtol), atol=_positive_finite("atol", atol),
+                rtol=positive_number("rtol", rtol), atol=positive_number("atol", atol),
                 pcoeff=float(pcoeff), icoeff=float(icoeff))
         elif not isinstance(stepsize_controller, diffrax.PIDController):
             raise ParadynError("stepsize_controller: must be a diffrax.PIDController, got "
@@ -118,7 +107,7 @@ class SolverConfig(eqx.Module):
         if isinstance(max_steps, bool) or int(max_steps) != max_steps or int(max_steps) < 1:
             raise ParadynError(f"max_steps: must be a whole number >= 1, got {max_steps!r}")
         self.max_steps = int(max_steps)
-        self.dt0 = None if dt0 is None else _positive_finite("dt0", dt0)
+        self.dt0 = None if dt0 is None else positive_number("dt0", dt0)
         self.adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
 
     # -- the controller's settings, by name ----------------------------------------------

@@ -32,6 +32,20 @@ def flat_circular_config(tmp_path_factory):
     return str(path)
 
 
+def kill_after_first_chunk(cmd, env) -> None:
+    """Run a ``paradyn sweep ... --quiet`` command and SIGKILL it as soon as it reports its
+    first written chunk (the sweep file then holds some, not all, cases)."""
+    import signal
+    import subprocess
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+    for line in proc.stdout:
+        if line.startswith("chunk written"):
+            break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
 # Two host devices, so that sharded code (the sweep) is exercised as on a multi-device
 # machine; everything else runs on the first device as usual.
 jax.config.update("jax_num_cpu_devices", 2)

@@ -2,14 +2,13 @@
 
 import json
 import os
-import signal
-import subprocess
 import sys
 
 import h5py
 import numpy as np
 import pytest
 
+from conftest import kill_after_first_chunk
 from paradyn_jax.cli import main
 from paradyn_jax.batch.file import read
 
@@ -46,14 +45,8 @@ def test_layout(full):
 def test_kill_and_resume_gives_the_same_file(config, full, tmp_path):
     out = str(tmp_path / "killed.h5")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "paradyn_jax.cli", "sweep", config, *ARGS,
-                             "--out", out, "--quiet"], stdout=subprocess.PIPE, text=True,
-                            env=env)
-    for line in proc.stdout:
-        if line.startswith("chunk written"):
-            break
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    kill_after_first_chunk([sys.executable, "-m", "paradyn_jax.cli", "sweep", config, *ARGS,
+                            "--out", out, "--quiet"], env)
     partial = read(out)
     assert 0 < partial["done"].sum() < 16  # killed part-way
     assert main(["sweep", config, *ARGS, "--out", out, "--resume", "--quiet"]) == 0

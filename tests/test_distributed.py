@@ -20,6 +20,7 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 import paradyn_jax as pj  # noqa: E402
+from conftest import kill_after_first_chunk  # noqa: E402
 from paradyn_jax.cli import main  # noqa: E402
 from paradyn_jax.batch import DaskExecutor  # noqa: E402
 from paradyn_jax.batch.dask import MISSING_EXTRA, plan, worker_status  # noqa: E402
@@ -119,14 +120,8 @@ def test_lost_worker_loses_no_case(config, reference, client):
 def test_killed_client_resumes_to_the_same_file(config, reference, client, env, tmp_path):
     out = str(tmp_path / "killed.h5")
     address = client.scheduler.address
-    proc = subprocess.Popen([sys.executable, "-m", "paradyn_jax.cli", "sweep", config, *ARGS,
-                             "--scheduler", address, "--out", out, "--quiet"],
-                            stdout=subprocess.PIPE, text=True, env=env)
-    for line in proc.stdout:
-        if line.startswith("chunk written"):
-            break
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    kill_after_first_chunk([sys.executable, "-m", "paradyn_jax.cli", "sweep", config, *ARGS,
+                            "--scheduler", address, "--out", out, "--quiet"], env)
     partial = read(out)
     assert 0 < partial["done"].sum() < N  # killed part-way
     assert main(["sweep", config, *ARGS, "--scheduler", address, "--out", out, "--resume",
