@@ -107,10 +107,11 @@ def test_every_named_md_file_exists():
         if pathlib.PurePath(ref).name in GENERATED:
             continue
         here = (ROOT / rel).parent
-        # A name is found beside the file that names it, from the root, or (a bare file
-        # name) anywhere in the repository.
-        found = ((here / ref).exists() or (ROOT / ref).exists()
+        # A name is found beside the file that names it (inside the repository), from the
+        # root, or (a bare file name) anywhere in the repository.
+        beside = (here / ref).resolve()
+        found = ((beside.exists() and beside.is_relative_to(ROOT)) or (ROOT / ref).exists()
                  or ("/" not in ref and any(ROOT.rglob(ref))))
-        if not found or ".." in pathlib.PurePath(ref).parts:
+        if not found:
             missing.append(f"{rel}: {ref}")
     assert not missing, "named .md files missing from the repository: " + ", ".join(missing)
