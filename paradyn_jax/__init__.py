@@ -18,7 +18,7 @@ from .errors import ParadynError as ParadynError
 from .errors import SolveError as SolveError
 from .solver_config import SolverConfig as SolverConfig
 from .simulate import Solution as Solution
-from .simulate import initial_state as initial_state
+from .release import initial_state as initial_state
 from .simulate import simulate as simulate
 from .batch import sweep as sweep
 from .system import System as System
@@ -37,4 +37,13 @@ __all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "
            "descent_speed",
            "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
            "large_disturbance_sensitivities"]
-__version__ = "0.1.0"
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("paradyn-jax")   # the one place: pyproject.toml
+    except metadata.PackageNotFoundError:        # pragma: no cover - a source tree
+        return "0+unknown"
+
+
+__version__ = _version()

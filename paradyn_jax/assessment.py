@@ -306,7 +306,8 @@ def assess_arrays(system, theta0_deg=30.0, t1=60.0, *, dt=0.01, config=None) -> 
     """:func:`assess` as a dict of JAX arrays (jittable; differentiable in ``system``), the
     solve configured by ``config`` (a :class:`paradyn_jax.SolverConfig`; default
     :data:`paradyn_jax.solver_config.TRAJECTORY`)."""
-    from .simulate import initial_state, simulate
+    from .release import initial_state
+    from .simulate import simulate
     from .solver_config import TRAJECTORY
 
     n = int(round(float(t1) / dt)) + 1

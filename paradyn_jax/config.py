@@ -420,7 +420,7 @@ def _release(system: System):
     """``(aero pieces, V_e, y0, dy/dt)`` at the release state of docs/model.md section 9."""
     from .aero import descent_speed, system_aero_pieces
     from .eom import vector_field
-    from .simulate import initial_state
+    from .release import initial_state
 
     y0 = initial_state(system, 30.0)
     return (system_aero_pieces(system).pieces, descent_speed(system), y0,
@@ -529,7 +529,9 @@ def personnel(canopy: str = "flat_circular", *, dtype=None, **overrides) -> Syst
     Args:
         canopy: ``"flat_circular"`` or ``"aeroconical"``.
         **overrides: flat names (``mu11``, ``mu33``, ``mu55``, ``mu15``, ``mu66``, ``D0``,
-            ``Cmq``, ``z_cp``, ``rho``, ``g``, ``wind_ned``, ``formulation``, ``name``).
+            ``Cmq``, ``z_cp``, ``rho``, ``g``, ``wind_ned``, ``formulation``). A ``name`` is
+            checked but not kept: labels are not part of a system (use
+            :func:`paradyn_jax.presets.personnel_config` for a named configuration).
     """
     return load_system(personnel_config(canopy, **overrides), dtype=dtype)
 

@@ -18,32 +18,11 @@ from jax import Array
 
 from . import solver_config as _configs
 from .adjoint import StageJacobianAdjoint, integrate_saved
-from .aero import descent_speed
 from .eom import prepare_system, vector_field
-from .kinematics import euler_angles, quaternion_from_euler, rotation_matrix, tilt
+from .kinematics import euler_angles, tilt
+from .release import initial_state as initial_state  # noqa: F401  (its public home: pj)
 from .solver_config import SOLVERS as SOLVERS  # noqa: F401  (kept for callers of the 0.1 API)
 from .solver_config import SolverConfig, make_solver as make_solver  # noqa: F401
-
-
-def initial_state(system, theta0_deg=30.0, *, phi0_deg=0.0, psi0_deg=0.0,
-                  omega_B=(0.0, 0.0, 0.0), speed=None) -> Array:
-    """The release state of docs/model.md section 9, shape (13,).
-
-    Attitude: 3-2-1 Euler angles ``psi0, theta0, phi0`` (deg; the Table 1 start is a pure
-    pitch ``theta0`` about ``y_B``). Air-relative velocity of O: vertical (NED down) at
-    ``speed`` (default the steady descent speed ``V_e``), expressed in body axes. Body rates
-    ``omega_B`` in rad/s. Position 0.
-    """
-    deg = jnp.pi / 180.0
-    dtype = jnp.result_type(system.D0, float)
-    q = quaternion_from_euler(jnp.asarray(psi0_deg, dtype) * deg,
-                              jnp.asarray(theta0_deg, dtype) * deg,
-                              jnp.asarray(phi0_deg, dtype) * deg)
-    V_e = descent_speed(system) if speed is None else jnp.asarray(speed, dtype)
-    R_EB = rotation_matrix(q)
-    V_B = R_EB.T @ jnp.stack([jnp.zeros_like(V_e), jnp.zeros_like(V_e), V_e])
-    omega = jnp.asarray(omega_B, dtype) * jnp.ones(3, dtype)
-    return jnp.concatenate([V_B, omega, q, jnp.zeros(3, dtype)])
 
 
 class Solution(eqx.Module):

@@ -70,7 +70,7 @@ class SolverConfig(eqx.Module):
     ``PIDController`` (or pass ``stepsize_controller`` yourself)::
 
         cfg = pj.SolverConfig(rtol=1e-6, atol=1e-8, solver="dopri5")
-        cfg = pj.TRAJECTORY.replace(rtol=1e-10)          # a copy with one setting changed
+        cfg = pj.solver_config.TRAJECTORY.replace(rtol=1e-10)  # a copy, one setting changed
 
     Attributes:
         solver: an explicit Runge-Kutta diffrax solver (default ``Tsit5``).

@@ -33,7 +33,7 @@ from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_terms,
 from ..eom import prepare_system, vector_field
 from ..runge_kutta import (control_step, end_clip_floor, explicit_step, explicit_tableau,
                            first_step)
-from ..simulate import initial_state
+from ..release import initial_state
 from ..solver_config import SolverConfig
 from ..system import System
 from .cases import MAX_STEPS, SOLVER_FAILED, STOPPED_TUMBLING, SUCCESSFUL, system_of

@@ -29,12 +29,17 @@ BASELINE = {"mu11": 0.2, "mu33": 0.4, "Cmq": -0.08}
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole story: Table 1, a sweep, stability, a fit",
-                       description=__doc__.split("\n\n")[0])
+                       description="The whole story in one command: the paper's Table 1, a "
+                                   "(mu11, mu33) sweep with the paper's trends checked, trim, "
+                                   "modes and sensitivities of the baseline, and the "
+                                   "identification of the sample drops; DIR/report.md links "
+                                   "everything.")
     p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
     p.add_argument("--quick", action="store_true",
                    help="a sub-minute version: short records, a 9x9 sweep, no fit")
     p.add_argument("--drops", default=None,
-                   help="drop-test files for step 4 (default: data/drops/*.h5 of the checkout)")
+                   help="a drop-test file or a glob pattern of them for step 4 (default: "
+                        "data/drops/*.h5 of the checkout)")
     p.set_defaults(run=run)
 
 

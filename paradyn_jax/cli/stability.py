@@ -17,7 +17,7 @@ import os
 from ..errors import CommandError, ParadynError
 from ..io import json_safe, write_json
 from ..solver_config import TRAJECTORY
-from .common import enable_x64
+from .common import add_solver_args, enable_x64, solver_config
 
 
 # ------------------------------------------------------------------------ helpers ----
@@ -59,6 +59,7 @@ def _add_release_args(p) -> None:
     p.add_argument("--theta0", type=float, default=30.0,
                    help="release pitch, deg (default 30; docs/model.md section 9)")
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
+    add_solver_args(p, TRAJECTORY)
 
 
 # ------------------------------------------------------------------------ register ----
@@ -254,7 +255,7 @@ def run_stability(args) -> int:
         except ParadynError as e:
             raise CommandError(f"--params: {e}") from None
     report = analyse(system, args.alpha_guess, names, large_disturbance=not args.no_large,
-                     theta0_deg=args.theta0, t1=args.t1, config=TRAJECTORY)
+                     theta0_deg=args.theta0, t1=args.t1, config=solver_config(args))
     if not report["trim"]["converged"]:
         raise CommandError(f"{args.config}: the trim did not converge (residual "
                            f"{report['trim']['residual']:.3g}); try another --alpha-guess")
@@ -300,7 +301,7 @@ def run_assess(args) -> int:
     _check_release(args)
     _check_out(args.json)
     system = pj.load_system(args.config)
-    result = pj.assess(system, theta0_deg=args.theta0, t1=args.t1, config=TRAJECTORY)
+    result = pj.assess(system, theta0_deg=args.theta0, t1=args.t1, config=solver_config(args))
     print(f"{args.config}: {_assess_line(result)}")
     if args.json:
         write_json(args.json, result)
@@ -328,17 +329,18 @@ def table1_system(case: dict, table: dict | None = None):
                         formulation=case["formulation"])
 
 
-def run_table1_cases(theta0_deg: float = 30.0, t1: float = 60.0) -> list[dict]:
-    """Every Table 1 case through :func:`paradyn_jax.assess`: a list of the assess
-    dictionaries with ``case``, ``canopy``, ``model``, ``formulation``, ``mu11``, ``mu33``,
-    ``l_p`` and the printed values under ``paper`` added."""
+def run_table1_cases(theta0_deg: float = 30.0, t1: float = 60.0,
+                     config=TRAJECTORY) -> list[dict]:
+    """Every Table 1 case through :func:`paradyn_jax.assess` with the solver ``config``: a
+    list of the assess dictionaries with ``case``, ``canopy``, ``model``, ``formulation``,
+    ``mu11``, ``mu33``, ``l_p`` and the printed values under ``paper`` added."""
     import paradyn_jax as pj
 
     table = load_table1()
     rows = []
     for case in table["cases"]:
         system = table1_system(case, table)
-        result = pj.assess(system, theta0_deg=theta0_deg, t1=t1, config=TRAJECTORY)
+        result = pj.assess(system, theta0_deg=theta0_deg, t1=t1, config=config)
         row = {"case": case["case"], "canopy": case["canopy"], "model": case["model"],
                "formulation": case["formulation"], "mu11": case["mu11"],
                "mu33": case["mu33"], "mu55": table["mu55"], "mu15": table["mu15"],
@@ -366,7 +368,7 @@ def _table1_text(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _trajectories(rows, theta0_deg, t1):
+def _trajectories(rows, theta0_deg, t1, config=TRAJECTORY):
     """theta(t) of every case, deg, sampled like the assessment (0.01 s)."""
     import numpy as np
 
@@ -379,14 +381,14 @@ def _trajectories(rows, theta0_deg, t1):
     out = {}
     for case in table["cases"]:
         system = table1_system(case, table)
-        sol = pj.simulate(system, pj.initial_state(system, theta0_deg), ts, config=TRAJECTORY,
+        sol = pj.simulate(system, pj.initial_state(system, theta0_deg), ts, config=config,
                           throw=False)
         th = np.degrees(np.asarray(pitch(sol.ys[:, 6:10])))
         out[case["case"]] = (ts, np.where(np.isfinite(th), th, np.nan))
     return out
 
 
-def _plot_table1(rows, directory, theta0_deg, t1) -> list[str]:
+def _plot_table1(rows, directory, theta0_deg, t1, config=TRAJECTORY) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,7 +399,7 @@ def _plot_table1(rows, directory, theta0_deg, t1) -> list[str]:
     if os.path.exists(directory) and not os.path.isdir(directory):
         raise CommandError(f"--plots {directory}: exists and is not a folder")
     os.makedirs(directory, exist_ok=True)
-    traj = _trajectories(rows, theta0_deg, t1)
+    traj = _trajectories(rows, theta0_deg, t1, config)
     written = []
 
     def title(r):
@@ -451,12 +453,13 @@ def run_table1(args) -> int:
     _check_out(args.json)
     if args.plots and os.path.exists(args.plots) and not os.path.isdir(args.plots):
         raise CommandError(f"--plots {args.plots}: exists and is not a folder")
-    rows = run_table1_cases(args.theta0, args.t1)
+    config = solver_config(args)
+    rows = run_table1_cases(args.theta0, args.t1, config)
     print(_table1_text(rows))
     if args.json:
         write_json(args.json, rows)
         print(f"wrote {args.json}")
     if args.plots:
-        written = _plot_table1(rows, args.plots, args.theta0, args.t1)
+        written = _plot_table1(rows, args.plots, args.theta0, args.t1, config)
         print(f"wrote {len(written)} figures to {args.plots}")
     return 0

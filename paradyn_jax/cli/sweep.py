@@ -37,7 +37,7 @@ def register(sub) -> None:
                    help="cases per engine call and file write (default auto; with "
                         "--scheduler: cases per cluster task)")
     p.add_argument("--devices", type=int, default=None,
-                   help="CPU devices to shard over (default: one per core)")
+                   help="CPU devices to shard over (default: one per core, at most 8)")
     p.add_argument("--method", default="lanes", choices=("lanes", "vmap"),
                    help="lanes (fast, default) or vmap (plain reference)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -155,6 +155,9 @@ def _run_sweep(args, client) -> int:
     # Validate names and values before anything is written.
     case_arrays(system, values)
     if client is not None:
+        if args.method != "lanes":
+            raise CommandError("--method vmap: runs on this machine only; the cluster's "
+                               "tasks run the lane engine (drop --scheduler or --method)")
         executor = DaskExecutor(client, chunk_size=args.chunk, lanes=args.lanes)
     elif args.method == "vmap":
         executor = VmapExecutor(chunk_size=args.chunk or 256)
