@@ -1,20 +1,24 @@
 """The signals a drop-test file knows (docs/droptest.md) and the model's prediction of them.
 
-Everything here that touches a trajectory is written in ``jax.numpy``: :func:`model_signals`
-and :func:`signal_residual` are jit-able (``names`` static), vmap-able and differentiable with
-respect to the state and the system, so a fitter can put them inside its loss.
+Everything here that touches a trajectory is written in ``jax.numpy``: :func:`model_signals`,
+:func:`specific_force` and :func:`signal_residual` are jit-able (``names`` static),
+vmap-able and differentiable with respect to the state, the system and the sensor position,
+so a fitter can put them inside its loss.
 
 Frames and units (docs/model.md section 1): angles in rad, rates in rad/s about body axes,
-position of O in NED (m), ground velocity of O in NED (m/s) = ``R(q) (u, v, w) + wind_ned``.
+position of O in NED (m), ground velocity of O in NED (m/s) = ``R(q) (u, v, w) + wind_ned``;
+an inertial unit's gyro (rad/s) and accelerometer (specific force, m/s^2) in body axes.
 """
 
 from __future__ import annotations
 
 from typing import Iterable, Mapping
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
+from paradyn_jax.eom import prepare_system, vector_field
 from paradyn_jax.kinematics import euler_angles, rotation_matrix, tilt, wrap_angle
 
 from .errors import FitError
@@ -30,7 +34,18 @@ KNOWN_SIGNALS: Mapping[str, tuple[int | None, str, str]] = {
     "r": (None, "rad/s", "body angular rate about z_B"),
     "pos_ned": (3, "m", "position of O, NED"),
     "vel_ned": (3, "m/s", "ground velocity of O, NED"),
+    "gyro": (3, "rad/s", "body angular rates (p, q, r) of a gyro triad aligned with the body "
+                         "axes"),
+    "accel": (3, "m/s^2", "specific force (acceleration minus gravity) of the accelerometer "
+                          "at sensor_position, body axes"),
 }
+
+#: The first drop-test format version that knows a signal (docs/droptest.md); a name not
+#: listed is in version 1. A file that carries one of these says ``format_version`` 2.
+SIGNAL_SINCE_VERSION: Mapping[str, int] = {"gyro": 2, "accel": 2}
+
+#: Signals that carry the attribute ``sensor_position`` ((3,), m, body axes, from O).
+POSITIONED_SIGNALS = frozenset({"accel"})
 
 #: Signals whose value is an angle defined modulo 2 pi: their residuals are wrapped to
 #: (-pi, pi] (:func:`signal_residual`), and so are their noisy samples. The one list: the
@@ -45,6 +60,8 @@ DEFAULT_SIGMA: Mapping[str, float] = {
     "p": 0.01, "q": 0.01, "r": 0.01,                             # rad/s
     "pos_ned": 0.5,                                              # m
     "vel_ned": 0.1,                                              # m/s
+    "gyro": 0.002,                                               # rad/s
+    "accel": 0.05,                                               # m/s^2
 }
 
 
@@ -58,6 +75,11 @@ def columns_of(name: str) -> int | None:
     return KNOWN_SIGNALS[name][0]
 
 
+def format_version_of(name: str) -> int:
+    """The first drop-test format version that knows the signal ``name`` (1 or 2)."""
+    return SIGNAL_SINCE_VERSION.get(name, 1)
+
+
 def check_names(names: Iterable[str]) -> tuple[str, ...]:
     """``names`` as a tuple; a :class:`fit.errors.FitError` for a name this version does not
     know."""
@@ -68,21 +90,64 @@ def check_names(names: Iterable[str]) -> tuple[str, ...]:
     return names
 
 
-def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS)
+def specific_force(system, y: Array, dy: Array, r_sensor: Array | None = None) -> Array:
+    """The specific force an accelerometer at ``r_sensor`` measures, body axes, m/s^2.
+
+    With a steady wind the acceleration of O is ``a_O = dV/dt + omega x V`` (``V = (u, v, w)``,
+    the air-relative velocity, whose rate differs from the ground velocity's by nothing); at the
+    sensor point ``a_S = a_O + domega/dt x r + omega x (omega x r)``; the accelerometer reads
+
+        f_B = dV/dt + omega x V + domega/dt x r + omega x (omega x r) - R_EB^T (0, 0, g)
+
+    (NED z is down, so gravity is ``+g`` along NED z; a body at rest reads ``-g`` along the
+    body's "up"; in steady vertical descent ``f_B = (0, 0, -g)``).
+
+    Args:
+        system: the :class:`paradyn_jax.System` (only ``g`` is read).
+        y: state (..., 13), docs/model.md layout.
+        dy: its time derivative (..., 13) (:func:`paradyn_jax.vector_field`, or the derivative
+            of a forced simulation).
+        r_sensor: (3,) position of the sensor from O, body axes, m (default O itself).
+
+    Returns:
+        (..., 3) specific force at the sensor, body axes, m/s^2.
+    """
+    y, dy = jnp.asarray(y), jnp.asarray(dy)
+    V, omega = y[..., 0:3], y[..., 3:6]
+    V_dot, omega_dot = dy[..., 0:3], dy[..., 3:6]
+    r = jnp.zeros(3, y.dtype) if r_sensor is None else jnp.asarray(r_sensor, y.dtype)
+    r = jnp.broadcast_to(r, omega.shape)
+    a = V_dot + jnp.cross(omega, V) + jnp.cross(omega_dot, r) + jnp.cross(
+        omega, jnp.cross(omega, r))
+    R_EB = rotation_matrix(y[..., 6:10])
+    g_B = jnp.asarray(system.g, y.dtype) * R_EB[..., 2, :]       # R^T (0, 0, g)
+    return a - g_B
+
+
+def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS), *,
+                  sensor_position: Array | None = None, dys: Array | None = None
                   ) -> dict[str, Array]:
     """The signals a trajectory predicts, in the units of :data:`KNOWN_SIGNALS`.
 
     Args:
-        system: the :class:`paradyn_jax.System` (only ``wind_ned`` is read, for ``vel_ned``).
+        system: the :class:`paradyn_jax.System` (``wind_ned`` is read for ``vel_ned``; for
+            ``accel`` the vector field and ``g``).
         ys: (T, 13) states in the docs/model.md layout (``sol.ys`` of ``paradyn_jax.simulate``);
             a single (13,) state gives unbatched results.
         names: which signals (default all known ones); static under ``jax.jit``.
+        sensor_position: (3,) position of the accelerometer from O, body axes, m (default
+            zeros, at O); differentiable. Only ``accel`` reads it.
+        dys: the state derivatives (T, 13) for ``accel`` (default
+            :func:`paradyn_jax.vector_field` of ``system`` at each state, vmapped; give them
+            for a simulation with extra forces, such as :func:`fit.synth.synthesize`'s
+            turbulence).
 
     Returns:
         name -> array: (T,) for ``theta, phi, psi`` (3-2-1 Euler angles, rad; psi and phi in
         (-pi, pi], theta in [-pi/2, pi/2]), ``tilt`` (rad, [0, pi]), ``p, q, r`` (body rates,
-        rad/s); (T, 3) for ``pos_ned`` (position of O, NED, m) and ``vel_ned`` (ground velocity
-        of O, NED, m/s: ``R(q) (u, v, w) + wind_ned``).
+        rad/s); (T, 3) for ``pos_ned`` (position of O, NED, m), ``vel_ned`` (ground velocity
+        of O, NED, m/s: ``R(q) (u, v, w) + wind_ned``), ``gyro`` (``(p, q, r)``, rad/s, no
+        bias) and ``accel`` (:func:`specific_force` at ``sensor_position``, m/s^2, no bias).
     """
     names = check_names(names)
     ys = jnp.asarray(ys)
@@ -107,6 +172,17 @@ def model_signals(system, ys: Array, names: Iterable[str] = tuple(KNOWN_SIGNALS)
             R = rotation_matrix(quat)                 # (..., 3, 3), body -> NED
             wind = jnp.asarray(system.wind_ned, ys.dtype)
             out[name] = jnp.einsum("...ij,...j->...i", R, ys[..., 0:3]) + wind
+        elif name == "gyro":
+            out[name] = ys[..., 3:6]
+        elif name == "accel":
+            if dys is None:
+                flat = ys.reshape(-1, ys.shape[-1])
+                prepared = prepare_system(system)         # the constants once, not per sample
+                dys_ = jax.vmap(lambda y: vector_field(0.0, y, prepared))(flat)
+                dys_ = dys_.reshape(ys.shape)
+            else:
+                dys_ = jnp.asarray(dys, ys.dtype)
+            out[name] = specific_force(system, ys, dys_, sensor_position)
     return out
 
 
