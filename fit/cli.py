@@ -66,7 +66,8 @@ def summary(path: str, drop) -> str:
     aero = canopy.get("aero")
     aero = aero if isinstance(aero, str) else "user table"
     lines = [f"{path}: {drop.title or '(no title)'}",
-             f"  source {drop.source}, created {drop.created or '-'}",
+             f"  source {drop.source}, format version {drop.format_version}, "
+             f"created {drop.created or '-'}",
              f"  system {cfg.get('name') or '(unnamed)'}: {aero} canopy, "
              f"{cfg.get('formulation', 'kirchhoff')}, D0 {_fmt(canopy.get('D0'))} m, "
              f"Cmq {_fmt(canopy.get('Cmq', 0.0))}",
@@ -79,8 +80,11 @@ def summary(path: str, drop) -> str:
              "  signals:"]
     for name, sig in drop.signals.items():
         shape = "(N,)" if sig.values.ndim == 1 else f"(N, {sig.values.shape[1]})"
-        lines.append(f"    {name:<8} {shape:<7} {sig.units:<6} sigma {_fmt(sig.sigma):<10} "
-                     f"NaN {100 * sig.nan_fraction:5.1f}%")
+        line = (f"    {name:<8} {shape:<7} {sig.units:<6} sigma {_fmt(sig.sigma):<10} "
+                f"NaN {100 * sig.nan_fraction:5.1f}%  at {drop.signal_rate(name):.4g} Hz")
+        if sig.sensor_position is not None:
+            line += f", sensor at {_fmt(sig.sensor_position)} m (body axes, from O)"
+        lines.append(line)
     for name, sig in drop.extra_signals.items():
         values = np.asarray(sig.values)
         lines.append(f"    {name:<8} (not a known signal: carried through, never fitted; "
@@ -98,6 +102,15 @@ def summary(path: str, drop) -> str:
                  and not isinstance(drop.truth.get(k), bool)]
         lines.append("  truth: present (never read by a fit)"
                      + (": " + ", ".join(shown) if shown else ""))
+        extra = [f"{label} {_fmt(drop.truth[k])}{unit}" for k, label, unit in
+                 (("wind_ned", "wind", " m/s NED"), ("sensor_position", "sensor", " m"),
+                  ("gyro_bias", "gyro bias", " rad/s"),
+                  ("accel_bias", "accel bias", " m/s^2"),
+                  ("turbulence_force", "turbulence force", " N"),
+                  ("turbulence_moment", "moment", " N m"),
+                  ("turbulence_time", "time", " s")) if k in drop.truth]
+        if extra:
+            lines.append("    " + ", ".join(extra))
     return "\n".join(lines)
 
 

@@ -1,14 +1,20 @@
-"""Drop-test files: the HDF5 format of ``docs/droptest.md``, version 1.
+"""Drop-test files: the HDF5 format of ``docs/droptest.md``, versions 1 and 2.
 
 One file holds one drop::
 
-    /                 attrs format = "paradyn-droptest", format_version = 1,
+    /                 attrs format = "paradyn-droptest", format_version = 1 or 2,
                             title, source ("measured" | "synthetic"), created (ISO 8601)
     /system           attrs config = JSON of the system (docs/model.md section 8)
     /time             float64 (N,), s; finite, strictly increasing, N >= 10
-    /signals/<name>   float64 (N,) or (N, 3); attrs units (required), sigma (optional)
+    /signals/<name>   float64 (N,) or (N, 3); attrs units (required), sigma (optional);
+                      accel also sensor_position (3,), m, body axes, from O (required)
     /initial_state    optional float64 (13,): best-known state at time[0]
     /truth            optional (synthetic files only): attrs hold the true parameter values
+
+Version 2 adds the inertial unit's signals ``gyro`` and ``accel``
+(:data:`fit.signals.SIGNAL_SINCE_VERSION`); a file that carries one says version 2, any other
+file is written as version 1, and a version-1 file reads as it always has. Signals sampled at
+different rates share ``/time``, NaN where a signal has no sample.
 
 In memory a drop is a :class:`DropTest`. :func:`read_droptest` opens a file read-only and
 never modifies it; :func:`write_droptest` writes a temporary file beside the target and renames
@@ -33,16 +39,20 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import DropTestError
-from .signals import DEFAULT_SIGMA, KNOWN_SIGNALS, columns_of, units_of
+from .signals import (DEFAULT_SIGMA, KNOWN_SIGNALS, POSITIONED_SIGNALS, columns_of,
+                      format_version_of, units_of)
 
 FORMAT = "paradyn-droptest"
-FORMAT_VERSION = 1
+#: The newest format version this module reads and writes.
+FORMAT_VERSION = 2
+#: The versions this reader knows.
+KNOWN_VERSIONS = (1, 2)
 SOURCES = ("measured", "synthetic")
 MIN_SAMPLES = 10
 STATE_SIZE = 13
 
 __all__ = ["DropTest", "Signal", "ExtraSignal", "DropTestError", "read_droptest",
-           "write_droptest", "FORMAT", "FORMAT_VERSION", "DEFAULT_SIGMA"]
+           "write_droptest", "FORMAT", "FORMAT_VERSION", "KNOWN_VERSIONS", "DEFAULT_SIGMA"]
 
 
 class _Problem(Exception):
@@ -119,14 +129,19 @@ class Signal:
     Attributes:
         values: float64 (N,) or (N, 3) (read-only), in ``units``; NaN where not measured.
         units: the units string, which for a known name must be the one of
-            :data:`fit.signals.KNOWN_SIGNALS` (``"rad"``, ``"rad/s"``, ``"m"``, ``"m/s"``).
+            :data:`fit.signals.KNOWN_SIGNALS` (``"rad"``, ``"rad/s"``, ``"m"``, ``"m/s"``,
+            ``"m/s^2"``).
         sigma: 1-sigma measurement noise in ``units``: a float, a float64 (3,) array (one per
             column of a (N, 3) signal), or ``None`` when unknown.
+        sensor_position: float64 (3,) (read-only), m, body axes, from O: where the sensor
+            is. Required for the :data:`fit.signals.POSITIONED_SIGNALS` (``accel``), ``None``
+            for every other signal.
     """
 
     values: np.ndarray
     units: str
     sigma: float | np.ndarray | None = None
+    sensor_position: np.ndarray | None = None
 
     def __post_init__(self):
         try:
@@ -146,14 +161,23 @@ class Signal:
                                     f"got {_show(sigma)}") from None
             sigma = float(arr) if arr.ndim == 0 else _readonly(arr)
         object.__setattr__(self, "sigma", sigma)
+        r = self.sensor_position
+        if r is not None:
+            try:
+                r = _readonly(np.array(r, dtype=np.float64))
+            except (TypeError, ValueError):
+                raise DropTestError(f"Signal: sensor_position must be 3 numbers (m, body "
+                                    f"axes), got {_show(self.sensor_position)}") from None
+        object.__setattr__(self, "sensor_position", r)
 
     @classmethod
-    def of(cls, name: str, values, sigma=None) -> "Signal":
-        """A known signal with its required units filled in (``Signal.of("theta", x, 0.005)``)."""
+    def of(cls, name: str, values, sigma=None, sensor_position=None) -> "Signal":
+        """A known signal with its required units filled in (``Signal.of("theta", x, 0.005)``,
+        ``Signal.of("accel", f, 0.05, sensor_position=(0, 0, 8.5))``)."""
         if name not in KNOWN_SIGNALS:
             raise DropTestError(f"Signal: unknown signal name {name!r} "
                                 f"(known: {', '.join(KNOWN_SIGNALS)})")
-        return cls(values, units_of(name), sigma)
+        return cls(values, units_of(name), sigma, sensor_position)
 
     @property
     def nan_fraction(self) -> float:
@@ -164,6 +188,11 @@ class Signal:
         if not isinstance(other, Signal):
             return NotImplemented
         if self.units != other.units or not _arrays_equal(self.values, other.values):
+            return False
+        if (self.sensor_position is None) != (other.sensor_position is None):
+            return False
+        if self.sensor_position is not None and not _arrays_equal(self.sensor_position,
+                                                                   other.sensor_position):
             return False
         if self.sigma is None or other.sigma is None:
             return self.sigma is None and other.sigma is None
@@ -264,6 +293,21 @@ class DropTest:
         """Sample rate, Hz: 1 / the median sample interval."""
         return float(1.0 / np.median(np.diff(self.time)))
 
+    @property
+    def format_version(self) -> int:
+        """The format version the file of this drop says: 2 when it carries a version-2
+        signal (``gyro``, ``accel``), else 1 (:func:`fit.signals.format_version_of`)."""
+        return max(format_version_of(name) for name in self.signals)
+
+    def signal_rate(self, name: str) -> float:
+        """The sample rate of one signal, Hz: 1 / the median interval between the times at
+        which it has a finite sample (a GPS at 5 Hz in a 100 Hz record says 5); NaN when it
+        has a single sample."""
+        values = self.signals[name].values
+        rows = np.isfinite(values) if values.ndim == 1 else np.isfinite(values).any(axis=1)
+        t = self.time[rows]
+        return float(1.0 / np.median(np.diff(t))) if t.size > 1 else math.nan
+
     def system(self, dtype=None):
         """The :class:`paradyn_jax.System` of :attr:`config` (its nominal added mass)."""
         import paradyn_jax as pj
@@ -357,7 +401,21 @@ def _check_signal(name: str, sig: Any, n: int) -> Signal:
         if not (np.all(np.isfinite(s)) and np.all(s > 0)):
             raise _Problem(swhere, f"must be finite and > 0, got {_show(sig.sigma)}")
         if s.size == 1 and sig.sigma is not None and not isinstance(sig.sigma, float):
-            sig = Signal(values, units, float(s.reshape(())))
+            sig = Signal(values, units, float(s.reshape(())), sig.sensor_position)
+    rwhere = f"attribute 'sensor_position' of /signals/{name}"
+    r = sig.sensor_position
+    if name in POSITIONED_SIGNALS:
+        if r is None:
+            raise _Problem(rwhere, "missing required attribute (the sensor's position from O, "
+                                   "m, body axes, shape (3,))")
+        if r.shape != (3,):
+            raise _Problem(rwhere, f"must have shape (3,) (m, body axes, from O), has shape "
+                                   f"{r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise _Problem(rwhere, f"must be finite, got {r.tolist()}")
+    elif r is not None:
+        raise _Problem(rwhere, f"only {', '.join(sorted(POSITIONED_SIGNALS))} carries a "
+                               f"sensor position")
     return sig
 
 
@@ -489,12 +547,13 @@ def _check_version(version: Any) -> int:
     if not (math.isfinite(float(version)) and float(version) == int(version)):
         raise _Problem(where, f"must be an integer, got {_show(version)}")
     version = int(version)
+    known = " and ".join(str(v) for v in KNOWN_VERSIONS)
     if version > FORMAT_VERSION:
         raise _Problem(where, f"format_version {version} is from the future: this reader knows "
-                              f"version {FORMAT_VERSION} only (update paradyn-fit)")
-    if version != FORMAT_VERSION:
-        raise _Problem(where, f"unknown format_version {version} (this reader knows version "
-                              f"{FORMAT_VERSION})")
+                              f"versions {known} only (update paradyn-fit)")
+    if version not in KNOWN_VERSIONS:
+        raise _Problem(where, f"unknown format_version {version} (this reader knows versions "
+                              f"{known})")
     return version
 
 
@@ -524,7 +583,7 @@ def _read_file(f) -> DropTest:
     fmt = _string(_require_attr(f, "format", "/"), "attribute 'format' of /")
     if fmt != FORMAT:
         raise _Problem("attribute 'format' of /", f"must be {FORMAT!r}, got {fmt!r}")
-    _check_version(_require_attr(f, "format_version", "/"))
+    version = _check_version(_require_attr(f, "format_version", "/"))
     title = _string(f.attrs.get("title", ""), "attribute 'title' of /")
     source = f.attrs.get("source")
     source = None if source is None else _string(source, "attribute 'source' of /")
@@ -563,6 +622,9 @@ def _read_file(f) -> DropTest:
                 raise _Problem(where, _one_line(e)) from None
             extras[name] = ExtraSignal(obj[()], attrs, obj.dtype)
             continue
+        if format_version_of(name) > version:
+            raise _Problem(where, f"is a format_version {format_version_of(name)} signal, but "
+                                  f"the file says format_version {version}")
         values = _numeric_dataset(obj, where)
         units = _string(_require_attr(obj, "units", f"/signals/{name}"),
                         f"attribute 'units' of /signals/{name}")
@@ -575,7 +637,15 @@ def _read_file(f) -> DropTest:
             sigma = sigma.astype(np.float64)
             if sigma.ndim == 0 or sigma.size == 1 and columns_of(name) is None:
                 sigma = float(sigma.reshape(()))
-        signals[name] = _check_signal(name, Signal(values, units, sigma), n)
+        position = None
+        if name in POSITIONED_SIGNALS:
+            rwhere = f"attribute 'sensor_position' of /signals/{name}"
+            position = np.asarray(_require_attr(obj, "sensor_position", f"/signals/{name}"))
+            if position.dtype.kind not in "fiu":
+                raise _Problem(rwhere, f"must be 3 numbers (m, body axes), got "
+                                       f"{_show(position)}")
+            position = position.astype(np.float64)
+        signals[name] = _check_signal(name, Signal(values, units, sigma, position), n)
     if not signals:
         raise _Problem("group /signals", f"has no known signal (this version knows "
                                          f"{', '.join(KNOWN_SIGNALS)})")
@@ -594,7 +664,7 @@ def _read_file(f) -> DropTest:
 
 
 def read_droptest(path: str | os.PathLike) -> DropTest:
-    """Read and check a drop-test file (docs/droptest.md, format version 1).
+    """Read and check a drop-test file (docs/droptest.md, format version 1 or 2).
 
     The file is opened read-only and never modified.
 
@@ -603,8 +673,10 @@ def read_droptest(path: str | os.PathLike) -> DropTest:
             missing required attribute, group or dataset; an unknown ``format_version``; a
             signal whose shape does not match ``/time``; a non-finite, non-increasing or too
             short (N < 10) ``/time``; a known signal with no finite sample or the wrong
-            ``units``; a ``config`` that fails validation; no known signal at all; a file that
-            is not HDF5, is truncated or does not exist.
+            ``units``; a version-2 signal (``gyro``, ``accel``) in a version-1 file; an
+            ``accel`` without a finite (3,) ``sensor_position``; a ``config`` that fails
+            validation; no known signal at all; a file that is not HDF5, is truncated or does
+            not exist.
     """
     import h5py
 
@@ -641,8 +713,10 @@ def read_droptest(path: str | os.PathLike) -> DropTest:
 
 def write_droptest(path: str | os.PathLike, drop: DropTest, *, compression: str | None = "gzip",
                    compression_opts: int | None = 4) -> None:
-    """Write ``drop`` to ``path`` (docs/droptest.md, format version 1), atomically: to a
-    temporary file in the same folder, renamed into place when complete.
+    """Write ``drop`` to ``path`` (docs/droptest.md), atomically: to a temporary file in the
+    same folder, renamed into place when complete. The file says ``format_version``
+    :attr:`DropTest.format_version`: 2 when it carries ``gyro`` or ``accel``, else 1 (so a
+    drop of version-1 signals gives the file it always gave).
 
     Numeric datasets are float64, compressed with ``compression`` (gzip by default, with the
     shuffle filter; ``None`` for none). Extra signals are written back as they were read.
@@ -670,7 +744,7 @@ def write_droptest(path: str | os.PathLike, drop: DropTest, *, compression: str 
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT
-            f.attrs["format_version"] = np.int64(FORMAT_VERSION)
+            f.attrs["format_version"] = np.int64(drop.format_version)
             f.attrs["title"] = drop.title
             f.attrs["source"] = drop.source
             f.attrs["created"] = drop.created
@@ -684,6 +758,8 @@ def write_droptest(path: str | os.PathLike, drop: DropTest, *, compression: str 
                 if sig.sigma is not None:
                     ds.attrs["sigma"] = (np.float64(sig.sigma) if isinstance(sig.sigma, float)
                                          else np.asarray(sig.sigma, dtype=np.float64))
+                if sig.sensor_position is not None:
+                    ds.attrs["sensor_position"] = np.asarray(sig.sensor_position, np.float64)
             for name, sig in drop.extra_signals.items():
                 ds = group.create_dataset(name, data=sig.values, dtype=sig.dtype,
                                           track_times=False)

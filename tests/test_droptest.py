@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 
 import h5py
 import jax
@@ -209,7 +210,7 @@ REFUSALS = {
     "missing format": (_del("/", "format"), ["attribute 'format'", "missing"]),
     "wrong format": (_set_attr("/", "format", "something-else"), ["attribute 'format'"]),
     "missing format_version": (_del("/", "format_version"), ["'format_version'", "missing"]),
-    "format_version 2": (_set_attr("/", "format_version", 2), ["'format_version'", "future"]),
+    "format_version 3": (_set_attr("/", "format_version", 3), ["'format_version'", "future"]),
     "format_version 0": (_set_attr("/", "format_version", 0), ["'format_version'", "unknown"]),
     "format_version text": (_set_attr("/", "format_version", "1"), ["'format_version'",
                                                                      "integer"]),
@@ -328,6 +329,168 @@ def test_constructor_refuses_like_the_reader():
         make_drop(time=np.linspace(1.0, 0.0, N))
 
 
+# -- format version 2: the inertial unit ----------------------------------------------------
+
+R_SENSOR = np.array([0.1, -0.05, 8.5])
+
+
+def make_v2_drop(**changes) -> DropTest:
+    """``make_drop`` with a gyro (scalar sigma) and an accelerometer (per-column sigma, at a
+    lever arm), and a GPS position at a quarter of the rate (NaN between fixes)."""
+    rng = np.random.default_rng(1)
+    gyro = rng.normal(scale=0.1, size=(N, 3))
+    accel = rng.normal(size=(N, 3)) + [0.0, 0.0, -9.8]
+    accel[3] = np.nan
+    base = make_drop()
+    pos = base.signals["pos_ned"].values.copy()
+    pos[np.arange(N) % 4 != 0] = np.nan
+    signals = {**base.signals,
+               "pos_ned": Signal.of("pos_ned", pos, [0.5, 0.5, 1.0]),
+               "gyro": Signal.of("gyro", gyro, 0.002),
+               "accel": Signal.of("accel", accel, [0.05, 0.05, 0.08],
+                                  sensor_position=R_SENSOR)}
+    return make_drop(**{"signals": signals, **changes})
+
+
+def test_version2_round_trip(tmp_path):
+    drop = make_v2_drop()
+    assert drop.format_version == 2
+    path = tmp_path / "imu.h5"
+    write_droptest(path, drop)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format_version"] == 2
+        assert f["signals/accel"].attrs["units"] == "m/s^2"
+        np.testing.assert_array_equal(f["signals/accel"].attrs["sensor_position"], R_SENSOR)
+        assert "sensor_position" not in f["signals/gyro"].attrs
+    back = read_droptest(path)
+    assert back == drop
+    assert list(back.signals) == ["theta", "q", "pos_ned", "gyro", "accel"]
+    accel = back.signals["accel"]
+    np.testing.assert_array_equal(accel.sensor_position, R_SENSOR)
+    np.testing.assert_array_equal(accel.sigma, [0.05, 0.05, 0.08])
+    assert accel.units == "m/s^2" and back.signals["gyro"].sigma == 0.002
+    assert back.signals["gyro"].sensor_position is None
+    np.testing.assert_array_equal(accel.values, drop.signals["accel"].values)
+    # Per-signal rates: the GPS position at a quarter of the record's rate.
+    assert back.signal_rate("gyro") == pytest.approx(back.rate)
+    assert back.signal_rate("pos_ned") == pytest.approx(back.rate / 4)
+    # A different sensor position is a different drop.
+    other = make_drop(signals={**drop.signals, "accel": Signal.of(
+        "accel", accel.values, accel.sigma, sensor_position=[0.0, 0.0, 8.5])})
+    assert other != drop
+
+
+def test_version1_files_unchanged(tmp_path, drop_file):
+    """A drop of version-1 signals is still written as format_version 1; the shipped version-1
+    drops read as before."""
+    assert make_drop().format_version == 1
+    with h5py.File(drop_file, "r") as f:
+        assert f.attrs["format_version"] == 1
+        assert f.attrs["format_version"].dtype == np.int64
+        assert all("sensor_position" not in f["signals"][k].attrs for k in f["signals"])
+    import pathlib
+    drops = pathlib.Path(__file__).resolve().parent.parent / "data" / "drops"
+    for name in ("planar_theta30.h5", "spatial_theta25_phi15.h5",
+                 "dropout_theta40_noinit.h5"):
+        with h5py.File(drops / name, "r") as f:
+            assert f.attrs["format_version"] == 1
+        drop = read_droptest(drops / name)
+        assert drop.format_version == 1
+        assert list(drop.signals) == ["theta", "phi", "psi", "p", "q", "r", "pos_ned",
+                                      "vel_ned"]
+        assert all(sig.sensor_position is None for sig in drop.signals.values())
+        out = tmp_path / name
+        write_droptest(out, drop)
+        assert read_droptest(out) == drop
+        with h5py.File(out, "r") as f:
+            assert f.attrs["format_version"] == 1
+
+
+@pytest.fixture
+def v2_file(tmp_path):
+    path = tmp_path / "imu.h5"
+    write_droptest(path, make_v2_drop())
+    return path
+
+
+def _as_version1(f):
+    f.attrs["format_version"] = np.int64(1)
+
+
+def _accel_only_version1(f):
+    del f["signals/gyro"]
+    f.attrs["format_version"] = np.int64(1)
+
+
+V2_REFUSALS = {
+    "missing sensor_position": (_del("signals/accel", "sensor_position"),
+                                ["attribute 'sensor_position' of /signals/accel", "missing"]),
+    "sensor_position shape (2,)": (_set_attr("signals/accel", "sensor_position", [0.0, 8.5]),
+                                   ["attribute 'sensor_position' of /signals/accel", "(3,)"]),
+    "sensor_position shape (3, 1)": (
+        _set_attr("signals/accel", "sensor_position", np.zeros((3, 1))),
+        ["attribute 'sensor_position' of /signals/accel", "(3,)"]),
+    "sensor_position scalar": (_set_attr("signals/accel", "sensor_position", 8.5),
+                               ["attribute 'sensor_position' of /signals/accel", "(3,)"]),
+    "sensor_position NaN": (_set_attr("signals/accel", "sensor_position", [0.0, np.nan, 8.5]),
+                            ["attribute 'sensor_position' of /signals/accel", "finite"]),
+    "sensor_position inf": (_set_attr("signals/accel", "sensor_position", [np.inf, 0.0, 8.5]),
+                            ["attribute 'sensor_position' of /signals/accel", "finite"]),
+    "sensor_position text": (_set_attr("signals/accel", "sensor_position", "store"),
+                             ["attribute 'sensor_position' of /signals/accel", "numbers"]),
+    "gyro units deg/s": (_set_attr("signals/gyro", "units", "deg/s"),
+                         ["attribute 'units' of /signals/gyro", "'rad/s'", "'deg/s'"]),
+    "accel units g": (_set_attr("signals/accel", "units", "g"),
+                      ["attribute 'units' of /signals/accel", "'m/s^2'"]),
+    "accel units m/s2": (_set_attr("signals/accel", "units", "m/s2"),
+                         ["attribute 'units' of /signals/accel", "'m/s^2'"]),
+    "gyro shape (N,)": (_replace("signals/gyro", np.zeros(N)),
+                        ["dataset /signals/gyro", "shape", "(N, 3)"]),
+    "accel shape (N, 2)": (_replace("signals/accel", np.zeros((N, 2))),
+                           ["dataset /signals/accel", "shape", "(N, 3)"]),
+    "gyro in a version-1 file": (_as_version1, ["dataset /signals/gyro", "format_version 2",
+                                                "format_version 1"]),
+    "accel in a version-1 file": (_accel_only_version1, ["dataset /signals/accel",
+                                                         "format_version 1"]),
+}
+
+
+@pytest.mark.parametrize("case", list(V2_REFUSALS))
+def test_version2_refusal(case, v2_file):
+    edit, needles = V2_REFUSALS[case]
+    with h5py.File(v2_file, "r+") as f:
+        edit(f)
+    before = sha256(v2_file)
+    with pytest.raises(DropTestError) as info:
+        read_droptest(v2_file)
+    message = str(info.value)
+    assert isinstance(info.value, ParadynError)
+    assert "\n" not in message
+    assert message.startswith(f"{v2_file}: ")
+    for needle in needles:
+        assert needle in message, (needle, message)
+    assert sha256(v2_file) == before
+
+
+def test_version2_constructor_refuses():
+    drop = make_v2_drop()
+    accel = drop.signals["accel"]
+    cases = [
+        (Signal.of("accel", accel.values, 0.05), "sensor_position"),
+        (Signal.of("accel", accel.values, 0.05, sensor_position=[0.0, 1.0]), "(3,)"),
+        (Signal.of("accel", accel.values, 0.05, sensor_position=[0, np.nan, 1]), "finite"),
+    ]
+    for sig, needle in cases:
+        with pytest.raises(DropTestError, match=re.escape(needle)) as info:
+            make_drop(signals={**drop.signals, "accel": sig})
+        assert "/signals/accel" in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(DropTestError, match="only accel carries a sensor position"):
+        make_drop(signals={**drop.signals, "gyro": Signal.of(
+            "gyro", drop.signals["gyro"].values, sensor_position=[0, 0, 1])})
+    with pytest.raises(DropTestError, match="sensor_position must be 3 numbers"):
+        Signal.of("accel", accel.values, sensor_position="store")
+
+
 def test_unknown_signals_carried_through(tmp_path, drop_file):
     with h5py.File(drop_file, "r+") as f:
         ds = f["signals"].create_dataset("comment", data="dropped from 300 m",
@@ -410,8 +573,17 @@ def test_info_prints_summary(drop_file, capsys):
     for needle in [str(drop_file), "hand-made drop", "40 samples", "theta", "rad/s",
                    "pos_ned", "NaN", "sigma 0.005", "mu11 0.2", "mu33 0.4",
                    "personnel-flat_circular", "initial state: present", "truth: present",
-                   "battery_V"]:
+                   "battery_V", "format version 1"]:
         assert needle in out, needle
+
+
+def test_info_shows_the_inertial_unit(v2_file, capsys):
+    assert main(["info", str(v2_file)]) == 0
+    out = capsys.readouterr().out
+    rate = (N - 1) / 0.78
+    for needle in ["format version 2", "gyro", "accel", "m/s^2", "sensor at [0.1, -0.05, 8.5] m",
+                   f"{rate:.4g} Hz", f"{rate / 4:.4g} Hz", "NaN  75.0%"]:
+        assert needle in out, (needle, out)
 
 
 def test_info_bad_file_one_line_error(tmp_path, drop_file, capsys):
