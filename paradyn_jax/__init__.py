@@ -3,7 +3,15 @@ Kirchhoff added-mass tensor (J. A. Eaton, "Added Mass and the Dynamic Stability 
 Parachutes", AIAA 82-4113). The model is ``docs/model.md``.
 
 float64 is the caller's choice: ``jax.config.update("jax_enable_x64", True)``.
+
+Every core by default: importing paradyn_jax before JAX's backend starts asks JAX for one
+CPU device per core, so that sweeps run on all of them (:mod:`paradyn_jax.devices`;
+``PARADYN_CPU_DEVICES=0`` opts out).
 """
+
+from . import devices as devices
+
+devices.use_all_cores()
 
 from .adjoint import StageJacobianAdjoint as StageJacobianAdjoint
 from .aero import descent_speed as descent_speed

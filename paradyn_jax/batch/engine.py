@@ -363,6 +363,8 @@ def run_lanes(system: System, values: dict, n: int, deliver: Callable, *, t1: fl
     """
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
+    if devices is None:
+        _warn_if_cores_idle(n_dev)
     if lanes is None:
         lanes = default_lanes(n / n_dev)
     if chunk_size is None:
@@ -393,6 +395,28 @@ def run_lanes(system: System, values: dict, n: int, deliver: Callable, *, t1: fl
         _deliver_out(out, deliver)
     if not starts:
         return
+
+
+_WARNED: list = []
+
+
+def _warn_if_cores_idle(n_dev: int) -> None:
+    """Say once, clearly, when a sweep on the CPU runs on fewer devices than the process
+    has cores (the rule of :mod:`paradyn_jax.devices` could not be applied)."""
+    from .. import devices as device_rule
+
+    if _WARNED or jax.default_backend() != "cpu" or device_rule._in_dask_worker():
+        return
+    cores = device_rule.available_cores()
+    if n_dev < cores:
+        import warnings
+
+        _WARNED.append(True)
+        warnings.warn(
+            f"sweep: running on {n_dev} of this process's {cores} cores "
+            f"({device_rule.status()['reason']}); import paradyn_jax before creating JAX "
+            f"arrays, or set jax.config.update('jax_num_cpu_devices', {cores}) first",
+            RuntimeWarning, stacklevel=4)
 
 
 def _deliver_out(out, deliver):

@@ -37,7 +37,8 @@ def register(sub) -> None:
                    help="cases per engine call and file write (default auto; with "
                         "--scheduler: cases per cluster task)")
     p.add_argument("--devices", type=int, default=None,
-                   help="CPU devices to shard over (default: one per core, at most 8)")
+                   help="CPU devices to shard over (default: one per core of the process's "
+                        "affinity mask, paradyn_jax.devices)")
     p.add_argument("--method", default="lanes", choices=("lanes", "vmap"),
                    help="lanes (fast, default) or vmap (plain reference)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -132,12 +133,12 @@ def run_sweep(args) -> int:
 
 
 def _run_sweep(args, client) -> int:
-    devices = args.devices or min(os.cpu_count() or 1, 8)
-    import jax
-    try:
-        jax.config.update("jax_num_cpu_devices", devices)
-    except RuntimeError:
-        pass  # the backend is already up (in-process callers); use what it has
+    if args.devices is not None:
+        import jax
+        try:
+            jax.config.update("jax_num_cpu_devices", args.devices)
+        except RuntimeError:
+            pass  # the backend is already up (in-process callers); use what it has
     enable_x64()
     import paradyn_jax as pj
     from ..batch import DaskExecutor, LanesExecutor, VmapExecutor, file as sweep_file
