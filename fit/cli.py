@@ -102,13 +102,17 @@ def summary(path: str, drop) -> str:
                  and not isinstance(drop.truth.get(k), bool)]
         lines.append("  truth: present (never read by a fit)"
                      + (": " + ", ".join(shown) if shown else ""))
-        extra = [f"{label} {_fmt(drop.truth[k])}{unit}" for k, label, unit in
+        t = drop.truth
+        extra = [f"{label} {_fmt(t[k])}{unit}" for k, label, unit in
                  (("wind_ned", "wind", " m/s NED"), ("sensor_position", "sensor", " m"),
                   ("gyro_bias", "gyro bias", " rad/s"),
-                  ("accel_bias", "accel bias", " m/s^2"),
-                  ("turbulence_force", "turbulence force", " N"),
-                  ("turbulence_moment", "moment", " N m"),
-                  ("turbulence_time", "time", " s")) if k in drop.truth]
+                  ("accel_bias", "accel bias", " m/s^2")) if k in t]
+        if t.get("turbulence_modes"):
+            extra.append(f"turbulence {_fmt(t['turbulence_force'])} N, "
+                         f"{_fmt(t['turbulence_moment'])} N m, "
+                         f"{_fmt(t['turbulence_time'])} s")
+        elif "turbulence_modes" in t:
+            extra.append("no turbulence")
         if extra:
             lines.append("    " + ", ".join(extra))
     return "\n".join(lines)
@@ -152,11 +156,16 @@ def run_synth(args) -> int:
 
     if not args.out.endswith((".h5", ".hdf5")):
         raise CommandError(f"--out {args.out}: must end in .h5 or .hdf5")
-    for name in ("t1", "rate", "theta0", "phi0", "psi0", "dropout"):
-        if not math.isfinite(getattr(args, name)):
-            raise CommandError(f"--{name}: must be finite")
+    for name in ("t1", "rate", "theta0", "phi0", "psi0", "dropout", "gps_rate", "turbulence",
+                 "turbulence_force", "turbulence_moment", "turbulence_time"):
+        value = getattr(args, name)
+        if value is not None and not math.isfinite(value):
+            raise CommandError(f"--{name.replace('_', '-')}: must be finite")
     system = pj.load_system(args.config)
     rates = _floats(args.rates, 3, "--rates") if args.rates else (0.0, 0.0, 0.0)
+    vectors = {key: _floats(getattr(args, key), 3, "--" + key.replace("_", "-"))
+               for key in ("sensor_position", "gyro_bias", "accel_bias", "wind")
+               if getattr(args, key) is not None}
     signals = [s.strip() for s in args.signals.split(",") if s.strip()]
     sigma = parse_assignments(args.sigma, "--sigma")
     nominal = parse_assignments(args.guess, "--guess")
@@ -164,13 +173,29 @@ def run_synth(args) -> int:
                       phi0_deg=args.phi0, psi0_deg=args.psi0, omega_B=rates, sigma=sigma,
                       dropout=args.dropout, signals=signals, seed=args.seed,
                       include_initial_state=not args.no_initial_state, nominal=nominal,
-                      title=args.title)
+                      sensor_position=vectors.get("sensor_position"),
+                      gyro_bias=vectors.get("gyro_bias"), accel_bias=vectors.get("accel_bias"),
+                      gps_rate=args.gps_rate, wind_ned=vectors.get("wind"),
+                      turbulence=args.turbulence or 0.0,
+                      turbulence_force=args.turbulence_force,
+                      turbulence_moment=args.turbulence_moment,
+                      turbulence_time=args.turbulence_time, title=args.title)
     write_droptest(args.out, drop)
     noise = ", ".join(f"{k} {_fmt(s.sigma)}" for k, s in drop.signals.items())
-    print(f"wrote {args.out}: {drop.n_samples} samples over {drop.duration:g} s at "
-          f"{drop.rate:.6g} Hz; signals (sigma) {noise}; dropout {args.dropout:g}; "
-          f"initial state {'absent' if args.no_initial_state else 'present'}; "
-          f"truth mu11 {_fmt(drop.truth['mu11'])}, mu33 {_fmt(drop.truth['mu33'])}")
+    t = drop.truth
+    extra = ""
+    if "wind_ned" in t:
+        extra = f", wind {_fmt(t['wind_ned'])} m/s"
+        if t["turbulence_modes"]:
+            extra += (f", turbulence {t['turbulence_force']:.4g} N, "
+                      f"{t['turbulence_moment']:.4g} N m, {t['turbulence_time']:g} s")
+        for key, unit in (("gyro_bias", "rad/s"), ("accel_bias", "m/s^2")):
+            if key in t:
+                extra += f", {key.replace('_', ' ')} {_fmt(t[key])} {unit}"
+    print(f"wrote {args.out} (format version {drop.format_version}): {drop.n_samples} samples "
+          f"over {drop.duration:g} s at {drop.rate:.6g} Hz; signals (sigma) {noise}; dropout "
+          f"{args.dropout:g}; initial state {'absent' if args.no_initial_state else 'present'}; "
+          f"truth mu11 {_fmt(t['mu11'])}, mu33 {_fmt(t['mu33'])}{extra}")
     return 0
 
 
@@ -207,14 +232,40 @@ def _synth_parser() -> argparse.ArgumentParser:
     p.add_argument("--rates", metavar="P,Q,R", help="release body rates, rad/s (default 0,0,0)")
     p.add_argument("--sigma", action="extend", nargs="+", metavar="NAME=VALUE",
                    help="1-sigma noise of a signal in its units, VALUE a number or 3 "
-                        "comma-separated ones for pos_ned / vel_ned (repeatable; 0 = exact; "
+                        "comma-separated ones for pos_ned, vel_ned, gyro, accel (repeatable; "
+                        "0 = exact; "
                         "defaults: " + ", ".join(f"{k} {v:g}" for k, v in DEFAULT_SIGMA.items())
                         + ")")
     p.add_argument("--dropout", type=float, default=0.0,
                    help="fraction of samples of each signal set to NaN, in [0, 1) (default 0)")
     p.add_argument("--signals", default=",".join(DEFAULT_SIGNALS),
                    help=f"comma-separated signal names (default {','.join(DEFAULT_SIGNALS)}; "
-                        f"also: tilt)")
+                        f"also: tilt, and the inertial unit's gyro, accel: format version 2)")
+    p.add_argument("--sensor-position", metavar="X,Y,Z",
+                   help="accelerometer position from O, body axes, m (default the store's, "
+                        "0,0,z_store)")
+    p.add_argument("--gyro-bias", metavar="BX,BY,BZ",
+                   help="constant gyro bias, rad/s (default random, about one noise sigma)")
+    p.add_argument("--accel-bias", metavar="BX,BY,BZ",
+                   help="constant accelerometer bias, m/s^2 (default random, about one noise "
+                        "sigma)")
+    p.add_argument("--gps-rate", type=float, metavar="HZ",
+                   help="rate of pos_ned and vel_ned (a divisor of --rate), NaN between fixes "
+                        "(default: every sample)")
+    p.add_argument("--wind", metavar="N,E,D",
+                   help="steady wind of the simulation, NED, m/s, recorded in /truth only "
+                        "(default the configuration's)")
+    p.add_argument("--turbulence", type=float, metavar="LEVEL",
+                   help="turbulence: a smooth random force (RMS LEVEL m g per body axis) and "
+                        "moment (RMS LEVEL m g D0/2 about each lateral axis) on the body; "
+                        "0.05 is moderate (default 0: none)")
+    p.add_argument("--turbulence-force", type=float, metavar="N",
+                   help="RMS turbulence force per body axis, N (instead of LEVEL's)")
+    p.add_argument("--turbulence-moment", type=float, metavar="N*m",
+                   help="RMS turbulence moment about each lateral axis, N m (instead of "
+                        "LEVEL's)")
+    p.add_argument("--turbulence-time", type=float, default=2.0, metavar="S",
+                   help="correlation time of the turbulence, s (default 2)")
     p.add_argument("--no-initial-state", action="store_true",
                    help="do not write /initial_state (a fit must estimate it)")
     p.add_argument("--guess", action="extend", nargs="+", metavar="NAME=VALUE",

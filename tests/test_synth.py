@@ -6,14 +6,17 @@ from __future__ import annotations
 import json
 import pathlib
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import paradyn_jax as pj
 from fit.cli import main
 from fit.droptest import read_droptest
-from fit.signals import WRAPPED_SIGNALS
-from fit.synth import synthesize
+from fit.signals import WRAPPED_SIGNALS, model_signals
+from fit.synth import forced_vector_field, synthesize, turbulence_of
+from paradyn_jax.eom import prepare_system
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 DROPS = ROOT / "data" / "drops"
@@ -143,6 +146,167 @@ def test_bad_arguments(system, kwargs, match):
         synthesize(system, **kwargs)
 
 
+# -- drops as they are really flown: inertial unit, GPS, wind, turbulence ---------------------
+
+IMU_T1, IMU_RATE, GPS_RATE = 8.0, 100.0, 5.0
+IMU_N = int(IMU_T1 * IMU_RATE) + 1
+IMU_SIGNALS = ("gyro", "accel", "pos_ned", "vel_ned")
+WIND = (2.0, 1.0, 0.0)
+
+
+def imu_drop(system, **changes):
+    kwargs = dict(t1=IMU_T1, rate=IMU_RATE, theta0_deg=25.0, phi0_deg=10.0,
+                  omega_B=(0.05, -0.1, 0.2), signals=IMU_SIGNALS, gps_rate=GPS_RATE,
+                  wind_ned=WIND, include_initial_state=False, seed=11, created=CREATED,
+                  return_clean=True)
+    kwargs.update(changes)
+    return synthesize(system, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def calm(system):
+    return imu_drop(system)
+
+
+@pytest.fixture(scope="module")
+def turbulent(system):
+    return imu_drop(system, turbulence=0.05)
+
+
+def test_imu_drop_layout_and_truth(system, calm, turbulent):
+    for drop, _ in (calm, turbulent):
+        assert drop.format_version == 2
+        assert list(drop.signals) == ["pos_ned", "vel_ned", "gyro", "accel"]
+        assert drop.initial_state is None
+        assert drop.n_samples == IMU_N and drop.rate == pytest.approx(IMU_RATE)
+        t = drop.truth
+        np.testing.assert_array_equal(t["wind_ned"], WIND)
+        assert json.loads(t["config"])["environment"]["wind_ned"] == list(WIND)
+        # The file's system does not know the wind: a fit estimates it.
+        assert drop.config["environment"]["wind_ned"] == [0.0, 0.0, 0.0]
+        assert t["rate"] == IMU_RATE and t["gps_rate"] == GPS_RATE
+        np.testing.assert_array_equal(t["sensor_position"], [0.0, 0.0, 8.5])   # the store
+        np.testing.assert_array_equal(drop.signals["accel"].sensor_position, [0, 0, 8.5])
+        assert t["initial_state"].shape == (13,)
+        # Random biases of about one noise sigma, from the seed: the same in both drops.
+        for key, sigma in (("gyro_bias", 0.002), ("accel_bias", 0.05)):
+            assert t[key].shape == (3,) and np.all(np.abs(t[key]) < 4 * sigma)
+            assert np.all(t[key] != 0)
+        assert drop.signals["gyro"].sigma == 0.002 and drop.signals["accel"].sigma == 0.05
+    np.testing.assert_array_equal(calm[0].truth["gyro_bias"], turbulent[0].truth["gyro_bias"])
+    assert calm[0].truth["turbulence_modes"] == 0 and "turbulence_omega" not in calm[0].truth
+    t = turbulent[0].truth
+    weight = float(system.mass * system.g)
+    assert t["turbulence_force"] == pytest.approx(0.05 * weight)
+    assert t["turbulence_moment"] == pytest.approx(0.05 * weight * float(system.D0) / 2)
+    assert t["turbulence_time"] == 2.0 and t["turbulence_modes"] == 8
+    assert t["turbulence_omega"].shape == (6, 8) and t["turbulence_phase"].shape == (6, 8)
+    gust = turbulence_of(t)
+    np.testing.assert_array_equal(gust.omega, t["turbulence_omega"])
+    assert turbulence_of(calm[0].truth) is None
+
+
+def test_gps_rate_nan_pattern(calm):
+    drop, clean = calm
+    step = int(IMU_RATE / GPS_RATE)
+    fixes = np.arange(IMU_N) % step == 0
+    for name in ("pos_ned", "vel_ned"):
+        values = drop.signals[name].values
+        assert np.array_equal(np.isfinite(values).all(axis=1), fixes)
+        assert np.isnan(values[~fixes]).all()
+        assert drop.signal_rate(name) == pytest.approx(GPS_RATE)
+    for name in ("gyro", "accel"):
+        assert np.isfinite(drop.signals[name].values).all()
+        assert drop.signal_rate(name) == pytest.approx(IMU_RATE)
+    # Dropouts take a fraction of the fixes, not of the rows.
+    drop2, _ = imu_drop(pj.personnel("flat_circular", Cmq=-0.08), dropout=0.25,
+                        signals=("pos_ned",))
+    rows = np.isfinite(drop2.signals["pos_ned"].values).all(axis=1)
+    assert not rows[~fixes].any() and rows.sum() == fixes.sum() - round(0.25 * fixes.sum())
+
+
+def test_calm_imu_is_the_model_plus_bias(calm):
+    """The calm drop's gyro and accel are model_signals of the truth's trajectory (simulated
+    again from the recorded truth: system, wind, initial state) plus the bias, to the noise."""
+    drop, _ = calm
+    t = drop.truth
+    truth_system = pj.load_system(json.loads(t["config"]))
+    sol = pj.simulate(truth_system, t["initial_state"], drop.time,
+                      config=pj.solver_config.REFERENCE)
+    pred = model_signals(truth_system, sol.ys, ("gyro", "accel", "vel_ned"),
+                         sensor_position=drop.signals["accel"].sensor_position)
+    for name, sigma in (("gyro", 0.002), ("accel", 0.05)):
+        d = drop.signals[name].values - np.asarray(pred[name]) - t[f"{name}_bias"]
+        assert np.all(np.abs(np.std(d, axis=0) / sigma - 1) < 0.1), name
+        assert np.all(np.abs(np.mean(d, axis=0)) < 4 * sigma / np.sqrt(IMU_N)), name
+    d = drop.signals["vel_ned"].values - np.asarray(pred["vel_ned"])
+    d = d[np.isfinite(d).all(axis=1)]
+    assert np.all(np.abs(np.mean(d, axis=0)) < 4 * 0.1 / np.sqrt(d.shape[0]))
+
+
+def test_turbulence_changes_the_flight_smoothly(system, calm, turbulent):
+    (drop_c, clean_c), (drop_t, clean_t) = calm, turbulent
+    # The same seed: the same release, biases and noise draws; another trajectory.
+    np.testing.assert_array_equal(drop_c.truth["initial_state"], drop_t.truth["initial_state"])
+    assert np.max(np.abs(clean_t["gyro"] - clean_c["gyro"])) > 0.02
+    assert np.max(np.abs(clean_t["pos_ned"] - clean_c["pos_ned"])) > 0.05
+    # The solve succeeded and the motion is smooth: the measured specific force includes the
+    # turbulence, and its second differences stay near the calm ones (a kink or a jump of the
+    # force, 0.5 m/s^2 from one sample to the next, would show as ~5000 m/s^4).
+    assert np.all(np.isfinite(clean_t["accel"]))
+    second = [np.diff(c["accel"], 2, axis=0) * IMU_RATE ** 2 for c in (clean_c, clean_t)]
+    assert np.max(np.abs(second[1] - second[0])) < 20.0
+    assert np.max(np.abs(clean_t["accel"] - clean_c["accel"])) > 0.1
+    # The force is smooth in time (C-infinity): its rate is finite, its RMS near the setting.
+    gust = turbulence_of(drop_t.truth)
+    rate = jax.vmap(jax.jacfwd(gust))(jnp.linspace(0.0, 10.0, 7))
+    assert np.all(np.isfinite(rate))
+    long = jax.vmap(gust)(jnp.linspace(0.0, 2000.0, 20001))
+    rms = np.sqrt(np.mean(np.asarray(long) ** 2, axis=0))
+    np.testing.assert_allclose(rms[:5], gust.amplitude[:5], rtol=0.3)
+    assert rms[5] == 0.0                                 # no torque about the symmetry axis
+    # The turbulent accel is the specific force of the forced motion.
+    prepared = prepare_system(pj.load_system(json.loads(drop_t.truth["config"])))
+    ys = jnp.asarray(drop_t.truth["initial_state"])[None]
+    dy = forced_vector_field(0.0, ys[0], (prepared, gust))
+    f0 = model_signals(system, ys, ("accel",), dys=dy[None],
+                       sensor_position=jnp.asarray([0.0, 0.0, 8.5]))["accel"][0]
+    np.testing.assert_allclose(clean_t["accel"][0], f0, rtol=1e-9, atol=1e-9)
+
+
+def test_explicit_biases_and_sensor_position(system):
+    drop, clean = imu_drop(system, sigma={"gyro": 0.0, "accel": 0.0}, signals=("gyro", "accel"),
+                           gyro_bias=(0.01, -0.02, 0.0), accel_bias=(0.1, 0.0, -0.1),
+                           sensor_position=(0.2, 0.0, 8.0), gps_rate=None)
+    np.testing.assert_array_equal(drop.signals["gyro"].values,
+                                  clean["gyro"] + [0.01, -0.02, 0.0])
+    np.testing.assert_array_equal(drop.signals["accel"].values,
+                                  clean["accel"] + [0.1, 0.0, -0.1])
+    assert drop.signals["gyro"].sigma is None
+    np.testing.assert_array_equal(drop.truth["sensor_position"], [0.2, 0.0, 8.0])
+    np.testing.assert_array_equal(drop.signals["accel"].sensor_position, [0.2, 0.0, 8.0])
+    assert drop.truth["gps_rate"] == 0.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(gps_rate=7.0), "gps_rate"),
+    (dict(gps_rate=200.0), "gps_rate"),
+    (dict(gps_rate=0.0), "gps_rate"),
+    (dict(signals=("gyro",), sensor_position=(0, 0, 1)), "sensor_position"),
+    (dict(signals=("accel",), sensor_position=(0, 1)), "sensor_position"),
+    (dict(signals=("accel",), gyro_bias=(0, 0, 0)), "gyro_bias"),
+    (dict(signals=("gyro",), gyro_bias=(0, 0)), "gyro_bias"),
+    (dict(wind_ned=(1.0, float("nan"), 0.0)), "wind_ned"),
+    (dict(turbulence=-0.1), "turbulence"),
+    (dict(turbulence_force=-1.0), "turbulence"),
+    (dict(turbulence=0.1, turbulence_time=0.0), "turbulence_time"),
+    (dict(turbulence=0.1, turbulence_modes=0), "turbulence_modes"),
+])
+def test_bad_imu_arguments(system, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        synthesize(system, **kwargs)
+
+
 # -- paradyn-fit synth ------------------------------------------------------------------------
 
 def test_cli_synth_then_info(tmp_path, capsys):
@@ -171,12 +335,50 @@ def test_cli_synth_then_info(tmp_path, capsys):
     assert "mu33 0.5" in text and "NaN   5.0%" in text
 
 
+def test_cli_synth_imu_then_info(tmp_path, capsys):
+    config = tmp_path / "system.json"
+    config.write_text(json.dumps(pj.to_config(pj.personnel(Cmq=-0.08))))
+    out = tmp_path / "imu.h5"
+    rc = main(["synth", str(config), "--out", str(out), "--t1", str(IMU_T1), "--rate",
+               str(IMU_RATE), "--signals", "gyro,accel,pos_ned,vel_ned", "--no-initial-state",
+               "--gps-rate", "5", "--wind", "2,1,0", "--turbulence", "0.05",
+               "--turbulence-time", "3", "--gyro-bias", "0.001,0,-0.001",
+               "--sensor-position", "0,0.1,8", "--seed", "2"])
+    assert rc == 0, capsys.readouterr().err
+    said = capsys.readouterr().out
+    assert "format version 2" in said and "turbulence" in said and "wind [2, 1, 0]" in said
+    drop = read_droptest(out)
+    assert drop.format_version == 2 and drop.initial_state is None
+    t = drop.truth
+    np.testing.assert_array_equal(t["gyro_bias"], [0.001, 0, -0.001])
+    np.testing.assert_array_equal(t["sensor_position"], [0, 0.1, 8])
+    np.testing.assert_array_equal(t["wind_ned"], [2, 1, 0])
+    assert t["turbulence_time"] == 3.0 and t["turbulence_modes"] == 8 and t["gps_rate"] == 5
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    for needle in ["format version 2", "gyro", "accel", "m/s^2", "at 5 Hz", "at 100 Hz",
+                   "NaN  94.9%", "sensor at [0, 0.1, 8] m", "wind [2, 1, 0] m/s NED",
+                   "gyro bias [0.001, 0, -0.001] rad/s", "turbulence "]:
+        assert needle in text, (needle, text)
+    # Force and moment given directly.
+    out2 = tmp_path / "imu2.h5"
+    assert main(["synth", str(config), "--out", str(out2), "--t1", str(IMU_T1), "--rate",
+                 str(IMU_RATE), "--signals", "gyro,accel", "--turbulence-force", "20",
+                 "--turbulence-moment", "50"]) == 0
+    t = read_droptest(out2).truth
+    assert (t["turbulence_force"], t["turbulence_moment"]) == (20.0, 50.0)
+
+
 @pytest.mark.parametrize("extra, needle", [
     (["--sigma", "theta"], "NAME=VALUE"),
     (["--sigma", "alpha=1"], "alpha"),
     (["--dropout", "2"], "dropout"),
     (["--rates", "1,2"], "--rates"),
     (["--signals", "theta,beta"], "beta"),
+    (["--gps-rate", "7"], "gps_rate"),
+    (["--wind", "1,2"], "--wind"),
+    (["--sensor-position", "0,0,x", "--signals", "accel"], "--sensor-position"),
+    (["--turbulence", "nan"], "--turbulence"),
 ])
 def test_cli_synth_bad_input(tmp_path, capsys, extra, needle):
     config = tmp_path / "system.json"
