@@ -17,6 +17,7 @@ from .adjoint import StageJacobianAdjoint as StageJacobianAdjoint
 from .aero import descent_speed as descent_speed
 from .assessment import CLASSES as CLASSES
 from .assessment import assess as assess
+from .cache import enable_compilation_cache as enable_compilation_cache
 from .config import load_system as load_system
 from .config import personnel as personnel
 from .config import to_config as to_config
@@ -41,7 +42,7 @@ from .stability import large_disturbance_sensitivities as large_disturbance_sens
 
 __all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config",
            "replace", "value", "vector_field", "initial_state", "simulate", "Solution",
-           "SolverConfig", "StageJacobianAdjoint", "ParadynError", "ConfigError", "SolveError",
+           "SolverConfig", "StageJacobianAdjoint", "enable_compilation_cache", "ParadynError", "ConfigError", "SolveError",
            "descent_speed",
            "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
            "large_disturbance_sensitivities"]

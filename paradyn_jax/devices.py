@@ -48,6 +48,7 @@ def _in_dask_worker() -> bool:
 
 
 def _backend_started() -> bool:
+    """Whether JAX's backend has started in this process (the device count is fixed)."""
     try:
         from jax._src import xla_bridge
         return bool(xla_bridge.backends_are_initialized())

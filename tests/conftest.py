@@ -1,12 +1,23 @@
 """Tests compute in float64 (the library never enables it on import)."""
 
+import atexit
 import json
+import os
 import pathlib
+import shutil
+import tempfile
 
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+
+# The command lines started as subprocesses share one persistent compilation cache for the
+# session (they compile the same programs), kept out of the user's ~/.cache.
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _CACHE = tempfile.mkdtemp(prefix="paradyn-test-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
 DATA = pathlib.Path(__file__).parent / "data"
 

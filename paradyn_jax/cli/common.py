@@ -21,7 +21,17 @@ def enable_x64() -> None:
 
 
 def run_command(label: str, fn: Callable[[], int | None]) -> int:
-    """Run ``fn`` under the error rule of this module; returns the exit status."""
+    """Run ``fn`` under the error rule of this module, with JAX's persistent compilation
+    cache on when the command starts the process's JAX (a console script, ``python -m``:
+    :func:`paradyn_jax.cache.enable_compilation_cache`, so a second run loads its programs
+    instead of compiling them; ``PARADYN_COMPILATION_CACHE=0`` turns it off). Called from a
+    program that already runs JAX, it leaves that program's settings alone. Returns the exit
+    status."""
+    from ..cache import enable_compilation_cache
+    from ..devices import _backend_started
+
+    if not _backend_started():  # a fresh process: the command is the program
+        enable_compilation_cache()
     try:
         return int(fn() or 0)
     except ParadynError as e:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import equinox as eqx
 import numpy as np
 
 from ..errors import CommandError, SolveError
@@ -28,6 +29,17 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
+@eqx.filter_jit
+def _trajectory(system, ts, theta0_deg, phi0_deg, config):
+    """The release, the solve and the angles as one program: one trace and one compile (or
+    one load from the persistent cache) instead of a hundred small eager ones."""
+    import paradyn_jax as pj
+
+    y0 = pj.initial_state(system, theta0_deg, phi0_deg=phi0_deg)
+    sol = pj.simulate(system, y0, ts, config=config, throw=False)
+    return sol, sol.euler_angles(), sol.tilt()
+
+
 def run(args) -> int:
     enable_x64()
     import paradyn_jax as pj
@@ -45,13 +57,13 @@ def run(args) -> int:
     system = pj.load_system(args.config)
     n = int(round(args.t1 / args.dt)) + 1
     ts = np.linspace(0.0, args.t1, n)
-    y0 = pj.initial_state(system, args.theta0, phi0_deg=args.phi0)
-    sol = pj.simulate(system, y0, ts, config=solve, throw=False)
+    from ..cache import cacheable_errors
+
+    with cacheable_errors():  # solved with throw=False and checked below
+        sol, euler, tilt = _trajectory(system, ts, args.theta0, args.phi0, solve)
     if not bool(sol.ok):
         raise SolveError(f"{args.config}: the solve failed ({sol.status}); nothing written")
-    ys = np.asarray(sol.ys)
-    euler = np.asarray(sol.euler_angles())
-    tilt = np.asarray(sol.tilt())
+    ys, euler, tilt = np.asarray(sol.ys), np.asarray(euler), np.asarray(tilt)
     if not np.all(np.isfinite(ys)):
         raise SolveError(f"{args.config}: the trajectory is not finite; nothing written")
     config = json.dumps(pj.to_config(system))

@@ -1,0 +1,73 @@
+"""JAX's persistent compilation cache, for one-off runs that would otherwise compile anew.
+
+A command such as ``paradyn simulate`` spends most of its time compiling programs that are the
+same on every run. With the cache, the second run loads them from disk. The command lines turn
+it on (:func:`enable_compilation_cache`). ``PARADYN_COMPILATION_CACHE=0`` turns it off, and
+``JAX_COMPILATION_CACHE_DIR`` chooses the folder. Python users opt in with one line::
+
+    import paradyn_jax as pj
+    pj.enable_compilation_cache()            # ~/.cache/paradyn-jax/xla, or a folder given
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+ENV = "PARADYN_COMPILATION_CACHE"
+#: Programs that compile faster than this are not written. 0: a one-off command compiles
+#: about a hundred small programs (eager operations), and together they cost seconds.
+MIN_COMPILE_SECONDS = 0.0
+
+
+def default_folder() -> str:
+    """``$JAX_COMPILATION_CACHE_DIR``, else ``$XDG_CACHE_HOME/paradyn-jax/xla`` (``~/.cache``
+    when unset)."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "paradyn-jax", "xla")
+
+
+def enable_compilation_cache(folder: str | os.PathLike | None = None) -> str | None:
+    """Keep compiled XLA programs in ``folder`` (default :func:`default_folder`) and load them
+    from there in later processes. Call it before the first compilation. Returns the folder,
+    or None when ``PARADYN_COMPILATION_CACHE=0`` or the folder cannot be created (then
+    nothing is cached and nothing fails)."""
+    import jax
+
+    if os.environ.get(ENV, "").strip().lower() in ("0", "off", "no", "false"):
+        return None
+    path = os.fspath(folder) if folder is not None else default_folder()
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    return path
+
+
+@contextlib.contextmanager
+def cacheable_errors():
+    """Trace with equinox's runtime checks returning NaN instead of raising through a host
+    callback. A program that holds a Python callback cannot be written to the persistent
+    cache, and diffrax's solve holds one for its runtime checks, so without this the
+    largest program of a command is compiled anew on every run (about 3 s of a 60 s
+    ``paradyn simulate``). Only for callers that check the results themselves (the command
+    lines solve with ``throw=False`` and refuse non-finite output): inside this context a
+    failed check gives NaN, not an exception. Outside it nothing changes."""
+    try:
+        from equinox import _errors
+    except ImportError:  # pragma: no cover - an equinox without this module
+        yield
+        return
+    old = getattr(_errors, "EQX_ON_ERROR", None)
+    if old is None:  # pragma: no cover
+        yield
+        return
+    _errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        _errors.EQX_ON_ERROR = old
