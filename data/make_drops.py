@@ -1,11 +1,17 @@
 """Regenerate the synthetic drop tests of ``data/drops/`` (see data/drops/README.md).
 
-    python data/make_drops.py            # (re)write the three files
+    python data/make_drops.py            # (re)write the five files
     python data/make_drops.py --check    # regenerate in memory and compare with the files
+    python data/make_drops.py imu_gps_calm.h5 ...   # only the files named
 
-Truth: the flat circular personnel system (docs/model.md section 7) with Cmq = -0.08 and the
-default added mass (mu11 = 0.2, mu33 = 0.4, mu55 = 0.01, mu15 = 0, mu66 = 0), Kirchhoff
-formulation. 40 s at 50 Hz, default noise levels, fixed seeds: the output is deterministic.
+The three attitude drops (format version 1): the flat circular personnel system
+(docs/model.md section 7) with Cmq = -0.08 and the default added mass (mu11 = 0.2,
+mu33 = 0.4, mu55 = 0.01, mu15 = 0, mu66 = 0), Kirchhoff formulation; 40 s at 50 Hz, default
+noise levels. The two inertial-unit drops (format version 2): the same system with
+mu11 = 0.31, mu33 = 0.47, Cmq = -0.10 as the truth and /system holding the nominal 0.2, 0.4,
+-0.08; gyro and accelerometer (at the store) at 100 Hz with biases, GPS at 5 Hz, a steady
+wind, no attitude, no initial state; calm, and in turbulence. Fixed seeds: the output is
+deterministic.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ HERE = pathlib.Path(__file__).resolve().parent / "drops"
 CREATED = "2025-01-01T00:00:00+00:00"     # fixed, so that the files are reproducible
 SIGNALS = ("theta", "phi", "psi", "p", "q", "r", "pos_ned", "vel_ned")
 
-#: file name -> synthesize() arguments.
+#: file name -> synthesize() arguments (with :func:`truth_system`, 40 s at 50 Hz, SIGNALS).
 DROPS = {
     "planar_theta30.h5": dict(
         theta0_deg=30.0, seed=1,
@@ -42,12 +48,42 @@ DROPS = {
 }
 
 
+#: The inertial-unit drops: what the truth is, and what /system says (the first guess).
+IMU_TRUTH = dict(mu11=0.31, mu33=0.47, Cmq=-0.10)
+IMU_NOMINAL = dict(mu11=0.2, mu33=0.4, Cmq=-0.08)
+IMU_COMMON = dict(
+    t1=40.0, rate=100.0, gps_rate=5.0, signals=("gyro", "accel", "pos_ned", "vel_ned"),
+    theta0_deg=30.0, phi0_deg=10.0, omega_B=(0.05, -0.10, 0.15), wind_ned=(2.0, 1.0, 0.0),
+    include_initial_state=False, nominal=IMU_NOMINAL, seed=4)
+
+#: file name -> synthesize() arguments of the inertial-unit drops (with :func:`imu_system`).
+IMU_DROPS = {
+    "imu_gps_calm.h5": dict(
+        IMU_COMMON,
+        title="synthetic inertial-unit drop: gyro and accel at 100 Hz with biases, GPS 5 Hz, "
+              "wind (2, 1, 0) m/s, calm air, no attitude, no initial state"),
+    "imu_gps_turbulent.h5": dict(
+        IMU_COMMON, turbulence=0.05,
+        title="synthetic inertial-unit drop: gyro and accel at 100 Hz with biases, GPS 5 Hz, "
+              "wind (2, 1, 0) m/s, turbulence 0.05, no attitude, no initial state"),
+}
+
+ALL_DROPS = (*DROPS, *IMU_DROPS)
+
+
 def truth_system():
-    """The configuration the drops were made with (a configuration keeps its name)."""
+    """The configuration the attitude drops were made with (a configuration keeps its name)."""
     return personnel_config("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
 
 
+def imu_system():
+    """The true configuration of the inertial-unit drops."""
+    return personnel_config("flat_circular", **IMU_TRUTH)
+
+
 def make(name: str):
+    if name in IMU_DROPS:
+        return synthesize(imu_system(), created=CREATED, **IMU_DROPS[name])
     return synthesize(truth_system(), t1=40.0, rate=50.0, signals=SIGNALS, created=CREATED,
                       **DROPS[name])
 
@@ -56,9 +92,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true",
                         help="compare regenerated drops with the files; write nothing")
+    parser.add_argument("names", nargs="*", metavar="NAME",
+                        help=f"only these files (default all: {', '.join(ALL_DROPS)})")
     args = parser.parse_args(argv)
+    for name in args.names:
+        if name not in ALL_DROPS:
+            parser.error(f"{name}: not one of {', '.join(ALL_DROPS)}")
     bad = 0
-    for name in DROPS:
+    for name in args.names or ALL_DROPS:
         drop = make(name)
         path = HERE / name
         if args.check:

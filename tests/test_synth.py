@@ -427,10 +427,57 @@ def test_shipped_drops(name):
     assert (DROPS / name).stat().st_size < 400_000
 
 
-def test_shipped_drop_regenerates(tmp_path):
-    """data/make_drops.py reproduces the shipped planar drop exactly."""
+def _make_drops():
     import importlib.util
     spec = importlib.util.spec_from_file_location("make_drops", ROOT / "data" / "make_drops.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module
+
+
+def test_shipped_drop_regenerates(tmp_path):
+    """data/make_drops.py reproduces the shipped planar drop exactly."""
+    module = _make_drops()
     assert module.make("planar_theta30.h5") == read_droptest(DROPS / "planar_theta30.h5")
+
+
+SHIPPED_IMU = {"imu_gps_calm.h5": False, "imu_gps_turbulent.h5": True}
+
+
+@pytest.mark.parametrize("name", list(SHIPPED_IMU))
+def test_shipped_imu_drops(name):
+    drop = read_droptest(DROPS / name)
+    assert drop.format_version == 2 and drop.initial_state is None
+    assert drop.n_samples == 4001 and drop.duration == 40.0
+    assert list(drop.signals) == ["pos_ned", "vel_ned", "gyro", "accel"]
+    assert drop.signal_rate("gyro") == pytest.approx(100.0)
+    assert drop.signal_rate("pos_ned") == pytest.approx(5.0)
+    t = drop.truth
+    assert (t["mu11"], t["mu33"], t["Cmq"]) == (0.31, 0.47, -0.10)
+    am = drop.config["added_mass"]
+    assert (am["mu11"], am["mu33"], drop.config["canopy"]["Cmq"]) == (0.2, 0.4, -0.08)
+    np.testing.assert_array_equal(t["wind_ned"], [2.0, 1.0, 0.0])
+    np.testing.assert_array_equal(t["sensor_position"], [0.0, 0.0, 8.5])
+    assert t["gyro_bias"].shape == (3,) and t["accel_bias"].shape == (3,)
+    assert bool(t["turbulence_modes"]) == SHIPPED_IMU[name]
+    assert (DROPS / name).stat().st_size < 400_000
+
+
+@pytest.mark.parametrize("name", list(SHIPPED_IMU))
+def test_shipped_imu_drop_regenerates(name):
+    """The first second of a fresh synthesis with the arguments of data/make_drops.py is the
+    first second of the shipped file (every random stream is drawn in time order)."""
+    module = _make_drops()
+    args = dict(module.IMU_DROPS[name], t1=1.0)
+    fresh = synthesize(module.imu_system(), created=module.CREATED, **args)
+    drop = read_droptest(DROPS / name)
+    n = fresh.n_samples
+    np.testing.assert_array_equal(fresh.time, drop.time[:n])
+    for key, sig in fresh.signals.items():
+        np.testing.assert_allclose(sig.values, drop.signals[key].values[:n], rtol=1e-9,
+                                   atol=1e-9, err_msg=key)
+    for key in ("gyro_bias", "accel_bias", "sensor_position", "wind_ned", "initial_state"):
+        np.testing.assert_array_equal(fresh.truth[key], drop.truth[key])
+    if SHIPPED_IMU[name]:
+        np.testing.assert_array_equal(fresh.truth["turbulence_omega"],
+                                      drop.truth["turbulence_omega"])
