@@ -219,7 +219,10 @@ def _synth_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=f"{PROG} synth",
                 description="Simulate CONFIG tightly (rtol 1e-10, atol 1e-12) from the "
                             "docs/model.md section 9 release, sample it, add Gaussian noise "
-                            "and dropouts, and write a drop-test file with the truth in /truth.")
+                            "and dropouts, and write a drop-test file with the truth in /truth. "
+                            "Drops as they are flown: --signals gyro,accel,pos_ned,vel_ned "
+                            "(an inertial unit with biases at a lever arm, format version 2), "
+                            "--gps-rate, --wind, --turbulence, --no-initial-state.")
     p.add_argument("config", help="system configuration (JSON, docs/model.md section 8): the "
                                   "truth")
     p.add_argument("--out", required=True, help="output drop-test file (.h5)")
