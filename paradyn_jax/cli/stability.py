@@ -14,6 +14,7 @@ import json
 import math
 import os
 
+from ..cache import cacheable_errors
 from ..errors import CommandError, ParadynError
 from ..io import json_safe, write_json
 from ..solver_config import TRAJECTORY
@@ -301,7 +302,9 @@ def run_assess(args) -> int:
     _check_release(args)
     _check_out(args.json)
     system = pj.load_system(args.config)
-    result = pj.assess(system, theta0_deg=args.theta0, t1=args.t1, config=solver_config(args))
+    with cacheable_errors():  # the result is checked: a failed solve is "divergent"
+        result = pj.assess(system, theta0_deg=args.theta0, t1=args.t1,
+                           config=solver_config(args))
     print(f"{args.config}: {_assess_line(result)}")
     if args.json:
         write_json(args.json, result)
@@ -454,7 +457,8 @@ def run_table1(args) -> int:
     if args.plots and os.path.exists(args.plots) and not os.path.isdir(args.plots):
         raise CommandError(f"--plots {args.plots}: exists and is not a folder")
     config = solver_config(args)
-    rows = run_table1_cases(args.theta0, args.t1, config)
+    with cacheable_errors():
+        rows = run_table1_cases(args.theta0, args.t1, config)
     print(_table1_text(rows))
     if args.json:
         write_json(args.json, rows)

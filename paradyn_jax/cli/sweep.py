@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 
+from ..cache import cacheable_errors
 from ..errors import CommandError
 from ..solver_config import SWEEP
 from .common import add_solver_args, enable_x64, finite_float, solver_config
@@ -195,9 +196,10 @@ def _run_sweep(args, client) -> int:
                   + (f" ({written[1]} chunks)" if client is not None else ""), flush=True)
 
     try:
-        pj.sweep(system, {k: v[todo] for k, v in values.items()}, theta0_deg=args.theta0,
-                 t1=args.t1, config=solve, executor=executor, on_chunk=on_chunk,
-                 progress=not args.quiet)
+        with cacheable_errors():  # every case's status is recorded
+            pj.sweep(system, {k: v[todo] for k, v in values.items()}, theta0_deg=args.theta0,
+                     t1=args.t1, config=solve, executor=executor, on_chunk=on_chunk,
+                     progress=not args.quiet)
     finally:
         writer.close()
     res = sweep_file.read(args.out)

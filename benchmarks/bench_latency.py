@@ -1,0 +1,115 @@
+"""Benchmark: one-off runs from the command line against a plain SciPy script, fresh processes.
+
+What a user does first: one 60 s trajectory (``paradyn simulate``) and one assessment
+(``paradyn assess``), each in a fresh process, against a plain SciPy script of the same model
+in a fresh process (``scipy.integrate.solve_ivp`` RK45 with the NumPy right-hand side of
+``numpy_model.py``, the same tolerances, samples every 0.01 s, written with ``np.save``).
+
+The commands run with the persistent compilation cache (``paradyn_jax.cache``) in a folder of
+their own: the first run fills it (reported apart), the timed runs are second runs. All
+three run round-robin, ``--repeats`` times; the report gives the median wall time of each and
+the ratios to the SciPy script (target: <= 2x for simulate and assess).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+from _common import HERE, main, parachute
+
+T1 = 60.0
+RTOL, ATOL = 1e-8, 1e-10
+
+SCIPY_SCRIPT = f"""
+import sys
+import numpy as np
+from scipy.integrate import solve_ivp
+sys.path.insert(0, {str(HERE)!r})
+from numpy_model import rhs_numpy
+data = np.load(sys.argv[1])
+ts = np.linspace(0.0, {T1}, {int(T1 / 0.01) + 1})
+sol = solve_ivp(rhs_numpy, (0.0, {T1}), data["y0"], method="RK45", t_eval=ts,
+                rtol={RTOL}, atol={ATOL}, args=(data["params"],))
+np.save(sys.argv[2], np.column_stack([sol.t, sol.y.T]))
+"""
+
+
+def _timed(cmd, env) -> float:
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def run(args) -> dict:
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    import numba_model as nm
+    import paradyn_jax as pj
+
+    repeats = args.repeats or (2 if args.quick else 5)
+    system = parachute()
+    work = tempfile.mkdtemp(prefix="paradyn-latency-")
+    config = os.path.join(work, "system.json")
+    with open(config, "w") as f:
+        json.dump(pj.to_config(system), f)
+    p = nm.params_from_system(system)
+    y0 = np.asarray(pj.initial_state(system, 30.0))
+    np.savez(os.path.join(work, "case.npz"), params=p, y0=y0)
+    script = os.path.join(work, "scipy_trajectory.py")
+    with open(script, "w") as f:
+        f.write(SCIPY_SCRIPT)
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": os.path.join(work, "xla"),
+           "PARADYN_COMPILATION_CACHE": "1"}
+    tol = ["--rtol", str(RTOL), "--atol", str(ATOL)]
+    commands = {
+        "scipy script (solve_ivp RK45, NumPy rhs)": [sys.executable, script,
+                                                     os.path.join(work, "case.npz"),
+                                                     os.path.join(work, "scipy.npy")],
+        "paradyn simulate (60 s, .h5)": [sys.executable, "-m", "paradyn_jax.cli", "simulate",
+                                         config, "--t1", str(T1), *tol, "--out",
+                                         os.path.join(work, "traj.h5")],
+        "paradyn assess (60 s)": [sys.executable, "-m", "paradyn_jax.cli", "assess", config,
+                                  "--t1", str(T1), *tol],
+    }
+    first = {name: _timed(cmd, env) for name, cmd in commands.items()}
+    times = {name: [] for name in commands}
+    for _ in range(repeats):
+        for name, cmd in commands.items():
+            times[name].append(_timed(cmd, env))
+    # The answers agree: the SciPy trajectory against the command's (pitch angle, end state).
+    import h5py
+
+    ref = np.load(os.path.join(work, "scipy.npy"))
+    with h5py.File(os.path.join(work, "traj.h5")) as f:
+        ours = f["state"][...]
+    err = float(np.max(np.abs(ours[-1] - ref[-1, 1:])))
+    import_s = _timed([sys.executable, "-c", "import paradyn_jax"], env)
+    return {"repeats": repeats, "first_s": first,
+            "median_s": {k: statistics.median(v) for k, v in times.items()},
+            "runs_s": times, "end_state_max_abs_diff": err, "import_paradyn_jax_s": import_s}
+
+
+def report(r: dict) -> str:
+    base = r["median_s"]["scipy script (solve_ivp RK45, NumPy rhs)"]
+    lines = [f"one-off runs, fresh processes, median of {r['repeats']} (round-robin)",
+             f"{'command':42s} {'first run':>10s} {'median':>9s} {'/ scipy':>8s}"]
+    for name, med in r["median_s"].items():
+        lines.append(f"{name:42s} {r['first_s'][name]:9.2f}s {med:8.2f}s {med / base:8.2f}")
+    lines.append(f"import paradyn_jax alone: {r['import_paradyn_jax_s']:.2f} s; end state, "
+                 f"paradyn simulate vs the SciPy script: max |diff| "
+                 f"{r['end_state_max_abs_diff']:.1e} (both rtol {RTOL:g})")
+    lines.append("target: paradyn simulate and paradyn assess <= 2x the SciPy script")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main("latency", __doc__, run, report))
