@@ -4,19 +4,34 @@ Everything the optimiser sees lives in *internal* coordinates, which map smoothl
 admissible set (see :class:`ParameterSpec`):
 
 - added-mass ratios ``mu11 mu33 mu55 mu66`` and positive body numbers: ``mu = exp(x)`` (> 0);
+- the scale factors of the aerodynamic table, ``CN_scale`` and ``CT_scale``
+  (:data:`TABLE_SCALES`): ``scale = exp(x)`` (nominal 1), multiplying the ``C_N`` or ``C_T``
+  column of the drop's own table (``system.aero_CN`` / ``system.aero_CT``, replaced with
+  ``eqx.tree_at``). The Fritsch-Carlson interpolant is homogeneous in the knot values, so the
+  scaled table interpolates to ``scale * C(alpha)`` exactly: ``CN_scale`` scales the
+  normal-force slope, ``CT_scale`` the drag (and the descent speed as ``1/sqrt``);
 - ``mu15``: ``K1 + A15 = c tanh(x)``, ``c`` the bound of the one positive-definite rule of
   ``M_B + A`` (:func:`paradyn_jax.mass.definiteness_margins`): the lateral determinant
   ``(m + A11)(Ixx + A55) - (K1 + A15)^2`` stays above its floor whatever ``x`` (the other
   blocks are positive with the ratios);
 - everything else (``Cmq``, ``z_cp``, body ``z``): the value itself.
 
-Per drop the 15 nuisance entries (:data:`NUISANCE_NAMES`) are: a rotation ``delta`` (3, rad,
+Per drop the 22 nuisance entries (:data:`NUISANCE_NAMES`) are: a rotation ``delta`` (3, rad,
 body axes) of the initial attitude from a reference quaternion ``q_ref``,
 ``q0 = q_ref (x) (1, delta/2) / |.|`` (:func:`paradyn_jax.kinematics.small_rotation`); the
 initial body rates (p, q, r) (3, rad/s); the initial air-relative velocity of O in body axes
-(u, v, w) (3, m/s); the initial position of O, NED (3, m); the steady wind, NED (3, m/s).
-Which of them are free depends on what the file says and what it measures
-(:func:`fit.prepare.prepare_drop`).
+(u, v, w) (3, m/s); the initial position of O, NED (3, m); the steady wind, NED (3, m/s); the
+constant bias of the rate gyro (3, rad/s, body axes) and of the accelerometer (3, m/s^2, body
+axes), added to the model's ``gyro`` and ``accel``; and the time offset of the inertial unit
+(1, s: its samples stamped ``t`` measure the motion at ``t - time_offset`` of the GPS clock,
+which is the model's). Which of them are free depends on what the file says and what it
+measures (:func:`fit.prepare.prepare_drop`).
+
+The entries split in two (:data:`DYNAMIC`): the attitude, rates and velocity set the
+simulated motion; the position, wind, biases and time offset only enter the predicted signals
+(in a steady uniform wind the motion relative to the air does not depend on the wind), so the
+residuals differentiate the simulation with respect to the first kind only
+(:mod:`fit.residuals`).
 """
 
 from __future__ import annotations
@@ -31,10 +46,22 @@ from .errors import FitError
 
 #: Names of the per-drop nuisance entries, in their order in a drop's nuisance vector.
 NUISANCE_NAMES = ("att_x", "att_y", "att_z", "p0", "q0", "r0", "u0", "v0", "w0",
-                  "x0", "y0", "z0", "wind_n", "wind_e", "wind_d")
+                  "x0", "y0", "z0", "wind_n", "wind_e", "wind_d",
+                  "gyro_bias_x", "gyro_bias_y", "gyro_bias_z",
+                  "accel_bias_x", "accel_bias_y", "accel_bias_z", "time_offset")
 NUISANCE_SIZE = len(NUISANCE_NAMES)
 ATT, RATES, VEL, POS, WIND = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
                               slice(12, 15))
+GYRO_BIAS, ACCEL_BIAS, TIME_OFFSET = slice(15, 18), slice(18, 21), slice(21, 22)
+#: The nuisance entries the simulated motion depends on (attitude, rates, velocity); the
+#: others only enter the predicted signals.
+DYNAMIC = slice(0, 9)
+#: Units of each nuisance entry, for reports.
+NUISANCE_UNITS = ("rad",) * 3 + ("rad/s",) * 3 + ("m/s",) * 3 + ("m",) * 3 + ("m/s",) * 3 \
+    + ("rad/s",) * 3 + ("m/s^2",) * 3 + ("s",)
+
+#: The aerodynamic-table scale factors: name -> the System field it multiplies.
+TABLE_SCALES = {"CN_scale": "aero_CN", "CT_scale": "aero_CT"}
 
 _LOG_NAMES = {"mu11", "mu33", "mu55", "mu66", "D0", "rho", "g"}
 #: Scale of an identity-coordinate parameter for the identifiability measure: a standard
@@ -51,8 +78,9 @@ class ParameterSpec:
 
     Attributes:
         name: the :func:`paradyn_jax.replace` name (``mu11``, ``Cmq``, ``store_mass``...).
-        kind: ``"log"`` (value = exp(x), > 0), ``"identity"`` (value = x) or ``"mu15"``
-            (bounded so that ``M_B + A`` stays positive definite).
+        kind: ``"log"`` (value = exp(x), > 0), ``"identity"`` (value = x), ``"scale"``
+            (a table scale factor of :data:`TABLE_SCALES`, value = exp(x), nominal 1) or
+            ``"mu15"`` (bounded so that ``M_B + A`` stays positive definite).
     """
 
     name: str
@@ -63,15 +91,18 @@ class ParameterSpec:
         """The spec of ``name`` for ``system``.
 
         Raises:
-            FitError: ``name`` is not a :func:`paradyn_jax.replace` name, is the wind (a
-                per-drop nuisance), or is ``mu15`` of a formulation without ``A15``."""
+            FitError: ``name`` is neither a :func:`paradyn_jax.replace` name nor a table
+                scale, is the wind (a per-drop nuisance), or is ``mu15`` of a formulation
+                without ``A15``."""
         from paradyn_jax.system import scalar_names
+        if name in TABLE_SCALES:
+            return ParameterSpec(name, "scale")
         if name == "wind_ned":
             raise FitError("free wind_ned: the wind is a per-drop nuisance; use "
                            "FitOptions(wind=True) (--wind) instead")
         if name not in scalar_names(system):
             raise FitError(f"free parameter {name!r}: unknown; known: "
-                           f"{', '.join(scalar_names(system))}")
+                           f"{', '.join(free_names(system))}")
         if name == "mu15":
             if system.formulation != "kirchhoff":
                 raise FitError(f"free parameter mu15: the {system.formulation} formulation has "
@@ -80,6 +111,31 @@ class ParameterSpec:
         if name in _LOG_NAMES or name.endswith(("_mass", "_Ixx", "_Izz")):
             return ParameterSpec(name, "log")
         return ParameterSpec(name, "identity")
+
+
+def free_names(system) -> list[str]:
+    """Every name :meth:`ParameterSpec.of` accepts for ``system``: the scalar
+    :func:`paradyn_jax.replace` names and the table scales."""
+    from paradyn_jax.system import scalar_names
+    return scalar_names(system) + list(TABLE_SCALES)
+
+
+def nominal_value(system, name: str) -> float:
+    """The value of a free name in ``system`` (its configuration): the
+    :func:`paradyn_jax.system.value`, or 1 for a table scale (the table as given)."""
+    from paradyn_jax.system import value
+    if name in TABLE_SCALES:
+        return 1.0
+    return float(value(system, name))
+
+
+def scale_table(system, name: str, scale):
+    """``system`` with the table column of the scale ``name`` (:data:`TABLE_SCALES`)
+    multiplied by ``scale`` (``eqx.tree_at``; differentiable)."""
+    import equinox as eqx
+    field = TABLE_SCALES[name]
+    column = getattr(system, field)
+    return eqx.tree_at(lambda s: getattr(s, field), system, column * scale)
 
 
 def mu15_bound(system):
@@ -114,6 +170,10 @@ def apply_physical(system, specs: Sequence[ParameterSpec], xi):
     if values:
         system = pj.replace(system, **values)
     for i, spec in enumerate(specs):
+        if spec.kind == "scale":
+            values[spec.name] = jnp.exp(xi[i])
+            system = scale_table(system, spec.name, values[spec.name])
+    for i, spec in enumerate(specs):
         if spec.kind == "mu15":
             c = mu15_bound(system)
             mu15 = (c * jnp.tanh(xi[i]) - system.K1) / (system.mass * system.z_store)
@@ -131,12 +191,12 @@ def physical_to_internal(system, specs: Sequence[ParameterSpec],
             that breaks positive definiteness)."""
     import paradyn_jax as pj
     xi = np.zeros(len(specs))
-    plain = {s.name: float(values[s.name]) for s in specs if s.kind != "mu15"}
+    plain = {s.name: float(values[s.name]) for s in specs if s.kind in ("log", "identity")}
     for i, spec in enumerate(specs):
         v = float(values[spec.name])
         if not math.isfinite(v):
             raise FitError(f"{spec.name}: first guess must be finite, got {v!r}")
-        if spec.kind == "log":
+        if spec.kind in ("log", "scale"):
             if not v > 0:
                 raise FitError(f"{spec.name}: first guess must be > 0 (it is fitted on a log "
                                f"scale), got {v!r}")
@@ -156,7 +216,7 @@ def physical_to_internal(system, specs: Sequence[ParameterSpec],
 
 
 def parameter_scale(spec: ParameterSpec, value: float) -> float:
-    """Scale of the internal coordinate for the identifiability measure: 1 for log and
+    """Scale of the internal coordinate for the identifiability measure: 1 for log, scale and
     ``mu15`` coordinates (a relative change), ``max(|value|, floor)`` for identity ones."""
     if spec.kind != "identity":
         return 1.0
@@ -165,7 +225,8 @@ def parameter_scale(spec: ParameterSpec, value: float) -> float:
 
 
 def initial_state_from_nuisance(eta, q_ref):
-    """The (13,) state at the first sample from a nuisance vector ``eta`` (15,) and the
+    """The (13,) state at the first sample from a nuisance vector ``eta``
+    (:data:`NUISANCE_SIZE`,) and the
     reference attitude ``q_ref`` (4,): ``(u, v, w, p, q, r, q0..q3, x, y, z)``."""
     import jax.numpy as jnp
     from paradyn_jax.kinematics import small_rotation

@@ -4,7 +4,12 @@ are free.
 
 A file with ``/initial_state`` gives the start; otherwise :func:`estimate_start` estimates it
 from the first samples of the signals (straight-line fits through the first ~0.25 s), and the
-fit adjusts it.
+fit adjusts it. A drop without attitude signals but with an inertial unit (``accel``, best
+with ``gyro``) and GPS (``vel_ned`` or ``pos_ned``) gets its initial attitude from
+:func:`align_attitude`: the specific force, turned into the release body axes by the
+integrated gyro, must explain the GPS velocity change with gravity (velocity matching; roll
+and pitch from the direction of gravity, the yaw from the horizontal accelerations, or left to
+a multi-start over a few yaw values when they are too small to tell it).
 """
 
 from __future__ import annotations
@@ -18,8 +23,19 @@ import numpy as np
 
 from .droptest import DropTest, read_droptest
 from .errors import FitError
-from .parameters import ATT, NUISANCE_SIZE, POS, RATES, VEL, WIND
+from .parameters import (ACCEL_BIAS, ATT, GYRO_BIAS, NUISANCE_SIZE, POS, RATES, TIME_OFFSET, VEL,
+                         WIND)
 from .signals import DEFAULT_SIGMA, KNOWN_SIGNALS, check_names, columns_of
+
+#: Seconds from the first sample over which :func:`align_attitude` matches the inertial unit
+#: to the GPS: long enough for the swing to accelerate the drop sideways (which tells the
+#: yaw), short enough that a gyro bias turns the integrated attitude little.
+ALIGN_WINDOW = 4.0
+#: Standard deviation of the aligned yaw (rad) above which the data are taken not to tell the
+#: yaw: the fit then starts from several yaw values (:attr:`PreparedDrop.yaw_known` False).
+YAW_UNDETERMINED = 0.2
+#: Signals that measure the attitude directly.
+ATTITUDE_SIGNALS = ("theta", "phi", "psi", "tilt")
 
 
 def _first_samples(t: np.ndarray, y: np.ndarray, window: float, minimum: int = 4):
@@ -62,10 +78,17 @@ class PreparedDrop:
         names: the signals fitted, in :data:`fit.signals.KNOWN_SIGNALS` order.
         sigma: name -> (columns,) 1-sigma noise used as weight, in the signal's units.
         sigma_source: name -> ``"file"``, ``"default"`` or ``"user"``.
-        eta0: (15,) nuisance start values; ``q_ref`` (4,) the reference attitude.
-        free: (15,) bool, which nuisance entries are fitted.
+        eta0: (:data:`fit.parameters.NUISANCE_SIZE`,) nuisance start values; ``q_ref`` (4,)
+            the reference attitude.
+        free: (:data:`fit.parameters.NUISANCE_SIZE`,) bool, which nuisance entries are
+            fitted.
         initial_from: ``"file"`` (the file's /initial_state) or ``"estimated"``.
         notes: what was estimated from which signal.
+        sensor_position: (3,) m, body axes, from O: the accelerometer's (the ``accel``
+            signal's ``sensor_position``; zeros without one).
+        yaw_known: False when the start's yaw is a guess the data could not tell (the fit
+            then tries several, :func:`fit.identify`).
+        yaw_std: the standard deviation of the aligned yaw, rad (NaN when not aligned).
     """
 
     label: str
@@ -80,6 +103,9 @@ class PreparedDrop:
     free: np.ndarray
     initial_from: str
     notes: list = field(default_factory=list)
+    sensor_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    yaw_known: bool = True
+    yaw_std: float = math.nan
 
     @property
     def time(self) -> np.ndarray:
@@ -95,82 +121,309 @@ class PreparedDrop:
         return int(sum(np.isfinite(self.values(n)).sum() for n in self.names))
 
 
-def estimate_start(drop: DropTest, system, names: Iterable[str]) -> tuple[np.ndarray,
-                                                                          np.ndarray, list]:
-    """A first estimate of the state at ``time[0]`` from the first samples of the signals.
+def _quaternion_from_matrix(R: np.ndarray) -> np.ndarray:
+    """The unit quaternion (scalar first, q0 >= 0) of a rotation matrix body -> NED."""
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s,
+                      (R[1, 0] - R[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-300))
+        q = np.zeros(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
 
-    - attitude: 3-2-1 Euler angles from straight-line fits through the first ~0.25 s of
-      ``psi``, ``theta``, ``phi`` (a missing one is 0; with only ``tilt``, theta = tilt);
-    - body rates: the first ``p, q, r``; where missing, from the Euler-angle slopes,
-      ``p = phi' - psi' sin(theta)``, ``q = theta' cos(phi) + psi' cos(theta) sin(phi)``,
-      ``r = -theta' sin(phi) + psi' cos(theta) cos(phi)``;
-    - air-relative velocity: ``R^T (v_ned - wind)`` from the first ``vel_ned``, else from the
-      slope of ``pos_ned``, else steady vertical descent at ``V_e`` (docs/model.md section 7);
-    - position: the first ``pos_ned``, else 0.
 
-    Returns ``(eta0 (15,), q_ref (4,), notes)`` with ``delta = 0`` (the attitude is ``q_ref``)
-    and the wind of the configuration.
+def yaw_quaternion(angle: float) -> np.ndarray:
+    """The quaternion of a rotation by ``angle`` (rad) about the NED vertical: ``q (x) q_ref``
+    turns an attitude's yaw by ``angle``."""
+    return np.array([math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle)])
+
+
+def _rows(values: np.ndarray) -> np.ndarray:
+    """Samples where every column of a (N, 3) signal is finite."""
+    return np.all(np.isfinite(values), axis=1)
+
+
+def _body_rotations(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """``Delta R_k`` (N, 3, 3): the body axes at ``t_k`` in the body axes at ``t_0``, from the
+    body rates ``omega`` (N, 3) (rotation vector of the mean rate over each interval)."""
+    from paradyn_jax.kinematics import rotation_matrix
+    theta = 0.5 * (omega[1:] + omega[:-1]) * np.diff(t)[:, None]       # rotation vectors
+    angle = np.linalg.norm(theta, axis=1)
+    half = np.where(angle > 0, np.sin(0.5 * angle) / np.where(angle > 0, angle, 1.0), 0.5)
+    steps = np.concatenate([np.cos(0.5 * angle)[:, None], half[:, None] * theta], axis=1)
+    q = np.zeros((t.size, 4))
+    q[0] = (1.0, 0.0, 0.0, 0.0)
+    for k in range(1, t.size):                  # q_k = q_{k-1} (x) dq_k (Hamilton product)
+        a0, a1, a2, a3 = q[k - 1]
+        b0, b1, b2, b3 = steps[k - 1]
+        q[k] = (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+                a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+    return np.asarray(rotation_matrix(_jnp(q)))
+
+
+def _cumulative(t: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Cumulative trapezoidal integral of ``f`` (N, ...) over ``t`` from ``t_0``."""
+    dt = np.diff(t).reshape((-1,) + (1,) * (f.ndim - 1))
+    return np.concatenate([np.zeros((1,) + f.shape[1:]),
+                           np.cumsum(0.5 * dt * (f[1:] + f[:-1]), axis=0)])
+
+
+def _detrend(T: np.ndarray, a: np.ndarray, order: int) -> np.ndarray:
+    """``a`` (n, 3) minus its least-squares polynomial of degree ``order`` in ``T``."""
+    V = np.vander(T, order + 1)
+    coef, *_ = np.linalg.lstsq(V, a, rcond=None)
+    return a - V @ coef
+
+
+def align_attitude(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray | None,
+                   sensor_position, gps: tuple | None, g: float,
+                   window: float = ALIGN_WINDOW) -> tuple[np.ndarray, float, list]:
+    """The attitude at ``t[0]`` (body -> NED rotation matrix) of a drop measured by an
+    inertial unit and a GPS, with the standard deviation of its yaw.
+
+    With ``Delta R(t)`` the body axes at ``t`` in those at ``t_0`` (the integrated ``gyro``;
+    none: no rotation), ``f`` the specific force at the sensor ``r`` and ``omega`` the gyro, the
+    velocity of O obeys
+
+        v(t) - v(t_0) - g e_3 (t - t_0) = R_0 [ int_0^t Delta R f - Delta R(t) (omega(t) x r)
+                                                 + omega(t_0) x r ]
+
+    so ``R_0`` is the rotation that best maps the body-axis vectors on the right onto the
+    NED vectors on the left at the GPS samples of the first ``window`` seconds (Kabsch, both
+    sides centred; with GPS positions only, the once-more-integrated relation with a linear
+    trend removed). Gravity, ``g t``, sets roll and pitch; the yaw comes from the horizontal
+    accelerations, with the standard deviation ``sigma_fit / sqrt(sum |horizontal|^2)``.
+    Without GPS the drop is taken not to accelerate (``f = -R^T g e_3``: roll and pitch only).
+
+    Args:
+        t: (N,) s. accel: (N, 3) m/s^2, body axes (NaN where not sampled). gyro: (N, 3)
+            rad/s or ``None``. sensor_position: (3,) m, body axes, from O.
+        gps: ``("vel", values)`` (N, 3) NED velocity of O, ``("pos", values)`` (N, 3) NED
+            position of O, or ``None``.
+        g: gravity, m/s^2. window: s.
+
+    Returns:
+        ``(R_0 (3, 3), yaw_std (rad; inf when the data cannot tell the yaw), notes)``.
     """
+    r = np.asarray(sensor_position, dtype=np.float64)
+    end = t[0] + window
+    ok = _rows(accel) & (t <= end)
+    if gyro is not None:
+        ok &= _rows(gyro)
+    imu = np.flatnonzero(ok)
+    if imu.size < 3:
+        raise FitError("initial attitude: fewer than 3 inertial samples in the first "
+                       f"{window:g} s")
+    ti = t[imu]
+    f = accel[imu]
+    omega = gyro[imu] if gyro is not None else np.zeros_like(f)
+    dR = _body_rotations(ti, omega)                                    # (n, 3, 3)
+    F = np.einsum("kij,kj->ki", dR, f)
+    lever = np.einsum("kij,kj->ki", dR, np.cross(omega, r))
+    U = _cumulative(ti, F) - lever + np.cross(omega[0], r)            # velocity form
+    notes = []
+    e3 = np.array([0.0, 0.0, 1.0])
+    if gps is not None:
+        kind, values = gps
+        rows = np.flatnonzero(_rows(values) & (t >= ti[0]) & (t <= ti[-1]))
+        if rows.size < 3:
+            gps = None
+    if gps is None:
+        T = ti - t[0]
+        a = U
+        b = -g * np.outer(T, e3)
+        order = 0
+        notes.append("attitude: roll and pitch from the specific force (no GPS to tell the "
+                     "acceleration: taken as zero)")
+    else:
+        T = t[rows] - t[0]
+        if kind == "vel":
+            a = np.stack([np.interp(t[rows], ti, U[:, c]) for c in range(3)], axis=1)
+            b = values[rows] - g * np.outer(T, e3)
+            order = 0
+        else:
+            II = _cumulative(ti, U) - np.einsum("kij,j->ki", dR, r)
+            a = np.stack([np.interp(t[rows], ti, II[:, c]) for c in range(3)], axis=1)
+            b = values[rows] - 0.5 * g * np.outer(T**2, e3)
+            order = 1
+        notes.append(f"attitude: aligned from accel{'+gyro' if gyro is not None else ''} "
+                     f"and the GPS {'velocity' if kind == 'vel' else 'position'} over "
+                     f"{T[-1]:.3g} s")
+    a_c, b_c = _detrend(T, a, order), _detrend(T, b, order)
+    H = a_c.T @ b_c
+    Us, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ Us.T)) or 1.0
+    R0 = Vt.T @ np.diag([1.0, 1.0, d]) @ Us.T
+    if gps is None:
+        return R0, math.inf, notes
+    e = a_c @ R0.T - b_c
+    dof = max(e.size - 3 - 3 * (order + 1), 1)
+    s2 = float(np.sum(e**2)) / dof
+    horizontal = float(np.sum(b_c[:, :2] ** 2))
+    yaw_std = math.sqrt(s2 / horizontal) if horizontal > 0 else math.inf
+    return R0, yaw_std, notes
+
+
+def _start(drop: DropTest, system, names: Iterable[str], *, wind_free: bool = False,
+           yaw: float | None = None) -> dict:
+    """:func:`estimate_start` with its details: a dict with ``eta0``, ``q_ref``, ``notes``,
+    ``yaw_known``, ``yaw_std``."""
     import paradyn_jax as pj
-    from paradyn_jax.kinematics import quaternion_from_euler, rotation_matrix
+    from paradyn_jax.kinematics import euler_angles, quaternion_from_euler, rotation_matrix
     names = set(names)
     t = np.asarray(drop.time, dtype=np.float64)
     notes = []
 
+    def values(name):
+        return np.asarray(drop.signals[name].values, dtype=np.float64)
+
     def fit(name, unwrap=False, column=None):
         if name not in names:
             return None
-        y = np.asarray(drop.signals[name].values, dtype=np.float64)
+        y = values(name)
         if column is not None:
             y = y[:, column]
         return _value_and_slope(t, y, unwrap=unwrap)
 
+    def fit3(name):
+        cols = [fit(name, column=c) for c in range(3)]
+        return None if any(c is None for c in cols) else cols
+
+    gps = None
+    if "vel_ned" in names:
+        gps = ("vel", values("vel_ned"))
+    elif "pos_ned" in names:
+        gps = ("pos", values("pos_ned"))
+    yaw_known, yaw_std = True, math.nan
     psi, theta, phi = fit("psi", unwrap=True), fit("theta"), fit("phi")
-    if theta is None and "tilt" in names:
-        theta = fit("tilt")
-        notes.append("attitude: theta from tilt (phi = psi = 0)")
-    euler = [(0.0, 0.0) if a is None else a for a in (psi, theta, phi)]
-    (ps, dps), (th, dth), (ph, dph) = euler
-    q_ref = np.asarray(quaternion_from_euler(ps, th, ph), dtype=np.float64)
+    aligned = (psi is None and theta is None and phi is None and "accel" in names)
+    if aligned:
+        gyro = values("gyro") if "gyro" in names else None
+        R0, yaw_std, more = align_attitude(t, values("accel"), gyro,
+                                           drop.signals["accel"].sensor_position, gps,
+                                           float(system.g))
+        notes += more
+        q_ref = _quaternion_from_matrix(R0)
+        yaw_known = yaw_std <= YAW_UNDETERMINED
+        if not yaw_known:
+            notes.append("attitude: the data cannot tell the yaw"
+                         + (f" (std {math.degrees(yaw_std):.3g} deg)"
+                            if math.isfinite(yaw_std) else "") + ": several yaw starts")
+        if yaw is not None:
+            q_ref = np.asarray(quaternion_from_euler(
+                yaw, *np.asarray(euler_angles(_jnp(q_ref)))[1:]), dtype=np.float64)
+        ps, th, ph = (float(v) for v in np.asarray(euler_angles(_jnp(q_ref))))
+        dps = dth = dph = 0.0
+    else:
+        if theta is None and "tilt" in names:
+            theta = fit("tilt")
+            notes.append("attitude: theta from tilt (phi = psi = 0)")
+        euler = [(0.0, 0.0) if a is None else a for a in (psi, theta, phi)]
+        (ps, dps), (th, dth), (ph, dph) = euler
+        if yaw is not None:
+            ps = float(yaw)
+        q_ref = np.asarray(quaternion_from_euler(ps, th, ph), dtype=np.float64)
     rates = []
     from_angles = (dph - dps * math.sin(th),
                    dth * math.cos(ph) + dps * math.cos(th) * math.sin(ph),
                    -dth * math.sin(ph) + dps * math.cos(th) * math.cos(ph))
+    gyro0 = fit3("gyro")
     for i, name in enumerate("pqr"):
         est = fit(name)
+        if est is None and gyro0 is not None:
+            est = gyro0[i]
+            if i == 0:
+                notes.append("rates from the first gyro samples")
         rates.append(from_angles[i] if est is None else est[0])
         if est is None:
             notes.append(f"{name}0 from Euler-angle slopes")
     wind = np.asarray(system.wind_ned, dtype=np.float64)
-    R = np.asarray(rotation_matrix(q_ref), dtype=np.float64)
+    if wind_free and gps is not None:
+        if gps[0] == "vel":
+            v = gps[1][_rows(gps[1])]
+            mean = v[:, :2].mean(axis=0)
+        else:
+            ok = _rows(gps[1])
+            mean = np.polyfit(t[ok] - t[0], gps[1][ok][:, :2], 1)[0]
+        wind = np.array([mean[0], mean[1], 0.0])
+        notes.append("wind: start at the mean horizontal GPS velocity")
+    R = np.asarray(rotation_matrix(_jnp(q_ref)), dtype=np.float64)
     v_ned = None
-    if "vel_ned" in names:
-        cols = [fit("vel_ned", column=c) for c in range(3)]
-        if all(c is not None for c in cols):
-            v_ned = np.array([c[0] for c in cols])
-    if v_ned is None and "pos_ned" in names:
-        cols = [fit("pos_ned", column=c) for c in range(3)]
-        if all(c is not None for c in cols):
-            v_ned = np.array([c[1] for c in cols])
-            notes.append("velocity from the slope of pos_ned")
+    vel = fit3("vel_ned")
+    if vel is not None:
+        v_ned = np.array([c[0] for c in vel])
+    pos = fit3("pos_ned")
+    if v_ned is None and pos is not None:
+        v_ned = np.array([c[1] for c in pos])
+        notes.append("velocity from the slope of pos_ned")
     if v_ned is None:
         V_e = float(pj.descent_speed(system))
         v_ned = np.array([0.0, 0.0, V_e]) + wind
         notes.append(f"velocity: steady vertical descent at V_e = {V_e:.3f} m/s")
     V_B = R.T @ (v_ned - wind)
-    pos = np.zeros(3)
-    if "pos_ned" in names:
-        cols = [fit("pos_ned", column=c) for c in range(3)]
-        if all(c is not None for c in cols):
-            pos = np.array([c[0] for c in cols])
-    eta0 = np.concatenate([np.zeros(3), rates, V_B, pos, wind])
-    return eta0, q_ref, notes
+    x0 = np.zeros(3) if pos is None else np.array([c[0] for c in pos])
+    eta0 = np.zeros(NUISANCE_SIZE)
+    eta0[RATES], eta0[VEL], eta0[POS], eta0[WIND] = rates, V_B, x0, wind
+    return {"eta0": eta0, "q_ref": q_ref, "notes": notes, "yaw_known": yaw_known,
+            "yaw_std": yaw_std}
+
+
+def _jnp(x):
+    """``x`` as a float64 jax array (the kinematics helpers are written in jax)."""
+    import jax.numpy as jnp
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
+def estimate_start(drop: DropTest, system, names: Iterable[str], *, wind_free: bool = False,
+                   yaw: float | None = None) -> tuple[np.ndarray, np.ndarray, list]:
+    """A first estimate of the state at ``time[0]`` from the first samples of the signals.
+
+    - attitude: 3-2-1 Euler angles from straight-line fits through the first ~0.25 s of
+      ``psi``, ``theta``, ``phi`` (a missing one is 0; with only ``tilt``, theta = tilt);
+      without any of them but with ``accel`` (and best ``gyro`` and GPS):
+      :func:`align_attitude`;
+    - body rates: the first ``p, q, r``, else the first ``gyro`` samples (its bias taken as
+      0); where missing, from the Euler-angle slopes, ``p = phi' - psi' sin(theta)``,
+      ``q = theta' cos(phi) + psi' cos(theta) sin(phi)``,
+      ``r = -theta' sin(phi) + psi' cos(theta) cos(phi)``;
+    - the wind: the configuration's; when ``wind_free`` and the GPS measures, the mean
+      horizontal GPS velocity (the drift over the record), vertical 0;
+    - air-relative velocity: ``R^T (v_ned - wind)`` from the first ``vel_ned``, else from the
+      slope of ``pos_ned``, else steady vertical descent at ``V_e`` (docs/model.md section 7);
+    - position: the first ``pos_ned``, else 0;
+    - the biases and the time offset: 0.
+
+    ``yaw`` (rad) replaces the estimated yaw (the multi-start of :func:`fit.identify`).
+
+    Returns ``(eta0 (NUISANCE_SIZE,), q_ref (4,), notes)`` with ``delta = 0`` (the attitude is
+    ``q_ref``).
+    """
+    out = _start(drop, system, names, wind_free=wind_free, yaw=yaw)
+    return out["eta0"], out["q_ref"], out["notes"]
+
+
+def sensor_position_of(drop: DropTest) -> np.ndarray:
+    """The accelerometer's position (3,), m, body axes, from O; zeros without ``accel``."""
+    sig = drop.signals.get("accel")
+    if sig is None or sig.sensor_position is None:
+        return np.zeros(3)
+    return np.asarray(sig.sensor_position, dtype=np.float64).copy()
 
 
 def prepare_drop(drop: DropTest | str | os.PathLike, *, label: str | None = None,
                  signals: Iterable[str] | None = None,
                  sigma: Mapping[str, Any] | None = None, wind: bool = False,
-                 refine_initial: bool = False) -> PreparedDrop:
+                 refine_initial: bool = False, gyro_bias: bool = True,
+                 accel_bias: bool = True, time_offset: bool = False) -> PreparedDrop:
     """Read (if a path) and prepare one drop: the signals to fit, their sigma, the nuisance
     start and which nuisance entries are free.
 
@@ -178,7 +431,10 @@ def prepare_drop(drop: DropTest | str | os.PathLike, *, label: str | None = None
     ``/initial_state`` (estimated by :func:`estimate_start`) or when ``refine_initial``; the
     position as well, but only when ``pos_ned`` is measured (position does not enter the
     dynamics); the wind when ``wind`` and ``vel_ned`` or ``pos_ned`` is measured (in a steady
-    uniform wind the attitude motion does not depend on it).
+    uniform wind the attitude motion does not depend on it); the gyro bias when
+    ``gyro_bias`` and ``gyro`` is fitted; the accelerometer bias when ``accel_bias`` and
+    ``accel`` is fitted; the inertial unit's time offset when ``time_offset``, an inertial
+    signal and a GPS signal are fitted.
 
     Sigma: the file's ``sigma`` attribute, else ``sigma[name]`` given here, else
     :data:`fit.signals.DEFAULT_SIGMA`; a ``sigma`` given here overrides the file's.
@@ -219,22 +475,38 @@ def prepare_drop(drop: DropTest | str | os.PathLike, *, label: str | None = None
         sig[name], source[name] = arr, src
     system = pj.load_system(drop.config)
     free = np.zeros(NUISANCE_SIZE, dtype=bool)
+    gps = "vel_ned" in names or "pos_ned" in names
+    wind_free = bool(wind and gps)
+    yaw_known, yaw_std = True, math.nan
     if drop.initial_state is None:
-        eta0, q_ref, notes = estimate_start(drop, system, names)
+        start = _start(drop, system, names, wind_free=wind_free)
+        eta0, q_ref, notes = start["eta0"], start["q_ref"], start["notes"]
+        yaw_known, yaw_std = start["yaw_known"], start["yaw_std"]
         initial_from = "estimated"
     else:
         y0 = np.asarray(drop.initial_state, dtype=np.float64)
         q_ref = y0[6:10] / np.linalg.norm(y0[6:10])
-        eta0 = np.concatenate([np.zeros(3), y0[3:6], y0[0:3], y0[10:13],
-                               np.asarray(system.wind_ned, dtype=np.float64)])
+        eta0 = np.zeros(NUISANCE_SIZE)
+        eta0[RATES], eta0[VEL], eta0[POS] = y0[3:6], y0[0:3], y0[10:13]
+        eta0[WIND] = np.asarray(system.wind_ned, dtype=np.float64)
         notes, initial_from = [], "file"
     if drop.initial_state is None or refine_initial:
         free[ATT] = free[RATES] = free[VEL] = True
         free[POS] = "pos_ned" in names
-    if wind and ("vel_ned" in names or "pos_ned" in names):
+    if wind_free:
         free[WIND] = True
     elif wind:
         notes.append("wind not fitted: neither vel_ned nor pos_ned is measured")
+    free[GYRO_BIAS] = gyro_bias and "gyro" in names
+    free[ACCEL_BIAS] = accel_bias and "accel" in names
+    inertial = "gyro" in names or "accel" in names
+    if time_offset and inertial and gps:
+        free[TIME_OFFSET] = True
+    elif time_offset:
+        notes.append("time offset not fitted: it needs an inertial signal (gyro, accel) and "
+                     "a GPS one (pos_ned, vel_ned)")
     return PreparedDrop(label=label, file=file, drop=drop, system=system, names=names,
                         sigma=sig, sigma_source=source, eta0=eta0, q_ref=q_ref, free=free,
-                        initial_from=initial_from, notes=notes)
+                        initial_from=initial_from, notes=notes,
+                        sensor_position=sensor_position_of(drop), yaw_known=yaw_known,
+                        yaw_std=yaw_std)

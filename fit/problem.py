@@ -15,11 +15,10 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from paradyn_jax.solver_config import FIT, SolverConfig
-from paradyn_jax.system import value as system_value
 
 from .errors import FitError
-from .parameters import (NUISANCE_SIZE, ParameterSpec, apply_physical,
-                         initial_state_from_nuisance, physical_to_internal)
+from .parameters import (DYNAMIC, NUISANCE_SIZE, TIME_OFFSET, ParameterSpec, apply_physical,
+                         initial_state_from_nuisance, nominal_value, physical_to_internal)
 from .prepare import PreparedDrop, prepare_drop
 from .residuals import Layout, evaluate, group_residuals
 from .signals import KNOWN_SIGNALS, columns_of
@@ -35,9 +34,11 @@ class _Group:
     rows: int               # residuals per drop (padded layout)
     data: dict              # stacked arrays (jax-ready NumPy)
     systems: Any            # stacked System pytree
-    gather: np.ndarray      # (K, P + 15) index into x_ext, or -1 for a fixed entry
-    basis: np.ndarray       # (K, P + 15, L) one-hot columns of the free entries
-    columns: np.ndarray     # (K, L) global column of each local column (n_x for padding)
+    gather: np.ndarray      # (K, P + NUISANCE_SIZE) index into x_ext, or -1 (fixed entry)
+    basis_dyn: np.ndarray   # (K, P + NUISANCE_SIZE, Ld) one-hot: physical, dynamic nuisance
+    basis_out: np.ndarray   # (K, P + NUISANCE_SIZE, Ls) one-hot: prediction-only nuisance
+    columns: np.ndarray     # (K, Ld + Ls) global column of each local one (n_x: padding)
+    shift: bool             # some drop fits the inertial time offset
 
 
 class Problem:
@@ -47,7 +48,8 @@ class Problem:
         drops: :class:`fit.droptest.DropTest` objects or paths (or :class:`PreparedDrop`).
         free: names of the shared physical parameters (``paradyn_jax.replace`` names).
         guess: name -> first guess (default: the first drop's configuration).
-        signals, sigma, wind, refine_initial: see :func:`fit.prepare.prepare_drop`.
+        signals, sigma, wind, refine_initial, gyro_bias, accel_bias, time_offset: see
+            :func:`fit.prepare.prepare_drop`.
         config: the :class:`paradyn_jax.SolverConfig` of the simulations (default
             :data:`paradyn_jax.solver_config.FIT`; its adjoint is replaced by forward mode).
         labels: names of the drops in reports (default: file names or ``drop<k>``).
@@ -65,7 +67,8 @@ class Problem:
     def __init__(self, drops, free: Sequence[str] = ("mu11", "mu33"), *,
                  guess: Mapping[str, float] | None = None,
                  signals: Iterable[str] | None = None, sigma: Mapping[str, Any] | None = None,
-                 wind: bool = False, refine_initial: bool = False,
+                 wind: bool = False, refine_initial: bool = False, gyro_bias: bool = True,
+                 accel_bias: bool = True, time_offset: bool = False,
                  config: SolverConfig = FIT, labels: Sequence[str] | None = None):
         import jax
         if not jax.config.jax_enable_x64:
@@ -90,7 +93,8 @@ class Problem:
                 continue
             lab = labels[k] if labels is not None else None
             p = prepare_drop(d, label=lab, signals=signals, sigma=sigma, wind=wind,
-                             refine_initial=refine_initial)
+                             refine_initial=refine_initial, gyro_bias=gyro_bias,
+                             accel_bias=accel_bias, time_offset=time_offset)
             if p.file is None and lab is None:
                 p.label = f"drop{k + 1}"
             if p.label in seen:
@@ -103,7 +107,7 @@ class Problem:
         base = prepared[0].system
         self.specs = [ParameterSpec.of(name, base) for name in free]
         self.names = list(free)
-        self.nominal = {name: float(system_value(base, name)) for name in free}
+        self.nominal = {name: nominal_value(base, name) for name in free}
         self.guess = dict(self.nominal)
         for key, value in (guess or {}).items():
             if key not in free:
@@ -128,12 +132,13 @@ class Problem:
         self.n_data = sum(p.n_measured for p in prepared)
         self._build_groups()
         self._arrays_device = None
+        self._device = None
 
     # -- layout ---------------------------------------------------------------------------
     def x_from(self, phys: Mapping[str, float] | None = None,
                etas: Sequence[np.ndarray] | None = None) -> np.ndarray:
         """An internal vector from physical values (missing: the guess) and per-drop nuisance
-        vectors (15,) (missing: the drops' start estimates)."""
+        vectors (:data:`NUISANCE_SIZE`,) (missing: the drops' start estimates)."""
         values = dict(self.guess)
         values.update(phys or {})
         parts = [physical_to_internal(self.drops[0].system, self.specs, values)]
@@ -143,7 +148,8 @@ class Problem:
         return np.concatenate(parts)
 
     def nuisance(self, x: np.ndarray, k: int) -> np.ndarray:
-        """Drop ``k``'s full nuisance vector (15,) at the internal point ``x``."""
+        """Drop ``k``'s full nuisance vector (:data:`NUISANCE_SIZE`,) at the internal point
+        ``x``."""
         p = self.drops[k]
         eta = p.eta0.copy()
         eta[p.free] = np.asarray(x)[self.nuisance_columns[k]]
@@ -173,6 +179,22 @@ class Problem:
             return jnp.stack([vals[s.name] for s in self.specs])
         return np.asarray(jax.jacfwd(f)(jnp.asarray(np.asarray(x)[:self.n_phys])))
 
+    def restart(self, k: int, eta0: np.ndarray, q_ref: np.ndarray) -> None:
+        """Give drop ``k`` a new start: nuisance start values ``eta0`` and reference attitude
+        ``q_ref`` (the yaw multi-start of :func:`fit.identify`). The layout is unchanged; the
+        drop's entries of :attr:`x0` take the new start."""
+        p = self.drops[k]
+        p.eta0 = np.asarray(eta0, dtype=np.float64).copy()
+        p.q_ref = np.asarray(q_ref, dtype=np.float64).copy()
+        self.x0 = self.x0.copy()
+        self.x0[self.nuisance_columns[k]] = p.eta0[p.free]
+        for g in self.groups:
+            if k in g.members:
+                i = g.members.index(k)
+                g.data["q_ref"][i] = p.q_ref
+                g.data["eta0"][i] = p.eta0
+        self._arrays_device = None
+
     @property
     def duration(self) -> float:
         """The longest record, s from its first sample."""
@@ -195,15 +217,23 @@ class Problem:
             K = len(members)
             time = np.zeros((K, n_max))
             data = {"time": time, "q_ref": np.zeros((K, 4)),
-                    "eta0": np.zeros((K, NUISANCE_SIZE))}
+                    "eta0": np.zeros((K, NUISANCE_SIZE)), "sensor": np.zeros((K, 3))}
             for name in names:
                 shape = (K, n_max) if columns_of(name) is None else (K, n_max, 3)
                 data[f"y_{name}"] = np.zeros(shape)
                 data[f"w_{name}"] = np.zeros(shape)
-            L = P + max(int(self.drops[k].free.sum()) for k in members)
+            # Local columns: the physical ones and the free dynamic nuisance (through the
+            # simulation), then the free nuisance that only enters the prediction.
+            dyn = [[P + j for j in np.flatnonzero(self.drops[k].free)
+                    if DYNAMIC.start <= j < DYNAMIC.stop] for k in members]
+            out = [[P + j for j in np.flatnonzero(self.drops[k].free)
+                    if not DYNAMIC.start <= j < DYNAMIC.stop] for k in members]
+            Ld = P + max(len(c) for c in dyn)
+            Ls = max(len(c) for c in out)
             gather = -np.ones((K, P + NUISANCE_SIZE), dtype=np.int64)
-            basis = np.zeros((K, P + NUISANCE_SIZE, L))
-            columns = np.full((K, L), self.n_x, dtype=np.int64)
+            basis_dyn = np.zeros((K, P + NUISANCE_SIZE, Ld))
+            basis_out = np.zeros((K, P + NUISANCE_SIZE, Ls))
+            columns = np.full((K, Ld + Ls), self.n_x, dtype=np.int64)
             for i, k in enumerate(members):
                 p = self.drops[k]
                 n = p.drop.n_samples
@@ -211,6 +241,7 @@ class Problem:
                 time[i, n:] = p.time[-1]
                 data["q_ref"][i] = p.q_ref
                 data["eta0"][i] = p.eta0
+                data["sensor"][i] = p.sensor_position
                 for name in p.names:
                     y = p.values(name)
                     ok = np.isfinite(y)
@@ -218,18 +249,25 @@ class Problem:
                     w = w / (p.sigma[name] if y.ndim == 2 else p.sigma[name][0])
                     data[f"y_{name}"][i, :n] = np.where(ok, y, 0.0)
                     data[f"w_{name}"][i, :n] = w
-                local = list(range(P)) + [P + j for j in np.flatnonzero(p.free)]
-                glob = list(range(P)) + list(self.nuisance_columns[k])
-                for l, (j, g) in enumerate(zip(local, glob)):
-                    gather[i, j] = g
-                    basis[i, j, l] = 1.0
-                    columns[i, l] = g
+                glob = dict(zip([P + j for j in np.flatnonzero(p.free)],
+                                self.nuisance_columns[k]))
+                glob.update({j: j for j in range(P)})
+                for l, j in enumerate(list(range(P)) + dyn[i]):
+                    gather[i, j] = glob[j]
+                    basis_dyn[i, j, l] = 1.0
+                    columns[i, l] = glob[j]
+                for l, j in enumerate(out[i]):
+                    gather[i, j] = glob[j]
+                    basis_out[i, j, l] = 1.0
+                    columns[i, Ld + l] = glob[j]
             rows = sum(n_max * (columns_of(n) or 1) for n in names)
             systems = jax.tree.map(lambda *leaves: jnp.stack(leaves),
                                    *[self.drops[k].system for k in members])
+            shift = any(self.drops[k].free[TIME_OFFSET].any() for k in members)
             self.groups.append(_Group(members=members, names=names, n_max=n_max, rows=rows,
-                                      data=data, systems=systems, gather=gather, basis=basis,
-                                      columns=columns))
+                                      data=data, systems=systems, gather=gather,
+                                      basis_dyn=basis_dyn, basis_out=basis_out,
+                                      columns=columns, shift=shift))
 
     # -- the model ------------------------------------------------------------------------
     @property
@@ -237,13 +275,14 @@ class Problem:
         """The static description of the problem (hashable): equal layouts (and solver
         configurations) share one compiled program, whatever the data."""
         return Layout(specs=tuple(self.specs), n_phys=self.n_phys, n_x=self.n_x,
-                      groups=tuple((g.names, g.n_max) for g in self.groups))
+                      groups=tuple((g.names, g.n_max, g.shift) for g in self.groups))
 
     @property
     def arrays(self) -> list:
         """The data of the problem, a pytree of arrays (one dict per group)."""
-        return [{"data": g.data, "systems": g.systems, "gather": g.gather, "basis": g.basis,
-                 "columns": g.columns} for g in self.groups]
+        return [{"data": g.data, "systems": g.systems, "gather": g.gather,
+                 "basis_dyn": g.basis_dyn, "basis_out": g.basis_out, "columns": g.columns}
+                for g in self.groups]
 
     def _horizon(self, horizon):
         return self.duration + 1.0 if horizon is None else float(horizon)
@@ -260,15 +299,22 @@ class Problem:
         ((n_x, n_x), the Gauss-Newton matrix = Fisher information), ``Jtr``, ``ok`` (per
         drop, in :meth:`drop_order`), ``used`` (which residual rows carry data), ``pred``
         (per group, name -> (K, N[, 3]) predictions), ``J`` (per group, the local Jacobians
-        (K, rows, L); :meth:`jacobian` assembles the global one)."""
+        (K, rows, L); :meth:`jacobian` assembles the global one).
+
+        The program runs on the default device of the first call, named explicitly: the
+        L-BFGS cost is evaluated from a host callback, whose context names a device of its
+        own, and the same program would otherwise be traced and compiled a second time."""
         import jax
         import jax.numpy as jnp
-        if self._arrays_device is None:
-            self._arrays_device = jax.tree.map(jnp.asarray, self.arrays)
-        out = evaluate(self.layout, self.config, self._arrays_device,
-                       jnp.asarray(x, dtype=jnp.float64),
-                       jnp.asarray(self._horizon(horizon), jnp.float64))
-        return jax.tree.map(np.asarray, out)
+        if self._device is None:
+            self._device = jax.devices()[0]
+        with jax.default_device(self._device):
+            if self._arrays_device is None:
+                self._arrays_device = jax.tree.map(jnp.asarray, self.arrays)
+            out = evaluate(self.layout, self.config, self._arrays_device,
+                           jnp.asarray(x, dtype=jnp.float64),
+                           jnp.asarray(self._horizon(horizon), jnp.float64))
+            return jax.tree.map(np.asarray, out)
 
     def jacobian(self, out: Mapping) -> np.ndarray:
         """The global Jacobian ``dr/dx`` (rows of ``out["r"]``, n_x) from :meth:`evaluate`'s

@@ -4,23 +4,40 @@ For drops ``k = 1..K`` with samples ``t_kj`` and measured signals ``y_ks(t_kj)``
 :data:`fit.signals.KNOWN_SIGNALS`), the residual vector stacks, for every known and measured
 sample,
 
-    r_ksj = w_ks(t_kj) * d(y_ks(t_kj), yhat_ks(t_kj; theta, eta_k)),     w = 1 / sigma_ks,
+    r_ksj = w_ks(t_kj) * d(y_ks(t_kj), yhat_ks(t_kj; theta, eta_k) + b_ks),   w = 1 / sigma_ks,
 
 where ``yhat`` is :func:`fit.signals.model_signals` of a simulation of the system from the
 drop's initial state, ``theta`` are the physical parameters shared by all drops (``mu11``,
-``mu33``, ...) and ``eta_k`` the per-drop nuisance parameters (initial state, optionally a
-steady wind; :mod:`fit.parameters`). ``d`` is :func:`fit.signals.signal_residual`:
-``y - yhat`` in the signal's units, wrapped to (-pi, pi] for the angles of
-:data:`fit.signals.WRAPPED_SIGNALS`. A NaN sample (not measured) gets weight 0 and contributes
-nothing. The cost is ``chi2 = sum r^2`` (dimensionless).
+``mu33``, ...) and ``eta_k`` the per-drop nuisance parameters (:mod:`fit.parameters`: initial
+state, steady wind, the constant biases ``b`` of the ``gyro`` and the ``accel`` signals, the
+inertial unit's time offset). ``d`` is :func:`fit.signals.signal_residual`: ``y - yhat`` in the
+signal's units, wrapped to (-pi, pi] for the angles of :data:`fit.signals.WRAPPED_SIGNALS`. A
+NaN entry (not measured) gets weight 0 and contributes nothing; the mask is per entry, so a
+(N, 3) signal may miss single columns, and signals of different rates share ``/time`` with NaN
+where one has no sample. The cost is ``chi2 = sum r^2`` (dimensionless).
 
-The residuals and their Jacobian are computed together by forward-mode differentiation
-(``jax.jacfwd`` through the solve with ``diffrax.ForwardMode``), one ``lax.map`` over the drops
-that share a system structure. A drop only depends on the shared parameters and on its own
-nuisance entries, so each drop's Jacobian has ``P + (its free nuisance)`` columns, scattered
-into the global one. The horizon ``T`` (s from each drop's first sample) is a traced argument:
-samples after ``t_0 + T`` get weight 0 and the simulation stops at ``t_0 + T``, so every stage
-of a horizon continuation runs the same compiled program.
+How the prediction is built from the nuisance (:func:`predict`):
+
+- the simulation starts at the drop's initial attitude, rates and velocity (the *dynamic*
+  nuisance, :data:`fit.parameters.DYNAMIC`) with position 0 in still air: in a steady
+  uniform wind the motion relative to the air is the same whatever the wind;
+- the position of O is then ``x0 + (simulated displacement) + W (t - t0)`` and the ground
+  velocity ``R (u, v, w) + W``;
+- the inertial signals ``gyro``, ``accel`` (the accelerometer at the file's
+  ``sensor_position``) get their constant biases; with a time offset ``tau`` free, they are the
+  model at ``t - tau``, by three-point (quadratic) interpolation of the predicted series
+  around each sample, a polynomial in ``tau`` (smooth, so Gauss-Newton sees a smooth cost).
+
+The residuals and their Jacobian are computed together by forward-mode differentiation in
+two steps, one ``lax.map`` over the drops that share a system structure: ``jax.jacfwd``
+through the solve (``diffrax.ForwardMode``) over the physical and dynamic-nuisance columns
+only gives the states and their sensitivities ``dY``; then ``jax.jacfwd`` of the prediction
+at the linearised states ``Y + dY c`` over every local column (the wind, position, biases and
+time offset never go through the solve). A drop only depends on the shared parameters and on
+its own nuisance entries, so each drop's Jacobian has ``P + (its free nuisance)`` columns,
+scattered into the global one. The horizon ``T`` (s from each drop's first sample) is a traced
+argument: samples after ``t_0 + T`` get weight 0 and the simulation stops at ``t_0 + T``, so
+every stage of a horizon continuation runs the same compiled program.
 
 A trial point whose simulation fails (max steps, a non-finite state, a non-finite residual)
 gives every active residual of that drop the finite value :data:`FAIL_RESIDUAL` and a zero
@@ -36,12 +53,18 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .parameters import WIND, apply_physical, initial_state_from_nuisance
+from .parameters import (ACCEL_BIAS, GYRO_BIAS, POS, TIME_OFFSET, WIND, apply_physical,
+                         initial_state_from_nuisance)
 from .signals import model_signals, signal_residual
 
 #: The residual given to every active sample of a drop whose simulation failed (in sigma
 #: units): a cost ``FAIL_RESIDUAL^2`` per sample, finite and far above any real misfit.
 FAIL_RESIDUAL = 1.0e3
+
+#: The signals of the inertial unit: the biases and the time offset apply to these.
+INERTIAL_SIGNALS = ("gyro", "accel")
+#: The nuisance slice of each inertial signal's bias.
+_BIAS = {"gyro": GYRO_BIAS, "accel": ACCEL_BIAS}
 
 
 @dataclass(frozen=True)
@@ -52,7 +75,8 @@ class Layout:
     Attributes:
         specs: the :class:`fit.parameters.ParameterSpec` of each shared parameter.
         n_phys: their number ``P``; ``n_x``: the length of the internal vector.
-        groups: per group of drops, ``(signal names, padded sample count)``.
+        groups: per group of drops, ``(signal names, padded sample count, time shift)``,
+            the last True when some drop of the group fits the inertial time offset.
     """
 
     specs: tuple
@@ -61,23 +85,69 @@ class Layout:
     groups: tuple
 
 
-def drop_residual(layout: Layout, config, names: tuple, z, data, system, horizon):
-    """Weighted residuals of one drop (rows,) and ``(ok, used, predictions)`` at the full
-    local vector ``z = (physical internal (P), nuisance (15))``, over ``horizon`` s, the
-    simulation solved with the :class:`paradyn_jax.SolverConfig` ``config`` in forward mode."""
+def simulate_drop(layout: Layout, config, z, data, system, horizon):
+    """The states (N, 13) of one drop at its sample times (clipped to ``t_0 + horizon``) and
+    whether the solve succeeded, at the local vector ``z = (physical internal (P), nuisance)``:
+    from the drop's initial attitude, rates and velocity, position 0, no wind."""
+    import paradyn_jax as pj
+    P = layout.n_phys
+    system, _ = apply_physical(system, layout.specs, z[:P])
+    system = pj.replace(system, wind_ned=jnp.zeros(3, z.dtype))
+    eta = z[P:].at[POS].set(0.0)
+    y0 = initial_state_from_nuisance(eta, data["q_ref"])
+    t = data["time"]
+    ts = jnp.minimum(t, t[0] + horizon)
+    sol = pj.simulate(system, y0, ts, config=config.replace(adjoint=diffrax.ForwardMode()),
+                      throw=False)
+    return sol.ys, sol.ok
+
+
+def time_shift(t, y, tau):
+    """``y`` (N, ...) sampled at ``t`` (N,), evaluated at ``t - tau``: at each sample the
+    quadratic through it and its two neighbours (the first and last three at the ends), a
+    polynomial in ``tau``. Repeated times (the padding of a group) keep ``y``."""
+    n = t.shape[0]
+    i = jnp.clip(jnp.arange(n), 1, n - 2)
+    x0, x1, x2 = t[i - 1], t[i], t[i + 1]
+    y0, y1, y2 = y[i - 1], y[i], y[i + 1]
+    x = t - tau
+    d01, d02, d12 = x0 - x1, x0 - x2, x1 - x2
+    ok = (d01 != 0) & (d12 != 0)
+    s01, s02, s12 = (jnp.where(ok, d, 1.0) for d in (d01, d02, d12))
+    l0 = (x - x1) * (x - x2) / (s01 * s02)
+    l1 = (x - x0) * (x - x2) / (-s01 * s12)
+    l2 = (x - x0) * (x - x1) / (s02 * s12)
+    extra = (1,) * (y.ndim - 1)
+    l0, l1, l2, ok = (a.reshape(a.shape + extra) for a in (l0, l1, l2, ok))
+    return jnp.where(ok, l0 * y0 + l1 * y1 + l2 * y2, y)
+
+
+def predict(layout: Layout, names: tuple, shift: bool, z, ys, data, system) -> dict:
+    """The predicted signals (name -> (N,) / (N, 3)) of one drop from the states ``ys`` of
+    :func:`simulate_drop` and the full local vector ``z`` (see the module docstring)."""
     import paradyn_jax as pj
     P = layout.n_phys
     system, _ = apply_physical(system, layout.specs, z[:P])
     eta = z[P:]
     system = pj.replace(system, wind_ned=eta[WIND])
-    y0 = initial_state_from_nuisance(eta, data["q_ref"])
     t = data["time"]
-    t_end = t[0] + horizon
-    ts = jnp.minimum(t, t_end)
-    sol = pj.simulate(system, y0, ts, config=config.replace(adjoint=diffrax.ForwardMode()),
-                      throw=False)
-    pred = model_signals(system, sol.ys, names)
-    active = t <= t_end
+    pos = ys[:, 10:13] + eta[POS] + (t - t[0])[:, None] * eta[WIND]
+    ys = ys.at[:, 10:13].set(pos)
+    pred = dict(model_signals(system, ys, names, sensor_position=data["sensor"]))
+    for name in INERTIAL_SIGNALS:
+        if name in pred:
+            y = pred[name]
+            if shift:
+                y = time_shift(t, y, eta[TIME_OFFSET][0])
+            pred[name] = y + eta[_BIAS[name]]
+    return pred
+
+
+def weighted_residuals(names: tuple, pred: dict, data, horizon):
+    """The weighted residuals (rows,) of one drop and which rows carry data, over
+    ``horizon`` s."""
+    t = data["time"]
+    active = t <= t[0] + horizon
     parts, weights = [], []
     for name in names:
         w = data[f"w_{name}"]
@@ -87,39 +157,67 @@ def drop_residual(layout: Layout, config, names: tuple, z, data, system, horizon
         used = w > 0
         parts.append(jnp.where(used, d * w, 0.0).ravel())
         weights.append(used.ravel())
-    r = jnp.concatenate(parts)
-    used = jnp.concatenate(weights)
-    ok = sol.ok & jnp.all(jnp.isfinite(r))
-    r = jnp.where(ok, r, jnp.where(used, FAIL_RESIDUAL, 0.0))
+    return jnp.concatenate(parts), jnp.concatenate(weights)
+
+
+def _guard(r, used, ok):
+    ok = ok & jnp.all(jnp.isfinite(r))
+    return jnp.where(ok, r, jnp.where(used, FAIL_RESIDUAL, 0.0)), ok
+
+
+def drop_residual(layout: Layout, config, names: tuple, z, data, system, horizon,
+                  shift: bool = False):
+    """Weighted residuals of one drop (rows,) and ``(ok, used, predictions)`` at the full
+    local vector ``z = (physical internal (P), nuisance)``, over ``horizon`` s, the
+    simulation solved with the :class:`paradyn_jax.SolverConfig` ``config`` in forward
+    mode. Differentiable in ``z`` (through the solve)."""
+    ys, ok = simulate_drop(layout, config, z, data, system, horizon)
+    pred = predict(layout, names, shift, z, ys, data, system)
+    r, used = weighted_residuals(names, pred, data, horizon)
+    r, ok = _guard(r, used, ok)
     return r, (ok, used, pred)
 
 
 def group_residuals(layout: Layout, config, gi: int, arrays, x_ext, horizon, jacobian: bool):
     """Residuals (K, rows) and, when ``jacobian``, local Jacobians (K, rows, L) of the drops of
-    group ``gi`` (forward mode: ``jax.jacfwd`` over the drop's free columns)."""
-    names = layout.groups[gi][0]
+    group ``gi``; ``L = Ld + Ls`` local columns, the ``Ld`` that enter the simulation (physical
+    and dynamic nuisance, ``arrays["basis_dyn"]``) first, then the ``Ls`` that only enter the
+    prediction (``arrays["basis_out"]``)."""
+    names, _, shift = layout.groups[gi]
     gather = arrays["gather"]
     base = jnp.concatenate([jnp.zeros((gather.shape[0], layout.n_phys), x_ext.dtype),
                             arrays["data"]["eta0"]], axis=1)
     Z = jnp.where(gather >= 0, x_ext[jnp.maximum(gather, 0)], base)
 
     def one(a):
-        z, basis, d, system = a
+        z, Bd, Bs, d, system = a
+        Ld, Ls = Bd.shape[1], Bs.shape[1]
+        if not jacobian:
+            r, (ok, used, pred) = drop_residual(layout, config, names, z, d, system, horizon,
+                                                shift)
+            return r, None, (ok, used, pred)
 
-        def f(c):
-            r, aux = drop_residual(layout, config, names, z + basis @ c, d, system, horizon)
-            return r, (r, aux)
-        if jacobian:
-            J, (r, aux) = jax.jacfwd(f, has_aux=True)(jnp.zeros(basis.shape[1], z.dtype))
-            J = jnp.where(aux[0] & jnp.isfinite(J), J, 0.0)
-        else:
-            r, (_, aux) = f(jnp.zeros(basis.shape[1], z.dtype))
-            J = None
-        return r, J, aux
+        def sim(cd):
+            ys, ok = simulate_drop(layout, config, z + Bd @ cd, d, system, horizon)
+            return ys, (ys, ok)
+        dY, (ys, ok) = jax.jacfwd(sim, has_aux=True)(jnp.zeros(Ld, z.dtype))   # (N, 13, Ld)
+        dY = jnp.where(jnp.isfinite(dY), dY, 0.0)
+
+        def out(c):
+            cd, cs = c[:Ld], c[Ld:]
+            zz = z + Bd @ cd + Bs @ cs
+            pred = predict(layout, names, shift, zz, ys + dY @ cd, d, system)
+            r, used = weighted_residuals(names, pred, d, horizon)
+            return r, (r, used, pred)
+        J, (r, used, pred) = jax.jacfwd(out, has_aux=True)(jnp.zeros(Ld + Ls, z.dtype))
+        r, ok = _guard(r, used, ok)
+        J = jnp.where(ok & jnp.isfinite(J), J, 0.0)
+        return r, J, (ok, used, pred)
 
     # lax.map, not vmap: under vmap the solver's while loop would get a batched predicate
     # and select over every carry (the whole save buffer) at each step.
-    return jax.lax.map(one, (Z, arrays["basis"], arrays["data"], arrays["systems"]))
+    return jax.lax.map(one, (Z, arrays["basis_dyn"], arrays["basis_out"], arrays["data"],
+                             arrays["systems"]))
 
 
 @eqx.filter_jit
