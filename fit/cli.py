@@ -23,11 +23,12 @@ from paradyn_jax.cli.common import enable_x64, parse_assignments, run_command
 from paradyn_jax.errors import CommandError, one_line as _one_line
 
 PROG = "paradyn-fit"
-SUBCOMMANDS = ("info", "synth")
+SUBCOMMANDS = ("info", "synth", "design")
 
 USAGE = f"""usage: {PROG} DROP.h5 [DROP.h5 ...] --free NAME,NAME [--json FILE] [--plot FILE]
        {PROG} info DROP.h5 [DROP.h5 ...]
        {PROG} synth CONFIG --out DROP.h5 [--seed N] [--t1 S] [--rate HZ] ...
+       {PROG} design CONFIG (--from-fit FIT.json | --estimate NAME=V,... --std NAME=S,...)
 
 Parameter identification from parachute drop tests (HDF5, docs/droptest.md).
 
@@ -35,6 +36,7 @@ commands:
   (none)   fit the parameters named by --free to one or more drop tests
   info     print a summary of drop-test files
   synth    write a synthetic drop test with noise, the truth recorded
+  design   rank candidate drops by how much each would shrink the estimate's covariance
 
 '{PROG} COMMAND --help' describes each command.
 """
@@ -290,12 +292,100 @@ def _fit_parser(module) -> argparse.ArgumentParser:
     return p
 
 
+def _floats_list(text: str, what: str) -> list[float]:
+    from paradyn_jax.cli.common import finite_float
+    return [finite_float(v, what) for v in text.split(",") if v.strip()]
+
+
+def _design_parser() -> argparse.ArgumentParser:
+    from .design import SENSOR_SETS
+    p = _Parser(prog=f"{PROG} design",
+                description="Which drop to fly next: simulate candidate drops at the current "
+                            "estimate, compute the Fisher information a fit of each would get "
+                            "(the drop's own initial state, wind and sensor biases "
+                            "marginalised) and rank them by how much they shrink the "
+                            "covariance (D-optimal: det C_after / det C_now).")
+    p.add_argument("config", help="system configuration (JSON, docs/model.md section 8)")
+    p.add_argument("--from-fit", metavar="FIT.json",
+                   help="the current estimate and covariance: a 'paradyn-fit --json' file")
+    p.add_argument("--estimate", action="extend", nargs="+", metavar="NAME=VALUE",
+                   help="the current values of the free parameters (instead of --from-fit)")
+    p.add_argument("--std", action="extend", nargs="+", metavar="NAME=VALUE",
+                   help="their standard deviations (uncorrelated; with --estimate)")
+    p.add_argument("--theta0", default="10,20,30,45,60", metavar="DEG,...",
+                   help="candidate release pitches, deg (default 10,20,30,45,60)")
+    p.add_argument("--phi0", default="0,20", metavar="DEG,...",
+                   help="candidate release rolls, deg (default 0,20)")
+    p.add_argument("--rates", action="append", metavar="P,Q,R",
+                   help="candidate release body rates, rad/s (repeat; default 0,0,0)")
+    p.add_argument("--t1", type=float, default=20.0, help="duration of a drop, s (default 20)")
+    p.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (default 50)")
+    p.add_argument("--sensors", default="attitude", metavar="SET,...",
+                   help=f"candidate sensor sets: {', '.join(SENSOR_SETS)} (default attitude)")
+    p.add_argument("--wind", action="store_true", help="the fits also estimate a steady wind")
+    p.add_argument("--top", type=int, default=10, help="candidates to print (default 10)")
+    p.add_argument("--json", metavar="FILE", help="write the ranking as JSON")
+    p.set_defaults(run=run_design, command="design")
+    return p
+
+
+def run_design(args) -> int:
+    import json as _json
+
+    from paradyn_jax.io import write_json
+
+    from .design import SENSOR_SETS, candidate_grid, design
+
+    if args.from_fit and (args.estimate or args.std):
+        raise CommandError("--from-fit: give it, or --estimate and --std, not both")
+    cov = std = None
+    if args.from_fit:
+        try:
+            with open(args.from_fit, encoding="utf-8") as f:
+                fitted = _json.load(f)
+            params = fitted["parameters"]
+            estimate = {k: float(v["value"]) for k, v in params.items()}
+            sd = np.array([float(v["std"]) for v in params.values()])
+            corr = np.asarray(fitted["correlation"], float)
+            cov = corr * np.outer(sd, sd)
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise CommandError(f"--from-fit {args.from_fit}: not a paradyn-fit --json "
+                               f"result ({_one_line(e)})") from None
+    else:
+        estimate = {k: float(v) for k, v in parse_assignments(args.estimate, "--estimate")
+                    .items()}
+        std = {k: float(v) for k, v in parse_assignments(args.std, "--std").items()}
+        if not estimate:
+            raise CommandError("give --from-fit FIT.json, or --estimate and --std")
+    sensors = [s.strip() for s in args.sensors.split(",") if s.strip()]
+    for s in sensors:
+        if s not in SENSOR_SETS:
+            raise CommandError(f"--sensors {s}: unknown (known: {', '.join(SENSOR_SETS)})")
+    rates = [tuple(_floats_list(r, "--rates")) for r in (args.rates or ["0,0,0"])]
+    if any(len(r) != 3 for r in rates):
+        raise CommandError("--rates: three numbers P,Q,R")
+    if not (args.t1 > 0 and args.rate > 0):
+        raise CommandError("--t1 and --rate must be > 0")
+    cands = candidate_grid(_floats_list(args.theta0, "--theta0"),
+                           _floats_list(args.phi0, "--phi0"), rates, args.t1, args.rate,
+                           sensors)
+    res = design(args.config, estimate, std=std, covariance=cov, candidates=cands,
+                 wind=args.wind, progress=True)
+    shown = type(res)(res.names, res.prior_std, res.ranked[:max(1, args.top)])
+    print(shown.summary())
+    if args.json:
+        write_json(args.json, res.to_json())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of ``paradyn-fit``; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in SUBCOMMANDS:
         command = argv[0]
-        parser = _info_parser() if command == "info" else _synth_parser()
+        parser = {"info": _info_parser, "synth": _synth_parser,
+                  "design": _design_parser}[command]()
         argv = argv[1:]
     else:
         command = "fit"
