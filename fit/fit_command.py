@@ -30,9 +30,11 @@ def register_fit_arguments(parser) -> None:
                         help="drop-test files (docs/droptest.md); the physical parameters are "
                              "shared by all of them")
     parser.add_argument("--free", default="mu11,mu33",
-                        help="comma-separated parameters to fit (paradyn_jax.replace names: "
-                             "mu11 mu33 mu55 mu15 mu66 Cmq z_cp D0 <body>_mass ...; default "
-                             "mu11,mu33)")
+                        help="comma-separated parameters to fit: paradyn_jax.replace names "
+                             "(mu11 mu33 mu55 mu15 mu66 Cmq z_cp D0 <body>_mass ...) and the "
+                             "scale factors of the aerodynamic table, CN_scale (the normal-"
+                             "force column) and CT_scale (the drag column), nominal 1; "
+                             "default mu11,mu33")
     parser.add_argument("--json", metavar="FILE",
                         help="write the result as JSON (docs/interface.md)")
     parser.add_argument("--plot", metavar="FILE",
@@ -49,7 +51,23 @@ def register_fit_arguments(parser) -> None:
     parser.add_argument("--wind", action="store_true",
                         help="also fit a steady wind per drop (needs vel_ned or pos_ned)")
     parser.add_argument("--refine-initial", action="store_true",
-                        help="also fit the initial state of files that give one")
+                        help="also fit the initial state of files that give one (a file "
+                             "without one always has it estimated and fitted: attitude from "
+                             "the attitude signals, or else aligned from accel, gyro and GPS)")
+    parser.add_argument("--no-biases", action="store_true",
+                        help="do not fit the constant gyro and accel biases (fitted by "
+                             "default, 3 + 3 per drop that has the signal)")
+    parser.add_argument("--no-gyro-bias", action="store_true",
+                        help="do not fit the gyro bias (the accel bias still is)")
+    parser.add_argument("--no-accel-bias", action="store_true",
+                        help="do not fit the accel bias (the gyro bias still is)")
+    parser.add_argument("--time-offset", action="store_true",
+                        help="also fit the time offset of the inertial unit (gyro, accel) "
+                             "against the GPS (pos_ned, vel_ned) per drop, s")
+    parser.add_argument("--yaw-starts", type=int, default=_DEFAULTS.yaw_starts, metavar="N",
+                        help="yaw values tried for a drop whose data cannot tell its initial "
+                             "yaw (no attitude signal, little sideways acceleration at "
+                             f"release; default {_DEFAULTS.yaw_starts}; 1: none)")
     parser.add_argument("--horizon", type=float, default=_DEFAULTS.first_horizon,
                         metavar="S", help="first horizon of the continuation, s (default "
                                           f"{_DEFAULTS.first_horizon:g})")
@@ -84,6 +102,8 @@ def run_fit(args) -> int:
         raise CommandError(f"--growth: must be > 1, got {args.growth}")
     if args.starts < 1:
         raise CommandError(f"--starts: must be >= 1, got {args.starts}")
+    if args.yaw_starts < 1:
+        raise CommandError(f"--yaw-starts: must be >= 1, got {args.yaw_starts}")
     if args.json and os.path.isdir(args.json):
         raise CommandError(f"--json {args.json}: is a folder")
     free = [f.strip() for f in args.free.split(",") if f.strip()]
@@ -102,6 +122,9 @@ def run_fit(args) -> int:
             raise CommandError(f"--guess {name}: must be one number, got {len(value)}")
     sigma = parse_assignments(args.sigma, "--sigma")
     options = FitOptions(wind=args.wind, refine_initial=args.refine_initial,
+                         gyro_bias=not (args.no_biases or args.no_gyro_bias),
+                         accel_bias=not (args.no_biases or args.no_accel_bias),
+                         time_offset=args.time_offset, yaw_starts=args.yaw_starts,
                          first_horizon=args.horizon, growth=args.growth, method=args.method,
                          starts=args.starts, scan=not args.no_scan,
                          solver_config=solver_config(args))

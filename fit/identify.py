@@ -4,9 +4,10 @@
 
     chi2(theta, eta_1..eta_K) = sum_k sum_s sum_j [ (y_ksj - yhat_ksj) / sigma_ks ]^2,
 
-over the shared physical parameters ``theta`` (e.g. ``mu11``, ``mu33``) and the per-drop
-nuisance parameters ``eta_k`` (initial state where the file has none, optionally a steady
-wind).
+over the shared physical parameters ``theta`` (e.g. ``mu11``, ``mu33``, ``Cmq``, the table
+scales ``CN_scale``, ``CT_scale``) and the per-drop nuisance parameters ``eta_k`` (initial
+state where the file has none, the ``gyro`` and ``accel`` biases, optionally a steady wind and
+the inertial unit's time offset; :mod:`fit.parameters`).
 
 Why not one least-squares fit over the whole record: the motion is oscillatory, so the
 simulation error of a long record is a strongly multi-modal function of the parameters that
@@ -15,6 +16,9 @@ wrong minimum with ``chi2/n ~ 300`` where a fit of the first 10 s finds the trut
 over 5 s, ``mu11`` and ``mu33`` are so correlated that a local method started far away
 (``mu11 = 0.05, mu33 = 0.9``) can slide down the valley to ``mu11 -> 0``. The fitter therefore
 
+0. where the data cannot tell a drop's initial yaw (no attitude signal, little horizontal
+   acceleration at release), scores the first horizon from ``yaw_starts`` yaw values and
+   starts each such drop from its best;
 1. **scans** the cost over the first horizon ``T_1`` (default 5 s) on a grid of the free
    parameters over a search box (:data:`fit.options.SEARCH_BOX`; 25 points for two
    parameters), the nuisance parameters at their estimates from the first samples;
@@ -44,6 +48,8 @@ import numpy as np
 from .errors import FitError
 from .optimizers import LBFGS, Objective, levenberg_marquardt
 from .options import SEARCH_BOX, FitOptions, fold_legacy
+from .parameters import ATT
+from .prepare import restart_values
 from .problem import Problem
 from .progress import FitProgress
 from .result import FitResult
@@ -205,7 +211,9 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
         free = [f.strip() for f in free.split(",") if f.strip()]
     problem = Problem(list(drops), free, guess=guess, signals=signals, sigma=sigma,
                       wind=options.wind, refine_initial=options.refine_initial,
-                      config=options.solver_config, labels=labels)
+                      gyro_bias=options.gyro_bias, accel_bias=options.accel_bias,
+                      time_offset=options.time_offset, config=options.solver_config,
+                      labels=labels)
     if options.horizons is None:
         horizons = default_horizons(problem.duration, options.first_horizon, options.growth)
     else:
@@ -215,8 +223,10 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
     prog = FitProgress(progress)
     lbfgs = LBFGS(obj, problem.n_x) if options.method == "lbfgs" else None
 
-    # 1. Scan the first horizon.
+    # 0. The yaw of drops whose data cannot tell it; 1. scan the first horizon.
+    yaw_seconds = _choose_yaw(problem, horizons, options, prog)
     candidates, compile_seconds = _scan(problem, obj, horizons, options, prog)
+    compile_seconds = yaw_seconds or compile_seconds
 
     # 2. First stage from the best few.
     firsts = []
@@ -243,20 +253,74 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
     ok_all = bool(np.all(out["ok"]))
     values = st["values"]
     names = problem.names
+    fits = drop_fits(problem, x, out, st)
+    warnings, model_error = _warnings(problem, st, conv, ok_all, options, fits)
     return FitResult(
         names=list(names), values={k: values[k] for k in names},
         std={k: float(s) for k, s in zip(names, st["std"])}, covariance=st["cov"],
         correlation=st["corr"], guess=dict(problem.guess), cost=st["chi2"], n=st["n"],
         n_parameters=problem.n_x, chi2_per_n=st["chi2"] / max(st["n"], 1),
         reduced_chi2=st["s2"], condition_number=st["cond"], identifiable=st["identifiable"],
-        converged=bool(conv and ok_all),
-        warnings=_warnings(problem, st, conv, ok_all, options),
-        drops=drop_fits(problem, x, out), stages=stages,
+        converged=bool(conv and ok_all), warnings=warnings, drops=fits, stages=stages,
         starts=[{"guess": {k: float(v) for k, v in f[4].items()},
                  "first_stage_chi2_per_n": f[2]["chi2_per_n"]} for f in firsts],
         scan=[{"parameters": c[1], "chi2": c[0]} for c in candidates],
         tried=tried, evaluations=obj.evaluations,
-        seconds=_time.perf_counter() - t_start, compile_seconds=compile_seconds, x=x)
+        seconds=_time.perf_counter() - t_start, compile_seconds=compile_seconds, x=x,
+        eigenvalues=[float(v) for v in st["eigenvalues"]],
+        weak_direction={k: float(v) for k, v in zip(names, st["weak_direction"])},
+        weak_combination=st["weak_combination"], weak_rel_std=float(st["worst_rel_std"]),
+        model_error=model_error)
+
+
+def _choose_yaw(problem: Problem, horizons: Sequence[float], options: FitOptions,
+                progress: FitProgress) -> float | None:
+    """Step 0: for the drops whose start cannot tell the yaw
+    (:attr:`fit.prepare.PreparedDrop.yaw_known` False, attitude fitted), the first-horizon
+    chi2 of each at ``options.yaw_starts`` yaw values evenly spaced from the estimate, the
+    physical parameters at the guess; each such drop restarts from its best
+    (:meth:`fit.problem.Problem.restart`). All drops turn together, one evaluation per yaw
+    value (a drop's residuals depend on its own nuisance only). Returns the seconds of the
+    first evaluation (it compiles the residual program), or ``None`` when there is nothing
+    to choose."""
+    ks = [k for k, p in enumerate(problem.drops) if not p.yaw_known and p.free[ATT].all()]
+    n = options.yaw_starts
+    if not ks or n <= 1:
+        return None
+    from paradyn_jax.kinematics import euler_angles
+    horizon = horizons[0] if len(horizons) > 1 else None
+    base = {k: float(np.asarray(euler_angles(problem.drops[k].q_ref))[0]) for k in ks}
+    blocks = dict(problem.row_blocks())
+    best = {k: (math.inf, None) for k in ks}
+    label = f"yaw starts [{min(horizons[0], problem.duration):.3g} s]"
+    progress.start(label, n)
+    first_seconds = None
+    for j in range(n):
+        for k in ks:
+            p = problem.drops[k]
+            eta0, q_ref = restart_values(p, base[k] + 2.0 * math.pi * j / n)
+            problem.restart(k, eta0, q_ref)
+        t0 = _time.perf_counter()
+        out = problem.evaluate(problem.x0, horizon)
+        if first_seconds is None:
+            first_seconds = _time.perf_counter() - t0
+        r = np.asarray(out["r"])
+        for k in ks:
+            chi2 = float(np.sum(r[blocks[k]] ** 2))
+            if chi2 < best[k][0]:
+                best[k] = (chi2, (problem.drops[k].eta0.copy(), problem.drops[k].q_ref.copy(),
+                                  j))
+        progress.update({"stage": label, "method": "yaw", "iteration": j + 1,
+                         "chi2_per_n": float(out["chi2"]) / float(out["n_active"]),
+                         "params": dict(problem.guess)})
+    progress.close()
+    for k in ks:
+        eta0, q_ref, j = best[k][1]
+        problem.restart(k, eta0, q_ref)
+        problem.drops[k].notes.append(
+            f"yaw start {math.degrees(base[k] + 2.0 * math.pi * j / n):.0f} deg, the best of "
+            f"{n}")
+    return first_seconds
 
 
 def _scan(problem: Problem, obj: Objective, horizons: Sequence[float], options: FitOptions,
@@ -315,21 +379,43 @@ def _continuation(problem: Problem, obj: Objective, lbfgs: LBFGS | None, x: np.n
 
 
 def _warnings(problem: Problem, st: Mapping, conv: bool, ok_all: bool,
-              options: FitOptions) -> list[str]:
-    """The warnings of a fit with statistics ``st`` (:func:`parameter_statistics`)."""
+              options: FitOptions, fits: Sequence = ()) -> tuple[list[str], bool]:
+    """The warnings of a fit with statistics ``st`` (:func:`parameter_statistics`) and drop
+    fits ``fits`` (:func:`drop_fits`), and whether they say the residuals show model error
+    (reduced chi2 above ``options.restart_chi2``, or residuals that are not white)."""
     warnings = []
     if not ok_all:
         warnings.append("the simulation of some drop fails at the estimate")
+    weak = st.get("weak_combination", "")
+    rel = st["worst_rel_std"]
+    rel_text = f"{rel:.3g}" if math.isfinite(rel) else "inf"
     if not st["identifiable"]:
         measured = sorted({n for p in problem.drops for n in p.names})
         warnings.append(
             f"not identifiable: the free set {', '.join(problem.names)} is not determined by "
             f"the signals {', '.join(measured)} (Fisher-information condition number "
-            f"{st['cond']:.3g}, worst relative standard deviation "
-            f"{st['worst_rel_std']:.3g})")
+            f"{st['cond']:.3g}, worst relative standard deviation {rel_text}"
+            + (f", along {weak}" if weak and len(problem.names) > 1 else "") + ")")
+    elif st.get("weakly_determined") and len(problem.names) > 1:
+        warnings.append(f"poorly determined: the data hardly separate {weak} (relative "
+                        f"standard deviation {rel_text}); fix one of them or add drops")
     if not conv:
         warnings.append("the final Levenberg-Marquardt polish did not converge")
-    if st["s2"] > options.restart_chi2:
-        warnings.append(f"poor fit: reduced chi2 {st['s2']:.3g} (model error, wrong sigmas "
-                        f"or a local minimum)")
-    return warnings
+    bad = [(f"{d.label} {name}", a) for d in fits for name, a in d.not_white()]
+    bad.sort(key=lambda t: -t[1])
+    listed = ", ".join(f"{n} {a:.2f}" for n, a in bad[:4]) + (", ..." if len(bad) > 4 else "")
+    poor = st["s2"] > options.restart_chi2
+    if poor and bad:
+        warnings.append(f"model error: reduced chi2 {st['s2']:.3g} and correlated residuals "
+                        f"(lag-1 autocorrelation {listed}): turbulence or unmodelled "
+                        f"dynamics; try --process-noise (filter-error method), more free "
+                        f"parameters, or check the sigmas")
+    elif poor:
+        warnings.append(f"poor fit: reduced chi2 {st['s2']:.3g} with white residuals: the "
+                        f"sigmas are too small (the noise is larger than stated), or a local "
+                        f"minimum (try --starts, --guess)")
+    elif bad:
+        warnings.append(f"the residuals are correlated (lag-1 autocorrelation {listed}): "
+                        f"turbulence or model error at the noise level; try --process-noise "
+                        f"(filter-error method)")
+    return warnings, bool(poor or bad)

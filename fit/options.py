@@ -1,6 +1,8 @@
 """How :func:`fit.identify` runs: one immutable object, passed whole.
 
-:class:`FitOptions` holds what the nuisance parameters include, the horizon continuation,
+:class:`FitOptions` holds what the nuisance parameters include (each per-drop nuisance can be
+switched off: the wind, the initial state of files that give one, the gyro and accelerometer
+biases, the inertial unit's time offset), the yaw multi-start, the horizon continuation,
 the optimisers' limits and tolerances, the first-horizon scan and multi-start, and the
 :class:`paradyn_jax.SolverConfig` of every simulation (default
 :data:`paradyn_jax.solver_config.FIT`)::
@@ -31,7 +33,8 @@ from .errors import FitError
 #: guess times [1/3, 3] on a log scale, or the guess +- max(|guess|, 0.1) on a linear one.
 SEARCH_BOX = types.MappingProxyType({
     "mu11": (0.02, 1.0), "mu33": (0.05, 1.5), "mu55": (0.002, 0.1), "mu66": (0.01, 1.0),
-    "Cmq": (-0.3, 0.05), "z_cp": (-2.0, 2.0)})
+    "Cmq": (-0.3, 0.05), "z_cp": (-2.0, 2.0), "CN_scale": (0.5, 2.0),
+    "CT_scale": (0.7, 1.4)})
 
 #: The loose solver keywords of the first release, folded into ``solver_config``.
 SOLVER_KEYWORDS = ("rtol", "atol", "solver", "max_steps")
@@ -43,7 +46,18 @@ class FitOptions:
 
     Attributes:
         wind: also fit a steady wind per drop (needs ``vel_ned`` or ``pos_ned``).
-        refine_initial: also fit the initial state of drops whose file gives one.
+        refine_initial: also fit the initial state of drops whose file gives one (a drop
+            without one always has its initial state estimated and fitted).
+        gyro_bias: fit a constant bias (3, rad/s) of the ``gyro`` signal per drop that has
+            one (default True).
+        accel_bias: fit a constant bias (3, m/s^2) of the ``accel`` signal per drop that has
+            one (default True).
+        time_offset: fit the time offset (s) of the inertial unit (``gyro``, ``accel``)
+            against the GPS (``pos_ned``, ``vel_ned``) per drop that has both (default False).
+        yaw_starts: when the data cannot tell a drop's initial yaw (no attitude signal and
+            too little horizontal acceleration at release, :func:`fit.prepare.align_attitude`),
+            the first horizon is scored from this many yaw values, evenly spaced, and each
+            such drop starts from its best (default 4; 1: no multi-start).
         horizons: the continuation stages, s (default ``None``: ``first_horizon``,
             ``first_horizon * growth``, ... below the record's length); the last stage is
             always the whole record.
@@ -80,6 +94,10 @@ class FitOptions:
 
     wind: bool = False
     refine_initial: bool = False
+    gyro_bias: bool = True
+    accel_bias: bool = True
+    time_offset: bool = False
+    yaw_starts: int = 4
     horizons: tuple[float, ...] | None = None
     first_horizon: float = 5.0
     growth: float = 2.0
@@ -102,7 +120,8 @@ class FitOptions:
         set_ = object.__setattr__
         if self.method not in ("lbfgs", "lm"):
             raise FitError(f"method: must be 'lbfgs' or 'lm', got {self.method!r}")
-        for name in ("wind", "refine_initial", "scan"):
+        for name in ("wind", "refine_initial", "scan", "gyro_bias", "accel_bias",
+                     "time_offset"):
             set_(self, name, bool(getattr(self, name)))
         for name in ("first_horizon", "stage_tol", "tol", "restart_chi2", "growth_limit",
                      "min_horizon_step"):
@@ -113,6 +132,7 @@ class FitOptions:
         for name in ("lbfgs_iterations", "stage_lm_iterations", "lm_iterations"):
             set_(self, name, _count(name, getattr(self, name), 0))
         set_(self, "starts", _count("starts", self.starts, 1))
+        set_(self, "yaw_starts", _count("yaw_starts", self.yaw_starts, 1))
         if self.scan_points is not None:
             set_(self, "scan_points", _count("scan_points", self.scan_points, 1))
         if self.horizons is not None:

@@ -15,6 +15,8 @@ from .signals import KNOWN_SIGNALS, WRAPPED_SIGNALS
 
 _DEG = 180.0 / math.pi
 _UNITS = {"rad": "deg", "rad/s": "deg/s", "m": "m", "m/s": "m/s"}
+#: (N, 3) signals in body axes (their columns are x, y, z; the others' are N, E, D).
+_BODY_AXES = ("gyro", "accel")
 
 
 def plot_paths(path: str, labels: Sequence[str]) -> list[str]:
@@ -68,7 +70,7 @@ def plot_drop(drop_fit, path: str, title: str | None = None) -> str:
             y, yhat, d = y[:, None], yhat[:, None], d[:, None]
             comps = [name]
         else:
-            comps = [f"{name}[{c}]" for c in "NED"]
+            comps = [f"{name}[{c}]" for c in ("xyz" if name in _BODY_AXES else "NED")]
         if name in WRAPPED_SIGNALS:
             # Show the model on the measured branch of a wrapped angle.
             yhat = y - d
@@ -87,8 +89,15 @@ def plot_drop(drop_fit, path: str, title: str | None = None) -> str:
                      else name, fontsize=9, loc="left")
         axr.axhline(0.0, color="k", lw=0.5)
         axr.set_ylabel(f"residual [{units}]")
-        if rms is not None and math.isfinite(rms):
-            axr.set_title(f"rms {rms * k:.3g} {units}", fontsize=9, loc="left")
+        title = (f"rms {rms * k:.3g} {units}" if rms is not None and math.isfinite(rms)
+                 else "")
+        lag1 = (getattr(drop_fit, "whiteness", {}) or {}).get(name, {}).get("lag1")
+        if lag1 is not None:
+            vals = lag1 if isinstance(lag1, list) else [lag1]
+            if all(v is not None and math.isfinite(v) for v in vals):
+                title += ", lag-1 autocorr " + " ".join(f"{v:.2f}" for v in vals)
+        if title:
+            axr.set_title(title, fontsize=9, loc="left")
         if y.shape[1] > 1:
             ax.legend(fontsize=7, ncol=3, loc="best")
     for ax in axes[-1]:

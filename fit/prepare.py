@@ -411,6 +411,15 @@ def estimate_start(drop: DropTest, system, names: Iterable[str], *, wind_free: b
     return out["eta0"], out["q_ref"], out["notes"]
 
 
+def restart_values(drop: PreparedDrop, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(eta0, q_ref)`` of a prepared drop whose start estimate is redone with the initial
+    yaw ``yaw`` (rad): the attitude turned about the vertical, the air-relative velocity
+    turned with it (the yaw multi-start of :func:`fit.identify`)."""
+    out = _start(drop.drop, drop.system, drop.names, wind_free=bool(drop.free[WIND].any()),
+                 yaw=yaw)
+    return out["eta0"], out["q_ref"]
+
+
 def sensor_position_of(drop: DropTest) -> np.ndarray:
     """The accelerometer's position (3,), m, body axes, from O; zeros without ``accel``."""
     sig = drop.signals.get("accel")
