@@ -1,0 +1,505 @@
+"""A discrete-time extended Kalman filter over a continuous-time model: the innovations and
+their likelihood, jit-compiled and differentiable (the filter-error method,
+:mod:`fit.filter_error`).
+
+The model (Jategaonkar, *Flight Vehicle System Identification*, 2nd ed., chapter 5)::
+
+    dx/dt = f(t, x) + w(t),     E[w(t) w(s)^T] = Q_c delta(t - s)     (on the error state)
+    y_k   = h(x(t_k)) + v_k,    E[v_k v_k^T]   = R
+
+with ``x`` the state and ``y_k`` the measurements at the sample times ``t_k``. The
+covariance lives on an *error state* ``delta`` of size ``n_e`` that an :class:`ErrorState`
+relates to the state: ``x = retract(x_ref, delta)`` and ``delta = local(x, x_ref)``. For a
+vector space both are ``+``/``-`` (:data:`VECTOR_SPACE`); for the parachute the attitude
+error is a small body-axis rotation while the quaternion stays normalised in the mean (a
+multiplicative EKF, :data:`PARACHUTE_ERROR_STATE`: 13 states, 12 errors).
+
+One sample ``k`` (``t_{-1} = t_0``, so the first sample has no prediction):
+
+1. **predict**: ``x_k^- = retract(Phi(x_{k-1}^+), 0)``, ``Phi`` the flow of ``f`` from
+   ``t_{k-1}`` to ``t_k`` by ``substeps`` fixed steps of classical RK4 (or the explicit
+   tableau given, :func:`paradyn_jax.runge_kutta.explicit_step`; or a ``transition`` of the
+   caller's, e.g. an exact matrix exponential); ``F = d local(Phi(retract(x^+, d)),
+   x^-) / dd`` at ``d = 0`` (``jax.jacfwd``); ``P^- = F P^+ F^T + Q_d`` with, for
+   ``dt = t_k - t_{k-1}``,
+
+   - ``"euler"``: ``Q_d = Q_c dt`` (rectangle rule of ``int_0^dt e^{A s} Q_c e^{A^T s} ds``),
+   - ``"trapezoid"``: ``Q_d = (F Q_c F^T + Q_c) dt / 2`` (first order in ``dt`` as well, exact
+     for a linear model to ``O(dt^3)``);
+
+2. **update** with the channels measured at ``t_k`` (``mask_k``): innovation
+   ``nu = y_k - h(x_k^-)`` (wrapped to (-pi, pi] with
+   :func:`paradyn_jax.kinematics.wrap_angle` on the ``wrapped`` channels), ``H = d
+   h(retract(x^-, d)) / dd``, ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``,
+   ``x^+ = retract(x^-, K nu)``, ``P^+ = (I - K H) P^- (I - K H)^T + K R K^T`` (Joseph
+   form), symmetrised, then carried to the error state at ``x^+`` (the reset Jacobian
+   ``d local(retract(x^-, K nu + e), x^+) / de``; the identity on a vector space).
+
+   A channel not measured (mask False, e.g. a NaN sample) has its row of ``H``, its
+   innovation and its rows and columns of ``R`` and ``S`` zeroed and a unit diagonal put in
+   ``S``: its gain is zero and it adds nothing to the likelihood, exactly as if the channel
+   were not in the data at that sample. Fixed shapes, no branching on data.
+
+The negative log-likelihood of the innovations is
+
+    NLL = 1/2 sum_k ( nu_k^T S_k^-1 nu_k + log det S_k + m_k log 2 pi ),
+
+``m_k`` the channels measured at ``t_k`` (``S_k`` restricted to them). Everything is
+``jax.lax.scan`` over the samples and differentiable with ``jax.grad`` or ``jax.jacfwd``
+(no finite differences anywhere).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from paradyn_jax.kinematics import normalize, quaternion_multiply, small_rotation, wrap_angle
+
+NOISE_DISCRETIZATIONS = ("euler", "trapezoid")
+
+
+class ErrorState(NamedTuple):
+    """How the filter's error state relates to the state.
+
+    Attributes:
+        retract: ``(x_ref (n,), delta (n_e,)) -> x (n,)``; ``retract(x, 0)`` projects ``x``
+            onto the admissible set (a unit quaternion), and is ``x`` there.
+        local: ``(x (n,), x_ref (n,)) -> delta (n_e,)``, the inverse of ``retract``:
+            ``local(retract(x_ref, d), x_ref) = d``.
+    """
+
+    retract: Callable[[Array, Array], Array]
+    local: Callable[[Array, Array], Array]
+
+
+#: The error state of a plain vector state: ``x_ref + delta`` and ``x - x_ref``.
+VECTOR_SPACE = ErrorState(retract=lambda x, d: x + d, local=lambda x, x_ref: x - x_ref)
+
+
+class KalmanOutput(NamedTuple):
+    """What :func:`ekf` returns (``N`` samples, ``m`` channels, ``n`` states, ``n_e`` errors).
+
+    Attributes:
+        nll: the negative log-likelihood of the innovations, a scalar.
+        nll_terms: (N,) its term of each sample.
+        innovations: (N, m) ``nu_k`` (0 where not measured).
+        S: (N, m, m) their covariances (unit rows and columns where not measured).
+        mask: (N, m) which channels were measured; ``m_k = mask.sum(1)``.
+        y_pred: (N, m) the one-step predictions ``h(x_k^-)``.
+        x_pred: (N, n) the predicted states ``x_k^-``; ``x_filt``: (N, n) the filtered
+            ``x_k^+``; ``P_filt``: (N, n_e, n_e) their error covariances.
+    """
+
+    nll: Array
+    nll_terms: Array
+    innovations: Array
+    S: Array
+    mask: Array
+    y_pred: Array
+    x_pred: Array
+    x_filt: Array
+    P_filt: Array
+
+
+#: The classical fourth-order Runge-Kutta tableau: stage times, the weight of the previous
+#: stage's slope in each stage's state, the weights of the slopes.
+_RK4_C = (0.0, 0.5, 0.5, 1.0)
+_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+
+def rk4_step(f: Callable, t, x: Array, h, args) -> Array:
+    """One classical fourth-order Runge-Kutta step of ``dx/dt = f(t, x, args)``.
+
+    The four stages are a ``lax.fori_loop`` over one call of ``f``, not four calls written
+    out: the filter differentiates the step twice (the transition Jacobian, then the
+    parameters), and one copy of ``f`` in the program compiles about four times faster."""
+    c = jnp.asarray(_RK4_C, x.dtype)
+    b = jnp.asarray(_RK4_B, x.dtype)
+
+    def stage(i, carry):
+        acc, k = carry
+        k = f(t + c[i] * h, x + (c[i] * h) * k, args)
+        return acc + b[i] * k, k
+    zero = jnp.zeros_like(x)
+    acc, _ = jax.lax.fori_loop(0, 4, stage, (zero, zero))
+    return x + h * acc
+
+
+def flow(f: Callable, t0, t1, x: Array, args, substeps: int = 1, tableau=None) -> Array:
+    """``x(t1)`` from ``x(t0)`` by ``substeps`` equal fixed steps: classical RK4, or the
+    explicit Butcher ``tableau`` given (``diffrax.Tsit5().tableau``;
+    :func:`paradyn_jax.runge_kutta.explicit_step`). ``t1 = t0`` returns ``x``."""
+    h = (t1 - t0) / substeps
+
+    def body(i, x):
+        t = t0 + i * h
+        if tableau is None:
+            return rk4_step(f, t, x, h, args)
+        from paradyn_jax.runge_kutta import explicit_step
+        rhs = lambda tt, yy: f(tt, yy, args)   # noqa: E731
+        return explicit_step(tableau, rhs, t, x, rhs(t, x), h)[0]
+    return jax.lax.fori_loop(0, substeps, body, x)
+
+
+def _as_matrix(a: Array, size: int) -> Array:
+    """A covariance given as its diagonal (size,) or in full (size, size)."""
+    a = jnp.asarray(a)
+    return jnp.diag(a) if a.ndim == 1 else a
+
+
+def _symmetric(P: Array) -> Array:
+    return 0.5 * (P + P.T)
+
+
+def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements: Array,
+        mask: Array | None, Q_c: Array, R: Array, *, args=None, substeps: int = 1,
+        error_state: ErrorState = VECTOR_SPACE, wrapped: Sequence[bool] | None = None,
+        noise_discretization: str = "euler", transition: Callable | None = None,
+        tableau=None) -> KalmanOutput:
+    """The extended Kalman filter of the module docstring over the samples ``ts``.
+
+    Args:
+        f: the vector field ``(t, x, args) -> dx/dt`` (n,).
+        h: the measurement model ``(x, args) -> y`` (m,).
+        x0: (n,) the prior mean at ``ts[0]``; ``P0``: (n_e, n_e) its error covariance.
+        ts: (N,) sample times, non-decreasing, s.
+        measurements: (N, m) the measured channels (values where ``mask`` is False are
+            ignored, NaN included).
+        mask: (N, m) bool, which are measured (default: the finite ones). Give it explicitly
+            under ``jax.jit`` if the data are traced.
+        Q_c: process-noise spectral density on the error state, diagonal (n_e,) or full
+            (n_e, n_e), in (error units)^2 / s: a random acceleration of spectral density
+            ``Q_c`` (m^2/s^3) on a velocity, a random angular acceleration (rad^2/s^3) on a
+            rate. Zeros where no noise enters.
+        R: measurement-noise covariance, diagonal (m,) variances or full (m, m).
+        args: the differentiable parameters handed to ``f`` and ``h``.
+        substeps: fixed integration steps per sample interval (static).
+        error_state: the :class:`ErrorState` (default :data:`VECTOR_SPACE`).
+        wrapped: (m,) static flags of the angle channels whose innovation is wrapped to
+            (-pi, pi] (default none).
+        noise_discretization: ``"euler"`` or ``"trapezoid"`` (module docstring).
+        transition: optional ``(t0, t1, x, args) -> x(t1)`` replacing the fixed-step flow
+            (an exact discretisation of a linear model, for instance).
+        tableau: an explicit Butcher tableau for the fixed steps (default classical RK4).
+
+    Returns:
+        :class:`KalmanOutput`.
+    """
+    if noise_discretization not in NOISE_DISCRETIZATIONS:
+        raise ValueError(f"noise_discretization: must be one of "
+                         f"{', '.join(NOISE_DISCRETIZATIONS)}, got {noise_discretization!r}")
+    substeps = int(substeps)
+    if substeps < 1:
+        raise ValueError(f"substeps: must be >= 1, got {substeps}")
+    ts = jnp.asarray(ts)
+    y_all = jnp.asarray(measurements)
+    if y_all.ndim != 2 or y_all.shape[0] != ts.shape[0]:
+        raise ValueError(f"measurements: must be (N, m) with N = len(ts) = {ts.shape[0]}, "
+                         f"got {y_all.shape}")
+    m = y_all.shape[1]
+    mask = jnp.isfinite(y_all) if mask is None else jnp.asarray(mask, bool)
+    y_all = jnp.where(mask, y_all, 0.0)                 # no NaN reaches the arithmetic
+    P0 = jnp.asarray(P0)
+    n_e = P0.shape[0]
+    Qc = _as_matrix(Q_c, n_e)
+    Rm = _as_matrix(R, m)
+    wrap = np.zeros(m, bool) if wrapped is None else np.asarray(wrapped, bool)
+    if wrap.shape != (m,):
+        raise ValueError(f"wrapped: must have one flag per channel ({m}), got {wrap.shape}")
+    retract, local = error_state.retract, error_state.local
+    zero = jnp.zeros(n_e, P0.dtype)
+    eye = jnp.eye(n_e, dtype=P0.dtype)
+    log2pi = jnp.log(2.0 * jnp.pi)
+    t_prev = jnp.concatenate([ts[:1], ts[:-1]])
+
+    def step_map(t0, t1, x):
+        if transition is not None:
+            return transition(t0, t1, x, args)
+        return flow(f, t0, t1, x, args, substeps, tableau)
+
+    def sample(carry, inp):
+        x, P = carry
+        t0, t1, y, mk = inp
+        # -- predict --------------------------------------------------------------------
+        def moved(d):
+            x1 = step_map(t0, t1, retract(x, d))
+            return x1, x1
+        J, x1 = jax.jacfwd(moved, has_aux=True)(zero)     # (n, n_e)
+        x_pred = retract(x1, zero)
+        G = jax.jacfwd(lambda z: local(z, x_pred))(x1)    # (n_e, n)
+        F = G @ J
+        dt = t1 - t0
+        if noise_discretization == "euler":
+            Qd = Qc * dt
+        else:
+            Qd = 0.5 * (F @ Qc @ F.T + Qc) * dt
+        P = _symmetric(F @ P @ F.T + Qd)
+        # -- update ---------------------------------------------------------------------
+        def measured(d):
+            yh = h(retract(x_pred, d), args)
+            return yh, yh
+        H, y_hat = jax.jacfwd(measured, has_aux=True)(zero)   # (m, n_e)
+        d = y - y_hat
+        d = jnp.where(jnp.asarray(wrap), wrap_angle(d), d)
+        mf = mk.astype(P.dtype)
+        nu = jnp.where(mk, d, 0.0)
+        Hm = H * mf[:, None]
+        Rk = Rm * (mf[:, None] * mf[None, :])
+        S = _symmetric(Hm @ P @ Hm.T + Rk) + jnp.diag(1.0 - mf)
+        L = jnp.linalg.cholesky(S)
+        Sinv_nu = jax.scipy.linalg.cho_solve((L, True), nu)
+        K = jax.scipy.linalg.cho_solve((L, True), Hm @ P).T       # P H^T S^-1
+        delta = K @ nu
+        x_upd = retract(x_pred, delta)
+        IKH = eye - K @ Hm
+        P = _symmetric(IKH @ P @ IKH.T + K @ Rk @ K.T)
+        T = jax.jacfwd(lambda e: local(retract(x_pred, delta + e), x_upd))(zero)
+        P = _symmetric(T @ P @ T.T)
+        term = 0.5 * (nu @ Sinv_nu + 2.0 * jnp.sum(jnp.log(jnp.diag(L)))
+                      + jnp.sum(mf) * log2pi)
+        return (x_upd, P), (term, nu, S, y_hat, x_pred, x_upd, P)
+
+    _, (terms, nus, Ss, y_pred, x_pred, x_filt, P_filt) = jax.lax.scan(
+        sample, (jnp.asarray(x0), P0), (t_prev, ts, y_all, mask))
+    return KalmanOutput(nll=jnp.sum(terms), nll_terms=terms, innovations=nus, S=Ss,
+                        mask=mask, y_pred=y_pred, x_pred=x_pred, x_filt=x_filt,
+                        P_filt=P_filt)
+
+
+def innovation_information(nu_dot: Array, S_dot: Array, nu: Array, S: Array, mask: Array):
+    """The gradient and the Fisher information of the NLL from the derivatives of the
+    innovations and their covariances with respect to ``L`` parameters (forward mode:
+    ``jax.jacfwd`` of ``(nu, S)``), for a Gaussian innovation sequence:
+
+        dNLL/dth_i = sum_k [ nu^T S^-1 nu_i - 1/2 nu^T S^-1 S_i S^-1 nu + 1/2 tr(S^-1 S_i) ],
+        F_ij       = sum_k [ nu_i^T S^-1 nu_j + 1/2 tr(S^-1 S_i S^-1 S_j) ],
+
+    ``nu_i = d nu / d th_i``, ``S_i = d S / d th_i``. The gradient is exact; ``F`` is the
+    expected information (the Gauss-Newton form of Jategaonkar, Eq. 5.41, with the
+    covariance term). Not-measured channels contribute nothing (their ``nu``, ``nu_i``,
+    ``S_i`` are zero and their ``S`` a unit diagonal).
+
+    Args:
+        nu_dot: (N, m, L); S_dot: (N, m, m, L); nu: (N, m); S: (N, m, m); mask: (N, m).
+
+    Returns:
+        ``(grad (L,), fisher (L, L))``.
+    """
+    del mask   # the zeros and unit diagonals of ekf's output already mask
+    L = jax.vmap(jnp.linalg.cholesky)(S)
+    solve = jax.vmap(lambda Lk, b: jax.scipy.linalg.cho_solve((Lk, True), b))
+    Sinv_nu = solve(L, nu)                                     # (N, m)
+    Sinv_nud = solve(L, nu_dot)                                # (N, m, L)
+    Sinv_Sd = jax.vmap(lambda Lk, Sd: jax.scipy.linalg.cho_solve(
+        (Lk, True), Sd.reshape(Sd.shape[0], -1)).reshape(Sd.shape))(L, S_dot)  # S^-1 S_i
+    grad = (jnp.einsum("km,kml->l", Sinv_nu, nu_dot)
+            - 0.5 * jnp.einsum("km,kmnl,kn->l", Sinv_nu, S_dot, Sinv_nu)
+            + 0.5 * jnp.einsum("kmml->l", Sinv_Sd))
+    fisher = (jnp.einsum("kmi,kmj->ij", nu_dot, Sinv_nud)
+              + 0.5 * jnp.einsum("kmni,knmj->ij", Sinv_Sd, Sinv_Sd))
+    return grad, 0.5 * (fisher + fisher.T)
+
+
+# -- the parachute ---------------------------------------------------------------------------
+#
+# State (13,): u v w | p q r | q0 q1 q2 q3 | x_N y_E z_D (docs/model.md section 1).
+# Error state (12,): du dv dw | dp dq dr | a_x a_y a_z | dx_N dy_E dz_D, with a the attitude
+# error as a small body-axis rotation (rad): q = q_ref (x) (1, a/2) / |.|
+# (paradyn_jax.kinematics.small_rotation, as the fit's initial-attitude nuisance).
+
+#: Names of the parachute's error-state components, in order.
+ERROR_STATE_NAMES = ("u", "v", "w", "p", "q", "r", "att_x", "att_y", "att_z",
+                     "x_N", "y_E", "z_D")
+ERROR_SIZE = len(ERROR_STATE_NAMES)
+
+
+def parachute_retract(x: Array, delta: Array) -> Array:
+    """The state ``x`` moved by the error ``delta`` (12,): velocity, rates and position
+    added, the quaternion turned by the body-axis rotation ``delta[6:9]`` and normalised."""
+    q = small_rotation(x[6:10], 0.5 * delta[6:9])
+    return jnp.concatenate([x[0:6] + delta[0:6], q, x[10:13] + delta[9:12]])
+
+
+def parachute_local(x: Array, x_ref: Array) -> Array:
+    """The error (12,) of ``x`` from ``x_ref``; the attitude part is ``2 e / e_0`` with
+    ``(e_0, e) = conj(q_ref) (x) q``, the exact inverse of :func:`parachute_retract`."""
+    q_ref = normalize(x_ref[6:10])
+    conj = q_ref * jnp.array([1.0, -1.0, -1.0, -1.0], q_ref.dtype)
+    dq = quaternion_multiply(conj, normalize(x[6:10]))
+    att = 2.0 * dq[1:] / dq[0]
+    return jnp.concatenate([x[0:6] - x_ref[0:6], att, x[10:13] - x_ref[10:13]])
+
+
+#: The multiplicative error state of the parachute (13 states, 12 errors).
+PARACHUTE_ERROR_STATE = ErrorState(retract=parachute_retract, local=parachute_local)
+
+
+def channels(names: Sequence[str]) -> tuple[tuple[str, int | None], ...]:
+    """The measurement channels of signals ``names``: ``(name, column)`` in order, column
+    ``None`` for a (N,) signal and 0, 1, 2 for a (N, 3) one."""
+    from .signals import check_names, columns_of
+    out = []
+    for name in check_names(names):
+        c = columns_of(name)
+        out.extend([(name, None)] if c is None else [(name, j) for j in range(c)])
+    return tuple(out)
+
+
+def channel_label(channel: tuple[str, int | None]) -> str:
+    """``"theta"`` or ``"vel_ned[1]"``."""
+    name, col = channel
+    return name if col is None else f"{name}[{col}]"
+
+
+def wrapped_channels(names: Sequence[str]) -> np.ndarray:
+    """(m,) flags of the channels of :data:`fit.signals.WRAPPED_SIGNALS`."""
+    from .signals import WRAPPED_SIGNALS
+    return np.array([name in WRAPPED_SIGNALS for name, _ in channels(names)])
+
+
+def signal_matrix(signals: dict, names: Sequence[str]) -> np.ndarray:
+    """(N, m) measurement matrix from name -> (N,) / (N, 3) arrays, in :func:`channels`
+    order (NaN kept)."""
+    cols = []
+    for name, col in channels(names):
+        v = np.asarray(signals[name], dtype=np.float64)
+        cols.append(v if col is None else v[:, col])
+    return np.stack(cols, axis=1)
+
+
+def parachute_measurement(names: Sequence[str]) -> Callable:
+    """The measurement model ``(x, system) -> y (m,)`` of the signals ``names``
+    (:func:`fit.signals.model_signals` of the state's first 13 entries, in :func:`channels`
+    order)."""
+    from .signals import check_names, model_signals
+    names = check_names(names)
+
+    def h(x, args):
+        system = args[0] if isinstance(args, tuple) else args
+        pred = model_signals(system, x[:13], names)
+        return jnp.concatenate([jnp.atleast_1d(pred[n]) for n in names])
+    return h
+
+
+def parachute_vector_field(t, x: Array, system) -> Array:
+    """:func:`paradyn_jax.vector_field` (the filter's ``f``)."""
+    from paradyn_jax.eom import vector_field
+    return vector_field(t, x, system)
+
+
+# The parachute with a coloured random force (a shaping filter): the generalised force
+# tau (6,: F_x F_y F_z M_x M_y M_z, body axes, about O) is a first-order Gauss-Markov process
+#
+#     d tau / dt = -tau / T + w,     E[w w^T] = Q_tau delta,   stationary Var(tau) = Q_tau T / 2,
+#
+# appended to the state (19,) and to the error state (18,, additive), and it drives the
+# equations of motion as the turbulence of fit.synth does: (M_B + A) nu_dot = ... + tau.
+
+#: The components of the random force appended to the state and the error state.
+FORCE_STATE_NAMES = ("F_x", "F_y", "F_z", "M_x", "M_y", "M_z")
+
+
+def forced_retract(x: Array, delta: Array) -> Array:
+    """:func:`parachute_retract` of the first 13 states, the force (6,) added."""
+    return jnp.concatenate([parachute_retract(x[:13], delta[:12]), x[13:] + delta[12:]])
+
+
+def forced_local(x: Array, x_ref: Array) -> Array:
+    """:func:`parachute_local` of the first 13 states, the force's difference appended."""
+    return jnp.concatenate([parachute_local(x[:13], x_ref[:13]), x[13:] - x_ref[13:]])
+
+
+#: The error state of the parachute with the random force as states (19 states, 18 errors).
+FORCED_ERROR_STATE = ErrorState(retract=forced_retract, local=forced_local)
+
+
+def forced_vector_field(t, x: Array, args) -> Array:
+    """``d/dt (y, tau)`` of the parachute driven by the Gauss-Markov force ``tau``:
+    ``args = (prepared system, T)``, ``T`` the correlation time (s), scalar or (6,)."""
+    from paradyn_jax.eom import vector_field
+    prepared, time = args
+    tau = x[13:19]
+    dy = vector_field(t, x[:13], prepared)
+    dy = dy + jnp.concatenate([prepared.inverse.matvec(tau), jnp.zeros(7, x.dtype)])
+    return jnp.concatenate([dy, -tau / time])
+
+
+def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
+                     names: Sequence[str], x0: Array, P0: Array, Q_c: Array, R: Array, *,
+                     force_time: Array | None = None, substeps: int = 1,
+                     noise_discretization: str = "euler", tableau=None) -> KalmanOutput:
+    """:func:`ekf` over the parachute model of docs/model.md: the state (13,), the
+    multiplicative error state (12,) of :data:`PARACHUTE_ERROR_STATE`, ``f`` =
+    :func:`paradyn_jax.vector_field`, ``h`` = :func:`fit.signals.model_signals` of ``names``
+    (channels in :func:`channels` order, ``phi`` and ``psi`` wrapped). With
+    ``force_time``, the state carries a Gauss-Markov random force of that correlation time
+    (19 states, 18 errors, :data:`FORCED_ERROR_STATE`, :func:`forced_vector_field`).
+
+    Args:
+        system: a :class:`paradyn_jax.System` or its
+            :class:`~paradyn_jax.eom.PreparedSystem` (its numbers differentiable).
+        ts, measurements, mask: as :func:`ekf` (measurements from :func:`signal_matrix`).
+        names: the signals (static).
+        x0: (13,) or, with ``force_time``, (19,) prior mean at ``ts[0]``; P0: (12, 12) or
+            (18, 18) its error covariance.
+        Q_c: process-noise spectral density on the error state, diagonal or full
+            (:data:`ERROR_STATE_NAMES`, then :data:`FORCE_STATE_NAMES`): m^2/s^3 on
+            velocities, rad^2/s^3 on rates; N^2/s and N^2 m^2/s on the force states.
+        R: (m,) or (m, m) measurement-noise covariance.
+        force_time: the random force's correlation time, s, scalar or (6,) (default: no
+            force states).
+    """
+    from paradyn_jax.eom import prepare_system
+    prepared = prepare_system(system)
+    if force_time is None:
+        f, args, error_state = parachute_vector_field, prepared, PARACHUTE_ERROR_STATE
+    else:
+        f, args, error_state = forced_vector_field, (prepared, force_time), FORCED_ERROR_STATE
+    return ekf(f, parachute_measurement(names), x0, P0, ts, measurements, mask, Q_c, R,
+               args=args, substeps=substeps, error_state=error_state,
+               wrapped=wrapped_channels(names), noise_discretization=noise_discretization,
+               tableau=tableau)
+
+
+def whiteness(innovations: np.ndarray, S: np.ndarray, mask: np.ndarray,
+              lags: int = 10) -> dict:
+    """Whiteness of the normalised innovations ``z_ki = nu_ki / sqrt(S_k,ii)`` per channel.
+
+    Returns a dict of (m,) arrays: ``lag1`` (the lag-1 autocorrelation over pairs of
+    measured samples; for white innovations about ``N(0, 1/n)``), ``ljung_box`` (the
+    portmanteau statistic ``n (n + 2) sum_{l=1}^{lags} rho_l^2 / (n - l)``, ~ chi2 with
+    ``lags`` degrees of freedom when white), ``p_value`` (its chi2 tail probability),
+    ``mean`` and ``std`` of ``z`` (0 and 1 when the filter's covariances are right), ``n``
+    (measured samples); and ``lags``.
+    """
+    from scipy.stats import chi2 as chi2_dist
+    nu = np.asarray(innovations, dtype=np.float64)
+    Sd = np.diagonal(np.asarray(S, dtype=np.float64), axis1=1, axis2=2)
+    ok = np.asarray(mask, bool)
+    z = np.where(ok, nu / np.sqrt(np.where(ok, Sd, 1.0)), 0.0)
+    m = z.shape[1]
+    out = {k: np.full(m, np.nan) for k in ("lag1", "ljung_box", "p_value", "mean", "std")}
+    out["n"] = ok.sum(axis=0)
+    for i in range(m):
+        n = int(ok[:, i].sum())
+        if n < lags + 2:
+            continue
+        zi = z[:, i]
+        mean = zi[ok[:, i]].mean()
+        c = np.where(ok[:, i], zi - mean, 0.0)
+        var = np.sum(c**2) / n
+        out["mean"][i], out["std"][i] = mean, np.sqrt(var)
+        if var <= 0:
+            continue
+        rho = np.array([np.sum(c[l:] * c[:-l]) / (n * var) for l in range(1, lags + 1)])
+        out["lag1"][i] = rho[0]
+        q = n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1)))
+        out["ljung_box"][i] = q
+        out["p_value"][i] = chi2_dist.sf(q, lags)
+    out["lags"] = lags
+    return out

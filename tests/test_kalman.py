@@ -1,0 +1,313 @@
+"""The extended Kalman filter of fit.kalman: against a textbook linear Kalman filter in NumPy
+on a linear toy model, its gradients against finite differences, the masking of missing
+channels, and the parachute's multiplicative error state."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import paradyn_jax as pj
+from fit.kalman import (ERROR_SIZE, PARACHUTE_ERROR_STATE, channels, ekf, flow,
+                        innovation_information, parachute_filter, parachute_local,
+                        parachute_retract, parachute_vector_field, signal_matrix, whiteness)
+from fit.signals import DEFAULT_SIGMA, model_signals
+
+# -- the linear toy: a damped oscillator x' = A x + w, y = C x + v --------------------------
+
+DT, N = 0.1, 60
+C = np.array([[1.0, 0.0], [0.3, 1.0]])
+R_DIAG = np.array([0.05**2, 0.1**2])
+P0 = np.diag([0.5, 0.5])
+X0 = np.array([1.0, 0.0])
+
+
+def a_matrix(omega, zeta):
+    return jnp.array([[0.0, 1.0], [-omega**2, -2.0 * zeta * omega]])
+
+
+def f_toy(t, x, args):
+    return a_matrix(args["omega"], args["zeta"]) @ x
+
+
+def h_toy(x, args):
+    return jnp.asarray(C) @ x
+
+
+def exact_toy_transition(t0, t1, x, args):
+    return jax.scipy.linalg.expm(a_matrix(args["omega"], args["zeta"]) * (t1 - t0)) @ x
+
+
+def toy_data(seed=0, omega=1.3, zeta=0.1, q=(0.0, 0.04)):
+    rng = np.random.default_rng(seed)
+    A = np.asarray(a_matrix(omega, zeta))
+    F = scipy.linalg.expm(A * DT)
+    x = X0.copy()
+    ys = []
+    for k in range(N):
+        if k:
+            x = F @ x + np.sqrt(np.asarray(q) * DT) * rng.standard_normal(2)
+        ys.append(C @ x + np.sqrt(R_DIAG) * rng.standard_normal(2))
+    return np.arange(N) * DT, np.array(ys)
+
+
+def rk4_matrix(A, h, n):
+    """The transition matrix of n classical RK4 steps of size h/n of x' = A x."""
+    hA = A * (h / n)
+    T = np.eye(len(A)) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24
+    return np.linalg.matrix_power(T, n)
+
+
+def numpy_kf(F, Qd, ys, mask=None):
+    """A textbook linear Kalman filter: update at k = 0, then predict-update; rows of the
+    channels not measured at a sample are removed."""
+    x, P = X0.copy(), P0.copy()
+    nll, xs = 0.0, []
+    for k, y in enumerate(ys):
+        if k:
+            x = F @ x
+            P = F @ P @ F.T + Qd
+        keep = np.isfinite(y) if mask is None else mask[k]
+        if keep.any():
+            H, Rk = C[keep], np.diag(R_DIAG[keep])
+            nu = y[keep] - H @ x
+            S = H @ P @ H.T + Rk
+            K = P @ H.T @ np.linalg.inv(S)
+            x = x + K @ nu
+            P = (np.eye(2) - K @ H) @ P @ (np.eye(2) - K @ H).T + K @ Rk @ K.T
+            nll += 0.5 * (nu @ np.linalg.solve(S, nu) + np.linalg.slogdet(S)[1]
+                          + keep.sum() * math.log(2 * math.pi))
+        xs.append(x.copy())
+    return nll, np.array(xs)
+
+
+def _toy_filter(ys, omega, zeta, q, substeps=1, noise_discretization="euler",
+                transition=None, tableau=None):
+    args = {"omega": jnp.asarray(omega), "zeta": jnp.asarray(zeta)}
+    return ekf(f_toy, h_toy, jnp.asarray(X0), jnp.asarray(P0), jnp.arange(N) * DT,
+               jnp.asarray(ys), jnp.isfinite(ys), jnp.asarray(q), jnp.asarray(R_DIAG),
+               args=args, substeps=substeps, noise_discretization=noise_discretization,
+               transition=transition, tableau=tableau)
+
+
+_toy_jit = jax.jit(_toy_filter, static_argnames=("substeps", "noise_discretization",
+                                                 "transition"))
+
+
+def run_toy(ys, omega=1.3, zeta=0.1, q=(0.0, 0.04), tableau=None, **kw):
+    """The EKF of the toy (jitted; traceable inside a caller's jit)."""
+    if tableau is not None:
+        return _toy_filter(ys, omega, zeta, q, tableau=tableau, **kw)
+    return _toy_jit(ys, omega, zeta, jnp.asarray(q, dtype=jnp.float64), **kw)
+
+
+@pytest.mark.parametrize("disc", ["euler", "trapezoid"])
+def test_linear_toy_equals_numpy_kalman_filter(disc):
+    ts, ys = toy_data()
+    A = np.asarray(a_matrix(1.3, 0.1))
+    F = rk4_matrix(A, DT, 4)
+    Qc = np.diag([0.0, 0.04])
+    Qd = Qc * DT if disc == "euler" else 0.5 * (F @ Qc @ F.T + Qc) * DT
+    nll_np, xs_np = numpy_kf(F, Qd, ys)
+    out = run_toy(ys, substeps=4, noise_discretization=disc)
+    assert float(out.nll) == pytest.approx(nll_np, rel=1e-10)
+    np.testing.assert_allclose(np.asarray(out.x_filt), xs_np, rtol=1e-10, atol=1e-12)
+
+
+def test_exact_transition_equals_numpy_kalman_filter():
+    ts, ys = toy_data(seed=1)
+    A = np.asarray(a_matrix(1.3, 0.1))
+    F = scipy.linalg.expm(A * DT)
+    Qd = np.diag([0.0, 0.04]) * DT
+    nll_np, xs_np = numpy_kf(F, Qd, ys)
+
+    out = run_toy(ys, transition=exact_toy_transition)
+    assert float(out.nll) == pytest.approx(nll_np, rel=1e-10)
+    np.testing.assert_allclose(np.asarray(out.x_filt), xs_np, rtol=1e-10, atol=1e-12)
+    # RK4 with enough substeps converges to the same filter.
+    fine = run_toy(ys, substeps=40)
+    assert float(fine.nll) == pytest.approx(nll_np, rel=1e-8)
+
+
+def test_tsit5_tableau_agrees_with_rk4():
+    import diffrax
+    args = {"omega": jnp.asarray(1.3), "zeta": jnp.asarray(0.1)}
+    run = jax.jit(lambda x: (flow(f_toy, 0.0, 0.5, x, args, 20),
+                             flow(f_toy, 0.0, 0.5, x, args, 20, diffrax.Tsit5().tableau)))
+    a, b = run(jnp.asarray(X0))
+    exact = scipy.linalg.expm(np.asarray(a_matrix(1.3, 0.1)) * 0.5) @ X0
+    np.testing.assert_allclose(np.asarray(a), exact, rtol=1e-8)
+    np.testing.assert_allclose(np.asarray(b), exact, rtol=1e-8)
+
+
+def _central(fun, x, h):
+    return (fun(x + h) - fun(x - h)) / (2 * h)
+
+
+def holes_data():
+    """Toy data with 30 % of the samples missing, and one sample with nothing measured."""
+    _, ys = toy_data(seed=4)
+    rng = np.random.default_rng(5)
+    holes = ys.copy()
+    holes[rng.random(ys.shape) < 0.3] = np.nan
+    holes[7] = np.nan
+    return holes
+
+
+def test_toy_gradient_matches_finite_differences():
+    ys = holes_data()
+
+    def nll(omega, log_q):
+        return run_toy(ys, omega=omega, q=jnp.stack([0.0, jnp.exp(log_q)])).nll
+    g = jax.jit(jax.grad(nll, argnums=(0, 1)))(1.3, math.log(0.04))
+    fd_w = _central(lambda w: float(nll(w, math.log(0.04))), 1.3, 1e-5)
+    fd_q = _central(lambda s: float(nll(1.3, s)), math.log(0.04), 1e-5)
+    assert float(g[0]) == pytest.approx(fd_w, rel=1e-6)
+    assert float(g[1]) == pytest.approx(fd_q, rel=1e-6)
+
+    # The forward-mode gradient of innovation_information is the same gradient.
+    def nu_S(th):
+        out = run_toy(ys, omega=th[0], q=jnp.stack([0.0, jnp.exp(th[1])]))
+        return (out.innovations, out.S), out
+    th = jnp.array([1.3, math.log(0.04)])
+    (dnu, dS), out = jax.jit(jax.jacfwd(nu_S, has_aux=True))(th)
+    grad, fisher = innovation_information(dnu, dS, out.innovations, out.S, out.mask)
+    np.testing.assert_allclose(np.asarray(grad), [float(g[0]), float(g[1])], rtol=1e-8)
+    assert np.all(np.linalg.eigvalsh(np.asarray(fisher)) > 0)
+
+
+def test_missing_channels_equal_removed_channels():
+    _, ys = toy_data(seed=4)
+    # A whole channel missing: the filter of the other channel alone.
+    no_second = ys.copy()
+    no_second[:, 1] = np.nan
+    a = run_toy(no_second)
+    args = {"omega": jnp.asarray(1.3), "zeta": jnp.asarray(0.1)}
+    b = jax.jit(lambda ys: ekf(f_toy, lambda x, args: jnp.asarray(C[:1]) @ x,
+                               jnp.asarray(X0), jnp.asarray(P0), jnp.arange(N) * DT, ys,
+                               jnp.isfinite(ys), jnp.array([0.0, 0.04]),
+                               jnp.asarray(R_DIAG[:1]), args=args))(jnp.asarray(ys[:, :1]))
+    assert float(a.nll) == pytest.approx(float(b.nll), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(a.x_filt), np.asarray(b.x_filt), rtol=1e-12,
+                               atol=1e-14)
+    # Scattered NaN: the NumPy filter with those rows removed sample by sample.
+    holes = holes_data()
+    F = rk4_matrix(np.asarray(a_matrix(1.3, 0.1)), DT, 1)
+    nll_np, xs_np = numpy_kf(F, np.diag([0.0, 0.04]) * DT, holes)
+    c = run_toy(holes)
+    assert float(c.nll) == pytest.approx(nll_np, rel=1e-10)
+    np.testing.assert_allclose(np.asarray(c.x_filt), xs_np, rtol=1e-10, atol=1e-12)
+    assert np.all(np.asarray(c.innovations)[np.isnan(holes)] == 0.0)
+
+
+def test_whiteness_of_white_noise():
+    rng = np.random.default_rng(6)
+    nu = rng.standard_normal((2000, 2)) * np.array([1.0, 2.0])
+    S = np.broadcast_to(np.diag([1.0, 4.0]), (2000, 2, 2))
+    w = whiteness(nu, S, np.ones((2000, 2), bool))
+    assert np.all(np.abs(w["lag1"]) < 4 / math.sqrt(2000))
+    assert np.all(w["p_value"] > 1e-3)
+    np.testing.assert_allclose(w["std"], 1.0, rtol=0.1)
+    colored = np.cumsum(nu, axis=0) * 0.1
+    assert np.all(whiteness(colored, S, np.ones((2000, 2), bool))["lag1"] > 0.9)
+
+
+# -- the parachute -----------------------------------------------------------------------------
+
+NAMES = ("theta", "phi", "psi", "p", "q", "r", "vel_ned")
+
+
+@jax.jit
+def _mapping(x, d):
+    x1 = parachute_retract(x, d)
+    J = jax.jacfwd(lambda e: parachute_local(parachute_retract(x, e), x))(jnp.zeros(ERROR_SIZE))
+    return x1, parachute_local(x1, x), J
+
+
+def test_error_state_mapping_is_consistent():
+    q = np.array([0.9, 0.1, -0.3, 0.2])
+    x = np.concatenate([[0.5, -0.2, 6.0, 0.1, -0.2, 0.05], q / np.linalg.norm(q), [1, 2, 3]])
+    d = np.array([0.1, -0.2, 0.3, 0.01, 0.02, -0.03, 0.05, -0.02, 0.04, 1.0, -1.0, 0.5])
+    x1, back, J = _mapping(jnp.asarray(x), jnp.asarray(d))
+    assert float(jnp.linalg.norm(x1[6:10])) == pytest.approx(1.0, abs=1e-15)
+    np.testing.assert_allclose(np.asarray(back), d, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(J), np.eye(ERROR_SIZE), atol=1e-14)
+    assert PARACHUTE_ERROR_STATE.retract is parachute_retract
+
+
+@pytest.fixture(scope="module")
+def short_drop():
+    """1.2 s at 25 Hz of a tumbling release with psi near 180 deg (RK4, 20 steps a sample),
+    default noise, 10 % of the samples missing."""
+    system = pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
+    ts = np.arange(31) / 25.0
+
+    @jax.jit
+    def truth(system):
+        x0 = pj.initial_state(system, 20.0, phi0_deg=5.0, psi0_deg=178.0,
+                              omega_B=(0.05, -0.05, 0.3))
+
+        def step(x, t):
+            x = flow(parachute_vector_field, t, t + 0.04, x, system, 20)
+            return x, x
+        ys = jnp.concatenate([x0[None], jax.lax.scan(step, x0, ts[:-1])[1]])
+        return x0, model_signals(system, ys, NAMES)
+    x0, clean = truth(system)
+    clean = {k: np.asarray(v) for k, v in clean.items()}
+    rng = np.random.default_rng(3)
+    values = {}
+    for n in NAMES:
+        v = clean[n] + DEFAULT_SIGMA[n] * rng.standard_normal(clean[n].shape)
+        v[rng.random(len(ts)) < 0.1] = np.nan
+        values[n] = v
+    drop = {"time": ts, "initial_state": np.asarray(x0), "values": values}
+    sig = np.concatenate([np.broadcast_to(DEFAULT_SIGMA[n], (len(channels([n])),))
+                          for n in NAMES])
+    return system, drop, sig
+
+
+def _parachute(system, drop, sig, mu11, log_q, ys):
+    P0 = jnp.diag(jnp.array([0.3] * 3 + [0.05] * 3 + [0.05] * 3 + [1.0] * 3) ** 2)
+    Q = jnp.zeros(ERROR_SIZE).at[0:2].set(jnp.exp(log_q)).at[2].set(0.01).at[3:6].set(1e-3)
+    return parachute_filter(pj.replace(system, mu11=mu11), jnp.asarray(drop["time"]), ys,
+                            jnp.isfinite(ys), NAMES, jnp.asarray(drop["initial_state"]), P0, Q,
+                            jnp.asarray(sig**2))
+
+
+def _measured(drop):
+    return signal_matrix(drop["values"], NAMES)
+
+
+def test_parachute_filter_keeps_unit_quaternions_and_wraps_angles(short_drop):
+    system, drop, sig = short_drop
+    run = jax.jit(lambda ys: _parachute(system, drop, sig, 0.25, math.log(0.05), ys))
+    ys = _measured(drop)
+    out = run(jnp.asarray(ys))
+    assert np.isfinite(float(out.nll))
+    norms = np.linalg.norm(np.asarray(out.x_filt)[:, 6:10], axis=1)
+    np.testing.assert_allclose(norms, 1.0, atol=1e-14)           # the MEKF's mean stays unit
+    # psi near 180 deg: the wrapped innovations are small, and 2 pi changes nothing.
+    assert np.max(np.abs(np.asarray(out.innovations)[:, 2])) < 0.1
+    shifted = ys.copy()
+    shifted[::2, 2] += 2 * math.pi
+    other = run(jnp.asarray(shifted))
+    assert float(other.nll) == pytest.approx(float(out.nll), rel=1e-12)
+    # The dropouts are masked: no innovation where a sample is missing.
+    assert np.all(np.asarray(out.innovations)[~np.isfinite(ys)] == 0.0)
+
+
+@pytest.mark.slow
+def test_parachute_reverse_mode_gradient_matches_finite_differences(short_drop):
+    """``jax.grad`` through the parachute filter (the fit itself uses forward mode,
+    tests/test_filter_error.py)."""
+    system, drop, sig = short_drop
+    ys = jnp.asarray(_measured(drop))
+    f = jax.jit(lambda mu, lq: _parachute(system, drop, sig, mu, lq, ys).nll)
+    g = jax.jit(jax.grad(f, argnums=(0, 1)))(0.25, math.log(0.05))
+    fd_mu = _central(lambda mu: float(f(mu, math.log(0.05))), 0.25, 1e-5)
+    fd_q = _central(lambda s: float(f(0.25, s)), math.log(0.05), 1e-5)
+    assert float(g[0]) == pytest.approx(fd_mu, rel=1e-5)
+    assert float(g[1]) == pytest.approx(fd_q, rel=1e-5)
