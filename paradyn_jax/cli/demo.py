@@ -68,6 +68,28 @@ def _default_drops() -> list[str]:
     return []
 
 
+#: The inertial-unit sample drop the demo fits as a real drop is flown (IMU + GPS, no
+#: attitude, no initial state, unknown wind, sensor biases).
+IMU_DROP = "imu_gps_calm.h5"
+
+
+def _split_drops(files: list[str]) -> tuple[list[str], list[str]]:
+    """Attitude drops (format version 1: one system, mu11 and mu33 fitted together) and the
+    inertial-unit drop (fitted apart: another truth, more parameters)."""
+    imu = [f for f in files if os.path.basename(f) == IMU_DROP]
+    attitude = []
+    import h5py
+    for f in files:
+        try:
+            with h5py.File(f, "r") as h:
+                version = int(h.attrs.get("format_version", 1))
+        except (OSError, ValueError):
+            version = 1  # paradyn-fit reports an unreadable file in its own words
+        if version == 1:
+            attitude.append(f)
+    return attitude, imu
+
+
 def _trend_checks(res: dict, shape) -> list[dict]:
     """The paper's four statements, on the slices of the sweep through the baseline: the
     sign of the least-squares slope of the metric along each slice."""
@@ -88,14 +110,14 @@ def _trend_checks(res: dict, shape) -> list[dict]:
     return checks
 
 
-def _run_fit(drops, out_dir, quick) -> dict:
+def _run_fit(drops, out_dir, free=("mu11", "mu33"), extra=(), stem="fit") -> dict:
     """``paradyn-fit`` on the drops; returns its JSON with the truth of each file added."""
     import h5py
 
-    fit_json = os.path.join(out_dir, "fit.json")
-    fit_plot = os.path.join(out_dir, "fit.png")
-    cmd = [sys.executable, "-m", "fit.cli", *drops, "--free", "mu11,mu33", "--json",
-           fit_json, "--plot", fit_plot]
+    fit_json = os.path.join(out_dir, f"{stem}.json")
+    fit_plot = os.path.join(out_dir, f"{stem}.png")
+    cmd = [sys.executable, "-m", "fit.cli", *drops, "--free", ",".join(free), *extra,
+           "--json", fit_json, "--plot", fit_plot]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
@@ -106,11 +128,13 @@ def _run_fit(drops, out_dir, quick) -> dict:
     for path in drops:
         with h5py.File(path, "r") as f:
             if "truth" in f:
-                truth = {k: float(f["truth"].attrs[k]) for k in ("mu11", "mu33")
+                truth = {k: float(f["truth"].attrs[k]) for k in free
                          if k in f["truth"].attrs}
     result["truth"] = truth
     result["plots"] = sorted(os.path.basename(p) for p in
-                             glob.glob(os.path.join(out_dir, "fit*.png")))
+                             glob.glob(os.path.join(out_dir, f"{stem}*.png"))
+                             if os.path.basename(p).startswith(stem + ".")
+                             or os.path.basename(p).startswith(stem + "_"))
     return result
 
 
@@ -137,7 +161,10 @@ def run(args) -> int:
     drops = [args.drops] if args.drops else _default_drops()
     if args.drops:
         drops = sorted(glob.glob(args.drops)) or [args.drops]
-    steps = _Steps(4 if quick else 5)
+    attitude_drops, imu_drops = _split_drops(drops)
+    if args.drops:
+        attitude_drops, imu_drops = drops, []
+    steps = _Steps(4 if quick else (6 if imu_drops else 5))
     t_start = time.perf_counter()
     t1 = 30.0 if quick else 60.0
     summary: dict = {"quick": quick, "t1": t1}
@@ -200,14 +227,23 @@ def run(args) -> int:
 
     # 4. Fit ----------------------------------------------------------------------------
     if not quick:
-        steps.start(f"identification of mu11, mu33 from {len(drops)} drop(s)")
-        if not drops:
+        steps.start(f"identification of mu11, mu33 from {len(attitude_drops)} drop(s)")
+        if not attitude_drops:
             summary["fit"] = {"error": "no drop-test files found (data/drops/*.h5)"}
         else:
-            summary["fit"] = _run_fit(drops, out, quick)
+            summary["fit"] = _run_fit(attitude_drops, out)
         fit = summary["fit"]
         steps.done(fit.get("error") or ", ".join(
             f"{k} {v['value']:.4f} +- {v['std']:.4f}" for k, v in fit["parameters"].items()))
+        if imu_drops:
+            steps.start("identification of mu11, mu33, Cmq from an inertial-unit drop "
+                        "(gyro, accel, 5 Hz GPS; no attitude, no initial state, unknown wind)")
+            summary["fit_imu"] = _run_fit(imu_drops, out, ("mu11", "mu33", "Cmq"), ["--wind"],
+                                          stem="fit-imu")
+            fit = summary["fit_imu"]
+            steps.done(fit.get("error") or ", ".join(
+                f"{k} {v['value']:.4f} +- {v['std']:.4f}"
+                for k, v in fit["parameters"].items()))
 
     # 5. Report -------------------------------------------------------------------------
     steps.start("report")
@@ -248,21 +284,23 @@ def _summary_text(s: dict, table_text: str) -> str:
             keys = [k for k in d if k.startswith("d")]
             lines.append(f"  d/d{name}: " + ", ".join(f"{k} {d[k]:+.4f}" for k in keys
                                                         if d[k] is not None))
-    if "fit" in s:
-        f = s["fit"]
-        if "error" in f:
-            lines.append(f"Fit: {f['error']}")
-        else:
-            truth = f.get("truth", {})
-            lines.append("Fit (" + ("converged" if f.get("converged") else "NOT converged")
-                         + f"), chi2/n {f.get('chi2_per_n', float('nan')):.3f}:")
-            for k, v in f["parameters"].items():
-                tv = truth.get(k)
-                z = (v["value"] - tv) / v["std"] if tv is not None and v["std"] else float("nan")
-                lines.append(f"  {k} = {v['value']:.4f} +- {v['std']:.4f}"
-                             + (f"  (truth {tv:g}, {z:+.1f} sigma)" if tv is not None else ""))
-    else:
+    if "fit" not in s:
         lines.append("Fit: skipped in --quick")
+    for key, title in (("fit", "Fit"), ("fit_imu", "Fit, inertial-unit drop")):
+        if key not in s:
+            continue
+        f = s[key]
+        if "error" in f:
+            lines.append(f"{title}: {f['error']}")
+            continue
+        truth = f.get("truth", {})
+        lines.append(f"{title} (" + ("converged" if f.get("converged") else "NOT converged")
+                     + f"), chi2/n {f.get('chi2_per_n', float('nan')):.3f}:")
+        for k, v in f["parameters"].items():
+            tv = truth.get(k)
+            z = (v["value"] - tv) / v["std"] if tv is not None and v["std"] else float("nan")
+            lines.append(f"  {k} = {v['value']:.4f} +- {v['std']:.4f}"
+                         + (f"  (truth {tv:g}, {z:+.1f} sigma)" if tv is not None else ""))
     return "\n".join(lines)
 
 
@@ -289,9 +327,14 @@ def _report_md(s: dict, table_text: str, figures, out) -> str:
             cells = [f"{d[k]:.4g}" if isinstance(d[k], (int, float)) else "-" for k in keys]
             parts.append(f"| {name} | {d.get('value', '')} | " + " | ".join(cells) + " |")
         parts.append("")
-    if "fit" in s:
-        parts += ["## 4. Identification from drop tests", ""]
-        f = s["fit"]
+    for key, title in (("fit", "## 4. Identification from drop tests"),
+                       ("fit_imu", "## 5. Identification from a drop as it is flown "
+                                   "(gyro, accel, GPS; no attitude, no initial state, "
+                                   "unknown wind)")):
+        if key not in s:
+            continue
+        parts += [title, ""]
+        f = s[key]
         if "error" in f:
             parts.append(f["error"])
         else:
