@@ -373,23 +373,30 @@ def signal_matrix(signals: dict, names: Sequence[str]) -> np.ndarray:
 
 
 def parachute_measurement(names: Sequence[str]) -> Callable:
-    """The measurement model ``(x, system) -> y (m,)`` of the signals ``names``
+    """The measurement model ``(x, args) -> y (m,)`` of the signals ``names``
     (:func:`fit.signals.model_signals` of the state's first 13 entries, in :func:`channels`
-    order)."""
+    order), ``args`` those of :func:`parachute_filter`: ``(prepared system, force time or
+    None, system, sensor position)``. ``accel`` takes the state derivative from the filter's
+    own vector field (with the random force states, the force the accelerometer feels)."""
     from .signals import check_names, model_signals
     names = check_names(names)
 
     def h(x, args):
-        system = args[0] if isinstance(args, tuple) else args
-        pred = model_signals(system, x[:13], names)
+        prepared, force_time, system, sensor_position = args
+        dy = None
+        if "accel" in names:
+            dy = (parachute_vector_field(0.0, x, args) if force_time is None
+                  else forced_vector_field(0.0, x, args))[:13]
+        pred = model_signals(system, x[:13], names, sensor_position=sensor_position, dys=dy)
         return jnp.concatenate([jnp.atleast_1d(pred[n]) for n in names])
     return h
 
 
-def parachute_vector_field(t, x: Array, system) -> Array:
-    """:func:`paradyn_jax.vector_field` (the filter's ``f``)."""
+def parachute_vector_field(t, x: Array, args) -> Array:
+    """:func:`paradyn_jax.vector_field` (the filter's ``f``); ``args`` those of
+    :func:`parachute_filter` (its first entry the prepared system)."""
     from paradyn_jax.eom import vector_field
-    return vector_field(t, x, system)
+    return vector_field(t, x, args[0] if isinstance(args, tuple) else args)
 
 
 # The parachute with a coloured random force (a shaping filter): the generalised force
@@ -420,9 +427,9 @@ FORCED_ERROR_STATE = ErrorState(retract=forced_retract, local=forced_local)
 
 def forced_vector_field(t, x: Array, args) -> Array:
     """``d/dt (y, tau)`` of the parachute driven by the Gauss-Markov force ``tau``:
-    ``args = (prepared system, T)``, ``T`` the correlation time (s), scalar or (6,)."""
+    ``args = (prepared system, T, ...)``, ``T`` the correlation time (s), scalar or (6,)."""
     from paradyn_jax.eom import vector_field
-    prepared, time = args
+    prepared, time = args[0], args[1]
     tau = x[13:19]
     dy = vector_field(t, x[:13], prepared)
     dy = dy + jnp.concatenate([prepared.inverse.matvec(tau), jnp.zeros(7, x.dtype)])
@@ -431,8 +438,9 @@ def forced_vector_field(t, x: Array, args) -> Array:
 
 def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
                      names: Sequence[str], x0: Array, P0: Array, Q_c: Array, R: Array, *,
-                     force_time: Array | None = None, substeps: int = 1,
-                     noise_discretization: str = "euler", tableau=None) -> KalmanOutput:
+                     force_time: Array | None = None, sensor_position: Array | None = None,
+                     substeps: int = 1, noise_discretization: str = "euler",
+                     tableau=None) -> KalmanOutput:
     """:func:`ekf` over the parachute model of docs/model.md: the state (13,), the
     multiplicative error state (12,) of :data:`PARACHUTE_ERROR_STATE`, ``f`` =
     :func:`paradyn_jax.vector_field`, ``h`` = :func:`fit.signals.model_signals` of ``names``
@@ -441,8 +449,8 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
     (19 states, 18 errors, :data:`FORCED_ERROR_STATE`, :func:`forced_vector_field`).
 
     Args:
-        system: a :class:`paradyn_jax.System` or its
-            :class:`~paradyn_jax.eom.PreparedSystem` (its numbers differentiable).
+        system: a :class:`paradyn_jax.System` (its numbers differentiable; prepared once
+            here, :func:`paradyn_jax.eom.prepare_system`).
         ts, measurements, mask: as :func:`ekf` (measurements from :func:`signal_matrix`).
         names: the signals (static).
         x0: (13,) or, with ``force_time``, (19,) prior mean at ``ts[0]``; P0: (12, 12) or
@@ -453,13 +461,16 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
         R: (m,) or (m, m) measurement-noise covariance.
         force_time: the random force's correlation time, s, scalar or (6,) (default: no
             force states).
+        sensor_position: (3,) the accelerometer's position from O, body axes, m, for
+            ``accel`` (default O).
     """
     from paradyn_jax.eom import prepare_system
     prepared = prepare_system(system)
+    args = (prepared, force_time, system, sensor_position)
     if force_time is None:
-        f, args, error_state = parachute_vector_field, prepared, PARACHUTE_ERROR_STATE
+        f, error_state = parachute_vector_field, PARACHUTE_ERROR_STATE
     else:
-        f, args, error_state = forced_vector_field, (prepared, force_time), FORCED_ERROR_STATE
+        f, error_state = forced_vector_field, FORCED_ERROR_STATE
     return ekf(f, parachute_measurement(names), x0, P0, ts, measurements, mask, Q_c, R,
                args=args, substeps=substeps, error_state=error_state,
                wrapped=wrapped_channels(names), noise_discretization=noise_discretization,

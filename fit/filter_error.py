@@ -1,0 +1,919 @@
+"""The filter-error method: identification in turbulence (Jategaonkar, *Flight Vehicle System
+Identification*, 2nd ed., chapter 5).
+
+Turbulence that no canopy model predicts makes the output-error fit (:func:`fit.identify`:
+simulate from the initial state, compare) fail: the simulated motion drifts away from the
+measured one, and the misfit is no longer measurement noise. The filter-error method runs
+the extended Kalman filter of :mod:`fit.kalman` over the model, with a random force and
+moment as process noise, and minimises the negative log-likelihood of its innovations
+
+    NLL(theta) = 1/2 sum_k ( nu_k^T S_k^-1 nu_k + log det S_k + m_k log 2 pi )
+
+over
+
+- the free physical parameters ``theta`` shared by the drops (internal coordinates of
+  :class:`fit.parameters.ParameterSpec`, as the output-error fit),
+- per drop, the logarithms of the process-noise spectral densities, estimated, not fixed,
+  within :data:`NOISE_BOUNDS` of their first guess: by default those of a white random
+  force and moment on the body (:data:`DEFAULT_NOISE_GROUPS`: lateral and axial force,
+  lateral and axial moment), which enter the velocity and rate errors through
+  ``(M_B + A)^-1`` (:class:`FilterErrorOptions` ``noise_model``);
+- per drop, optionally the steady wind (``FitOptions(wind=True)``), the biases of ``gyro``
+  and ``accel`` when they are fitted, and the log-scales of the signals' sigmas
+  (``FilterErrorOptions(estimate_sigma=True)``).
+
+The initial state is the filter's prior: the file's ``/initial_state`` or the estimate of
+:func:`fit.prepare.estimate_start`, with a diagonal ``P0`` (:class:`FilterErrorOptions`
+``initial_std`` / ``known_initial_std``); the filter corrects it from the first samples, so
+it is not a parameter.
+
+The optimiser is Fisher scoring (Gauss-Newton on the likelihood) with Levenberg-Marquardt
+damping: at each point one forward-mode pass (``jax.jacfwd`` of the innovations and their
+covariances through the filter) gives the exact gradient and the Fisher information
+``F = sum_k [ J_k^T S_k^-1 J_k + 1/2 tr(S_k^-1 dS_k S_k^-1 dS_k) ]``
+(:func:`fit.kalman.innovation_information`); trial steps evaluate the likelihood only. The
+covariance of the estimate is ``F^-1`` at the optimum (not scaled by a residual variance:
+the noise is part of the model), its physical block the marginal over the nuisance
+(entries at a bound of :data:`NOISE_BOUNDS` held fixed). No finite differences anywhere.
+
+The result is a :class:`FilterErrorResult`, a :class:`fit.FitResult` that also carries the
+process-noise estimates and the whiteness of the normalised innovations
+(:func:`fit.kalman.whiteness`): for a model that explains the data they are white with unit
+variance; a lag-1 autocorrelation well above ``3 / sqrt(n)`` says the model (or the white
+process-noise model of a correlated gust) still misses something.
+
+Signals: every known one. ``gyro`` and ``accel`` with a constant bias each (3, fitted per
+drop); ``accel`` (the specific force at the sensor, :func:`fit.signals.specific_force`) with
+the ``"markov"`` noise model only: the accelerometer feels the random force itself, which the
+Markov model carries as states (a white force would enter the measurement too).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import FitError
+from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS, channel_label,
+                     channels, innovation_information, parachute_filter, signal_matrix,
+                     whiteness)
+from .result import DropFit, FitResult
+
+#: Groups of the generalised random force (body axes, about O: ``F_x F_y F_z M_x M_y M_z``,
+#: indices 0-5) that share one spectral density each: the lateral and the axial force, the
+#: lateral and the axial moment (``noise_model="force"``, the default).
+DEFAULT_NOISE_GROUPS: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("force_lateral", (0, 1)), ("force_axial", (2,)), ("moment_lateral", (3, 4)),
+    ("moment_axial", (5,)))
+
+#: Groups of error-state components (:data:`fit.kalman.ERROR_STATE_NAMES` indices) for
+#: ``noise_model="state"``: a random acceleration on the lateral (u, v) and axial (w)
+#: velocity, a random angular acceleration on the lateral (p, q) and axial (r) rates.
+STATE_NOISE_GROUPS: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("vel_lateral", (0, 1)), ("vel_axial", (2,)), ("rate_lateral", (3, 4)),
+    ("rate_axial", (5,)))
+
+NOISE_MODELS = ("force", "markov", "state")
+
+#: First guess of the random force's correlation time (``noise_model="markov"``), s, and its
+#: upper bound; the lower bound is two integration steps.
+FORCE_TIME_GUESS, FORCE_TIME_MAX = 1.0, 100.0
+
+#: Names of the generalised random force's components (``noise_model="force"``).
+FORCE_NAMES = ("F_x", "F_y", "F_z", "M_x", "M_y", "M_z")
+
+#: First guesses of the densities by the kind of the group's first component.
+DEFAULT_NOISE_GUESS = {"force": 1e3, "moment": 1e4,                      # N^2/s, N^2 m^2/s
+                       "velocity": 0.05, "rate": 0.005,                  # m^2/s^3, rad^2/s^3
+                       "attitude": 1e-5, "position": 1e-3}               # rad^2/s, m^2/s
+
+#: The densities stay within these factors of their first guess: a density at the lower
+#: bound means that component needs no noise; it is then held fixed in the covariance.
+NOISE_BOUNDS = (1e-10, 1e6)
+
+#: Bounds of the log-scales of the sigmas (``estimate_sigma``).
+SIGMA_SCALE_BOUNDS = (math.log(1e-2), math.log(1e2))
+
+#: Innovations whose lag-1 autocorrelation exceeds this over ``sqrt(n)`` are reported as not
+#: white (three standard deviations of the estimate for a white sequence).
+WHITE_LAG1 = 3.0
+
+#: Signals that carry a constant bias, fitted per drop (3 each, in the signal's units).
+BIASED_SIGNALS = ("gyro", "accel")
+
+#: Signals only the ``"markov"`` noise model fits: the accelerometer measures the random
+#: force itself, which a white force (``"force"``, ``"state"``) puts in no state.
+MARKOV_ONLY_SIGNALS = frozenset({"accel"})
+
+
+def _kind(noise_model: str, index: int) -> str:
+    if noise_model != "state":
+        return ("force", "moment")[index // 3]
+    return ("velocity", "rate", "attitude", "position")[index // 3]
+
+
+def noise_units(noise_model: str, index: int) -> str:
+    """Units of the process-noise density on component ``index`` (of the generalised force
+    for ``noise_model="force"``, of the error state for ``"state"``)."""
+    return {"force": "N^2/s", "moment": "N^2 m^2/s", "velocity": "m^2/s^3",
+            "rate": "rad^2/s^3", "attitude": "rad^2/s",
+            "position": "m^2/s"}[_kind(noise_model, index)]
+
+
+@dataclass(frozen=True)
+class FilterErrorOptions:
+    """Settings of the filter-error method (:func:`identify_filter_error`), beside the
+    :class:`fit.FitOptions` that carries them (``FitOptions(process_noise=True,
+    filter_error=FilterErrorOptions(...))``).
+
+    Attributes:
+        substeps: fixed RK4 steps per sample interval (default 1: at 25-100 Hz a step is a
+            small fraction of the ~5 s pendulum period).
+        noise_discretization: ``"euler"`` or ``"trapezoid"`` (:mod:`fit.kalman`; default
+            ``"trapezoid"``).
+        noise_model: where the process noise enters. ``"force"``: a white random
+            generalised force ``tau_w`` on the body (body axes, about O) with diagonal
+            spectral density ``Q_tau``, so that ``Q_c = (M_B + A)^-1 Q_tau (M_B + A)^-T``
+            on the velocity and rate errors: a force at O also turns the body (the rigid
+            body's coupling ``K1`` and the added mass ``A15``), and the noise of the
+            velocity and the rates is correlated accordingly. ``"state"``: independent
+            densities on error-state components. ``"markov"`` (default): the random force is coloured,
+            a first-order Gauss-Markov process of correlation time ``T`` (estimated, one per
+            drop) carried as six more states (:func:`fit.kalman.forced_vector_field`), its
+            driving noise of the densities of the groups (turbulence correlated over the
+            pendulum's time scale, as :func:`fit.synth.synthesize` makes it).
+        noise_groups: ``((name, indices), ...)`` sharing one density each: indices of
+            ``F_x F_y F_z M_x M_y M_z`` (0-5) for ``"force"``, of the error state
+            (:data:`fit.kalman.ERROR_STATE_NAMES`, 0-11) for ``"state"`` (default
+            :data:`DEFAULT_NOISE_GROUPS` or :data:`STATE_NOISE_GROUPS`).
+        noise_guess: name -> first-guess density (default by kind,
+            :data:`DEFAULT_NOISE_GUESS`); the estimate stays within :data:`NOISE_BOUNDS`
+            times it.
+        initial_std: the prior's standard deviations of an estimated start: velocity (m/s),
+            rates (rad/s), attitude (rad), position (m) (default 1, 0.1, 0.1, 2).
+        known_initial_std: the same for a start the file gives (default 0.01, 0.001, 0.001,
+            0.1).
+        estimate_sigma: also estimate one log-scale of each signal's sigma (default False:
+            the files' sigmas).
+        iterations: most Fisher-scoring iterations (default 40).
+        tol: converged when the undamped step would lower the NLL by less than this, or two
+            accepted steps in a row lower it by less (default 0.05).
+    """
+
+    substeps: int = 1
+    noise_discretization: str = "trapezoid"
+    noise_model: str = "markov"
+    noise_groups: tuple | None = None
+    noise_guess: Mapping[str, float] | None = None
+    initial_std: tuple[float, float, float, float] = (1.0, 0.1, 0.1, 2.0)
+    known_initial_std: tuple[float, float, float, float] = (0.01, 0.001, 0.001, 0.1)
+    estimate_sigma: bool = False
+    iterations: int = 40
+    tol: float = 0.05
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        if self.noise_discretization not in NOISE_DISCRETIZATIONS:
+            raise FitError(f"noise_discretization: must be one of "
+                           f"{', '.join(NOISE_DISCRETIZATIONS)}, got "
+                           f"{self.noise_discretization!r}")
+        for name in ("substeps", "iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise FitError(f"{name}: must be a whole number >= 1, got {v!r}")
+            set_(self, name, int(v))
+        if not (isinstance(self.tol, (int, float)) and self.tol > 0):
+            raise FitError(f"tol: must be a number > 0, got {self.tol!r}")
+        if self.noise_model not in NOISE_MODELS:
+            raise FitError(f"noise_model: must be one of {', '.join(NOISE_MODELS)}, got "
+                           f"{self.noise_model!r}")
+        size = 6 if self.noise_model != "state" else ERROR_SIZE
+        what = ("generalised-force components 0-5 (F_x F_y F_z M_x M_y M_z)"
+                if self.noise_model != "state" else
+                f"error-state components 0-{ERROR_SIZE - 1} ({', '.join(ERROR_STATE_NAMES)})")
+        default = DEFAULT_NOISE_GROUPS if self.noise_model != "state" else STATE_NOISE_GROUPS
+        groups, seen = [], set()
+        for item in (default if self.noise_groups is None else self.noise_groups):
+            try:
+                name, idx = item
+                idx = tuple(int(i) for i in idx)
+            except (TypeError, ValueError):
+                raise FitError(f"noise_groups: each must be (name, indices), got "
+                               f"{item!r}") from None
+            if not idx or any(i < 0 or i >= size for i in idx) or seen & set(idx):
+                raise FitError(f"noise_groups {name}: indices must be distinct {what}, got "
+                               f"{idx}")
+            seen |= set(idx)
+            groups.append((str(name), idx))
+        if not groups:
+            raise FitError("noise_groups: at least one group is needed")
+        set_(self, "noise_groups", tuple(groups))
+        guess = dict(self.noise_guess or {})
+        for k, v in guess.items():
+            if k not in dict(groups):
+                raise FitError(f"noise_guess {k!r}: not a noise group "
+                               f"({', '.join(n for n, _ in groups)})")
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise FitError(f"noise_guess {k}: must be a number > 0, got {v!r}")
+        set_(self, "noise_guess", None if self.noise_guess is None else dict(guess))
+        for name in ("initial_std", "known_initial_std"):
+            v = tuple(float(s) for s in getattr(self, name))
+            if len(v) != 4 or not all(math.isfinite(s) and s > 0 for s in v):
+                raise FitError(f"{name}: must be 4 numbers > 0 (velocity, rates, attitude, "
+                               f"position), got {getattr(self, name)!r}")
+            set_(self, name, v)
+        set_(self, "estimate_sigma", bool(self.estimate_sigma))
+
+    def guess_of(self, group: str) -> float:
+        """The first-guess density of a noise group."""
+        if self.noise_guess and group in self.noise_guess:
+            return float(self.noise_guess[group])
+        return DEFAULT_NOISE_GUESS[_kind(self.noise_model, dict(self.noise_groups)[group][0])]
+
+
+# -- the layout of one drop's parameters --------------------------------------------------------
+
+@dataclass(frozen=True)
+class DropLayout:
+    """The static (hashable) layout of one drop's local parameter vector ``z``:
+    the ``P`` physical coordinates, then the log-densities of the noise groups, the log of
+    the force's correlation time (``"markov"``), the wind (3, when fitted), the bias of each
+    signal of :data:`BIASED_SIGNALS` fitted (3 each), the log-scales of the sigmas (one per
+    signal, when estimated). Equal layouts and shapes share one compiled program."""
+
+    specs: tuple
+    names: tuple
+    groups: tuple
+    noise_model: str
+    wind: bool
+    biased: tuple
+    estimate_sigma: bool
+    substeps: int
+    noise_discretization: str
+
+    @property
+    def n_phys(self) -> int:
+        return len(self.specs)
+
+    def blocks(self) -> dict[str, slice]:
+        """name -> slice of ``z``: ``phys``, ``noise``, ``force_time``, ``wind``,
+        ``<signal>_bias``, ``sigma_scale`` (empty slices for absent blocks)."""
+        sizes = [("phys", self.n_phys), ("noise", len(self.groups)),
+                 ("force_time", 1 if self.noise_model == "markov" else 0),
+                 ("wind", 3 if self.wind else 0)]
+        sizes += [(f"{n}_bias", 3) for n in self.biased]
+        sizes += [("sigma_scale", len(self.names) if self.estimate_sigma else 0)]
+        out, start = {}, 0
+        for name, n in sizes:
+            out[name] = slice(start, start + n)
+            start += n
+        return out
+
+    @property
+    def size(self) -> int:
+        return self.blocks()["sigma_scale"].stop
+
+    def labels(self) -> list[str]:
+        """A label per entry of ``z``."""
+        b = self.blocks()
+        out = [s.name for s in self.specs] + [f"noise_{g}" for g, _ in self.groups]
+        out += ["force_time"][:b["force_time"].stop - b["force_time"].start]
+        out += ["wind_n", "wind_e", "wind_d"][:b["wind"].stop - b["wind"].start]
+        for n in self.biased:
+            out += [f"{n}_bias_{c}" for c in "xyz"]
+        out += [f"sigma_scale_{n}" for n in self.names][
+            :b["sigma_scale"].stop - b["sigma_scale"].start]
+        return out
+
+
+def _model(layout: DropLayout, z, data, system):
+    """The filter's inputs from the local parameters ``z``: the system, the prior
+    ``(x0, P0)``, ``Q_c``, ``R`` (m,), the measurement offsets (m,) and the force's
+    correlation time (``None`` but for ``"markov"``)."""
+    import paradyn_jax as pj
+    from paradyn_jax.eom import prepare_system
+    from .parameters import apply_physical
+    b = layout.blocks()
+    system, _ = apply_physical(system, layout.specs, z[b["phys"]])
+    if layout.wind:
+        system = pj.replace(system, wind_ned=z[b["wind"]])
+    prepared = prepare_system(system)
+    size = 6 if layout.noise_model != "state" else ERROR_SIZE
+    q = jnp.zeros(size, z.dtype)
+    for g, (_, idx) in enumerate(layout.groups):
+        q = q.at[jnp.asarray(idx)].set(jnp.exp(z[b["noise"]][g]))
+    x0, P0, force_time = data["x0"], jnp.diag(data["P0"]), None
+    if layout.noise_model == "force":
+        Minv = jax.vmap(prepared.inverse.matvec)(jnp.eye(6, dtype=z.dtype))   # symmetric
+        Q = jnp.zeros((ERROR_SIZE, ERROR_SIZE), z.dtype).at[:6, :6].set(
+            Minv @ jnp.diag(q) @ Minv.T)
+    elif layout.noise_model == "markov":
+        force_time = jnp.exp(z[b["force_time"]][0])
+        n = ERROR_SIZE + 6
+        Q = jnp.zeros((n, n), z.dtype).at[ERROR_SIZE:, ERROR_SIZE:].set(jnp.diag(q))
+        x0 = jnp.concatenate([x0, jnp.zeros(6, z.dtype)])
+        P0 = jnp.zeros((n, n), z.dtype).at[:ERROR_SIZE, :ERROR_SIZE].set(P0).at[
+            ERROR_SIZE:, ERROR_SIZE:].set(jnp.diag(0.5 * q * force_time))   # stationary
+    else:
+        Q = jnp.diag(q)
+    R = data["sigma2"]
+    if layout.estimate_sigma:
+        R = R * jnp.exp(2.0 * z[b["sigma_scale"]][data["channel_signal"]])
+    offsets = jnp.zeros_like(R)
+    for n in layout.biased:
+        offsets = offsets.at[data[f"{n}_channels"]].set(z[b[f"{n}_bias"]])
+    return system, x0, P0, Q, R, offsets, force_time
+
+
+def _run(layout: DropLayout, z, data, system):
+    system, x0, P0, Q, R, offsets, force_time = _model(layout, z, data, system)
+    return parachute_filter(system, data["time"], data["y"] - offsets, data["mask"],
+                            layout.names, x0, P0, Q, R, force_time=force_time,
+                            sensor_position=data["sensor_position"], substeps=layout.substeps,
+                            noise_discretization=layout.noise_discretization)
+
+
+@eqx.filter_jit
+def drop_nll(layout: DropLayout, z, data, system):
+    """The NLL of one drop at its local parameters ``z`` (a large finite value where the
+    filter fails)."""
+    nll = _run(layout, z, data, system).nll
+    return jnp.where(jnp.isfinite(nll), nll, jnp.inf)
+
+
+@eqx.filter_jit
+def drop_information(layout: DropLayout, z, data, system):
+    """The filter's output, the exact gradient and the Fisher information of one drop's NLL
+    at ``z`` (one forward-mode pass, :func:`fit.kalman.innovation_information`)."""
+    def nu_S(z):
+        out = _run(layout, z, data, system)
+        return (out.innovations, out.S), out
+    (J_nu, J_S), out = jax.jacfwd(nu_S, has_aux=True)(z)
+    grad, fisher = innovation_information(J_nu, J_S, out.innovations, out.S, out.mask)
+    return out, grad, fisher
+
+
+def _sensor_position(p) -> np.ndarray:
+    """The accelerometer's position (3,) of a prepared drop (O when it has none)."""
+    pos = getattr(p, "sensor_position", None)
+    if pos is None and "accel" in p.drop.signals:
+        pos = p.drop.signals["accel"].sensor_position
+    return np.zeros(3) if pos is None else np.asarray(pos, dtype=np.float64)
+
+
+# -- the problem ---------------------------------------------------------------------------------
+
+@dataclass
+class _Drop:
+    prepared: Any
+    layout: DropLayout
+    data: dict
+    columns: np.ndarray          # global index of each local entry
+    lower: np.ndarray            # bounds of the local entries
+    upper: np.ndarray
+    labels: list
+
+
+class FilterErrorProblem:
+    """The drops, their filters and the global parameter vector ``x``: the ``P`` physical
+    coordinates shared by the drops, then each drop's local nuisance entries
+    (:class:`DropLayout` order, without the physical block).
+
+    Args:
+        drops: :class:`fit.droptest.DropTest` objects or paths.
+        free: the physical parameters (as :func:`fit.identify`).
+        guess, signals, sigma, labels: as :func:`fit.identify`.
+        wind: fit a steady wind per drop (needs ``vel_ned`` or ``pos_ned``).
+        biases: the signals of :data:`BIASED_SIGNALS` whose bias is fitted where measured
+            (default both).
+        options: the :class:`FilterErrorOptions`.
+    """
+
+    def __init__(self, drops, free: Sequence[str], *, guess: Mapping[str, float] | None = None,
+                 signals: Iterable[str] | None = None, sigma: Mapping[str, Any] | None = None,
+                 labels: Sequence[str] | None = None, wind: bool = False,
+                 biases: Iterable[str] = BIASED_SIGNALS,
+                 options: FilterErrorOptions | None = None):
+        from .parameters import ParameterSpec, physical_to_internal
+        from .prepare import PreparedDrop, prepare_drop
+        from paradyn_jax.system import value as system_value
+        if not jax.config.jax_enable_x64:
+            raise FitError("the fit computes in float64: call "
+                           "jax.config.update('jax_enable_x64', True) first")
+        self.options = options = options or FilterErrorOptions()
+        drops = list(drops)
+        if not drops:
+            raise FitError("no drop to fit")
+        free = list(free)
+        if not free:
+            raise FitError("free: at least one physical parameter is needed")
+        if len(set(free)) != len(free):
+            raise FitError(f"free: duplicate names in {', '.join(free)}")
+        if signals is not None:
+            signals = list(signals)
+            bad = sorted(set(signals) & MARKOV_ONLY_SIGNALS)
+            if bad and options.noise_model != "markov":
+                raise FitError(f"signals {', '.join(bad)}: the filter-error method fits them "
+                               f"with noise_model 'markov' only (not "
+                               f"{options.noise_model!r})")
+        prepared = []
+        for k, d in enumerate(drops):
+            if isinstance(d, PreparedDrop):
+                p = d
+            else:
+                lab = labels[k] if labels is not None else None
+                p = prepare_drop(d, label=lab, signals=signals, sigma=sigma)
+                if p.file is None and lab is None:
+                    p.label = f"drop{k + 1}"
+            prepared.append(p)
+        base = prepared[0].system
+        self.specs = [ParameterSpec.of(n, base) for n in free]
+        self.names = free
+        self.guess = {n: float(system_value(base, n)) for n in free}
+        for key, v in (guess or {}).items():
+            if key not in free:
+                raise FitError(f"guess {key!r}: not a free parameter ({', '.join(free)})")
+            try:
+                self.guess[key] = float(v)
+            except (TypeError, ValueError):
+                raise FitError(f"guess {key}: must be a number, got {v!r}") from None
+        P = len(self.specs)
+        self.n_phys = P
+        xi0 = physical_to_internal(base, self.specs, self.guess)
+        self.drops: list[_Drop] = []
+        x0 = [xi0]
+        lower = [np.full(P, -np.inf)]
+        upper = [np.full(P, np.inf)]
+        offset = P
+        for p in prepared:
+            names = p.names
+            if options.noise_model != "markov":
+                names = tuple(n for n in names if n not in MARKOV_ONLY_SIGNALS)
+                for n in sorted(set(p.names) - set(names)):
+                    p.notes.append(f"{n} not fitted (the filter-error method fits it with "
+                                   f"noise_model 'markov' only)")
+            if not names:
+                raise FitError(f"{p.label}: no signal the filter-error method fits (it has "
+                               f"{', '.join(p.names)})")
+            wind_free = wind and ("vel_ned" in names or "pos_ned" in names)
+            layout = DropLayout(specs=tuple(self.specs), names=names,
+                                groups=options.noise_groups,
+                                noise_model=options.noise_model, wind=wind_free,
+                                biased=tuple(n for n in BIASED_SIGNALS
+                                             if n in names and n in biases),
+                                estimate_sigma=options.estimate_sigma,
+                                substeps=options.substeps,
+                                noise_discretization=options.noise_discretization)
+            data = self._data(p, names, layout)
+            b = layout.blocks()
+            z0 = np.zeros(layout.size)
+            lo = np.full(layout.size, -np.inf)
+            hi = np.full(layout.size, np.inf)
+            z0[b["noise"]] = [math.log(options.guess_of(g)) for g, _ in layout.groups]
+            lo[b["noise"]] = z0[b["noise"]] + math.log(NOISE_BOUNDS[0])
+            hi[b["noise"]] = z0[b["noise"]] + math.log(NOISE_BOUNDS[1])
+            if layout.noise_model == "markov":
+                step = float(np.max(np.diff(p.time))) / options.substeps
+                t_min = 2.0 * step
+                z0[b["force_time"]] = math.log(max(FORCE_TIME_GUESS, 2 * t_min))
+                lo[b["force_time"]] = math.log(t_min)
+                hi[b["force_time"]] = math.log(FORCE_TIME_MAX)
+            if layout.wind:
+                z0[b["wind"]] = np.asarray(p.system.wind_ned, dtype=np.float64)
+            lo[b["sigma_scale"]], hi[b["sigma_scale"]] = SIGMA_SCALE_BOUNDS
+            n_local = layout.size - P
+            cols = np.concatenate([np.arange(P), np.arange(offset, offset + n_local)])
+            offset += n_local
+            x0.append(z0[P:])
+            lower.append(lo[P:])
+            upper.append(hi[P:])
+            self.drops.append(_Drop(prepared=p, layout=layout, data=data, columns=cols,
+                                    lower=lo, upper=hi, labels=layout.labels()))
+        self.x0 = np.concatenate(x0)
+        self.lower = np.concatenate(lower)
+        self.upper = np.concatenate(upper)
+        self.n_x = self.x0.size
+        self.n_data = int(sum(np.asarray(d.data["mask"]).sum() for d in self.drops))
+        self.evaluations = 0
+
+    def _data(self, p, names, layout) -> dict:
+        """The filter's data of one prepared drop (jax arrays)."""
+        from .parameters import initial_state_from_nuisance
+        o = self.options
+        y = signal_matrix({n: p.values(n) for n in names}, names)
+        chans = channels(names)
+        sig = np.array([p.sigma[n][0 if c is None else c] for n, c in chans])
+        std = o.initial_std if p.initial_from == "estimated" else o.known_initial_std
+        P0 = np.repeat(np.asarray(std, dtype=np.float64), 3) ** 2
+        if "pos_ned" not in names:
+            P0[9:12] = max(std[3], 1.0) ** 2
+        x0 = np.asarray(initial_state_from_nuisance(jnp.asarray(p.eta0), jnp.asarray(p.q_ref)))
+        return {"time": jnp.asarray(p.time), "y": jnp.asarray(np.where(np.isfinite(y), y, 0.0)),
+                "mask": jnp.asarray(np.isfinite(y)), "sigma2": jnp.asarray(sig**2),
+                "x0": jnp.asarray(x0), "P0": jnp.asarray(P0),
+                "channel_signal": jnp.asarray([names.index(n) for n, _ in chans]),
+                "sensor_position": jnp.asarray(_sensor_position(p)),
+                **{f"{n}_channels": jnp.asarray([i for i, (c, _) in enumerate(chans)
+                                                 if c == n], dtype=jnp.int32)
+                   for n in layout.biased}}
+
+    def local(self, x: np.ndarray, k: int) -> np.ndarray:
+        """Drop ``k``'s local vector ``z`` at the global point ``x``."""
+        return np.asarray(x)[self.drops[k].columns]
+
+    def clip(self, x: np.ndarray) -> np.ndarray:
+        return np.clip(x, self.lower, self.upper)
+
+    def value(self, x: np.ndarray) -> float:
+        """The total NLL at ``x``."""
+        self.evaluations += 1
+        total = 0.0
+        for k, d in enumerate(self.drops):
+            total += float(drop_nll(d.layout, jnp.asarray(self.local(x, k)), d.data,
+                                    d.prepared.system))
+        return total
+
+    def information(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, list]:
+        """``(NLL, gradient (n_x,), Fisher information (n_x, n_x), per-drop filter outputs)``
+        at ``x``."""
+        self.evaluations += 1
+        g = np.zeros(self.n_x)
+        F = np.zeros((self.n_x, self.n_x))
+        outs, total = [], 0.0
+        for k, d in enumerate(self.drops):
+            out, gk, Fk = drop_information(d.layout, jnp.asarray(self.local(x, k)), d.data,
+                                           d.prepared.system)
+            out = jax.tree.map(np.asarray, out)
+            total += float(out.nll)
+            c = d.columns
+            g[c] += np.asarray(gk)
+            F[np.ix_(c, c)] += np.asarray(Fk)
+            outs.append(out)
+        if not math.isfinite(total):
+            total = math.inf
+        return total, g, F, outs
+
+    def physical(self, x: np.ndarray) -> dict:
+        from .parameters import apply_physical
+        _, vals = apply_physical(self.drops[0].prepared.system, self.specs,
+                                 jnp.asarray(np.asarray(x)[:self.n_phys]))
+        return {k: float(v) for k, v in vals.items()}
+
+    def physical_jacobian(self, x: np.ndarray) -> np.ndarray:
+        from .parameters import apply_physical
+
+        def f(xi):
+            _, vals = apply_physical(self.drops[0].prepared.system, self.specs, xi)
+            return jnp.stack([vals[s.name] for s in self.specs])
+        return np.asarray(jax.jacfwd(f)(jnp.asarray(np.asarray(x)[:self.n_phys])))
+
+
+# -- the optimiser -------------------------------------------------------------------------------
+
+def _active(x, g, lower, upper) -> np.ndarray:
+    """Entries at a bound whose gradient pushes them out of the box."""
+    return ((x <= lower) & (g > 0)) | ((x >= upper) & (g < 0))
+
+
+def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: int, tol: float,
+                   progress=None, lam0: float = 1e-3):
+    """Levenberg-Marquardt-damped Fisher scoring on the NLL within the parameter bounds.
+
+    The step solves ``(F + lam diag F) dx = -g`` over the entries not held at a bound
+    (Jacobi-scaled, :func:`fit.optimizers.jacobi_scale`), the trial point clipped into the
+    box; ``lam`` follows Nielsen's rule on the gain ratio. Converged when the undamped step
+    would lower the NLL by less than ``tol`` (``g^T F^-1 g / 2``), or two accepted steps in a
+    row lower it by less than ``tol``.
+
+    Returns ``(x, (nll, grad, fisher, outs), iterations, converged)``."""
+    from .optimizers import jacobi_scale
+    x = problem.clip(np.asarray(x, dtype=np.float64))
+    state = problem.information(x)
+    lam, nu = lam0, 2.0
+    small, it, converged = 0, 0, False
+    while it < iterations:
+        value, g, F, _ = state
+        free = ~_active(x, g, problem.lower, problem.upper)
+        Ff, gf = F[np.ix_(free, free)], g[free]
+        d = jacobi_scale(Ff)
+        As, gs = Ff * np.outer(d, d), d * gf
+        try:
+            gain = 0.5 * float(gs @ np.linalg.lstsq(As, gs, rcond=1e-13)[0])
+        except np.linalg.LinAlgError:
+            gain = math.inf
+        if gain < tol:
+            converged = True
+            break
+        it += 1
+        accepted = False
+        for _ in range(12):
+            dxf = -d * np.linalg.solve(As + lam * np.eye(As.shape[0]), gs)
+            dx = np.zeros_like(x)
+            dx[free] = dxf
+            x_new = problem.clip(x + dx)
+            dx = x_new - x
+            predicted = -(g @ dx + 0.5 * dx @ F @ dx)
+            v_new = problem.value(x_new)
+            if math.isfinite(v_new) and v_new < value:
+                rho = min((value - v_new) / max(predicted, 1e-300), 2.0)   # clipped steps
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+                nu = 2.0
+                accepted = True
+                break
+            if 0 <= predicted < 0.1 * tol:
+                break
+            lam *= nu
+            nu *= 2.0
+        if not accepted:
+            converged = gain < 10 * tol
+            break
+        small = small + 1 if value - v_new < tol else 0
+        x = x_new
+        state = problem.information(x)
+        if progress is not None:
+            progress.update({"stage": "filter error", "method": "fisher scoring",
+                             "iteration": it, "chi2_per_n": _chi2(state[3]) / problem.n_data,
+                             "params": problem.physical(x)})
+        if small >= 2:
+            converged = True
+            break
+    return x, state, it, converged
+
+
+def _chi2(outs) -> float:
+    """``sum_k nu_k^T S_k^-1 nu_k`` over the drops' filter outputs."""
+    total = 0.0
+    for o in outs:
+        total += float(np.einsum("km,km->", o.innovations,
+                                 np.linalg.solve(o.S, o.innovations[..., None])[..., 0]))
+    return total
+
+
+# -- the result ----------------------------------------------------------------------------------
+
+@dataclass
+class FilterErrorResult(FitResult):
+    """A :class:`fit.FitResult` of the filter-error method. ``cost`` is
+    ``sum_k nu_k^T S_k^-1 nu_k`` (the normalised innovations' chi2; ``chi2_per_n`` ~ 1 when
+    the filter's covariances are right); each :class:`fit.DropFit`'s ``predicted`` are the
+    one-step predictions ``h(x_k^-)`` and its ``residuals`` the innovations.
+
+    Extra attributes:
+        method: ``"filter_error"``.
+        nll: the negative log-likelihood at the estimate.
+        process_noise: per drop, group -> ``{"value", "std", "units", "states"}`` (the
+            density and its standard deviation; ``std`` NaN at a bound).
+        nuisance: per drop, label -> ``{"value", "std"}`` of the other fitted entries (wind,
+            gyro bias, sigma log-scales).
+        whiteness: per drop, channel -> ``{"lag1", "ljung_box", "p_value", "mean", "std",
+            "n"}`` of the normalised innovations (:func:`fit.kalman.whiteness`), and
+            ``"lags"``.
+        filtered: per drop, the (N, 13) filtered states.
+    """
+
+    method: str = "filter_error"
+    nll: float = math.nan
+    process_noise: list = field(default_factory=list)
+    nuisance: list = field(default_factory=list)
+    whiteness: list = field(default_factory=list)
+    filtered: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        """:meth:`fit.FitResult.to_json` with ``method``, ``nll``, ``process_noise``,
+        ``nuisance`` and ``whiteness``."""
+        from paradyn_jax.io import json_safe
+        out = super().to_json()
+        out.update(json_safe({"method": self.method, "nll": self.nll,
+                              "process_noise": self.process_noise,
+                              "nuisance": self.nuisance, "whiteness": self.whiteness}))
+        return out
+
+    def summary(self) -> str:
+        """:meth:`fit.FitResult.summary` with the process noise and the whiteness of each
+        drop."""
+        lines = [self._header(), super().summary()]
+        for d, noise, nuis, white in zip(self.drops, self.process_noise, self.nuisance,
+                                         self.whiteness):
+            extra = ""
+            if "force_time" in nuis:
+                extra = f", correlation time {nuis['force_time']['value']:.3g} s"
+            lines.append(f"  {d.label}: process noise " + ", ".join(
+                f"{g} {v['value']:.3g} {v['units']}" for g, v in noise.items()) + extra)
+            lags = white.get("lags", 10)
+            worst = sorted(((k, v) for k, v in white.items() if k != "lags"),
+                           key=lambda kv: -abs(kv[1]["lag1"] if math.isfinite(kv[1]["lag1"])
+                                               else 0.0))
+            lines.append(f"  {d.label}: innovations lag-1 autocorrelation " + ", ".join(
+                f"{k} {v['lag1']:+.2f}" for k, v in worst) +
+                f"; Ljung-Box({lags}) p min {min(v['p_value'] for k, v in worst):.2g}")
+        return "\n".join(lines)
+
+    def _header(self) -> str:
+        return (f"  filter-error method (EKF innovations, process noise estimated): "
+                f"NLL = {self.nll:.6g}")
+
+
+def identify_filter_error(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
+                          options=None, guess: Mapping[str, float] | None = None,
+                          signals: Iterable[str] | None = None,
+                          sigma: Mapping[str, Any] | None = None,
+                          labels: Sequence[str] | None = None,
+                          progress: bool | Callable[[dict], None] = False
+                          ) -> FilterErrorResult:
+    """Identify shared physical parameters by the filter-error method (module docstring).
+
+    Args:
+        drops, free, guess, signals, sigma, labels, progress: as :func:`fit.identify`.
+        options: a :class:`fit.FitOptions` (its ``wind``, ``gyro_bias`` and ``accel_bias``
+            are read, and its ``filter_error`` settings, a :class:`FilterErrorOptions`; the
+            horizon, scan, initial-state and output-error optimiser settings do not apply)
+            or a :class:`FilterErrorOptions`.
+
+    Returns:
+        :class:`FilterErrorResult`.
+
+    Raises:
+        FitError: as :func:`fit.identify`; ``accel`` asked for.
+    """
+    from .progress import FitProgress
+    t_start = _time.perf_counter()
+    wind, biases, fe = False, BIASED_SIGNALS, None
+    if isinstance(options, FilterErrorOptions):
+        fe = options
+    elif options is not None:
+        wind = bool(getattr(options, "wind", False))
+        biases = tuple(n for n in BIASED_SIGNALS if getattr(options, f"{n}_bias", True))
+        fe = getattr(options, "filter_error", None)
+    fe = fe or FilterErrorOptions()
+    if isinstance(free, str):
+        free = [f.strip() for f in free.split(",") if f.strip()]
+    problem = FilterErrorProblem(list(drops), free, guess=guess, signals=signals, sigma=sigma,
+                                 labels=labels, wind=wind, biases=biases, options=fe)
+    prog = FitProgress(progress)
+    t0 = _time.perf_counter()
+    problem.value(problem.x0)
+    compile_seconds = _time.perf_counter() - t0
+    prog.start("filter error", fe.iterations)
+    x, state, iterations, converged = fisher_scoring(problem, problem.x0,
+                                                     iterations=fe.iterations, tol=fe.tol,
+                                                     progress=prog)
+    prog.close()
+    return _result(problem, x, state, iterations, converged,
+                   seconds=_time.perf_counter() - t_start, compile_seconds=compile_seconds)
+
+
+def _covariance(problem: FilterErrorProblem, x, g, F) -> tuple[np.ndarray, np.ndarray]:
+    """``(C, held)``: the covariance ``F^-1`` over the entries not at a bound (NaN rows for
+    the held ones), in internal coordinates."""
+    from .optimizers import jacobi_scale
+    held = (x <= problem.lower) | (x >= problem.upper)
+    free = ~held
+    Ff = F[np.ix_(free, free)]
+    d = jacobi_scale(Ff)
+    As = Ff * np.outer(d, d)
+    w, V = np.linalg.eigh(As)
+    C = np.full_like(F, np.nan)
+    if w[0] > w[-1] * 1e-15 and w[0] > 0:
+        Cf = (V / w) @ V.T * np.outer(d, d)
+        C[np.ix_(free, free)] = Cf
+    return C, held
+
+
+def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, seconds,
+            compile_seconds) -> FilterErrorResult:
+    from .parameters import parameter_scale
+    from .statistics import COND_LIMIT, REL_STD_LIMIT, nrmse_fit
+    nll, g, F, outs = state
+    P = problem.n_phys
+    C, held = _covariance(problem, x, g, F)
+    values = problem.physical(x)
+    D = problem.physical_jacobian(x)
+    C_int = C[:P, :P]
+    if np.all(np.isfinite(C_int)):
+        Cp = D @ C_int @ D.T
+        std = np.sqrt(np.maximum(np.diag(Cp), 0.0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = Cp / np.outer(std, std)
+        corr = np.where(np.isfinite(corr), corr, 0.0)
+        np.fill_diagonal(corr, 1.0)
+        scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
+        Sn = np.linalg.inv(C_int) * np.outer(scale, scale)
+        eig = np.linalg.eigvalsh(0.5 * (Sn + Sn.T))
+        cond = math.inf if eig[0] <= 0 else float(eig[-1] / eig[0])
+        worst = math.inf if eig[0] <= 0 else float(math.sqrt(1.0 / eig[0]))
+    else:
+        Cp = np.full((P, P), np.nan)
+        std = np.full(P, np.nan)
+        corr = np.full((P, P), np.nan)
+        cond = worst = math.inf
+    identifiable = cond <= COND_LIMIT and worst <= REL_STD_LIMIT
+    chi2 = _chi2(outs)
+    n = problem.n_data
+    ok_all = all(math.isfinite(float(o.nll)) for o in outs)
+    fits, noise, nuis, white, filtered = [], [], [], [], []
+    warnings = []
+    for k, (d, o) in enumerate(zip(problem.drops, outs)):
+        p, lay = d.prepared, d.layout
+        b = lay.blocks()
+        z = problem.local(x, k)
+        Cz = C[np.ix_(d.columns, d.columns)]
+        chans = channels(lay.names)
+        mask = np.asarray(o.mask, bool)
+        nu = np.asarray(o.innovations)
+        chi2_k = float(np.einsum("km,km->", nu, np.linalg.solve(o.S, nu[..., None])[..., 0]))
+        measured, predicted, resid, rms, pct = {}, {}, {}, {}, {}
+        start = 0
+        for name in lay.names:
+            c = len(channels([name]))
+            sl = slice(start, start + c)
+            start += c
+            y = p.values(name)
+            r = np.where(mask[:, sl], nu[:, sl], np.nan)
+            yhat = np.asarray(o.y_pred)[:, sl]
+            if name in lay.biased:
+                yhat = yhat + z[b[f"{name}_bias"]]
+            if y.ndim == 1:
+                r, yhat = r[:, 0], yhat[:, 0]
+            measured[name], predicted[name], resid[name] = y, yhat, r
+            fin = np.isfinite(r)
+            rms[name] = float(np.sqrt(np.mean(r[fin] ** 2))) if fin.any() else math.nan
+            pct[name] = nrmse_fit(y, r)
+        wind_ned = (z[b["wind"]] if lay.wind else np.asarray(p.system.wind_ned, np.float64))
+        noise_k = {}
+        for gi, (gname, idx) in enumerate(lay.groups):
+            j = b["noise"].start + gi
+            v = math.exp(z[j])
+            s_log = math.sqrt(Cz[j, j]) if np.isfinite(Cz[j, j]) else math.nan
+            noise_k[gname] = {"value": v, "std": v * s_log, "units": noise_units(lay.noise_model, idx[0]),
+                              "components": [(FORCE_NAMES if lay.noise_model == "force"
+                                              else ERROR_STATE_NAMES)[i] for i in idx]}
+        nuis_k = {}
+        for j in range(b["noise"].stop, lay.size):
+            s = math.sqrt(Cz[j, j]) if np.isfinite(Cz[j, j]) else math.nan
+            if j in range(b["force_time"].start, b["force_time"].stop):
+                v = math.exp(z[j])     # a log coordinate
+                nuis_k[d.labels[j]] = {"value": v, "std": v * s, "units": "s"}
+            else:
+                nuis_k[d.labels[j]] = {"value": float(z[j]), "std": s}
+        w = whiteness(nu, np.asarray(o.S), mask)
+        white_k = {channel_label(ch): {key: float(w[key][i]) for key in
+                                       ("lag1", "ljung_box", "p_value", "mean", "std")}
+                   | {"n": int(w["n"][i])} for i, ch in enumerate(chans)}
+        white_k["lags"] = int(w["lags"])
+        bad = [f"{ch} {v['lag1']:+.2f}" for ch, v in white_k.items() if ch != "lags"
+               and abs(v["lag1"]) > WHITE_LAG1 / math.sqrt(max(v["n"], 1))]
+        if bad:
+            warnings.append(f"{p.label}: innovations not white (lag-1 autocorrelation "
+                            f"{', '.join(bad)}; white: |.| < {WHITE_LAG1:g}/sqrt(n)): model "
+                            f"error, or a noise model that misses the turbulence's spectrum")
+        if lay.noise_model == "markov":
+            j = b["force_time"].start
+            if z[j] <= d.lower[j]:
+                warnings.append(f"{p.label}: the random force's correlation time is at its "
+                                f"lower bound ({math.exp(z[j]):.3g} s, two integration steps): "
+                                f"the force looks white at this sample rate; "
+                                f"noise_model='force' models that better")
+        notes = list(p.notes) + [
+            "filter-error method: predicted = one-step predictions, residuals = innovations"]
+        fits.append(DropFit(label=p.label, file=p.file, names=lay.names, rms=rms,
+                            fit_percent=pct, chi2=chi2_k, n=int(mask.sum()),
+                            initial_state=np.asarray(o.x_filt[0][:13]),
+                            initial_from=p.initial_from, wind_ned=np.asarray(wind_ned),
+                            wind_fitted=lay.wind, time=p.time, measured=measured,
+                            predicted=predicted, residuals=resid,
+                            sigma={nm: p.sigma[nm].tolist() if p.sigma[nm].size > 1
+                                   else float(p.sigma[nm][0]) for nm in lay.names},
+                            ok=bool(math.isfinite(float(o.nll))), notes=notes))
+        noise.append(noise_k)
+        nuis.append(nuis_k)
+        white.append(white_k)
+        filtered.append(np.asarray(o.x_filt))
+    if not ok_all:
+        warnings.insert(0, "the filter fails on some drop at the estimate")
+    if not identifiable:
+        warnings.append(f"not identifiable: the free set {', '.join(problem.names)} "
+                        f"(Fisher-information condition number {cond:.3g}, worst relative "
+                        f"standard deviation {worst:.3g})")
+    if not converged:
+        warnings.append("the Fisher-scoring iteration did not converge")
+    names = problem.names
+    return FilterErrorResult(
+        names=list(names), values={k: values[k] for k in names},
+        std={k: float(s) for k, s in zip(names, std)}, covariance=Cp, correlation=corr,
+        guess=dict(problem.guess), cost=chi2, n=n, n_parameters=problem.n_x,
+        chi2_per_n=chi2 / max(n, 1), reduced_chi2=chi2 / max(n - problem.n_x, 1),
+        condition_number=cond, identifiable=identifiable,
+        converged=bool(converged and ok_all), warnings=warnings, drops=fits,
+        stages=[{"method": "filter_error", "iterations": int(iterations),
+                 "evaluations": problem.evaluations, "nll": float(nll), "chi2": chi2,
+                 "chi2_per_n": chi2 / max(n, 1), "parameters": values, "seconds": seconds}],
+        starts=[], scan=[], tried=[], evaluations=problem.evaluations, seconds=seconds,
+        compile_seconds=compile_seconds, x=x, nll=float(nll), process_noise=noise,
+        nuisance=nuis, whiteness=white, filtered=filtered)
