@@ -21,6 +21,9 @@ The fit (:func:`identify`), by concept:
 - :mod:`fit.statistics`: covariance, identifiability, per-drop fits.
 - :mod:`fit.result`: :class:`FitResult` and :class:`DropFit`, their JSON and summary.
 - :mod:`fit.identify`: the procedure (scan, multi-start, horizon continuation).
+- :mod:`fit.kalman` and :mod:`fit.filter_error`: for drops in turbulence, an extended Kalman
+  filter and the filter-error method on it (``FitOptions(process_noise=True)``:
+  :class:`FilterErrorOptions`, :class:`FilterErrorResult`).
 - :mod:`fit.plots`, :mod:`fit.cli` and :mod:`fit.fit_command`: figures and ``paradyn-fit``.
 
 float64 is the caller's choice (``jax.config.update("jax_enable_x64", True)``); importing this
@@ -34,6 +37,8 @@ from .droptest import read_droptest as read_droptest
 from .droptest import write_droptest as write_droptest
 from .errors import DropTestError as DropTestError
 from .errors import FitError as FitError
+from .filter_error import FilterErrorOptions as FilterErrorOptions
+from .filter_error import FilterErrorResult as FilterErrorResult
 from .identify import identify as identify
 from .options import FitOptions as FitOptions
 from .result import DropFit as DropFit
@@ -48,4 +53,4 @@ from .synth import synthesize as synthesize
 __all__ = ["identify", "FitOptions", "FitResult", "DropFit", "FitError", "DropTest", "Signal",
            "ExtraSignal", "read_droptest", "write_droptest", "DropTestError", "KNOWN_SIGNALS",
            "WRAPPED_SIGNALS", "DEFAULT_SIGMA", "model_signals", "signal_residual",
-           "synthesize"]
+           "synthesize", "FilterErrorOptions", "FilterErrorResult"]

@@ -84,6 +84,11 @@ def register_fit_arguments(parser) -> None:
     parser.add_argument("--no-scan", action="store_true",
                         help="start from the first guess only, without the first-horizon "
                              "scan of the search box")
+    parser.add_argument("--process-noise", action="store_true",
+                        help="fit by the filter-error method (an extended Kalman filter with "
+                             "an estimated random force and moment as process noise, "
+                             "fit.filter_error) for drops in turbulence; default: the "
+                             "output-error method, for calm air")
     add_solver_args(parser, FIT)     # --rtol --atol --solver --max-steps --pcoeff --icoeff
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
@@ -127,7 +132,8 @@ def run_fit(args) -> int:
                          time_offset=args.time_offset, yaw_starts=args.yaw_starts,
                          first_horizon=args.horizon, growth=args.growth, method=args.method,
                          starts=args.starts, scan=not args.no_scan,
-                         solver_config=solver_config(args))
+                         solver_config=solver_config(args),
+                         process_noise=args.process_noise)
     drops = [read_droptest(p) for p in args.files]       # DropTestError: one line, exit 2
     result = identify(drops, free, options=options, guess=guess or None, signals=signals,
                       sigma=sigma or None, progress=not args.quiet,

@@ -209,6 +209,11 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
     options = fold_legacy(options, legacy, "identify")
     if isinstance(free, str):
         free = [f.strip() for f in free.split(",") if f.strip()]
+    if options.process_noise:       # turbulence: the filter-error method, fit.filter_error
+        from .filter_error import identify_filter_error
+        return identify_filter_error(drops, free, options=options, guess=guess,
+                                     signals=signals, sigma=sigma, labels=labels,
+                                     progress=progress)
     problem = Problem(list(drops), free, guess=guess, signals=signals, sigma=sigma,
                       wind=options.wind, refine_initial=options.refine_initial,
                       gyro_bias=options.gyro_bias, accel_bias=options.accel_bias,

@@ -87,6 +87,12 @@ class FitOptions:
         solver_config: the :class:`paradyn_jax.SolverConfig` of the simulations (default
             :data:`paradyn_jax.solver_config.FIT`: Tsit5, rtol 1e-6, atol 1e-8, 20 000
             steps); the residuals solve it in forward mode whatever its adjoint.
+        process_noise: fit by the filter-error method instead (:mod:`fit.filter_error`: an
+            extended Kalman filter with an estimated random force as process noise, for drops
+            in turbulence); of the settings above it reads ``wind``, ``gyro_bias`` and
+            ``accel_bias`` (default False: the output-error method, for calm air).
+        filter_error: the :class:`fit.filter_error.FilterErrorOptions` of that method
+            (default ``None``: its defaults).
 
     Raises:
         FitError: a setting out of its range, naming it.
@@ -115,13 +121,15 @@ class FitOptions:
     starts: int = 2
     restart_chi2: float = 2.0
     solver_config: SolverConfig = FIT
+    process_noise: bool = False
+    filter_error: Any = None
 
     def __post_init__(self):
         set_ = object.__setattr__
         if self.method not in ("lbfgs", "lm"):
             raise FitError(f"method: must be 'lbfgs' or 'lm', got {self.method!r}")
         for name in ("wind", "refine_initial", "scan", "gyro_bias", "accel_bias",
-                     "time_offset"):
+                     "time_offset", "process_noise"):
             set_(self, name, bool(getattr(self, name)))
         for name in ("first_horizon", "stage_tol", "tol", "restart_chi2", "growth_limit",
                      "min_horizon_step"):
@@ -143,6 +151,11 @@ class FitOptions:
         if not isinstance(self.solver_config, SolverConfig):
             raise FitError(f"solver_config: must be a paradyn_jax.SolverConfig, got "
                            f"{type(self.solver_config).__name__}")
+        if self.filter_error is not None:
+            from .filter_error import FilterErrorOptions
+            if not isinstance(self.filter_error, FilterErrorOptions):
+                raise FitError(f"filter_error: must be a fit.filter_error.FilterErrorOptions, "
+                               f"got {type(self.filter_error).__name__}")
 
     def replace(self, **changes) -> "FitOptions":
         """A copy with the named settings changed (checked as on construction)."""
