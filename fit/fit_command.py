@@ -73,7 +73,7 @@ def register_fit_arguments(parser) -> None:
                                           f"{_DEFAULTS.first_horizon:g})")
     parser.add_argument("--growth", type=float, default=_DEFAULTS.growth,
                         help=f"horizon growth factor per stage (default {_DEFAULTS.growth:g})")
-    parser.add_argument("--method", choices=("lbfgs", "lm"), default=_DEFAULTS.method,
+    parser.add_argument("--method", choices=("lm", "lbfgs"), default=_DEFAULTS.method,
                         help=f"optimiser of the continuation stages (default "
                              f"{_DEFAULTS.method}; lbfgs: optax L-BFGS then "
                              "Levenberg-Marquardt; the final polish is always "

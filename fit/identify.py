@@ -32,8 +32,8 @@ over 5 s, ``mu11`` and ``mu33`` are so correlated that a local method started fa
    the covariance; if the reduced chi2 is still poor, steps 3-4 are repeated from the other
    first-stage results and the best fit is kept.
 
-Each stage before the last runs L-BFGS then a short Levenberg-Marquardt run
-(:mod:`fit.optimizers`); the statistics at the optimum are those of :mod:`fit.statistics`.
+Each stage before the last runs Levenberg-Marquardt to ``stage_tol`` (with
+``method="lbfgs"``, L-BFGS first; :mod:`fit.optimizers`); the statistics at the optimum are those of :mod:`fit.statistics`.
 The settings are one :class:`fit.FitOptions`.
 """
 
@@ -169,8 +169,9 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
     1. **scan**: the cost over the first horizon ``T_1`` at the first guess and at a grid of
        the free parameters over a search box (:data:`fit.options.SEARCH_BOX`), nuisance
        parameters at their start estimates;
-    2. **first stage, multi-start**: from the ``starts`` best scan points, L-BFGS and
-       Levenberg-Marquardt over ``T_1``; the best result goes on;
+    2. **first stage, multi-start**: from the ``starts`` best scan points,
+       Levenberg-Marquardt (``method="lbfgs"``: L-BFGS first) over ``T_1``; the best result
+       goes on;
     3. **continuation**: horizons ``T_1 growth^k`` up to the whole record, each stage
        warm-started from the last;
     4. **polish**: Levenberg-Marquardt on the whole record to ``tol``, whose Gauss-Newton

@@ -67,9 +67,15 @@ class FitOptions:
             chi2/n at the current estimate exceeds ``max(growth_limit q, q + 1)`` (``q`` the
             chi2/n at the end of the last stage), the midpoint horizon is inserted first,
             down to steps of ``min_horizon_step`` s (defaults 2 and 1 s).
-        method: the optimiser of the stages before the last: ``"lbfgs"`` (``optax.lbfgs``,
-            preconditioned, then Levenberg-Marquardt; the default) or ``"lm"``
-            (Levenberg-Marquardt only).
+        method: the optimiser of the stages before the last: ``"lm"`` (Levenberg-Marquardt
+            only; the default) or ``"lbfgs"`` (``optax.lbfgs``, preconditioned, then
+            Levenberg-Marquardt). Levenberg-Marquardt is the default since 0.2: on the three
+            attitude drops of ``data/drops`` it gives the same estimates in 67 evaluations
+            against L-BFGS's 101, and on drops measured by an inertial unit and a GPS, whose
+            lateral motion is unstable (the tilt columns of the Jacobian grow by 1e7 over
+            40 s), the L-BFGS line searches leave the basin of the truth where
+            Levenberg-Marquardt's damped steps keep it (3 drops of 40 s: 72 evaluations and the
+            global minimum, against 265 and a local one).
         lbfgs_iterations, stage_lm_iterations: the most iterations of L-BFGS and then of
             Levenberg-Marquardt on each horizon before the last (defaults 12 and 15).
         stage_tol: a stage ends when the Gauss-Newton step would lower chi2 by less than this
@@ -109,7 +115,7 @@ class FitOptions:
     growth: float = 2.0
     growth_limit: float = 2.0
     min_horizon_step: float = 1.0
-    method: str = "lbfgs"
+    method: str = "lm"
     lbfgs_iterations: int = 12
     stage_lm_iterations: int = 15
     stage_tol: float = 1.0

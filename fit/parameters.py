@@ -17,8 +17,15 @@ admissible set (see :class:`ParameterSpec`):
 - everything else (``Cmq``, ``z_cp``, body ``z``): the value itself.
 
 Per drop the 22 nuisance entries (:data:`NUISANCE_NAMES`) are: a rotation ``delta`` (3, rad,
-body axes) of the initial attitude from a reference quaternion ``q_ref``,
-``q0 = q_ref (x) (1, delta/2) / |.|`` (:func:`paradyn_jax.kinematics.small_rotation`); the
+**NED axes**) of the initial attitude from a reference quaternion ``q_ref``: a tilt about the
+horizontal axes N, E by ``(delta_N, delta_E)``, then a turn by ``delta_D`` about the vertical,
+``q0 = yaw(delta_D) (x) tilt(delta_N, delta_E) (x) q_ref`` (:func:`earth_rotation`). The
+yaw goes last so that ``delta_D`` is exactly a rotation of the whole drop about the vertical,
+whatever the tilt: a symmetry of the motion relative to the air, whose column of the
+Jacobian carries only what the GPS sees. It is kept apart from the tilt, whose sensitivity
+grows with an unstable lateral mode (a flat circular canopy, unstable at alpha = 0: over
+40 s the tilt columns grow to 1e7 times the yaw's, and a yaw change in body axes, or a sum of
+rotation vectors, moves the tilt at second order, which the growth amplifies); the
 initial body rates (p, q, r) (3, rad/s); the initial air-relative velocity of O in body axes
 (u, v, w) (3, m/s); the initial position of O, NED (3, m); the steady wind, NED (3, m/s); the
 constant bias of the rate gyro (3, rad/s, body axes) and of the accelerometer (3, m/s^2, body
@@ -45,7 +52,7 @@ import numpy as np
 from .errors import FitError
 
 #: Names of the per-drop nuisance entries, in their order in a drop's nuisance vector.
-NUISANCE_NAMES = ("att_x", "att_y", "att_z", "p0", "q0", "r0", "u0", "v0", "w0",
+NUISANCE_NAMES = ("att_n", "att_e", "att_d", "p0", "q0", "r0", "u0", "v0", "w0",
                   "x0", "y0", "z0", "wind_n", "wind_e", "wind_d",
                   "gyro_bias_x", "gyro_bias_y", "gyro_bias_z",
                   "accel_bias_x", "accel_bias_y", "accel_bias_z", "time_offset")
@@ -229,6 +236,21 @@ def initial_state_from_nuisance(eta, q_ref):
     (:data:`NUISANCE_SIZE`,) and the
     reference attitude ``q_ref`` (4,): ``(u, v, w, p, q, r, q0..q3, x, y, z)``."""
     import jax.numpy as jnp
-    from paradyn_jax.kinematics import small_rotation
-    q = small_rotation(q_ref, 0.5 * eta[ATT])
+    q = earth_rotation(q_ref, 0.5 * eta[ATT])
     return jnp.concatenate([eta[VEL], eta[RATES], q, eta[POS]])
+
+
+def earth_rotation(q_ref, half_angles):
+    """The attitude ``q_ref`` (body -> NED) tilted about the horizontal NED axes by the
+    half-angles ``(e_N, e_E)``, then turned about the vertical by the half-angle ``e_D``
+    (rad; ``half_angles`` (3,)): ``(1, 0, 0, e_D) (x) (1, e_N, e_E, 0) (x) q_ref``, each
+    factor normalised (a rotation by ``2 atan(e)``)."""
+    import jax.numpy as jnp
+    from paradyn_jax.kinematics import quaternion_multiply
+    e = half_angles
+    one, zero = jnp.ones((1,), e.dtype), jnp.zeros((1,), e.dtype)
+    tilt = jnp.concatenate([one, e[0:2], zero])
+    yaw = jnp.concatenate([one, zero, zero, e[2:3]])
+    q = quaternion_multiply(tilt / jnp.sqrt(jnp.sum(tilt**2)), jnp.asarray(q_ref, e.dtype))
+    q = quaternion_multiply(yaw / jnp.sqrt(jnp.sum(yaw**2)), q)
+    return q / jnp.sqrt(jnp.sum(q**2))

@@ -29,11 +29,13 @@ How the prediction is built from the nuisance (:func:`predict`):
   around each sample, a polynomial in ``tau`` (smooth, so Gauss-Newton sees a smooth cost).
 
 The residuals and their Jacobian are computed together by forward-mode differentiation in
-two steps, one ``lax.map`` over the drops that share a system structure: ``jax.jacfwd``
+three steps, one ``lax.map`` over the drops that share a system structure: ``jax.jacfwd``
 through the solve (``diffrax.ForwardMode``) over the physical and dynamic-nuisance columns
-only gives the states and their sensitivities ``dY``; then ``jax.jacfwd`` of the prediction
-at the linearised states ``Y + dY c`` over every local column (the wind, position, biases and
-time offset never go through the solve). A drop only depends on the shared parameters and on
+only gives the states and their sensitivities ``dY``; ``jax.jacfwd`` of the model's signals
+(:func:`model_part`: the vector field for ``accel``) at the linearised states ``Y + dY c``
+over the same columns; then ``jax.jacfwd`` of the cheap rest (:func:`finish`: wind, position,
+biases, time offset, weights) over every local column. The wind, position, biases and time
+offset never go through the solve or the vector field. A drop only depends on the shared parameters and on
 its own nuisance entries, so each drop's Jacobian has ``P + (its free nuisance)`` columns,
 scattered into the global one. The horizon ``T`` (s from each drop's first sample) is a traced
 argument: samples after ``t_0 + T`` get weight 0 and the simulation stops at ``t_0 + T``, so
@@ -122,18 +124,29 @@ def time_shift(t, y, tau):
     return jnp.where(ok, l0 * y0 + l1 * y1 + l2 * y2, y)
 
 
-def predict(layout: Layout, names: tuple, shift: bool, z, ys, data, system) -> dict:
-    """The predicted signals (name -> (N,) / (N, 3)) of one drop from the states ``ys`` of
-    :func:`simulate_drop` and the full local vector ``z`` (see the module docstring)."""
+def model_part(layout: Layout, names: tuple, z, ys, data, system) -> dict:
+    """The signals of the states ``ys`` of :func:`simulate_drop` at the physical
+    coordinates ``z[:P]``, before the prediction-only nuisance: positions relative to the
+    start in still air, ground velocity without wind, inertial signals without bias or
+    shift (:func:`fit.signals.model_signals`; the accelerometer at the file's
+    ``sensor_position``)."""
     import paradyn_jax as pj
-    P = layout.n_phys
-    system, _ = apply_physical(system, layout.specs, z[:P])
-    eta = z[P:]
-    system = pj.replace(system, wind_ned=eta[WIND])
+    system, _ = apply_physical(system, layout.specs, z[:layout.n_phys])
+    system = pj.replace(system, wind_ned=jnp.zeros(3, z.dtype))
+    return dict(model_signals(system, ys, names, sensor_position=data["sensor"]))
+
+
+def finish(layout: Layout, shift: bool, z, base: dict, data) -> dict:
+    """The predicted signals from :func:`model_part`'s ``base`` and the nuisance
+    ``z[P:]``: position ``x0 + (displacement) + W (t - t0)``, ground velocity ``+ W``,
+    the inertial signals shifted by the time offset (when ``shift``) and biased."""
+    eta = z[layout.n_phys:]
     t = data["time"]
-    pos = ys[:, 10:13] + eta[POS] + (t - t[0])[:, None] * eta[WIND]
-    ys = ys.at[:, 10:13].set(pos)
-    pred = dict(model_signals(system, ys, names, sensor_position=data["sensor"]))
+    pred = dict(base)
+    if "pos_ned" in pred:
+        pred["pos_ned"] = pred["pos_ned"] + eta[POS] + (t - t[0])[:, None] * eta[WIND]
+    if "vel_ned" in pred:
+        pred["vel_ned"] = pred["vel_ned"] + eta[WIND]
     for name in INERTIAL_SIGNALS:
         if name in pred:
             y = pred[name]
@@ -141,6 +154,13 @@ def predict(layout: Layout, names: tuple, shift: bool, z, ys, data, system) -> d
                 y = time_shift(t, y, eta[TIME_OFFSET][0])
             pred[name] = y + eta[_BIAS[name]]
     return pred
+
+
+def predict(layout: Layout, names: tuple, shift: bool, z, ys, data, system) -> dict:
+    """The predicted signals (name -> (N,) / (N, 3)) of one drop from the states ``ys`` of
+    :func:`simulate_drop` and the full local vector ``z`` (see the module docstring):
+    :func:`finish` of :func:`model_part`."""
+    return finish(layout, shift, z, model_part(layout, names, z, ys, data, system), data)
 
 
 def weighted_residuals(names: tuple, pred: dict, data, horizon):
@@ -203,10 +223,15 @@ def group_residuals(layout: Layout, config, gi: int, arrays, x_ext, horizon, jac
         dY, (ys, ok) = jax.jacfwd(sim, has_aux=True)(jnp.zeros(Ld, z.dtype))   # (N, 13, Ld)
         dY = jnp.where(jnp.isfinite(dY), dY, 0.0)
 
+        def model(cd):
+            base = model_part(layout, names, z + Bd @ cd, ys + dY @ cd, d, system)
+            return base, base
+        dbase, base = jax.jacfwd(model, has_aux=True)(jnp.zeros(Ld, z.dtype))
+
         def out(c):
             cd, cs = c[:Ld], c[Ld:]
-            zz = z + Bd @ cd + Bs @ cs
-            pred = predict(layout, names, shift, zz, ys + dY @ cd, d, system)
+            pred = finish(layout, shift, z + Bd @ cd + Bs @ cs,
+                          {k: base[k] + dbase[k] @ cd for k in base}, d)
             r, used = weighted_residuals(names, pred, d, horizon)
             return r, (r, used, pred)
         J, (r, used, pred) = jax.jacfwd(out, has_aux=True)(jnp.zeros(Ld + Ls, z.dtype))

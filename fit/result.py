@@ -33,8 +33,8 @@ class DropFit:
             lists of 3 for a (N, 3) signal).
         nuisance: name (:data:`fit.parameters.NUISANCE_NAMES`) -> ``{"value", "std",
             "units"}`` for each fitted nuisance entry (the initial attitude as a rotation
-            from the start, rad, body axes; rates, velocity, position, wind, the ``gyro`` and
-            ``accel`` biases, the time offset).
+            from the start, rad, NED axes, ``att_d`` a yaw change; rates, velocity,
+            position, wind, the ``gyro`` and ``accel`` biases, the time offset).
     """
 
     label: str
@@ -229,7 +229,7 @@ class FitResult:
 
 #: How the nuisance entries are grouped in the summary: (label, names, scale, units shown).
 _NUISANCE_GROUPS = (
-    ("attitude", ("att_x", "att_y", "att_z"), 180.0 / math.pi, "deg"),
+    ("attitude", ("att_n", "att_e", "att_d"), 180.0 / math.pi, "deg"),
     ("rates", ("p0", "q0", "r0"), 1.0, "rad/s"),
     ("velocity", ("u0", "v0", "w0"), 1.0, "m/s"),
     ("position", ("x0", "y0", "z0"), 1.0, "m"),

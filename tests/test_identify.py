@@ -57,7 +57,9 @@ def fit_a(drop_a):
 
 @pytest.fixture(scope="module")
 def fit_a_far(drop_a):
-    return identify([drop_a], ["mu11", "mu33"], guess=FAR)
+    """From far away, with the L-BFGS stages (the default is Levenberg-Marquardt only)."""
+    return identify([drop_a], ["mu11", "mu33"], guess=FAR,
+                    options=FitOptions(method="lbfgs"))
 
 
 @pytest.fixture(scope="module")
@@ -218,11 +220,13 @@ def test_options_defaults_checks_and_first_release_keywords():
     from fit.options import fold_legacy
     defaults = FitOptions()
     assert (defaults.first_horizon, defaults.growth, defaults.method, defaults.starts,
-            defaults.tol, defaults.stage_tol, defaults.scan) == (5.0, 2.0, "lbfgs", 2, 0.05,
+            defaults.tol, defaults.stage_tol, defaults.scan) == (5.0, 2.0, "lm", 2, 0.05,
                                                                   1.0, True)
+    assert (defaults.gyro_bias, defaults.accel_bias, defaults.time_offset,
+            defaults.yaw_starts) == (True, True, False, 4)
     assert defaults.solver_config is FIT
     for bad in (dict(method="newton"), dict(growth=1.0), dict(starts=0), dict(tol=-1.0),
-                dict(lm_iterations=2.5), dict(search={"mu11": (1.0, 0.1)}),
+                dict(lm_iterations=2.5), dict(search={"mu11": (1.0, 0.1)}), dict(yaw_starts=0),
                 dict(solver_config="tsit5")):
         with pytest.raises(FitError):
             FitOptions(**bad)
