@@ -94,6 +94,12 @@ DEFAULT_NOISE_GUESS = {"force": 1e3, "moment": 1e4,                      # N^2/s
                        "velocity": 0.05, "rate": 0.005,                  # m^2/s^3, rad^2/s^3
                        "attitude": 1e-5, "position": 1e-3}               # rad^2/s, m^2/s
 
+#: First guesses of particular groups (the defaults' axial moment and axial rate): an
+#: axisymmetric canopy feels little gust torque about its axis, and a density started small
+#: grows in a few steps where the data need it, while one started too large shrinks only a
+#: factor of a few per step (the likelihood is flat there).
+DEFAULT_GROUP_GUESS = {"moment_axial": 1.0, "rate_axial": 1e-6}
+
 #: The densities stay within these factors of their first guess: a density at the lower
 #: bound means that component needs no noise; it is then held fixed in the covariance.
 NOISE_BOUNDS = (1e-10, 1e6)
@@ -153,9 +159,9 @@ class FilterErrorOptions:
             ``F_x F_y F_z M_x M_y M_z`` (0-5) for ``"force"``, of the error state
             (:data:`fit.kalman.ERROR_STATE_NAMES`, 0-11) for ``"state"`` (default
             :data:`DEFAULT_NOISE_GROUPS` or :data:`STATE_NOISE_GROUPS`).
-        noise_guess: name -> first-guess density (default by kind,
-            :data:`DEFAULT_NOISE_GUESS`); the estimate stays within :data:`NOISE_BOUNDS`
-            times it.
+        noise_guess: name -> first-guess density (default :data:`DEFAULT_GROUP_GUESS`, else
+            by kind, :data:`DEFAULT_NOISE_GUESS`); the estimate stays within
+            :data:`NOISE_BOUNDS` times it.
         initial_std: the prior's standard deviations of an estimated start: velocity (m/s),
             rates (rad/s), attitude (rad), position (m) (default 1, 0.1, 0.1, 2).
         known_initial_std: the same for a start the file gives (default 0.01, 0.001, 0.001,
@@ -235,6 +241,8 @@ class FilterErrorOptions:
         """The first-guess density of a noise group."""
         if self.noise_guess and group in self.noise_guess:
             return float(self.noise_guess[group])
+        if group in DEFAULT_GROUP_GUESS:
+            return DEFAULT_GROUP_GUESS[group]
         return DEFAULT_NOISE_GUESS[_kind(self.noise_model, dict(self.noise_groups)[group][0])]
 
 
@@ -401,9 +409,9 @@ class FilterErrorProblem:
                  labels: Sequence[str] | None = None, wind: bool = False,
                  biases: Iterable[str] = BIASED_SIGNALS,
                  options: FilterErrorOptions | None = None):
+        from paradyn_jax.system import value as system_value
         from .parameters import ParameterSpec, physical_to_internal
         from .prepare import PreparedDrop, prepare_drop
-        from paradyn_jax.system import value as system_value
         if not jax.config.jax_enable_x64:
             raise FitError("the fit computes in float64: call "
                            "jax.config.update('jax_enable_x64', True) first")
@@ -792,7 +800,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
     from .statistics import COND_LIMIT, REL_STD_LIMIT, nrmse_fit
     nll, g, F, outs = state
     P = problem.n_phys
-    C, held = _covariance(problem, x, g, F)
+    C, _ = _covariance(problem, x, g, F)
     values = problem.physical(x)
     D = problem.physical_jacobian(x)
     C_int = C[:P, :P]

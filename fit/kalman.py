@@ -141,7 +141,8 @@ def flow(f: Callable, t0, t1, x: Array, args, substeps: int = 1, tableau=None) -
         if tableau is None:
             return rk4_step(f, t, x, h, args)
         from paradyn_jax.runge_kutta import explicit_step
-        rhs = lambda tt, yy: f(tt, yy, args)   # noqa: E731
+        def rhs(tt, yy):
+            return f(tt, yy, args)
         return explicit_step(tableau, rhs, t, x, rhs(t, x), h)[0]
     return jax.lax.fori_loop(0, substeps, body, x)
 
@@ -382,7 +383,7 @@ def parachute_measurement(names: Sequence[str]) -> Callable:
     names = check_names(names)
 
     def h(x, args):
-        prepared, force_time, system, sensor_position = args
+        _, force_time, system, sensor_position = args
         dy = None
         if "accel" in names:
             dy = (parachute_vector_field(0.0, x, args) if force_time is None

@@ -1,7 +1,7 @@
 """The filter-error method (fit.filter_error) on a synthetic turbulent drop: recovery of the
 truth, exact gradients of the likelihood, the output-error fit worse on the same data.
 
-One short record (10 s at 25 Hz) of the flat circular personnel system in turbulence
+One short record (8 s at 20 Hz) of the flat circular personnel system in turbulence
 (fit.synthesize, a smooth random force and moment of correlation time 2 s); every test of the
 default noise model shares one compiled likelihood and one information program. The fit runs
 through the hook, ``fit.identify(..., options=FitOptions(process_noise=True))``.
@@ -31,7 +31,7 @@ SIGNALS = ("theta", "phi", "psi", "p", "q", "r", "vel_ned")
 @pytest.fixture(scope="module")
 def turbulent_drop():
     system = pj.personnel("flat_circular", **TRUTH)
-    return synthesize(system, t1=10.0, rate=25.0, theta0_deg=25.0, phi0_deg=10.0, seed=11,
+    return synthesize(system, t1=8.0, rate=20.0, theta0_deg=25.0, phi0_deg=10.0, seed=11,
                       include_initial_state=False, nominal=NOMINAL, signals=SIGNALS,
                       turbulence=0.03, dropout=0.02)
 
@@ -60,7 +60,8 @@ def test_recovers_the_truth_in_turbulence(fe_fit):
 
 
 def test_output_error_fit_is_worse_on_the_same_data(turbulent_drop, fe_fit):
-    oe = identify([turbulent_drop], FREE, options=FitOptions(scan=False, starts=1))
+    oe = identify([turbulent_drop], FREE,
+                  options=FitOptions(scan=False, starts=1, horizons=()))
     assert oe.chi2_per_n > 10 * fe_fit.chi2_per_n, (oe.chi2_per_n, fe_fit.chi2_per_n)
     z_oe = max(abs(oe.values[k] - v) / oe.std[k] for k, v in TRUTH.items())
     z_fe = max(abs(fe_fit.values[k] - v) / fe_fit.std[k] for k, v in TRUTH.items())

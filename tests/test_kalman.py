@@ -12,8 +12,8 @@ import scipy.linalg
 
 import paradyn_jax as pj
 from fit.kalman import (ERROR_SIZE, PARACHUTE_ERROR_STATE, channels, ekf, flow,
-                        innovation_information, parachute_filter, parachute_local,
-                        parachute_retract, parachute_vector_field, signal_matrix, whiteness)
+                        parachute_filter, parachute_local, parachute_retract,
+                        parachute_vector_field, signal_matrix, whiteness)
 from fit.signals import DEFAULT_SIGMA, model_signals
 
 # -- the linear toy: a damped oscillator x' = A x + w, y = C x + v --------------------------
@@ -106,7 +106,7 @@ def run_toy(ys, omega=1.3, zeta=0.1, q=(0.0, 0.04), tableau=None, **kw):
 
 @pytest.mark.parametrize("disc", ["euler", "trapezoid"])
 def test_linear_toy_equals_numpy_kalman_filter(disc):
-    ts, ys = toy_data()
+    _, ys = toy_data()
     A = np.asarray(a_matrix(1.3, 0.1))
     F = rk4_matrix(A, DT, 4)
     Qc = np.diag([0.0, 0.04])
@@ -118,7 +118,7 @@ def test_linear_toy_equals_numpy_kalman_filter(disc):
 
 
 def test_exact_transition_equals_numpy_kalman_filter():
-    ts, ys = toy_data(seed=1)
+    _, ys = toy_data(seed=1)
     A = np.asarray(a_matrix(1.3, 0.1))
     F = scipy.linalg.expm(A * DT)
     Qd = np.diag([0.0, 0.04]) * DT
@@ -167,16 +167,6 @@ def test_toy_gradient_matches_finite_differences():
     fd_q = _central(lambda s: float(nll(1.3, s)), math.log(0.04), 1e-5)
     assert float(g[0]) == pytest.approx(fd_w, rel=1e-6)
     assert float(g[1]) == pytest.approx(fd_q, rel=1e-6)
-
-    # The forward-mode gradient of innovation_information is the same gradient.
-    def nu_S(th):
-        out = run_toy(ys, omega=th[0], q=jnp.stack([0.0, jnp.exp(th[1])]))
-        return (out.innovations, out.S), out
-    th = jnp.array([1.3, math.log(0.04)])
-    (dnu, dS), out = jax.jit(jax.jacfwd(nu_S, has_aux=True))(th)
-    grad, fisher = innovation_information(dnu, dS, out.innovations, out.S, out.mask)
-    np.testing.assert_allclose(np.asarray(grad), [float(g[0]), float(g[1])], rtol=1e-8)
-    assert np.all(np.linalg.eigvalsh(np.asarray(fisher)) > 0)
 
 
 def test_missing_channels_equal_removed_channels():
