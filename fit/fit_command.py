@@ -93,6 +93,19 @@ def register_fit_arguments(parser) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
 
+def options_from_args(args) -> FitOptions:
+    """The :class:`fit.FitOptions` of the flags of :func:`register_fit_arguments` (the
+    solver flags into its :class:`paradyn_jax.SolverConfig`)."""
+    return FitOptions(wind=args.wind, refine_initial=args.refine_initial,
+                      gyro_bias=not (args.no_biases or args.no_gyro_bias),
+                      accel_bias=not (args.no_biases or args.no_accel_bias),
+                      time_offset=args.time_offset, yaw_starts=args.yaw_starts,
+                      first_horizon=args.horizon, growth=args.growth, method=args.method,
+                      starts=args.starts, scan=not args.no_scan,
+                      solver_config=solver_config(args),
+                      process_noise=args.process_noise)
+
+
 def run_fit(args) -> int:
     """Run the fit of ``args`` (from :func:`register_fit_arguments`); returns the exit
     status (0, with warnings on stderr when the fit is poor or not identifiable)."""
@@ -126,14 +139,7 @@ def run_fit(args) -> int:
         if isinstance(value, tuple):
             raise CommandError(f"--guess {name}: must be one number, got {len(value)}")
     sigma = parse_assignments(args.sigma, "--sigma")
-    options = FitOptions(wind=args.wind, refine_initial=args.refine_initial,
-                         gyro_bias=not (args.no_biases or args.no_gyro_bias),
-                         accel_bias=not (args.no_biases or args.no_accel_bias),
-                         time_offset=args.time_offset, yaw_starts=args.yaw_starts,
-                         first_horizon=args.horizon, growth=args.growth, method=args.method,
-                         starts=args.starts, scan=not args.no_scan,
-                         solver_config=solver_config(args),
-                         process_noise=args.process_noise)
+    options = options_from_args(args)
     drops = [read_droptest(p) for p in args.files]       # DropTestError: one line, exit 2
     result = identify(drops, free, options=options, guess=guess or None, signals=signals,
                       sigma=sigma or None, progress=not args.quiet,

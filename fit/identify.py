@@ -33,7 +33,8 @@ over 5 s, ``mu11`` and ``mu33`` are so correlated that a local method started fa
    first-stage results and the best fit is kept.
 
 Each stage before the last runs Levenberg-Marquardt to ``stage_tol`` (with
-``method="lbfgs"``, L-BFGS first; :mod:`fit.optimizers`); the statistics at the optimum are those of :mod:`fit.statistics`.
+``method="lbfgs"``, L-BFGS first; :mod:`fit.optimizers`); the statistics at the optimum are
+those of :mod:`fit.statistics`.
 The settings are one :class:`fit.FitOptions`.
 """
 

@@ -14,6 +14,7 @@ a multi-start over a few yaw values when they are too small to tell it).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import dataclass, field
@@ -34,6 +35,8 @@ ALIGN_WINDOW = 4.0
 #: Standard deviation of the aligned yaw (rad) above which the data are taken not to tell the
 #: yaw: the fit then starts from several yaw values (:attr:`PreparedDrop.yaw_known` False).
 YAW_UNDETERMINED = 0.2
+#: Prior standard deviation of each gyro-bias component in :func:`align_attitude`, rad/s.
+GYRO_BIAS_PRIOR = 0.01
 #: Signals that measure the attitude directly.
 ATTITUDE_SIGNALS = ("theta", "phi", "psi", "tilt")
 
@@ -155,7 +158,6 @@ def _rows(values: np.ndarray) -> np.ndarray:
 def _body_rotations(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """``Delta R_k`` (N, 3, 3): the body axes at ``t_k`` in the body axes at ``t_0``, from the
     body rates ``omega`` (N, 3) (rotation vector of the mean rate over each interval)."""
-    from paradyn_jax.kinematics import rotation_matrix
     theta = 0.5 * (omega[1:] + omega[:-1]) * np.diff(t)[:, None]       # rotation vectors
     angle = np.linalg.norm(theta, axis=1)
     half = np.where(angle > 0, np.sin(0.5 * angle) / np.where(angle > 0, angle, 1.0), 0.5)
@@ -167,7 +169,16 @@ def _body_rotations(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
         b0, b1, b2, b3 = steps[k - 1]
         q[k] = (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
                 a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-    return np.asarray(rotation_matrix(_jnp(q)))
+    return np.asarray(_batched_rotation()(_jnp(q)))
+
+
+@functools.cache
+def _batched_rotation():
+    """:func:`paradyn_jax.kinematics.rotation_matrix` jitted (the alignment calls it on the
+    same shape a few dozen times)."""
+    import jax
+    from paradyn_jax.kinematics import rotation_matrix
+    return jax.jit(rotation_matrix)
 
 
 def _cumulative(t: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -184,15 +195,40 @@ def _detrend(T: np.ndarray, a: np.ndarray, order: int) -> np.ndarray:
     return a - V @ coef
 
 
+@dataclass
+class Alignment:
+    """The result of :func:`align_attitude`.
+
+    Attributes:
+        R0: (3, 3) the attitude at ``t[0]``, body -> NED.
+        yaw_std: standard deviation of its yaw, rad (inf when the data cannot tell it).
+        gyro_bias: (3,) the gyro bias the velocity matching estimated, rad/s (zeros without
+            a gyro or a GPS velocity).
+        notes: what was used.
+    """
+
+    R0: np.ndarray
+    yaw_std: float
+    gyro_bias: np.ndarray
+    notes: list
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation ``R`` that minimises ``sum |R a_k - b_k|^2`` (rows of (n, 3) arrays)."""
+    Us, _, Vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(Vt.T @ Us.T)) or 1.0
+    return Vt.T @ np.diag([1.0, 1.0, d]) @ Us.T
+
+
 def align_attitude(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray | None,
                    sensor_position, gps: tuple | None, g: float,
-                   window: float = ALIGN_WINDOW) -> tuple[np.ndarray, float, list]:
+                   window: float = ALIGN_WINDOW) -> Alignment:
     """The attitude at ``t[0]`` (body -> NED rotation matrix) of a drop measured by an
-    inertial unit and a GPS, with the standard deviation of its yaw.
+    inertial unit and a GPS, with the standard deviation of its yaw and the gyro bias.
 
-    With ``Delta R(t)`` the body axes at ``t`` in those at ``t_0`` (the integrated ``gyro``;
-    none: no rotation), ``f`` the specific force at the sensor ``r`` and ``omega`` the gyro, the
-    velocity of O obeys
+    With ``Delta R(t)`` the body axes at ``t`` in those at ``t_0`` (the integrated
+    ``gyro - b``; without a gyro, no rotation), ``f`` the specific force at the sensor ``r``
+    and ``omega`` the bias-corrected gyro, the velocity of O obeys
 
         v(t) - v(t_0) - g e_3 (t - t_0) = R_0 [ int_0^t Delta R f - Delta R(t) (omega(t) x r)
                                                  + omega(t_0) x r ]
@@ -201,8 +237,16 @@ def align_attitude(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray | None,
     NED vectors on the left at the GPS samples of the first ``window`` seconds (Kabsch, both
     sides centred; with GPS positions only, the once-more-integrated relation with a linear
     trend removed). Gravity, ``g t``, sets roll and pitch; the yaw comes from the horizontal
-    accelerations, with the standard deviation ``sigma_fit / sqrt(sum |horizontal|^2)``.
-    Without GPS the drop is taken not to accelerate (``f = -R^T g e_3``: roll and pitch only).
+    accelerations. A gyro bias turns ``Delta R`` steadily (0.02 rad/s: 3 degrees of pitch
+    error over the window), so with a gyro and the GPS velocity the bias ``b`` is fitted too:
+    Gauss-Newton on the misfit with ``R_0`` re-solved by Kabsch at each ``b`` (variable
+    projection) and a prior ``b ~ N(0, GYRO_BIAS_PRIOR^2)`` per axis (the bias about the
+    symmetry axis turns the specific force little and is poorly told apart).
+
+    The yaw's standard deviation is ``sigma_fit / sqrt(sum |horizontal|^2)`` (the horizontal
+    part of the turned inertial vectors), inflated for the misfit's lag-1 autocorrelation
+    ``rho`` by ``sqrt((1 + rho) / (1 - rho))`` (the misfit integrates the noise). Without GPS
+    the drop is taken not to accelerate (``f = -R^T g e_3``: roll and pitch only).
 
     Args:
         t: (N,) s. accel: (N, 3) m/s^2, body axes (NaN where not sampled). gyro: (N, 3)
@@ -212,7 +256,7 @@ def align_attitude(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray | None,
         g: gravity, m/s^2. window: s.
 
     Returns:
-        ``(R_0 (3, 3), yaw_std (rad; inf when the data cannot tell the yaw), notes)``.
+        :class:`Alignment`.
     """
     r = np.asarray(sensor_position, dtype=np.float64)
     end = t[0] + window
@@ -225,11 +269,7 @@ def align_attitude(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray | None,
                        f"{window:g} s")
     ti = t[imu]
     f = accel[imu]
-    omega = gyro[imu] if gyro is not None else np.zeros_like(f)
-    dR = _body_rotations(ti, omega)                                    # (n, 3, 3)
-    F = np.einsum("kij,kj->ki", dR, f)
-    lever = np.einsum("kij,kj->ki", dR, np.cross(omega, r))
-    U = _cumulative(ti, F) - lever + np.cross(omega[0], r)            # velocity form
+    measured = gyro[imu] if gyro is not None else np.zeros_like(f)
     notes = []
     e3 = np.array([0.0, 0.0, 1.0])
     if gps is not None:
@@ -239,38 +279,81 @@ def align_attitude(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray | None,
             gps = None
     if gps is None:
         T = ti - t[0]
-        a = U
         b = -g * np.outer(T, e3)
-        order = 0
+        kind, order = "none", 0
         notes.append("attitude: roll and pitch from the specific force (no GPS to tell the "
                      "acceleration: taken as zero)")
     else:
         T = t[rows] - t[0]
         if kind == "vel":
-            a = np.stack([np.interp(t[rows], ti, U[:, c]) for c in range(3)], axis=1)
             b = values[rows] - g * np.outer(T, e3)
             order = 0
         else:
-            II = _cumulative(ti, U) - np.einsum("kij,j->ki", dR, r)
-            a = np.stack([np.interp(t[rows], ti, II[:, c]) for c in range(3)], axis=1)
             b = values[rows] - 0.5 * g * np.outer(T**2, e3)
             order = 1
-        notes.append(f"attitude: aligned from accel{'+gyro' if gyro is not None else ''} "
-                     f"and the GPS {'velocity' if kind == 'vel' else 'position'} over "
-                     f"{T[-1]:.3g} s")
-    a_c, b_c = _detrend(T, a, order), _detrend(T, b, order)
-    H = a_c.T @ b_c
-    Us, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ Us.T)) or 1.0
-    R0 = Vt.T @ np.diag([1.0, 1.0, d]) @ Us.T
-    if gps is None:
-        return R0, math.inf, notes
-    e = a_c @ R0.T - b_c
-    dof = max(e.size - 3 - 3 * (order + 1), 1)
+    b_c = _detrend(T, b, order)
+
+    def inertial(bias):
+        """The centred body-axis vectors (n, 3) with the gyro bias ``bias``."""
+        omega = measured - bias if gyro is not None else measured
+        dR = _body_rotations(ti, omega)                                # (n, 3, 3)
+        F = np.einsum("kij,kj->ki", dR, f)
+        lever = np.einsum("kij,kj->ki", dR, np.cross(omega, r))
+        U = _cumulative(ti, F) - lever + np.cross(omega[0], r)        # velocity form
+        if kind == "none":
+            a = U
+        else:
+            if kind == "pos":
+                U = _cumulative(ti, U)       # = int int Delta R f - Delta R r + linear in t
+            a = np.stack([np.interp(t[rows], ti, U[:, c]) for c in range(3)], axis=1)
+        return _detrend(T, a, order)
+
+    def misfit(bias):
+        a_c = inertial(bias)
+        R0 = _kabsch(a_c, b_c)
+        return a_c @ R0.T - b_c, a_c, R0
+
+    bias = np.zeros(3)
+    e, a_c, R0 = misfit(bias)
+    if gyro is not None and kind == "vel":
+        # Gauss-Newton on |e|^2 / s^2 + |b|^2 / GYRO_BIAS_PRIOR^2: the prior keeps the bias
+        # about the symmetry axis (which turns the specific force little) from running off.
+        s = math.sqrt(float(np.sum(e**2)) / max(e.size - 6, 1))
+        prior = GYRO_BIAS_PRIOR
+
+        def cost(err, b):
+            return float(np.sum(err**2)) / s**2 + float(np.sum(b**2)) / prior**2
+        value, h = cost(e, bias), 1e-5
+        for _ in range(6):
+            Jb = np.stack([(misfit(bias + h * np.eye(3)[i])[0] - e).ravel() / h
+                           for i in range(3)], axis=1)
+            A = np.concatenate([Jb / s, np.eye(3) / prior])
+            rhs = np.concatenate([-e.ravel() / s, -bias / prior])
+            trial_bias = bias + np.linalg.lstsq(A, rhs, rcond=None)[0]
+            trial = misfit(trial_bias)
+            new = cost(trial[0], trial_bias)
+            if not new < value:
+                break
+            done = value - new < 1e-6 * value
+            bias, (e, a_c, R0), value = trial_bias, trial, new
+            if done:
+                break
+    if kind == "none":
+        return Alignment(R0=R0, yaw_std=math.inf, gyro_bias=bias, notes=notes)
+    notes.append(f"attitude: aligned from accel{'+gyro' if gyro is not None else ''} and "
+                 f"the GPS {'velocity' if kind == 'vel' else 'position'} over {T[-1]:.3g} s"
+                 + (f" (gyro bias ({', '.join(f'{v:.3g}' for v in bias)}) rad/s)"
+                    if gyro is not None else ""))
+    dof = max(e.size - 3 - 3 * (order + 1) - (3 if gyro is not None else 0), 1)
     s2 = float(np.sum(e**2)) / dof
-    horizontal = float(np.sum(b_c[:, :2] ** 2))
-    yaw_std = math.sqrt(s2 / horizontal) if horizontal > 0 else math.inf
-    return R0, yaw_std, notes
+    # The misfit integrates the noise: correlated from sample to sample, which inflates the
+    # variance of the yaw by (1 + rho) / (1 - rho) for a lag-1 correlation rho (AR(1)).
+    rho = float(np.sum(e[1:] * e[:-1]) / max(np.sum(e**2), 1e-300)) if len(e) > 2 else 0.0
+    rho = min(max(rho, 0.0), 0.95)
+    horizontal = float(np.sum((a_c @ R0.T)[:, :2] ** 2))   # the IMU side: far less noisy
+    yaw_std = (math.sqrt(s2 / horizontal * (1.0 + rho) / (1.0 - rho)) if horizontal > 0
+               else math.inf)
+    return Alignment(R0=R0, yaw_std=yaw_std, gyro_bias=bias, notes=notes)
 
 
 def _start(drop: DropTest, system, names: Iterable[str], *, wind_free: bool = False,
@@ -304,15 +387,16 @@ def _start(drop: DropTest, system, names: Iterable[str], *, wind_free: bool = Fa
     elif "pos_ned" in names:
         gps = ("pos", values("pos_ned"))
     yaw_known, yaw_std = True, math.nan
+    gyro_bias = np.zeros(3)
     psi, theta, phi = fit("psi", unwrap=True), fit("theta"), fit("phi")
     aligned = (psi is None and theta is None and phi is None and "accel" in names)
     if aligned:
         gyro = values("gyro") if "gyro" in names else None
-        R0, yaw_std, more = align_attitude(t, values("accel"), gyro,
-                                           drop.signals["accel"].sensor_position, gps,
-                                           float(system.g))
-        notes += more
-        q_ref = _quaternion_from_matrix(R0)
+        al = align_attitude(t, values("accel"), gyro, drop.signals["accel"].sensor_position,
+                            gps, float(system.g))
+        notes += al.notes
+        yaw_std, gyro_bias = al.yaw_std, al.gyro_bias
+        q_ref = _quaternion_from_matrix(al.R0)
         yaw_known = yaw_std <= YAW_UNDETERMINED
         if not yaw_known:
             notes.append("attitude: the data cannot tell the yaw"
@@ -340,7 +424,7 @@ def _start(drop: DropTest, system, names: Iterable[str], *, wind_free: bool = Fa
     for i, name in enumerate("pqr"):
         est = fit(name)
         if est is None and gyro0 is not None:
-            est = gyro0[i]
+            est = (gyro0[i][0] - gyro_bias[i], gyro0[i][1])
             if i == 0:
                 notes.append("rates from the first gyro samples")
         rates.append(from_angles[i] if est is None else est[0])
@@ -373,6 +457,7 @@ def _start(drop: DropTest, system, names: Iterable[str], *, wind_free: bool = Fa
     x0 = np.zeros(3) if pos is None else np.array([c[0] for c in pos])
     eta0 = np.zeros(NUISANCE_SIZE)
     eta0[RATES], eta0[VEL], eta0[POS], eta0[WIND] = rates, V_B, x0, wind
+    eta0[GYRO_BIAS] = gyro_bias
     return {"eta0": eta0, "q_ref": q_ref, "notes": notes, "yaw_known": yaw_known,
             "yaw_std": yaw_std}
 
@@ -391,8 +476,8 @@ def estimate_start(drop: DropTest, system, names: Iterable[str], *, wind_free: b
       ``psi``, ``theta``, ``phi`` (a missing one is 0; with only ``tilt``, theta = tilt);
       without any of them but with ``accel`` (and best ``gyro`` and GPS):
       :func:`align_attitude`;
-    - body rates: the first ``p, q, r``, else the first ``gyro`` samples (its bias taken as
-      0); where missing, from the Euler-angle slopes, ``p = phi' - psi' sin(theta)``,
+    - body rates: the first ``p, q, r``, else the first ``gyro`` samples less the gyro bias of
+      the alignment; where missing, from the Euler-angle slopes, ``p = phi' - psi' sin(theta)``,
       ``q = theta' cos(phi) + psi' cos(theta) sin(phi)``,
       ``r = -theta' sin(phi) + psi' cos(theta) cos(phi)``;
     - the wind: the configuration's; when ``wind_free`` and the GPS measures, the mean
@@ -400,7 +485,8 @@ def estimate_start(drop: DropTest, system, names: Iterable[str], *, wind_free: b
     - air-relative velocity: ``R^T (v_ned - wind)`` from the first ``vel_ned``, else from the
       slope of ``pos_ned``, else steady vertical descent at ``V_e`` (docs/model.md section 7);
     - position: the first ``pos_ned``, else 0;
-    - the biases and the time offset: 0.
+    - the gyro bias: the alignment's (0 without one); the accelerometer bias and the time
+      offset: 0.
 
     ``yaw`` (rad) replaces the estimated yaw (the multi-start of :func:`fit.identify`).
 

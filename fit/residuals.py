@@ -35,11 +35,12 @@ only gives the states and their sensitivities ``dY``; ``jax.jacfwd`` of the mode
 (:func:`model_part`: the vector field for ``accel``) at the linearised states ``Y + dY c``
 over the same columns; then ``jax.jacfwd`` of the cheap rest (:func:`finish`: wind, position,
 biases, time offset, weights) over every local column. The wind, position, biases and time
-offset never go through the solve or the vector field. A drop only depends on the shared parameters and on
-its own nuisance entries, so each drop's Jacobian has ``P + (its free nuisance)`` columns,
-scattered into the global one. The horizon ``T`` (s from each drop's first sample) is a traced
-argument: samples after ``t_0 + T`` get weight 0 and the simulation stops at ``t_0 + T``, so
-every stage of a horizon continuation runs the same compiled program.
+offset never go through the solve or the vector field. A drop only depends on the shared
+parameters and on its own nuisance entries, so each drop's Jacobian has
+``P + (its free nuisance)`` columns, scattered into the global one. The horizon ``T`` (s from
+each drop's first sample) is a traced argument: samples after ``t_0 + T`` get weight 0 and the
+simulation stops at ``t_0 + T``, so every stage of a horizon continuation runs the same
+compiled program.
 
 A trial point whose simulation fails (max steps, a non-finite state, a non-finite residual)
 gives every active residual of that drop the finite value :data:`FAIL_RESIDUAL` and a zero
