@@ -65,6 +65,7 @@ from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS, chann
                      channels, innovation_information, parachute_filter, signal_matrix,
                      whiteness)
 from .result import DropFit, FitResult
+from .signals import KNOWN_SIGNALS
 
 #: Groups of the generalised random force (body axes, about O: ``F_x F_y F_z M_x M_y M_z``,
 #: indices 0-5) that share one spectral density each: the lateral and the axial force, the
@@ -106,10 +107,6 @@ NOISE_BOUNDS = (1e-10, 1e6)
 
 #: Bounds of the log-scales of the sigmas (``estimate_sigma``).
 SIGMA_SCALE_BOUNDS = (math.log(1e-2), math.log(1e2))
-
-#: Innovations whose lag-1 autocorrelation exceeds this over ``sqrt(n)`` are reported as not
-#: white (three standard deviations of the estimate for a white sequence).
-WHITE_LAG1 = 3.0
 
 #: Signals that carry a constant bias, fitted per drop (3 each, in the signal's units).
 BIASED_SIGNALS = ("gyro", "accel")
@@ -318,6 +315,8 @@ def _model(layout: DropLayout, z, data, system):
     for g, (_, idx) in enumerate(layout.groups):
         q = q.at[jnp.asarray(idx)].set(jnp.exp(z[b["noise"]][g]))
     x0, P0, force_time = data["x0"], jnp.diag(data["P0"]), None
+    if layout.wind:      # V_B = R^T (v_ground - wind): the start moves with the fitted wind
+        x0 = x0.at[0:3].add(data["R0_T"] @ (data["wind0"] - z[b["wind"]]))
     if layout.noise_model == "force":
         Minv = jax.vmap(prepared.inverse.matvec)(jnp.eye(6, dtype=z.dtype))   # symmetric
         Q = jnp.zeros((ERROR_SIZE, ERROR_SIZE), z.dtype).at[:6, :6].set(
@@ -504,6 +503,9 @@ class FilterErrorProblem:
             upper.append(hi[P:])
             self.drops.append(_Drop(prepared=p, layout=layout, data=data, columns=cols,
                                     lower=lo, upper=hi, labels=layout.labels()))
+        self.noise_columns = [int(d.columns[j]) for d in self.drops
+                              for j in range(d.layout.blocks()["noise"].start,
+                                             d.layout.blocks()["noise"].stop)]
         self.x0 = np.concatenate(x0)
         self.lower = np.concatenate(lower)
         self.upper = np.concatenate(upper)
@@ -513,6 +515,7 @@ class FilterErrorProblem:
 
     def _data(self, p, names, layout) -> dict:
         """The filter's data of one prepared drop (jax arrays)."""
+        from paradyn_jax.kinematics import rotation_matrix
         from .parameters import initial_state_from_nuisance
         o = self.options
         y = signal_matrix({n: p.values(n) for n in names}, names)
@@ -523,9 +526,13 @@ class FilterErrorProblem:
         if "pos_ned" not in names:
             P0[9:12] = max(std[3], 1.0) ** 2
         x0 = np.asarray(initial_state_from_nuisance(jnp.asarray(p.eta0), jnp.asarray(p.q_ref)))
+        # The start's air-relative velocity came from the ground velocity less the
+        # configuration's wind; with the wind fitted it follows the fitted one (_model).
+        R0 = np.asarray(rotation_matrix(jnp.asarray(x0[6:10])))
         return {"time": jnp.asarray(p.time), "y": jnp.asarray(np.where(np.isfinite(y), y, 0.0)),
                 "mask": jnp.asarray(np.isfinite(y)), "sigma2": jnp.asarray(sig**2),
-                "x0": jnp.asarray(x0), "P0": jnp.asarray(P0),
+                "x0": jnp.asarray(x0), "P0": jnp.asarray(P0), "R0_T": jnp.asarray(R0.T),
+                "wind0": jnp.asarray(np.asarray(p.system.wind_ned, dtype=np.float64)),
                 "channel_signal": jnp.asarray([names.index(n) for n, _ in chans]),
                 "sensor_position": jnp.asarray(_sensor_position(p)),
                 **{f"{n}_channels": jnp.asarray([i for i, (c, _) in enumerate(chans)
@@ -600,6 +607,11 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
     would lower the NLL by less than ``tol`` (``g^T F^-1 g / 2``), or two accepted steps in a
     row lower it by less than ``tol``.
 
+    A process-noise density the data do not need shrinks only a few-fold per step (the
+    likelihood flattens as it goes to zero), so after each accepted step the densities that
+    the step lowered are also tried at their lower bound (together, then one at a time), and
+    kept there where that lowers the NLL.
+
     Returns ``(x, (nll, grad, fisher, outs), iterations, converged)``."""
     from .optimizers import jacobi_scale
     x = problem.clip(np.asarray(x, dtype=np.float64))
@@ -642,6 +654,7 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
         if not accepted:
             converged = gain < 10 * tol
             break
+        x_new, v_new = _probe_lower_bounds(problem, x, x_new, v_new)
         small = small + 1 if value - v_new < tol else 0
         x = x_new
         state = problem.information(x)
@@ -653,6 +666,26 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
             converged = True
             break
     return x, state, it, converged
+
+
+def _probe_lower_bounds(problem: FilterErrorProblem, x, x_new, v_new):
+    """``(x, NLL)``: ``x_new`` with the noise densities its step lowered put at their lower
+    bound where that lowers the NLL (:func:`fisher_scoring`)."""
+    cols = [j for j in problem.noise_columns
+            if x_new[j] < x[j] and x_new[j] > problem.lower[j]]
+    tries = [cols] + ([[j] for j in cols] if len(cols) > 1 else [])
+    for group in tries:
+        group = [j for j in group if x_new[j] > problem.lower[j]]
+        if not group:
+            continue
+        trial = x_new.copy()
+        trial[group] = problem.lower[group]
+        v = problem.value(trial)
+        if math.isfinite(v) and v < v_new:
+            x_new, v_new = trial, v
+            if group is cols:
+                break
+    return x_new, v_new
 
 
 def _chi2(outs) -> float:
@@ -715,12 +748,15 @@ class FilterErrorResult(FitResult):
             lines.append(f"  {d.label}: process noise " + ", ".join(
                 f"{g} {v['value']:.3g} {v['units']}" for g, v in noise.items()) + extra)
             lags = white.get("lags", 10)
-            worst = sorted(((k, v) for k, v in white.items() if k != "lags"),
-                           key=lambda kv: -abs(kv[1]["lag1"] if math.isfinite(kv[1]["lag1"])
-                                               else 0.0))
-            lines.append(f"  {d.label}: innovations lag-1 autocorrelation " + ", ".join(
-                f"{k} {v['lag1']:+.2f}" for k, v in worst) +
-                f"; Ljung-Box({lags}) p min {min(v['p_value'] for k, v in worst):.2g}")
+            chans = [(k, v) for k, v in white.items() if k != "lags"]
+            if chans:
+                stds = [v["std"] for _, v in chans]
+                k1, v1 = max(chans, key=lambda kv: abs(kv[1]["lag1"])
+                             if math.isfinite(kv[1]["lag1"]) else 0.0)
+                lines.append(
+                    f"  {d.label}: normalised innovations: std {min(stds):.3g} to "
+                    f"{max(stds):.3g}, largest lag-1 autocorrelation {v1['lag1']:+.2f} ({k1}), "
+                    f"Ljung-Box({lags}) p min {min(v['p_value'] for _, v in chans):.2g}")
         return "\n".join(lines)
 
     def _header(self) -> str:
@@ -798,6 +834,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
             compile_seconds) -> FilterErrorResult:
     from .parameters import parameter_scale
     from .statistics import COND_LIMIT, REL_STD_LIMIT, nrmse_fit
+    from .statistics import whiteness as residual_whiteness
     nll, g, F, outs = state
     P = problem.n_phys
     C, _ = _covariance(problem, x, g, F)
@@ -835,8 +872,10 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         chans = channels(lay.names)
         mask = np.asarray(o.mask, bool)
         nu = np.asarray(o.innovations)
+        z_norm = np.where(mask, nu / np.sqrt(np.diagonal(np.asarray(o.S), axis1=1, axis2=2)),
+                          np.nan)                          # normalised innovations
         chi2_k = float(np.einsum("km,km->", nu, np.linalg.solve(o.S, nu[..., None])[..., 0]))
-        measured, predicted, resid, rms, pct = {}, {}, {}, {}, {}
+        measured, predicted, resid, rms, pct, white_r = {}, {}, {}, {}, {}, {}
         start = 0
         for name in lay.names:
             c = len(channels([name]))
@@ -847,9 +886,11 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
             yhat = np.asarray(o.y_pred)[:, sl]
             if name in lay.biased:
                 yhat = yhat + z[b[f"{name}_bias"]]
+            zn = z_norm[:, sl]
             if y.ndim == 1:
-                r, yhat = r[:, 0], yhat[:, 0]
+                r, yhat, zn = r[:, 0], yhat[:, 0], zn[:, 0]
             measured[name], predicted[name], resid[name] = y, yhat, r
+            white_r[name] = residual_whiteness(zn)
             fin = np.isfinite(r)
             rms[name] = float(np.sqrt(np.mean(r[fin] ** 2))) if fin.any() else math.nan
             pct[name] = nrmse_fit(y, r)
@@ -859,8 +900,9 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
             j = b["noise"].start + gi
             v = math.exp(z[j])
             s_log = math.sqrt(Cz[j, j]) if np.isfinite(Cz[j, j]) else math.nan
-            noise_k[gname] = {"value": v, "std": v * s_log, "units": noise_units(lay.noise_model, idx[0]),
-                              "components": [(FORCE_NAMES if lay.noise_model == "force"
+            noise_k[gname] = {"value": v, "std": v * s_log,
+                              "units": noise_units(lay.noise_model, idx[0]),
+                              "components": [(FORCE_NAMES if lay.noise_model != "state"
                                               else ERROR_STATE_NAMES)[i] for i in idx]}
         nuis_k = {}
         for j in range(b["noise"].stop, lay.size):
@@ -869,18 +911,16 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
                 v = math.exp(z[j])     # a log coordinate
                 nuis_k[d.labels[j]] = {"value": v, "std": v * s, "units": "s"}
             else:
-                nuis_k[d.labels[j]] = {"value": float(z[j]), "std": s}
+                label = d.labels[j]
+                units = ("m/s" if label.startswith("wind") else
+                         KNOWN_SIGNALS[label.split("_bias")[0]][1] if "_bias_" in label
+                         else "")
+                nuis_k[label] = {"value": float(z[j]), "std": s, "units": units}
         w = whiteness(nu, np.asarray(o.S), mask)
         white_k = {channel_label(ch): {key: float(w[key][i]) for key in
                                        ("lag1", "ljung_box", "p_value", "mean", "std")}
                    | {"n": int(w["n"][i])} for i, ch in enumerate(chans)}
         white_k["lags"] = int(w["lags"])
-        bad = [f"{ch} {v['lag1']:+.2f}" for ch, v in white_k.items() if ch != "lags"
-               and abs(v["lag1"]) > WHITE_LAG1 / math.sqrt(max(v["n"], 1))]
-        if bad:
-            warnings.append(f"{p.label}: innovations not white (lag-1 autocorrelation "
-                            f"{', '.join(bad)}; white: |.| < {WHITE_LAG1:g}/sqrt(n)): model "
-                            f"error, or a noise model that misses the turbulence's spectrum")
         if lay.noise_model == "markov":
             j = b["force_time"].start
             if z[j] <= d.lower[j]:
@@ -898,7 +938,13 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
                             predicted=predicted, residuals=resid,
                             sigma={nm: p.sigma[nm].tolist() if p.sigma[nm].size > 1
                                    else float(p.sigma[nm][0]) for nm in lay.names},
-                            ok=bool(math.isfinite(float(o.nll))), notes=notes))
+                            ok=bool(math.isfinite(float(o.nll))), notes=notes,
+                            whiteness=white_r, nuisance=nuis_k))
+        bad = fits[-1].not_white()
+        if bad:
+            warnings.append(f"{p.label}: innovations not white (lag-1 autocorrelation "
+                            f"{', '.join(f'{n} {a:.2f}' for n, a in bad)}): model error, or "
+                            f"a noise model that misses the turbulence's spectrum")
         noise.append(noise_k)
         nuis.append(nuis_k)
         white.append(white_k)
@@ -919,6 +965,8 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         chi2_per_n=chi2 / max(n, 1), reduced_chi2=chi2 / max(n - problem.n_x, 1),
         condition_number=cond, identifiable=identifiable,
         converged=bool(converged and ok_all), warnings=warnings, drops=fits,
+        model_error=bool(any(d.not_white() for d in fits)
+                         or not 0.5 < chi2 / max(n, 1) < 2.0),
         stages=[{"method": "filter_error", "iterations": int(iterations),
                  "evaluations": problem.evaluations, "nll": float(nll), "chi2": chi2,
                  "chi2_per_n": chi2 / max(n, 1), "parameters": values, "seconds": seconds}],

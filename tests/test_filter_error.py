@@ -88,7 +88,7 @@ def test_information_gradient_matches_finite_differences(turbulent_drop, fe_fit)
 def test_result_reports_and_serialises(fe_fit):
     text = fe_fit.summary()
     assert "filter-error method" in text and "process noise" in text
-    assert "lag-1 autocorrelation" in text and "correlation time" in text
+    assert "normalised innovations" in text and "correlation time" in text
     obj = json.loads(json.dumps(fe_fit.to_json()))
     assert obj["method"] == "filter_error"
     assert set(obj["parameters"]) == set(TRUTH)
