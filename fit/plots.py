@@ -89,15 +89,15 @@ def plot_drop(drop_fit, path: str, title: str | None = None) -> str:
                      else name, fontsize=9, loc="left")
         axr.axhline(0.0, color="k", lw=0.5)
         axr.set_ylabel(f"residual [{units}]")
-        title = (f"rms {rms * k:.3g} {units}" if rms is not None and math.isfinite(rms)
-                 else "")
+        heading = (f"rms {rms * k:.3g} {units}" if rms is not None and math.isfinite(rms)
+                   else "")
         lag1 = (getattr(drop_fit, "whiteness", {}) or {}).get(name, {}).get("lag1")
         if lag1 is not None:
             vals = lag1 if isinstance(lag1, list) else [lag1]
             if all(v is not None and math.isfinite(v) for v in vals):
-                title += ", lag-1 autocorr " + " ".join(f"{v:.2f}" for v in vals)
-        if title:
-            axr.set_title(title, fontsize=9, loc="left")
+                heading += ", lag-1 autocorr " + " ".join(f"{v:.2f}" for v in vals)
+        if heading:
+            axr.set_title(heading, fontsize=9, loc="left")
         if y.shape[1] > 1:
             ax.legend(fontsize=7, ncol=3, loc="best")
     for ax in axes[-1]:

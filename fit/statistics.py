@@ -39,7 +39,7 @@ from typing import Mapping
 import numpy as np
 
 from .optimizers import jacobi_scale
-from .parameters import (ATT, NUISANCE_NAMES, NUISANCE_UNITS, VEL, WIND, parameter_scale)
+from .parameters import ATT, NUISANCE_NAMES, NUISANCE_UNITS, VEL, WIND, parameter_scale
 from .problem import Problem
 from .result import DropFit
 

@@ -255,3 +255,42 @@ def test_jacobian_with_inertial_nuisance_matches_central_differences(truth_syste
         scale = max(np.abs(fd).max(), 1e-12)
         assert np.abs(fd - J[:, i]).max() < 2e-3 * scale, (i, np.abs(fd - J[:, i]).max(),
                                                             scale)
+
+
+@pytest.fixture(scope="module")
+def single_release():
+    return dict(theta0_deg=30.0, phi0_deg=10.0, psi0_deg=150.0, omega_B=(0.05, -0.10, 0.10),
+                wind_ned=(1.0, 2.0, 0.0), gyro_bias=(0.005, 0.01, -0.005),
+                accel_bias=(0.05, 0.05, -0.05), seed=25)
+
+
+def test_yaw_multi_start_finds_the_yaw(truth_system, single_release):
+    """A start whose yaw is half a turn wrong and marked as unknown: the first horizon is
+    scored at four yaw values, the drop restarts from the best, and the fit ends at the
+    truth."""
+    from fit.prepare import restart_values
+    drop = synthesize(truth_system, **SHORT, **single_release)
+    p = prepare_drop(drop, wind=True)
+    yaw = float(np.asarray(euler_angles(p.q_ref))[0])
+    p.eta0, p.q_ref = restart_values(p, yaw + math.pi)
+    p.yaw_known = False
+    res = identify([p], FREE, options=FitOptions(wind=True))
+    d = res.drops[0]
+    assert any("the best of 4" in n for n in d.notes), d.notes
+    err = (_angles_deg(d.initial_state[6:10]) - _angles_deg(drop.truth["initial_state"][6:10])
+           + 180) % 360 - 180
+    assert np.all(np.abs(err) < 2.0), err
+    for name, value in TRUTH.items():
+        assert abs(res.values[name] - value) < 3 * res.std[name], (name, res.values[name])
+
+
+def test_turbulence_shows_as_model_error(truth_system, single_release):
+    """In turbulence the output-error residuals are correlated: the fit says so and names the
+    filter-error method."""
+    drop = synthesize(truth_system, **SHORT, **single_release, turbulence=0.05)
+    res = identify([drop], FREE, options=FitOptions(wind=True))
+    assert res.model_error
+    assert any("--process-noise" in w and "lag-1 autocorrelation" in w
+               for w in res.warnings), res.warnings
+    assert res.drops[0].not_white()
+    assert "residuals not white" in res.summary()
