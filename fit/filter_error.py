@@ -14,10 +14,14 @@ over
 - the free physical parameters ``theta`` shared by the drops (internal coordinates of
   :class:`fit.parameters.ParameterSpec`, as the output-error fit),
 - per drop, the logarithms of the process-noise spectral densities, estimated, not fixed,
-  within :data:`NOISE_BOUNDS` of their first guess: by default those of a white random
-  force and moment on the body (:data:`DEFAULT_NOISE_GROUPS`: lateral and axial force,
-  lateral and axial moment), which enter the velocity and rate errors through
-  ``(M_B + A)^-1`` (:class:`FilterErrorOptions` ``noise_model``);
+  within :data:`NOISE_BOUNDS` of their first guess: those of a random force and moment on
+  the body (:data:`DEFAULT_NOISE_GROUPS`: lateral and axial force, lateral and axial moment),
+  which drive the velocity and the rates through ``(M_B + A)^-1``. By default
+  (:class:`FilterErrorOptions` ``noise_model="markov"``) the force is coloured, a first-order
+  Gauss-Markov process carried as six more states, and its correlation time is estimated
+  too: gusts are correlated over seconds, the pendulum's own time scale, and a white-noise
+  model of them biases the added mass (on the test drop by 3-5 sigma). ``"force"`` takes the
+  force white, ``"state"`` puts independent densities on error-state components;
 - per drop, optionally the steady wind (``FitOptions(wind=True)``), the biases of ``gyro``
   and ``accel`` when they are fitted, and the log-scales of the signals' sigmas
   (``FilterErrorOptions(estimate_sigma=True)``).
@@ -28,19 +32,22 @@ The initial state is the filter's prior: the file's ``/initial_state`` or the es
 it is not a parameter.
 
 The optimiser is Fisher scoring (Gauss-Newton on the likelihood) with Levenberg-Marquardt
-damping: at each point one forward-mode pass (``jax.jacfwd`` of the innovations and their
-covariances through the filter) gives the exact gradient and the Fisher information
-``F = sum_k [ J_k^T S_k^-1 J_k + 1/2 tr(S_k^-1 dS_k S_k^-1 dS_k) ]``
+damping (:func:`fisher_scoring`): at each point one forward-mode pass (``jax.jacfwd`` of the
+innovations and their covariances through the filter) gives the exact gradient and the
+Fisher information ``F = sum_k [ J_k^T S_k^-1 J_k + 1/2 tr(S_k^-1 dS_k S_k^-1 dS_k) ]``
 (:func:`fit.kalman.innovation_information`); trial steps evaluate the likelihood only. The
 covariance of the estimate is ``F^-1`` at the optimum (not scaled by a residual variance:
 the noise is part of the model), its physical block the marginal over the nuisance
-(entries at a bound of :data:`NOISE_BOUNDS` held fixed). No finite differences anywhere.
+(entries at a bound held fixed). No finite differences anywhere. No scan or horizon
+continuation either: the filter keeps the state on the data, so the likelihood does not have
+the output-error cost's many minima of a drifting phase.
 
 The result is a :class:`FilterErrorResult`, a :class:`fit.FitResult` that also carries the
-process-noise estimates and the whiteness of the normalised innovations
-(:func:`fit.kalman.whiteness`): for a model that explains the data they are white with unit
-variance; a lag-1 autocorrelation well above ``3 / sqrt(n)`` says the model (or the white
-process-noise model of a correlated gust) still misses something.
+process-noise estimates and the whiteness of the normalised innovations: for a model that
+explains the data they are white with unit variance (``chi2_per_n`` ~ 1). Each drop's
+``whiteness`` follows the project's rule (:func:`fit.statistics.whiteness`); the result's
+``whiteness`` adds the Ljung-Box statistic and the innovations' normalised mean and std
+(:func:`fit.kalman.whiteness`).
 
 Signals: every known one. ``gyro`` and ``accel`` with a constant bias each (3, fitted per
 drop); ``accel`` (the specific force at the sensor, :func:`fit.signals.specific_force`) with
@@ -716,7 +723,8 @@ class FilterErrorResult(FitResult):
         whiteness: per drop, channel -> ``{"lag1", "ljung_box", "p_value", "mean", "std",
             "n"}`` of the normalised innovations (:func:`fit.kalman.whiteness`), and
             ``"lags"``.
-        filtered: per drop, the (N, 13) filtered states.
+        filtered: per drop, the (N, 13) filtered states ((N, 19) with the Markov force: the
+            force, N and N m, body axes, in the last six columns).
     """
 
     method: str = "filter_error"
