@@ -842,6 +842,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
             compile_seconds) -> FilterErrorResult:
     from .parameters import parameter_scale
     from .statistics import COND_LIMIT, REL_STD_LIMIT, nrmse_fit
+    from .statistics import std_and_correlation
     from .statistics import whiteness as residual_whiteness
     nll, g, F, outs = state
     P = problem.n_phys
@@ -851,11 +852,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
     C_int = C[:P, :P]
     if np.all(np.isfinite(C_int)):
         Cp = D @ C_int @ D.T
-        std = np.sqrt(np.maximum(np.diag(Cp), 0.0))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            corr = Cp / np.outer(std, std)
-        corr = np.where(np.isfinite(corr), corr, 0.0)
-        np.fill_diagonal(corr, 1.0)
+        std, corr = std_and_correlation(Cp)
         scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
         Sn = np.linalg.inv(C_int) * np.outer(scale, scale)
         eig = np.linalg.eigvalsh(0.5 * (Sn + Sn.T))

@@ -56,6 +56,17 @@ WEAK_REL_STD = 0.1
 WHITENESS_LIMIT = 0.2
 
 
+def std_and_correlation(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviations and the correlation matrix of a covariance ``C`` (P, P); a
+    correlation with a zero standard deviation is 0, the diagonal 1."""
+    std = np.sqrt(np.maximum(np.diag(C), 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = C / np.outer(std, std)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return std, corr
+
+
 def parameter_statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
     """The statistics of the module docstring at the internal point ``x`` from
     :meth:`fit.problem.Problem.evaluate`'s ``out`` over the whole record.
@@ -112,11 +123,7 @@ def parameter_statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
         dp = d[:P]
         C_int = s2 * (Rinv @ Rinv.T) * np.outer(dp, dp)        # s^2 S^-1 = s^2 D R22^-1 R22^-T D
         C = D @ C_int @ D.T
-        std = np.sqrt(np.maximum(np.diag(C), 0.0))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            corr = C / np.outer(std, std)
-        corr = np.where(np.isfinite(corr), corr, 0.0)
-        np.fill_diagonal(corr, 1.0)
+        std, corr = std_and_correlation(C)
     else:
         C = np.full((P, P), np.nan)
         std = np.full(P, np.nan)
