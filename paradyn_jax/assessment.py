@@ -64,6 +64,7 @@ GLIDE_ALPHA_DEG = 3.0
 #: Tilt of the axis from the vertical (deg) that counts as divergence (tumbling).
 DIVERGENCE_TILT_DEG = 90.0
 
+#: The run classes of docs/model.md section 9, by code (the ``class`` output holds names).
 CLASSES = ("convergent", "critically_damped", "limit_cycle", "steady_glide", "divergent")
 CONVERGENT, CRITICALLY_DAMPED, LIMIT_CYCLE, STEADY_GLIDE, DIVERGENT = range(5)
 
