@@ -13,7 +13,14 @@ step of the study:
 - :mod:`.modal`: eigenvalues with their derivative, the pendulum mode
   (:func:`pendulum_mode`) and the table of every mode (:func:`modes`);
 - :mod:`.sensitivity`: exact derivatives of the pendulum mode (:func:`sensitivities`) and of
-  the large-disturbance metrics (:func:`large_disturbance_sensitivities`).
+  the large-disturbance metrics (:func:`large_disturbance_sensitivities`);
+- :mod:`.equilibria`: every steady descent with all its modes (:func:`equilibria`);
+- :mod:`.continuation`: pseudo-arclength branches of steady descents in any value, their
+  eigenvalues and folds (:func:`continue_equilibria`);
+- :mod:`.hopf`: Hopf points by Newton on ``Re lambda = 0`` (:func:`hopf_points`) and their
+  exact derivatives (:func:`hopf_gradient`).
+
+The method is docs/stability-maps.md.
 
 The ``paradyn stability`` report (JSON) is built by :mod:`paradyn_jax.cli.stability`.
 """
@@ -38,6 +45,11 @@ from .modal import eig as eig
 from .modal import eigvals as eigvals
 from .modal import modes as modes
 from .modal import pendulum_mode as pendulum_mode
+from .continuation import continue_equilibria as continue_equilibria
+from .continuation import locate_fold as locate_fold
+from .equilibria import equilibria as equilibria
+from .hopf import hopf_gradient as hopf_gradient
+from .hopf import hopf_points as hopf_points
 from .sensitivity import SENSITIVITY_PARAMETERS as SENSITIVITY_PARAMETERS
 from .sensitivity import default_parameters as default_parameters
 from .sensitivity import finite_difference_sensitivities as finite_difference_sensitivities
@@ -59,4 +71,6 @@ __all__ = [
     "SENSITIVITY_PARAMETERS", "default_parameters", "parameter_names", "parameter_value",
     "sensitivities", "sensitivities_with_mode", "finite_difference_sensitivities",
     "large_disturbance_sensitivities",
+    # equilibria, continuation, Hopf points
+    "equilibria", "continue_equilibria", "locate_fold", "hopf_points", "hopf_gradient",
 ]
