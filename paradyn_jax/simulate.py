@@ -4,6 +4,15 @@
 ``solve_saved`` rule registered with :func:`solve_saved` (diffrax's adjoints: ``diffeqsolve``;
 :class:`paradyn_jax.StageJacobianAdjoint`: this package's loop of the same steps with its
 discrete adjoint), so ``simulate`` itself never asks which one it has.
+
+Forward mode (``jax.jvp``, ``jax.jacfwd``) works with every adjoint (docs/forward-mode.md).
+diffrax's ``RecursiveCheckpointAdjoint`` (the default), ``BacksolveAdjoint`` and
+:class:`paradyn_jax.StageJacobianAdjoint` are ``custom_vjp`` rules, which JAX cannot push a
+tangent through. :func:`simulate` therefore wraps the solve of such an adjoint in a
+``jax.custom_jvp`` (:func:`_solve_either_mode`) whose rule looks at the tangents it is given:
+the unknown tangents of a linearisation (``jax.grad``, ``jax.vjp``, ``jax.jacrev``) take the
+configuration's adjoint as before; any other tangent (a forward-mode derivative, under
+``jax.jit`` or ``jax.vmap`` or not) takes ``diffrax.ForwardMode()``.
 """
 
 from __future__ import annotations
@@ -125,14 +134,77 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
     config = _configs.resolve(config, _configs.TRAJECTORY, "simulate", rtol=rtol, atol=atol,
                               **_known_deprecated(deprecated, "simulate"))
     ts = jnp.asarray(ts)
-    ys, result, (n, n_acc, n_rej) = solve_saved(config.adjoint, config, ts, jnp.asarray(y0),
-                                                prepare_system(system))
+    ys, result, (n, n_acc, n_rej) = _solve(config, ts, jnp.asarray(y0), prepare_system(system))
     if throw:
         too_many = result == diffrax.RESULTS.max_steps_reached
         ys = eqx.error_if(ys, too_many, _max_steps_message(config))
         ys = result.error_if(ys, (result != diffrax.RESULTS.successful) & ~too_many)
     return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
                     num_rejected_steps=n_rej)
+
+
+#: Adjoints that differentiate in forward mode themselves: their solve is used as it is.
+FORWARD_CAPABLE_ADJOINTS = (diffrax.ForwardMode, diffrax.DirectAdjoint)
+
+
+def _solve(config: SolverConfig, ts: Array, y0: Array, args):
+    """:func:`solve_saved` of the configuration's adjoint, differentiable in both modes: an
+    adjoint that cannot take a forward-mode tangent (a ``custom_vjp``) goes through
+    :func:`_solve_either_mode`."""
+    if isinstance(config.adjoint, FORWARD_CAPABLE_ADJOINTS):
+        return solve_saved(config.adjoint, config, ts, y0, args)
+    return _solve_either_mode(config, ts, y0, args)
+
+
+def _is_linearisation_tangent(tangent) -> bool:
+    """Whether ``tangent`` is an unknown tangent of JAX's linearisation (the first half of
+    ``jax.grad``, ``jax.vjp``, ``jax.jacrev``: a partial-evaluation tracer, to be transposed
+    later), rather than a tangent that is pushed forward now (``jax.jvp``, ``jax.jacfwd``:
+    an array, or a tracer of ``jax.vmap`` or ``jax.jit``)."""
+    from jax.interpreters import partial_eval
+
+    tracer = getattr(partial_eval, "JaxprTracer", None)
+    # Without the type (a JAX that moved it), keep the configuration's adjoint: the
+    # behaviour of a custom_vjp adjoint alone.
+    return tracer is None or isinstance(tangent, tracer)
+
+
+def _solve_either_mode(config: SolverConfig, ts: Array, y0: Array, args):
+    """:func:`solve_saved` of ``config.adjoint`` (a reverse-mode ``custom_vjp`` adjoint) as a
+    ``jax.custom_jvp``: its rule differentiates the configuration's solve when JAX
+    linearises it for reverse mode, and a ``diffrax.ForwardMode()`` solve when a tangent is
+    pushed forward (``jax.jvp``, ``jax.jacfwd``), where the ``custom_vjp`` would fail with
+    "can't apply forward-mode autodiff (jvp) to a custom_vjp function". The primal solve
+    is the configuration's; a forward-mode derivative's primal is the ForwardMode solve's
+    (the same steps through ``diffrax.diffeqsolve``)."""
+    dynamic, static = eqx.partition((ts, y0, args), eqx.is_inexact_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+
+    def run(adjoint, leaves):
+        ts_, y0_, args_ = eqx.combine(jax.tree_util.tree_unflatten(treedef, list(leaves)),
+                                      static)
+        return solve_saved(adjoint, config, ts_, y0_, args_)
+
+    @jax.custom_jvp
+    def solve(*leaves):
+        return run(config.adjoint, leaves)
+
+    def solve_jvp(primals, tangents):
+        # Only the perturbed inputs are differentiated; the rest are constants of the solve.
+        perturbed = [not isinstance(t, jax.custom_derivatives.SymbolicZero) for t in tangents]
+        xs = tuple(x for x, p in zip(primals, perturbed) if p)
+        dxs = tuple(t for t, p in zip(tangents, perturbed) if p)
+        reverse = any(_is_linearisation_tangent(t) for t in dxs)
+        adjoint = config.adjoint if reverse else diffrax.ForwardMode()
+
+        def of_perturbed(*xs):
+            it = iter(xs)
+            return run(adjoint, [next(it) if p else x for x, p in zip(primals, perturbed)])
+
+        return jax.jvp(of_perturbed, xs, dxs)
+
+    solve.defjvp(solve_jvp, symbolic_zeros=True)
+    return solve(*leaves)
 
 
 def _max_steps_message(config: SolverConfig) -> str:
