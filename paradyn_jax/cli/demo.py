@@ -1,13 +1,18 @@
 """``paradyn demo [--out DIR] [--quick]``: the whole story in one command.
 
-1. The paper's Table 1 in this model, both formulations, beside the printed values, with the
-   theta(t) figures.
-2. A (mu11, mu33) sweep of the flat circular canopy with heatmaps, and the paper's four trend
-   statements checked on it.
-3. Trim, linear modes and exact sensitivities of the baseline case.
+1. The paper's Table 1 in this model, both formulations, beside the printed values, with a
+   per-row verdict, the count, and the theta(t) figures.
+2. A sweep of the flat circular canopy over the added-mass ratios (mu11 = A11/m,
+   mu33 = A33/m) at Cmq = -0.08, with heatmaps in which the cases that cannot be measured are
+   hatched (:func:`paradyn_jax.report.map_flags`), and the paper's four trend statements
+   checked on the measured cases.
+3. Trim, every linear mode and the exact sensitivities of the baseline case.
 4. The identification of mu11 and mu33 from the sample drops in ``data/drops`` (run through
    the ``paradyn-fit`` command, so the simulator package never imports the fitting layer).
 5. ``DIR/report.md`` linking everything, and a one-screen summary on the terminal.
+
+The report's wording and number formats are :mod:`paradyn_jax.report` (one damping symbol,
+zeta; no ``-0``).
 """
 
 from __future__ import annotations
@@ -90,23 +95,26 @@ def _split_drops(files: list[str]) -> tuple[list[str], list[str]]:
     return attitude, imu
 
 
-def _trend_checks(res: dict, shape) -> list[dict]:
+def _trend_checks(res: dict, shape, shown=None) -> list[dict]:
     """The paper's four statements, on the slices of the sweep through the baseline: the
-    sign of the least-squares slope of the metric along each slice."""
+    sign of the least-squares slope of the metric along each slice, over the cases
+    ``shown`` (bool (N,); default all) where the metric is finite."""
     mu11 = res["mu11"].reshape(shape)
     mu33 = res["mu33"].reshape(shape)
     i = int(np.argmin(np.abs(mu11[:, 0] - BASELINE["mu11"])))
     j = int(np.argmin(np.abs(mu33[0, :] - BASELINE["mu33"])))
+    shown = np.ones(mu11.size, bool) if shown is None else np.asarray(shown, bool)
     checks = []
     for metric, label in (("damping_ratio", "damping"), ("period_s", "period")):
-        z = res[metric].reshape(shape)
+        z = np.where(shown, res[metric], np.nan).reshape(shape)
         for axis, along, vals, want in (("mu11", z[:, j], mu11[:, j], +1),
                                         ("mu33", z[i, :], mu33[i, :], -1)):
             ok = np.isfinite(along)
             slope = float(np.polyfit(vals[ok], along[ok], 1)[0]) if ok.sum() >= 2 else np.nan
             word = "increases" if want > 0 else "decreases"
             checks.append({"statement": f"{label} {word} with {axis.replace('mu', 'A')}",
-                           "slope": slope, "pass": bool(np.sign(slope) == want)})
+                           "slope": slope, "pass": bool(np.sign(slope) == want),
+                           "cases": int(ok.sum())})
     return checks
 
 
@@ -118,7 +126,7 @@ def _run_fit(drops, out_dir, free=("mu11", "mu33"), extra=(), stem="fit") -> dic
     fit_plot = os.path.join(out_dir, f"{stem}.png")
     cmd = [sys.executable, "-m", "fit.cli", *drops, "--free", ",".join(free), *extra,
            "--json", fit_json, "--plot", fit_plot]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
         return {"error": f"paradyn-fit exited {proc.returncode}: {last}"}
@@ -145,13 +153,13 @@ def run(args) -> int:
     import matplotlib.pyplot as plt
 
     import paradyn_jax as pj
+
+    from .. import report as rp
     from ..assessment import CLASSES
     from ..batch import file as sweep_file
     from ..io import atomic_path, write_json
     from ..solver_config import SWEEP
-    from .stability import analyse
-    from .stability import _plot_table1, _table1_text, run_table1_cases
-    from .sweep import plot_sweep_figure
+    from .stability import _trajectories, analyse, run_table1_cases
 
     out = args.out
     if os.path.exists(out) and not os.path.isdir(out):
@@ -173,18 +181,22 @@ def run(args) -> int:
     steps.start(f"Table 1: the paper's 11 cases, both formulations, t1 = {t1:g} s")
     rows = run_table1_cases(30.0, t1)
     write_json(os.path.join(out, "table1.json"), rows, indent=1)
-    table_text = _table1_text(rows)
-    with atomic_path(os.path.join(out, "table1.txt")) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(table_text + "\n")
-    figures = _plot_table1(rows, os.path.join(out, "table1"), 30.0, t1)
-    agree = sum(r["class"] == r["paper"]["class"] for r in rows)
-    summary["table1"] = {"agree": agree, "cases": len(rows)}
+    table_text = "\n".join(rp.table1_markdown(rows))
+    with atomic_path(os.path.join(out, "table1.txt")) as tmp, \
+            open(tmp, "w", encoding="utf-8") as f:
+        f.write(table_text + "\n")
+    figures = rp.plot_table1_figures(rows, _trajectories(rows, 30.0, t1),
+                                     os.path.join(out, "table1"), 30.0)
+    agree = sum(rp.class_matches(r) for r in rows)
+    summary["table1"] = {"agree": agree, "cases": len(rows),
+                         "matches": {r["case"]: rp.class_matches(r) for r in rows},
+                         "amplitudes": rp.amplitude_ranges(rows)}
     steps.done(f"{agree}/{len(rows)} classes as printed, {len(figures)} figures")
 
     # 2. Sweep --------------------------------------------------------------------------
     n = 9 if quick else 41
-    steps.start(f"sweep: flat circular, {n} x {n} cases of (mu11, mu33), Cmq = -0.08")
+    steps.start(f"sweep: flat circular, {n} x {n} cases of the added-mass ratios "
+                f"(mu11 = A11/m, mu33 = A33/m), Cmq = {BASELINE['Cmq']:g}")
     system = pj.personnel("flat_circular", **BASELINE)
     g11, g33 = np.meshgrid(np.linspace(0, 0.5, n), np.linspace(0, 1, n), indexing="ij")
     values = {"mu11": g11.reshape(-1), "mu33": g33.reshape(-1)}
@@ -203,16 +215,24 @@ def run(args) -> int:
         writer.close()
     sweep_time = time.perf_counter() - t_sw
     res = sweep_file.read(sweep_path)
-    fig = plot_sweep_figure(res, "mu11", "mu33", plt, CLASSES, res["attrs"]["grid"])
+    flags = rp.map_flags(res, (n, n))
+    fig = rp.plot_sweep_map(res, "mu11", "mu33", (n, n), CLASSES, flags, BASELINE["Cmq"],
+                            res["attrs"]["config"].get("name") or "flat circular canopy")
     with atomic_path(os.path.join(out, "sweep.png")) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
-    checks = _trend_checks(res, (n, n))
+    checks = _trend_checks(res, (n, n), flags["shown"])
     summary["sweep"] = {"cases": n * n, "seconds": sweep_time, "checks": checks,
                         "classes": {c: int(np.sum(res["class"] == c)) for c in CLASSES
-                                    if np.any(res["class"] == c)}}
+                                    if np.any(res["class"] == c)},
+                        "flags": {"min_cycles": rp.MIN_CYCLES,
+                                  "isolated_tolerance": rp.ISOLATED_TOLERANCE,
+                                  "few_cycles": np.flatnonzero(flags["few_cycles"]).tolist(),
+                                  "isolated": np.flatnonzero(flags["isolated"]).tolist()}}
     steps.done(f"{n * n} cases in {sweep_time:.1f} s ({n * n / sweep_time:.0f} cases/s "
-               f"with compile); trends {sum(c['pass'] for c in checks)}/4 as in the paper")
+               f"with compile); {int(flags['few_cycles'].sum())} with fewer than "
+               f"{rp.MIN_CYCLES} cycles, {int(flags['isolated'].sum())} isolated; trends "
+               f"{sum(c['pass'] for c in checks)}/4 as in the paper")
 
     # 3. Stability ----------------------------------------------------------------------
     steps.start("stability of the baseline (mu11 0.2, mu33 0.4, Cmq -0.08): trim, modes, "
@@ -221,9 +241,16 @@ def run(args) -> int:
     write_json(os.path.join(out, "stability.json"), report, indent=1)
     pend = report["pendulum"]
     summary["stability"] = {"trim": report["trim"], "pendulum": pend,
+                            "modes": report["modes"],
                             "sensitivities": report.get("sensitivities", {})}
+    unstable = rp.unstable_modes(report["modes"])
     steps.done(f"trim alpha {report['trim']['alpha_deg']:.2f} deg, pendulum zeta "
-               f"{pend['damping_ratio']:.3f}, T {pend['period_s']:.2f} s")
+               f"{pend['damping_ratio']:.3f}, T {pend['period_s']:.2f} s; "
+               f"{len(report['modes'])} modes, {len(unstable)} unstable")
+
+    # Bifurcation -----------------------------------------------------------------------
+    # (reserved: the Hopf points and cycle branches of ``paradyn bifurcation`` along mu33
+    # at the baseline go here, into summary["bifurcation"] and the report's section 4.)
 
     # 4. Fit ----------------------------------------------------------------------------
     if not quick:
@@ -248,10 +275,10 @@ def run(args) -> int:
     # 5. Report -------------------------------------------------------------------------
     steps.start("report")
     summary["seconds"] = time.perf_counter() - t_start
-    text = _summary_text(summary, table_text)
-    with atomic_path(os.path.join(out, "report.md")) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(_report_md(summary, table_text, figures, out))
+    text = _summary_text(summary)
+    with atomic_path(os.path.join(out, "report.md")) as tmp, \
+            open(tmp, "w", encoding="utf-8") as f:
+        f.write(_report_md(summary, rows, report, figures, out))
     write_json(os.path.join(out, "summary.json"), summary, indent=1)
     steps.done(os.path.join(out, "report.md"))
     print()
@@ -259,31 +286,45 @@ def run(args) -> int:
     return 0
 
 
-def _summary_text(s: dict, table_text: str) -> str:
+def _summary_text(s: dict) -> str:
+    """The one-screen terminal summary (ASCII: the damping ratio is ``zeta``)."""
+    from ..report import fmt
+
     lines = ["paradyn-jax demo" + (" (quick)" if s["quick"] else "")
              + f": {s['seconds']:.0f} s", ""]
     t = s["table1"]
-    lines.append(f"Table 1: {t['agree']} of {t['cases']} classes as printed (trends, not numbers, "
-                 "are expected to match: representative aerodynamic tables)")
+    lines.append(f"Table 1: {t['agree']} of {t['cases']} classes match the paper (trends, not "
+                 "numbers, are expected to match: representative aerodynamic tables)")
     sw = s["sweep"]
+    fl = sw["flags"]
     lines.append(f"Sweep: {sw['cases']} cases in {sw['seconds']:.1f} s; classes "
-                 + ", ".join(f"{k} {v}" for k, v in sw["classes"].items()))
+                 + ", ".join(f"{k} {v}" for k, v in sw["classes"].items())
+                 + f"; not shown: {len(fl['few_cycles'])} with fewer than "
+                 f"{fl['min_cycles']} cycles, {len(fl['isolated'])} isolated")
     for c in sw["checks"]:
         lines.append(f"  [{'PASS' if c['pass'] else 'FAIL'}] {c['statement']} "
-                     f"(slope {c['slope']:+.3g})")
+                     f"(slope {fmt(c['slope'], '+.3g')})")
     st = s["stability"]
     tr, p = st["trim"], st["pendulum"]
-    lines.append(f"Trim: {tr['kind']} at alpha {tr['alpha_deg']:.3f} deg, {tr['speed']:.3f} m/s"
-                 + (f" (C_N zero {tr['cn_zero_deg']:.3f} deg; Munk shift "
-                    f"{tr['alpha_shift_deg']:+.3f} deg)" if tr.get("cn_zero_deg") else ""))
-    lines.append(f"Pendulum mode: zeta {p['damping_ratio']:.4f}, period {p['period_s']:.3f} s")
+    lines.append(f"Trim: {tr['kind']} at alpha {fmt(tr['alpha_deg'], '.3f')} deg, "
+                 f"{fmt(tr['speed'], '.3f')} m/s"
+                 + (f" (C_N zero {fmt(tr['cn_zero_deg'], '.3f')} deg; Munk shift "
+                    f"{fmt(tr['alpha_shift_deg'], '+.3f')} deg)" if tr.get("cn_zero_deg")
+                    else ""))
+    lines.append(f"Pendulum mode: zeta {fmt(p['damping_ratio'], '.4f')}, period "
+                 f"{fmt(p['period_s'], '.3f')} s")
+    for m in st.get("modes", []):
+        if m["stable"] is False:
+            re, im = m["eigenvalue"]
+            lines.append(f"  unstable: {m['name']} ({m['plane']}), eigenvalue "
+                         f"{fmt(re, '+.4f')}" + (f" +- {fmt(abs(im), '.4f')}j" if im else "")
+                         + f", zeta {fmt(m['damping_ratio'], '.3f')}")
     sens = st.get("sensitivities") or {}
     for name in ("mu11", "mu33"):
         if name in sens:
             d = sens[name]
-            keys = [k for k in d if k.startswith("d")]
-            lines.append(f"  d/d{name}: " + ", ".join(f"{k} {d[k]:+.4f}" for k in keys
-                                                        if d[k] is not None))
+            lines.append(f"  d/d{name}: dzeta {fmt(d['dzeta'], '+.4f')}, dT "
+                         f"{fmt(d['dT'], '+.4f')} s")
     if "fit" not in s:
         lines.append("Fit: skipped in --quick")
     for key, title in (("fit", "Fit"), ("fit_imu", "Fit, inertial-unit drop")):
@@ -295,42 +336,84 @@ def _summary_text(s: dict, table_text: str) -> str:
             continue
         truth = f.get("truth", {})
         lines.append(f"{title} (" + ("converged" if f.get("converged") else "NOT converged")
-                     + f"), chi2/n {f.get('chi2_per_n', float('nan')):.3f}:")
+                     + f"), chi2/n {fmt(f.get('chi2_per_n'), '.3f')}:")
         for k, v in f["parameters"].items():
             tv = truth.get(k)
             z = (v["value"] - tv) / v["std"] if tv is not None and v["std"] else float("nan")
-            lines.append(f"  {k} = {v['value']:.4f} +- {v['std']:.4f}"
-                         + (f"  (truth {tv:g}, {z:+.1f} sigma)" if tv is not None else ""))
+            lines.append(f"  {k} = {fmt(v['value'], '.4f')} +- {fmt(v['std'], '.4f')}"
+                         + (f"  (truth {tv:g}, {fmt(z, '+.1f')} sigma)" if tv is not None
+                            else ""))
     return "\n".join(lines)
 
 
-def _report_md(s: dict, table_text: str, figures, out) -> str:
-    rel = lambda p: os.path.relpath(p, out)  # noqa: E731
+def _sweep_md(s: dict) -> list[str]:
+    from .. import report as rp
+
+    sw = s["sweep"]
+    fl = sw["flags"]
+    parts = ["![sweep heatmaps](sweep.png)", "",
+             (f"Axes: the added-mass ratios {rp.PARAMETER_LABELS['mu11']} and "
+             f"{rp.PARAMETER_LABELS['mu33']} (docs/model.md section 3; m the mass of the "
+             f"solid bodies), at Cmq = {rp.fmt(BASELINE['Cmq'], 'g')} (the paper's l_p), "
+             f"μ55 = 0.01, μ15 = 0; {sw['cases']} cases, each a {s['t1']:g} s run from a "
+             "30° planar release (the Table 1 procedure, docs/model.md section 9)."), "",
+             ("**What the map leaves out.** Hatched cells have their ζ and period left out "
+             "(the numbers stay in `sweep.h5`):"), "",
+             (f"- `//` fewer than {fl['min_cycles']} resolved cycles "
+             f"({len(fl['few_cycles'])} cases): a single logarithmic decrement of the swing "
+             "that leaves the release is not a mean;"),
+             (f"- `xx` isolated ({len(fl['isolated'])} cases): ζ or period differs from the "
+             "mean of its two neighbours (same class) along every grid axis, on the same "
+             "side, by more than "
+             f"{rp.fmt(fl['isolated_tolerance']['damping_ratio'], 'g')} in ζ or "
+             f"{rp.fmt(fl['isolated_tolerance']['period_s'], 'g')} s in period."), "",
+             ("Why isolated cells exist: the flat circular canopy is unstable in vertical "
+             "descent and settles into one of two mirror-image glides. Which one depends on "
+             "the parameters, and across lines of the map the side flips; a release close to "
+             "such a line passes near the unstable vertical descent, lingers there for one "
+             "long half-swing and loses (or gains) a pair of turning points of θ, so its few "
+             "resolved cycles are not the cycles its neighbours measure (for example "
+             "μ11 0.4625, μ33 0.45: ζ 0.41 over 2 cycles with half-swings of 3.0 s and 3.7 s "
+             "against 2.7 s beside it). The motion itself differs there; the measurement "
+             "is right about it, but it is not a damping ratio of the oscillation. Away from "
+             "those lines the metrics vary smoothly. Limit cycles (ζ about 0.005) run 18 or "
+             "more cycles and are never flagged."), "",
+             ("The paper's statements, as least-squares slopes along the slices through the "
+             "baseline (μ11 0.2, μ33 0.4), over the cases shown:"), "",
+             "| statement of the paper | slope | cases | |", "|---|---|---|---|"]
+    for c in sw["checks"]:
+        parts.append(f"| {c['statement']} | {rp.fmt(c['slope'], '+.4g')} | {c['cases']} | "
+                     f"{'PASS' if c['pass'] else 'FAIL'} |")
+    parts += ["", ("Data: `sweep.h5` (the `paradyn sweep` file layout; `cycles` is the count "
+              "of resolved cycles of each case).")]
+    return parts
+
+
+def _report_md(s: dict, rows: list[dict], stability: dict, figures, out) -> str:
+    from .. import report as rp
+
+    rel = lambda p: os.path.relpath(p, out)
     parts = ["# paradyn-jax demo report", "",
              f"Wall time {s['seconds']:.0f} s" + (" (quick run)." if s["quick"] else "."), "",
-             "## 1. Table 1 of Eaton (1982) in this model", "", "```", table_text, "```", "",
-             "Figures: " + ", ".join(f"[{os.path.basename(p)}]({rel(p)})" for p in figures), "",
-             "## 2. Sweep of the flat circular canopy over (mu11, mu33)", "",
-             "![sweep heatmaps](sweep.png)", "", "| statement of the paper | slope | |",
-             "|---|---|---|"]
-    for c in s["sweep"]["checks"]:
-        parts.append(f"| {c['statement']} | {c['slope']:+.4g} | {'PASS' if c['pass'] else 'FAIL'} |")
-    parts += ["", "Data: `sweep.h5` (the `paradyn sweep` file layout).", "",
-              "## 3. Stability of the baseline", "", "See `stability.json` (trim, modes, "
-              "sensitivities).", ""]
-    sens = s["stability"].get("sensitivities") or {}
-    if sens:
-        keys = [k for k in next(iter(sens.values())) if k != "value"]
-        parts.append("| parameter | value | " + " | ".join(keys) + " |")
-        parts.append("|---" * (len(keys) + 2) + "|")
-        for name, d in sens.items():
-            cells = [f"{d[k]:.4g}" if isinstance(d[k], (int, float)) else "-" for k in keys]
-            parts.append(f"| {name} | {d.get('value', '')} | " + " | ".join(cells) + " |")
-        parts.append("")
-    for key, title in (("fit", "## 4. Identification from drop tests"),
-                       ("fit_imu", "## 5. Identification from a drop as it is flown "
+             (f"The damping ratio is written {rp.DAMPING} throughout; Cmq is the paper's "
+             "pitch-damping term l_p; μ11 and μ33 are the added-mass ratios A11/m and "
+             "A33/m."), "",
+             "## 1. Table 1 of Eaton (1982) in this model", ""]
+    parts += rp.table1_markdown(rows) + [""]
+    parts += rp.amplitude_explanation(rows) + [""]
+    parts += ["Figures (θ(t) of every case): " + ", ".join(
+        f"[{os.path.basename(p)}]({rel(p)})" for p in figures), "",
+        "## 2. Sweep of the flat circular canopy over the added-mass ratios", ""]
+    parts += _sweep_md(s) + [""]
+    parts += ["## 3. Stability of the baseline (μ11 0.2, μ33 0.4, Cmq -0.08)", ""]
+    parts += rp.stability_markdown(stability)
+    parts += ["", "All of it, with the 9 x 9 system matrix: `stability.json`.", ""]
+    # Section 4 is reserved for the bifurcation diagram along mu33 (Hopf points, cycle
+    # branches and folds); see the reserved step in run().
+    for key, title in (("fit", "## 5. Identification from drop tests"),
+                       ("fit_imu", ("## 6. Identification from a drop as it is flown "
                                    "(gyro, accel, GPS; no attitude, no initial state, "
-                                   "unknown wind)")):
+                                   "unknown wind)"))):
         if key not in s:
             continue
         parts += [title, ""]
@@ -341,8 +424,12 @@ def _report_md(s: dict, table_text: str, figures, out) -> str:
             parts.append("| parameter | estimate | std | truth |")
             parts.append("|---|---|---|---|")
             for k, v in f["parameters"].items():
-                parts.append(f"| {k} | {v['value']:.4f} | {v['std']:.4f} | "
-                             f"{f.get('truth', {}).get(k, '-')} |")
+                parts.append(f"| {k} | {rp.fmt(v['value'], '.4f')} | "
+                             f"{rp.fmt(v['std'], '.4f')} | "
+                             f"{rp.fmt(f.get('truth', {}).get(k), 'g')} |")
+            parts += ["", ("In the figures a signal whose fitted model stays within "
+                      "2 sigma of its mean is marked \"noise only\" (its fit per cent would "
+                      "mean nothing); every residual is given in sigma.")]
             parts += [""] + [f"![fit]({p})" for p in f.get("plots", [])]
         parts.append("")
     return "\n".join(parts)
