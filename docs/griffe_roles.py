@@ -4,8 +4,8 @@ that Markdown and griffe's Google parser do not know:
 - code named with Sphinx roles (``:func:`paradyn_jax.simulate```, ``:mod:`~fit.kalman```),
   which Markdown would print as they are: each role becomes inline code of its target (``~``
   keeps the last part), and a paragraph's closing ``::`` before a literal block becomes ``:``;
-- one ``Args:`` item for several parameters (``rtol, atol: shorthand for ...``), which griffe
-  would take for one parameter that is not in the signature: the item is given to the first
+- one ``Args:`` (or ``Attributes:``) item for several names (``rtol, atol: shorthand for
+  ...``), which griffe would take for one parameter that is not in the signature: the item is given to the first
   name, and each further name gets an item that points to it;
 - constants documented by ``#:`` comment lines right above them (``#: Units of ...``): the
   comment becomes the attribute's docstring when it has no string of its own.
@@ -20,7 +20,7 @@ import griffe
 _ROLE = re.compile(r":(?:py:)?(?:func|class|mod|meth|attr|data|exc|obj|const|term):`([^`]+)`")
 _LITERAL = re.compile(r"(?<=\S)::$", re.M)
 _ARGS = re.compile(r"^(\s*)(Args|Arguments|Parameters|Keyword Args|Keyword Arguments|"
-                   r"Other Parameters):\s*$")
+                   r"Other Parameters|Attributes):\s*$")
 _GROUPED = re.compile(r"^(\s+)(\*{0,2}\w+(?:\s*,\s*\*{0,2}\w+)+):(\s.*|)$")
 
 
@@ -32,7 +32,7 @@ def _code(m: re.Match) -> str:
 
 
 def split_grouped_parameters(text: str) -> str:
-    """``a, b: text`` items of an ``Args:`` section as an item per name."""
+    """``a, b: text`` items of an ``Args:`` or ``Attributes:`` section as an item per name."""
     lines = text.splitlines()
     out: list[str] = []
     i = 0

@@ -330,6 +330,32 @@ def example_scripts() -> list[pathlib.Path]:
 _CELL = re.compile(r"^# %%(.*)$")
 
 
+_LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
+
+
+def _relink(text: str, script: pathlib.Path) -> str:
+    """Links of a script's text, written relative to the script, made relative to its page
+    (``examples/NAME.md`` of the site): a page of docs/ stays a link, any other file of the
+    repository becomes its path in code."""
+    docs = ROOT / "docs"
+
+    def fix(m):
+        bang, label, target = m.groups()
+        if re.match(r"[a-z]+:|#", target):
+            return m.group(0)
+        file, _, anchor = target.partition("#")
+        resolved = (script.parent / file).resolve()
+        if resolved.is_relative_to(docs):
+            rel = resolved.relative_to(docs).as_posix()
+            return f"{bang}[{label}](../{rel}{'#' + anchor if anchor else ''})"
+        if resolved.is_relative_to(ROOT):
+            shown = resolved.relative_to(ROOT).as_posix()
+            return f"{label} (`{shown}`)" if label and label.strip("`") != shown else f"`{shown}`"
+        return m.group(0)
+
+    return _LINK.sub(fix, text)
+
+
 def example_markdown(path: pathlib.Path) -> tuple[str, str]:
     """``(title, page)`` of a percent-format script: text cells as Markdown, code as code."""
     source = path.read_text()
@@ -337,6 +363,9 @@ def example_markdown(path: pathlib.Path) -> tuple[str, str]:
     tree = ast.parse(source)
     doc = ast.get_docstring(tree, clean=True)
     lines = source.splitlines()
+    if lines and lines[0].strip() == "# ---":          # jupytext's header: not for the page
+        end = next((i for i, line in enumerate(lines[1:], 1) if line.strip() == "# ---"), 0)
+        lines = [""] * (end + 1) + lines[end + 1:]
     if doc and tree.body:
         cells = [("markdown", doc.splitlines()), ("code", [])]
         lines = lines[tree.body[0].end_lineno:]
@@ -357,6 +386,7 @@ def example_markdown(path: pathlib.Path) -> tuple[str, str]:
         if not text.strip():
             continue
         if kind == "markdown":
+            text = _relink(text, path)
             out.append(text)
             if title == path.stem:
                 heading = re.search(r"^#\s+(.+)$", text, re.M)
@@ -369,7 +399,7 @@ def example_markdown(path: pathlib.Path) -> tuple[str, str]:
         page = f"# {title}\n\n" + page
     run = f"`examples/{path.name}`: run it with `python examples/{path.name}`, or open it as a " \
           f"notebook with jupytext."
-    return title, page.replace("\n", "\n", 1) + "\n\n---\n\n" + run + "\n"
+    return title, page + "\n\n---\n\n" + run + "\n"
 
 
 # -- mkdocs hooks ---------------------------------------------------------------------------

@@ -209,7 +209,8 @@ def synthesize(system, *, t1: float = 40.0, rate: float = 50.0, theta0_deg: floa
     Args:
         system: a :class:`paradyn_jax.System`, a configuration dict or a JSON path: the truth.
             A configuration's ``name`` is kept in the file's ``/system`` (a System has none).
-        t1: duration, s. rate: sample rate, Hz (N = round(t1 rate) + 1 samples).
+        t1: duration, s.
+        rate: sample rate, Hz (N = round(t1 rate) + 1 samples).
         theta0_deg, phi0_deg, psi0_deg: release attitude, deg.
         omega_B: release body rates (p, q, r), rad/s.
         sigma: name -> 1-sigma noise in the signal's units (a number, or 3 numbers for
@@ -239,8 +240,8 @@ def synthesize(system, *, t1: float = 40.0, rate: float = 50.0, theta0_deg: floa
             lateral axis (0: none; 0.05 is moderate).
         turbulence_force, turbulence_moment: the RMS force (N) and moment (N m) directly, in
             place of what ``turbulence`` gives.
-        turbulence_time: its correlation time, s.  turbulence_modes: sinusoids per component
-            (:class:`Turbulence`).
+        turbulence_time: its correlation time, s.
+        turbulence_modes: sinusoids per component (:class:`Turbulence`).
         title, created: file attributes (defaults: a description; now).
         config: the :class:`paradyn_jax.SolverConfig` of the integration (default
             :data:`paradyn_jax.solver_config.REFERENCE`: rtol 1e-10, atol 1e-12, 10^6 steps).

@@ -23,8 +23,10 @@ class System(eqx.Module):
     """A fully deployed parachute: bodies on the symmetry axis, canopy aerodynamics, added-mass
     ratios and environment (docs/model.md sections 2-5, 8).
 
-    Attributes (SI units; body axes with origin O at the canopy reference point, ``z`` positive
-    from the canopy towards the store):
+    SI units; body axes with origin O at the canopy reference point, ``z`` positive from the
+    canopy towards the store.
+
+    Attributes:
         body_mass: (n,) kg.
         body_z: (n,) m, axial position of each body's mass centre from O.
         body_Ixx: (n,) kg m^2, lateral moment of inertia about the body's own mass centre.
@@ -35,7 +37,9 @@ class System(eqx.Module):
         aero_alpha_deg: (K,) angle-of-attack knots, degrees, strictly increasing over [0, 180].
         aero_CT, aero_CN: (K,) tangential and normal force coefficients at the knots.
         mu11, mu33, mu55, mu15, mu66: added-mass ratios (docs/model.md section 3).
-        rho: kg/m^3, air density.  g: m/s^2, gravity.  wind_ned: (3,) m/s, steady wind, NED.
+        rho: kg/m^3, air density.
+        g: m/s^2, gravity.
+        wind_ned: (3,) m/s, steady wind, NED.
         formulation: ``"kirchhoff"``, ``"tory_ayres"`` or ``"none"`` (static).
         body_names: names of the bodies (static); ``store_index`` is the one named ``store``.
     """
