@@ -29,8 +29,8 @@ DAMPING = "ζ"
 MIN_CYCLES = 2
 #: A case whose damping ratio or period stands above (or below) the mean of its two
 #: neighbours along every grid axis (same class) by more than these, with the same sign on
-#: every axis, is *isolated*: hatched, its numbers left out (see :func:`map_flags` for why
-#: such cases exist).
+#: every axis, and by at least as much as its neighbours do, is *isolated*: hatched, its
+#: numbers left out (see :func:`map_flags` for why such cases exist).
 ISOLATED_TOLERANCE = {"damping_ratio": 0.05, "period_s": 0.5}
 
 #: Units of the parameters of :func:`paradyn_jax.stability.sensitivities` ("" for a ratio).
@@ -56,7 +56,10 @@ def fmt(x, spec: str = ".3g", none: str = "-") -> str:
         return str(x)
     if not math.isfinite(xf):
         return none
-    text = format(xf, spec)
+    try:
+        text = format(xf, spec)
+    except ValueError:  # an integer presentation ("d") of an integer
+        text = format(int(xf), spec) if xf == int(xf) else format(xf, "g")
     try:
         zero = float(text) == 0.0
     except ValueError:
@@ -319,7 +322,8 @@ def map_flags(res: dict, shape: tuple[int, int] | None = None) -> dict:
     - ``isolated`` (regular grids of ``shape`` only): along each grid axis where both
       neighbours have the same class and finite values, the damping ratio or the period
       departs from their mean by more than :data:`ISOLATED_TOLERANCE`, with the same sign on
-      every such axis (at least one): a spike, not a slope. On the flat circular canopy
+      every such axis (at least one), and by at least as much as any of its axis neighbours
+      of the same class: a spike, not a slope. On the flat circular canopy
       these are releases that pass close to the unstable vertical descent on their way into
       one of the two mirror-image glides: the side of the final glide flips across lines of
       the map, one half-swing lingers near the vertical (longer the closer the pass), and a
@@ -345,12 +349,17 @@ def map_flags(res: dict, shape: tuple[int, int] | None = None) -> dict:
 
 
 def _spikes(values, cls, usable, shape, tol) -> np.ndarray:
-    """bool (N,): cases that depart from the mean of their two neighbours by more than
-    ``tol`` along every grid axis that has both (same class, usable, finite), same sign."""
+    """bool (N,): the spikes of a field on a regular grid.
+
+    A case's *departure* is the smallest, over the grid axes where both its neighbours have
+    its class and finite values, of ``|v - mean(neighbours)|``, and 0 unless the sign is the
+    same on every such axis. A spike departs by more than ``tol`` and by at least as much as
+    each of its axis neighbours (so the neighbours of a spike, which depart by half as much
+    the other way, are not spikes themselves); on a smooth slope the departure is ~0."""
     V = np.where(usable, values, np.nan).reshape(shape)
     C = cls.reshape(shape)
     n0, n1 = shape
-    out = np.zeros(shape, bool)
+    score = np.zeros(shape)
     for i in range(n0):
         for j in range(n1):
             if not np.isfinite(V[i, j]):
@@ -362,8 +371,13 @@ def _spikes(values, cls, usable, shape, tol) -> np.ndarray:
                 if C[p] != C[i, j] or C[q] != C[i, j] or not np.isfinite(V[p] + V[q]):
                     continue
                 devs.append(V[i, j] - 0.5 * (V[p] + V[q]))
-            out[i, j] = (bool(devs) and all(abs(d) > tol for d in devs)
-                         and len({bool(d > 0) for d in devs}) == 1)
+            if devs and len({bool(d > 0) for d in devs}) == 1:
+                score[i, j] = min(abs(d) for d in devs)
+    out = score > tol
+    for i, j in zip(*np.nonzero(out)):
+        for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+            if 0 <= a < n0 and 0 <= b < n1 and C[a, b] == C[i, j] and score[a, b] > score[i, j]:
+                out[i, j] = False
     return out.reshape(-1)
 
 
@@ -410,9 +424,7 @@ def plot_sweep_map(res: dict, xname: str, yname: str, shape: tuple[int, int], cl
                 z = np.where(hidden, np.nan, z)
             if key == "amplitude_deg":
                 z = np.where(np.asarray(res["class"]).astype(str) == "limit_cycle", z, np.nan)
-            cm = matplotlib.colormaps[cmap].copy()
-            cm.set_bad("0.85")
-            kw = {"cmap": cm}
+            kw = {"cmap": matplotlib.colormaps[cmap].with_extremes(bad="0.85")}
         im = ax.pcolormesh(X, Y, z.reshape(shape), shading="nearest", **kw)
         cb = fig.colorbar(im, ax=ax)
         if key == "class":

@@ -376,8 +376,10 @@ def _sweep_md(s: dict) -> list[str]:
              "μ11 0.4625, μ33 0.45: ζ 0.41 over 2 cycles with half-swings of 3.0 s and 3.7 s "
              "against 2.7 s beside it). The motion itself differs there; the measurement "
              "is right about it, but it is not a damping ratio of the oscillation. Away from "
-             "those lines the metrics vary smoothly. Limit cycles (ζ about 0.005) run 18 or "
-             "more cycles and are never flagged."), "",
+             "those lines the metrics vary smoothly; the speckle of the period panel in the "
+             "convergent band beside the class boundary is the same effect, smaller than the "
+             "tolerance. Limit cycles (ζ about 0.005) run many cycles (18 or more on the "
+             "demo's 41 x 41 map) and are not flagged."), "",
              ("The paper's statements, as least-squares slopes along the slices through the "
              "baseline (μ11 0.2, μ33 0.4), over the cases shown:"), "",
              "| statement of the paper | slope | cases | |", "|---|---|---|---|"]
