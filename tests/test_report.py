@@ -121,3 +121,23 @@ def test_noise_only_signals_are_named_so_instead_of_a_fit_percent():
     noise = rng.normal(scale=sigma, size=(20000, 2))
     assert plots.residual_sigmas(noise, [sigma, 2 * sigma]) == pytest.approx([1.0, 0.5],
                                                                              rel=0.03)
+
+
+def test_bifurcation_section_names_every_hopf_point_and_the_coexistence():
+    from paradyn_jax.cli.demo import _bifurcation_md
+
+    points = [{"value": 0.335, "omega_rad_s": 0.95, "period_s": 6.6, "mode": "lateral",
+               "plane": "lateral", "unstable_side": "above", "crossing_speed": 1.4,
+               "alpha_deg": 13.8},
+              {"value": 0.786, "omega_rad_s": 1.81, "period_s": 3.47, "mode": "pendulum",
+               "plane": "longitudinal", "unstable_side": "above", "crossing_speed": 12.1,
+               "alpha_deg": 10.2}]
+    s = {"quick": False, "bifurcation": {"name": "mu33", "lo": 0.0, "hi": 1.0,
+                                         "points": points, "limit_cycle_from": 0.375}}
+    text = "\n".join(_bifurcation_md(s))
+    rows = [line for line in text.splitlines() if line.startswith("| 0.")]
+    assert [r.split("|")[1].strip() for r in rows] == ["0.3350", "0.7860"]
+    assert "coexist" in text and "0.375" in text
+    assert "coexist" not in "\n".join(_bifurcation_md(
+        {"quick": False, "bifurcation": dict(s["bifurcation"], limit_cycle_from=0.9)}))
+    assert "Not computed in --quick." in "\n".join(_bifurcation_md({"quick": True}))

@@ -172,7 +172,9 @@ def run(args) -> int:
     attitude_drops, imu_drops = _split_drops(drops)
     if args.drops:
         attitude_drops, imu_drops = drops, []
-    steps = _Steps(4 if quick else (6 if imu_drops else 5))
+    hopf_points = getattr(pj, "hopf_points", None)  # the bifurcation layer, where built
+    bifurcation = hopf_points is not None and not quick
+    steps = _Steps((4 if quick else (6 if imu_drops else 5)) + int(bifurcation))
     t_start = time.perf_counter()
     t1 = 30.0 if quick else 60.0
     summary: dict = {"quick": quick, "t1": t1}
@@ -249,8 +251,19 @@ def run(args) -> int:
                f"{len(report['modes'])} modes, {len(unstable)} unstable")
 
     # Bifurcation -----------------------------------------------------------------------
-    # (reserved: the Hopf points and cycle branches of ``paradyn bifurcation`` along mu33
-    # at the baseline go here, into summary["bifurcation"] and the report's section 4.)
+    # The Hopf points of the baseline's steady descent along mu33 (report section 4). The
+    # cycle branches and folds of ``paradyn bifurcation`` belong here too, once built.
+    if bifurcation:
+        steps.start("Hopf points of the baseline's steady descent along mu33 = 0..1")
+        points = hopf_points(system, "mu33", 0.0, 1.0)
+        summary["bifurcation"] = {
+            "name": "mu33", "lo": 0.0, "hi": 1.0,
+            "points": [{k: h[k] for k in ("value", "omega_rad_s", "period_s", "mode",
+                                          "plane", "unstable_side", "crossing_speed")}
+                       | {"alpha_deg": h["trim"]["alpha_deg"]} for h in points],
+            "limit_cycle_from": _limit_cycle_onset(res, (n, n), "mu33")}
+        steps.done(", ".join(f"{h['mode']} at mu33 {h['value']:.4f}" for h in points)
+                   or "none")
 
     # 4. Fit ----------------------------------------------------------------------------
     if not quick:
@@ -346,6 +359,47 @@ def _summary_text(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _limit_cycle_onset(res: dict, shape, name: str):
+    """The smallest ``name`` at which the 30 deg release reaches a limit cycle on the sweep's
+    slice through the baseline mu11 (None if nowhere)."""
+    mu11 = res["mu11"].reshape(shape)
+    i = int(np.argmin(np.abs(mu11[:, 0] - BASELINE["mu11"])))
+    vals = res[name].reshape(shape)[i]
+    lc = np.asarray(res["class"]).reshape(shape)[i] == "limit_cycle"
+    return float(vals[lc].min()) if lc.any() else None
+
+
+def _bifurcation_md(s: dict) -> list[str]:
+    from .. import report as rp
+
+    b = s.get("bifurcation")
+    parts = ["## 4. Hopf points of the baseline along μ33", ""]
+    if b is None:
+        return parts + ["Not computed " + ("in --quick." if s["quick"] else
+                                           "(no bifurcation layer in this build)."), ""]
+    parts += [(f"The steady descent of the baseline (μ11 {BASELINE['mu11']:g}, Cmq "
+              f"{rp.fmt(BASELINE['Cmq'], 'g')}) continued in μ33 from {b['lo']:g} to "
+              f"{b['hi']:g}; a Hopf point is where a complex pair of the linearisation "
+              "crosses the imaginary axis (located by Newton on Re λ = 0)."), "",
+              ("| μ33 | mode | plane | ω, rad/s | period, s | trim α, deg | "
+              "∂(Re λ)/∂μ33, 1/s | unstable |"), "|---" * 8 + "|"]
+    for h in b["points"]:
+        parts.append(f"| {rp.fmt(h['value'], '.4f')} | {h['mode']} | {h['plane']} | "
+                     f"{rp.fmt(h['omega_rad_s'], '.4f')} | {rp.fmt(h['period_s'], '.3f')} | "
+                     f"{rp.fmt(h['alpha_deg'], '.2f')} | {rp.fmt(h['crossing_speed'], '.3g')} | "
+                     f"{h['unstable_side']} |")
+    pend = [h for h in b["points"] if h["plane"] == "longitudinal"]
+    onset = b.get("limit_cycle_from")
+    if pend and onset is not None and onset < pend[0]["value"]:
+        parts += ["", (f"The 30° release reaches a limit cycle from μ33 "
+                  f"{rp.fmt(onset, '.3f')} on the map's slice at μ11 "
+                  f"{BASELINE['mu11']:g}, below the pendulum Hopf point at "
+                  f"{rp.fmt(pend[0]['value'], '.4f')}: between them the trim is stable to "
+                  "small planar disturbances and a large one lands on a cycle, so a stable "
+                  "trim and a stable cycle coexist.")]
+    return parts + [""]
+
+
 def _sweep_md(s: dict) -> list[str]:
     from .. import report as rp
 
@@ -410,8 +464,7 @@ def _report_md(s: dict, rows: list[dict], stability: dict, figures, out) -> str:
     parts += ["## 3. Stability of the baseline (μ11 0.2, μ33 0.4, Cmq -0.08)", ""]
     parts += rp.stability_markdown(stability)
     parts += ["", "All of it, with the 9 x 9 system matrix: `stability.json`.", ""]
-    # Section 4 is reserved for the bifurcation diagram along mu33 (Hopf points, cycle
-    # branches and folds); see the reserved step in run().
+    parts += _bifurcation_md(s)
     for key, title in (("fit", "## 5. Identification from drop tests"),
                        ("fit_imu", ("## 6. Identification from a drop as it is flown "
                                    "(gyro, accel, GPS; no attitude, no initial state, "
