@@ -37,7 +37,7 @@ plugins:
               warn_missing_types: false
               returns_multiple_items: false
               returns_named_value: false
-            filters: public
+            filters: ["!^_"]          # no private or special names (__init__ is merged)
             show_source: false
             show_root_heading: true
             show_root_full_path: true

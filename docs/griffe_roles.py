@@ -7,6 +7,8 @@ that Markdown and griffe's Google parser do not know:
 - one ``Args:`` (or ``Attributes:``) item for several names (``rtol, atol: shorthand for
   ...``), which griffe would take for one parameter that is not in the signature: the item is given to the first
   name, and each further name gets an item that points to it;
+- reST simple tables (rows between ``====  ====`` borders), which Markdown would run together
+  into one paragraph: each is shown as it is written, in a text block;
 - constants documented by ``#:`` comment lines right above them (``#: Units of ...``): the
   comment becomes the attribute's docstring when it has no string of its own.
 """
@@ -64,8 +66,38 @@ def split_grouped_parameters(text: str) -> str:
     return "\n".join(out)
 
 
+def _padded_name(m: re.Match) -> str:
+    """A role's target, padded to the role's width so that a table's columns stay aligned."""
+    name = _code(m).strip("`")
+    return name + " " * (len(m.group(0)) - len(name))
+
+
+_BORDER = re.compile(r"^\s*=+(?: +=+)+\s*$")
+
+
+def fence_simple_tables(text: str) -> str:
+    """Each reST simple table (three ``===`` borders: top, under the header, bottom) in a
+    fenced text block."""
+    lines = text.splitlines()
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        if _BORDER.match(lines[i]):
+            borders = [j for j in range(i, len(lines)) if _BORDER.match(lines[j])][:3]
+            if len(borders) == 3:
+                table = [_ROLE.sub(_padded_name, line) for line in lines[i:borders[2] + 1]]
+                out += ["", "```text"] + table + ["```", ""]
+                i = borders[2] + 1
+                continue
+        out.append(lines[i])
+        i += 1
+    return "\n".join(out)
+
+
 def rewrite(text: str) -> str:
-    """A docstring with its roles, literal-block colons and grouped parameters rewritten."""
+    """A docstring with its roles, literal-block colons, grouped parameters and simple tables
+    rewritten."""
+    text = fence_simple_tables(text)
     return split_grouped_parameters(_LITERAL.sub(":", _ROLE.sub(_code, text)))
 
 
