@@ -49,6 +49,8 @@ plugins:
 
 # The equations (pymdownx.arithmatex, generic mode) are typeset in the browser by MathJax; the
 # build itself downloads nothing.
+extra_css:
+  - stylesheets/extra.css
 extra_javascript:
   - javascripts/mathjax.js
   - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
