@@ -12,7 +12,8 @@
 - ``<!-- modules -->`` documents the public modules of :data:`PUBLIC_MODULES` whole, less
   the names an API page already shows.
 - ``<!-- cli: paradyn -->`` and ``<!-- cli: paradyn-fit -->`` become the ``--help`` text of
-  every subcommand, taken from the parsers themselves.
+  every subcommand, taken from the parsers themselves, and ``<!-- commands: paradyn -->`` a
+  table of ``paradyn``'s subcommands with their one-line help.
 - Each ``examples/*.py`` script (percent format: ``# %%`` code cells, ``# %% [markdown]``
   text cells) becomes a page under "Examples", and ``<!-- examples -->`` a list of them.
 
@@ -314,6 +315,22 @@ def _command_help(prog: str) -> list[tuple[str, str]]:
             os.environ["COLUMNS"] = old
 
 
+def command_table(prog: str) -> str:
+    """A table of the subcommands of ``paradyn`` with the one-line help each registers, linked
+    to its ``--help`` text."""
+    import argparse
+
+    from paradyn_jax.cli import build_parser
+
+    rows = ["| command | what |", "|---|---|"]
+    for action in build_parser()._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                anchor = f"{prog}-{choice.dest}"
+                rows.append(f"| [`{prog} {choice.dest}`](#{anchor}) | {choice.help} |")
+    return "\n".join(rows) + "\n"
+
+
 def cli_markdown(prog: str) -> str:
     """One section with the ``--help`` text per command."""
     parts = []
@@ -460,7 +477,7 @@ def on_files(files, config):
     return files
 
 
-_MARKER = re.compile(r"<!--\s*(api|modules|cli|examples)(?::\s*([\w.-]+))?\s*-->")
+_MARKER = re.compile(r"<!--\s*(api|modules|cli|commands|examples)(?::\s*([\w.-]+))?\s*-->")
 
 
 def on_page_markdown(markdown, page, config, files):
@@ -474,6 +491,8 @@ def on_page_markdown(markdown, page, config, files):
                              + [""] + [module_markdown(m) for m in PUBLIC_MODULES])
         if kind == "cli":
             return cli_markdown(arg)
+        if kind == "commands":
+            return command_table(arg)
         scripts = example_scripts()
         if not scripts:
             return "No example scripts yet."
