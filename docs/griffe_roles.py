@@ -20,7 +20,7 @@ import re
 import griffe
 
 _ROLE = re.compile(r":(?:py:)?(?:func|class|mod|meth|attr|data|exc|obj|const|term):`([^`]+)`")
-_LITERAL = re.compile(r"(?<=\S)::$", re.M)
+_LITERAL = re.compile(r"(?<=\S)::$", re.MULTILINE)
 _ARGS = re.compile(r"^(\s*)(Args|Arguments|Parameters|Keyword Args|Keyword Arguments|"
                    r"Other Parameters|Attributes):\s*$")
 _GROUPED = re.compile(r"^(\s+)(\*{0,2}\w+(?:\s*,\s*\*{0,2}\w+)+):(\s.*|)$")

@@ -79,7 +79,7 @@ def module_file(module: str) -> pathlib.Path | None:
     return None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tree(module: str) -> ast.Module:
     return ast.parse(module_file(module).read_text(), filename=str(module_file(module)))
 
@@ -205,7 +205,7 @@ _GROUPS = (("class", "Classes"), ("function", "Functions"), ("data", "Constants"
 _OWNER_ORDER = ("paradyn_jax.stability", "paradyn_jax.batch", "paradyn_jax", "fit")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def owners() -> dict[str, str]:
     """Definition path -> the package whose API page shows it in full."""
     found: dict[str, str] = {}
@@ -406,13 +406,13 @@ def example_markdown(path: pathlib.Path) -> tuple[str, str]:
             text = _relink(text, path)
             out.append(text)
             if title == path.stem:
-                heading = re.search(r"^#\s+(.+)$", text, re.M)
+                heading = re.search(r"^#\s+(.+)$", text, re.MULTILINE)
                 if heading:
                     title = heading.group(1).strip()
         else:
             out.append("```python\n" + text + "\n```")
     page = "\n\n".join(out)
-    if not re.search(r"^#\s", page, re.M):
+    if not re.search(r"^#\s", page, re.MULTILINE):
         page = f"# {title}\n\n" + page
     run = f"`examples/{path.name}`: run it with `python examples/{path.name}`, or open it as a " \
           f"notebook with jupytext."
@@ -440,6 +440,8 @@ MORE_SECTION = "Guides"
 def on_config(config):
     """Check the docstrings; add the example pages, and any page of docs/ that the navigation
     does not name yet (under "Guides", titled by its first heading), to the navigation."""
+    _tree.cache_clear()              # each build (``mkdocs serve`` rebuilds) reads the source anew
+    owners.cache_clear()
     for item in missing_docstrings():
         log.warning(f"public name without a docstring: {item}")
     if config.nav is None:
