@@ -8,6 +8,8 @@ Data:
   model-predicted signals of a trajectory; jit- and grad-able) and :func:`signal_residual`
   (the one rule for a measured-minus-predicted difference, angles wrapped).
 - :mod:`fit.synth`: :func:`synthesize`, a synthetic drop test with noise and the truth recorded.
+- :mod:`fit.logger`: :func:`import_logger`, a drop test from a flight logger's CSV files
+  (:class:`LoggerMapping`, docs/logger-import.md).
 
 The fit (:func:`identify`), by concept:
 
@@ -49,8 +51,12 @@ from .signals import WRAPPED_SIGNALS as WRAPPED_SIGNALS
 from .signals import model_signals as model_signals
 from .signals import signal_residual as signal_residual
 from .synth import synthesize as synthesize
+from .logger import LoggerImportError as LoggerImportError
+from .logger import LoggerMapping as LoggerMapping
+from .logger import import_logger as import_logger
 
 __all__ = ["identify", "FitOptions", "FitResult", "DropFit", "FitError", "DropTest", "Signal",
            "ExtraSignal", "read_droptest", "write_droptest", "DropTestError", "KNOWN_SIGNALS",
            "WRAPPED_SIGNALS", "DEFAULT_SIGMA", "model_signals", "signal_residual",
            "synthesize", "FilterErrorOptions", "FilterErrorResult"]
+__all__ += ["import_logger", "LoggerMapping", "LoggerImportError"]

@@ -4,6 +4,8 @@
 
     paradyn-fit info DROP.h5 ...                 summary of drop-test files
     paradyn-fit synth CONFIG --out DROP.h5 ...   a synthetic drop test, truth recorded
+    paradyn-fit import LOG.csv [GPS.csv] --out DROP.h5 --config CONFIG ...
+                                                 a drop test from flight-logger CSV files
     paradyn-fit DROP.h5 ... --free NAME,NAME     identify parameters (fit.fit_command)
 
 Bad input is one line on stderr and exit status 2; any other exception is a bug and shows
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 import numpy as np
@@ -23,12 +26,13 @@ from paradyn_jax.cli.common import enable_x64, parse_assignments, run_command
 from paradyn_jax.errors import CommandError, one_line as _one_line
 
 PROG = "paradyn-fit"
-SUBCOMMANDS = ("info", "synth", "design")
+SUBCOMMANDS = ("info", "synth", "design", "import")
 
 USAGE = f"""usage: {PROG} DROP.h5 [DROP.h5 ...] --free NAME,NAME [--json FILE] [--plot FILE]
        {PROG} info DROP.h5 [DROP.h5 ...]
        {PROG} synth CONFIG --out DROP.h5 [--seed N] [--t1 S] [--rate HZ] ...
        {PROG} design CONFIG (--from-fit FIT.json | --estimate NAME=V,... --std NAME=S,...)
+       {PROG} import LOG.csv [GPS.csv] --out DROP.h5 --config CONFIG [--mapping MAP.toml] ...
 
 Parameter identification from parachute drop tests (HDF5, docs/droptest.md).
 
@@ -37,6 +41,7 @@ commands:
   info     print a summary of drop-test files
   synth    write a synthetic drop test with noise, the truth recorded
   design   rank candidate drops by how much each would shrink the estimate's covariance
+  import   write a drop test from a flight logger's CSV files (docs/logger-import.md)
 
 '{PROG} COMMAND --help' describes each command.
 """
@@ -379,13 +384,139 @@ def run_design(args) -> int:
     return 0
 
 
+# -- import -------------------------------------------------------------------------------
+
+def _import_parser() -> argparse.ArgumentParser:
+    from .logger import UNITS
+    p = _Parser(prog=f"{PROG} import",
+                description="Write a drop-test file (docs/droptest.md, format version 2) from "
+                            "a flight logger's CSV files: LOG.csv with the time, gyro and "
+                            "accelerometer columns, and GPS.csv (optional) with the GPS on its "
+                            "own time base, merged onto one /time with NaN where a signal has "
+                            "no sample. The column map and units come from --mapping (JSON or "
+                            "TOML, docs/logger-import.md) and/or the options below, which "
+                            "override the file's.")
+    p.add_argument("log", metavar="LOG.csv", help="the logger's CSV file (time and IMU)")
+    p.add_argument("gps", nargs="?", metavar="GPS.csv",
+                   help="the GPS's CSV file (default: the GPS columns are in LOG.csv)")
+    p.add_argument("--out", required=True, help="output drop-test file (.h5), written "
+                                                "atomically")
+    p.add_argument("--config", required=True,
+                   help="system configuration (JSON, docs/model.md section 8), written to "
+                        "/system (its added mass the fit's first guess)")
+    p.add_argument("--mapping", metavar="MAP.toml",
+                   help="the column map and units (JSON or TOML, docs/logger-import.md)")
+    p.add_argument("--time", metavar="COL", help="LOG.csv's time column")
+    p.add_argument("--time-units", choices=tuple(UNITS["time"]),
+                   help="its units (default s)")
+    p.add_argument("--gyro", metavar="X,Y,Z", help="gyro columns (body p, q, r)")
+    p.add_argument("--gyro-units", metavar="UNITS",
+                   help=f"gyro units: {', '.join(UNITS['rate'])}")
+    p.add_argument("--accel", metavar="X,Y,Z", help="accelerometer columns (body axes)")
+    p.add_argument("--accel-units", metavar="UNITS",
+                   help=f"accelerometer units: {', '.join(UNITS['acceleration'])} "
+                        f"(g: standard gravity 9.80665 m/s^2)")
+    p.add_argument("--sensor-position", metavar="X,Y,Z",
+                   help="accelerometer position from O, body axes, m")
+    p.add_argument("--gps-time", metavar="COL",
+                   help="the GPS file's time column (default the same name as --time)")
+    p.add_argument("--gps-time-units", choices=tuple(UNITS["time"]),
+                   help="its units (default those of --time)")
+    p.add_argument("--gps-time-offset", type=float, metavar="S",
+                   help="added to the GPS time to put it on the LOG clock, s (default 0)")
+    p.add_argument("--latlon", metavar="LAT,LON,ALT",
+                   help="GPS latitude, longitude (deg) and altitude (m, up) columns "
+                        "(WGS-84), converted to local NED")
+    p.add_argument("--origin", metavar="LAT,LON,ALT",
+                   help="the NED origin, deg, deg, m (default the first fix)")
+    p.add_argument("--ned", metavar="N,E,D",
+                   help="GPS position columns in local NED, m (instead of --latlon)")
+    p.add_argument("--gps-velocity", metavar="VN,VE,VD",
+                   help="GPS ground-velocity columns, NED, m/s")
+    p.add_argument("--start", type=float, metavar="S",
+                   help="keep samples from this LOG time on, s")
+    p.add_argument("--end", type=float, metavar="S", help="keep samples up to this LOG time, s")
+    p.add_argument("--title", help="title attribute (default the mapping's, else LOG.csv's "
+                                   "name)")
+    p.set_defaults(run=run_import, command="import")
+    return p
+
+
+def _mapping_of_args(args) -> dict:
+    """The mapping file's settings (if any) with the options' overriding them."""
+    from .logger import read_mapping
+
+    d = read_mapping(args.mapping) if args.mapping else {}
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items()}
+
+    def put(section: str, key: str, value) -> None:
+        if value is not None:
+            d.setdefault(section, {})[key] = value
+
+    def triad(text, flag):
+        if text is None:
+            return None
+        cols = [c.strip() for c in text.split(",")]
+        if len(cols) != 3 or not all(cols):
+            raise CommandError(f"{flag}: three comma-separated column names, got {text!r}")
+        return cols
+
+    put("time", "column", args.time)
+    put("time", "units", args.time_units)
+    put("gyro", "columns", triad(args.gyro, "--gyro"))
+    put("gyro", "units", args.gyro_units)
+    put("accel", "columns", triad(args.accel, "--accel"))
+    put("accel", "units", args.accel_units)
+    if args.sensor_position is not None:
+        put("accel", "sensor_position", list(_floats(args.sensor_position, 3,
+                                                     "--sensor-position")))
+    put("gps", "time", args.gps_time)
+    put("gps", "time_units", args.gps_time_units)
+    put("gps", "time_offset", args.gps_time_offset)
+    if args.latlon is not None:
+        if args.ned is not None:
+            raise CommandError("--latlon and --ned: give one GPS position, not both")
+        for key, col in zip(("latitude", "longitude", "altitude"),
+                            triad(args.latlon, "--latlon")):
+            put("gps", key, col)
+        d["gps"].pop("position", None)
+    if args.ned is not None:
+        put("gps", "position", triad(args.ned, "--ned"))
+        for key in ("latitude", "longitude", "altitude", "origin"):
+            d["gps"].pop(key, None)
+    if args.origin is not None:
+        put("gps", "origin", list(_floats(args.origin, 3, "--origin")))
+    put("gps", "velocity", triad(args.gps_velocity, "--gps-velocity"))
+    put("record", "start", args.start)
+    put("record", "end", args.end)
+    return d
+
+
+def run_import(args) -> int:
+    from .logger import LoggerMapping, import_logger
+
+    if os.path.isdir(args.out):
+        raise CommandError(f"--out {args.out}: is a folder")
+    where = args.mapping or "the options"
+    mapping = LoggerMapping.from_dict(_mapping_of_args(args), where)
+    drop = import_logger(args.log, args.gps, mapping=mapping, config=args.config,
+                         out=args.out, title=args.title)
+    parts = []
+    for name, sig in drop.signals.items():
+        rate = drop.signal_rate(name)
+        parts.append(f"{name} {rate:.4g} Hz ({100 * sig.nan_fraction:.0f} % NaN)")
+    print(f"wrote {args.out} (format version {drop.format_version}): {drop.n_samples} samples "
+          f"over {drop.duration:g} s; signals {', '.join(parts)}")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of ``paradyn-fit``; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in SUBCOMMANDS:
         command = argv[0]
         parser = {"info": _info_parser, "synth": _synth_parser,
-                  "design": _design_parser}[command]()
+                  "design": _design_parser, "import": _import_parser}[command]()
         argv = argv[1:]
     else:
         command = "fit"
