@@ -39,6 +39,9 @@ from .stability import modes as modes
 from .stability import pendulum_mode as pendulum_mode
 from .stability import sensitivities as sensitivities
 from .stability import large_disturbance_sensitivities as large_disturbance_sensitivities
+from .stability import equilibria as equilibria
+from .stability import hopf_points as hopf_points
+from .stability import periodic_orbit as periodic_orbit
 
 __all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config",
            "replace", "value", "vector_field", "initial_state", "simulate", "Solution",
@@ -46,6 +49,7 @@ __all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "
            "descent_speed",
            "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
            "large_disturbance_sensitivities"]
+__all__ += ["equilibria", "hopf_points", "periodic_orbit"]
 def _version() -> str:
     from importlib import metadata
 

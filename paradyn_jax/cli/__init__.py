@@ -13,7 +13,7 @@ from ..errors import CommandError as CommandError  # noqa: F401  (kept for the s
 from .common import run_command
 
 #: Subcommand modules of this package, in the order ``--help`` lists them.
-COMMAND_MODULES = ("simulate", "stability", "sweep", "demo")
+COMMAND_MODULES = ("simulate", "stability", "sweep", "bifurcation", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

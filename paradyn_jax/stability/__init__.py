@@ -18,7 +18,12 @@ step of the study:
 - :mod:`.continuation`: pseudo-arclength branches of steady descents in any value, their
   eigenvalues and folds (:func:`continue_equilibria`);
 - :mod:`.hopf`: Hopf points by Newton on ``Re lambda = 0`` (:func:`hopf_points`) and their
-  exact derivatives (:func:`hopf_gradient`).
+  exact derivatives (:func:`hopf_gradient`);
+- :mod:`.periodic`: limit cycles by shooting with their Floquet multipliers
+  (:func:`periodic_orbit`), cycle branches and their folds (:func:`continue_cycles`);
+- :mod:`.boundaries`: Hopf curves and the fold-of-cycles curve in two values
+  (:func:`hopf_curves`, :func:`fold_of_cycles_curve`) over the trim's linear stability
+  (:func:`trim_stability_grid`).
 
 The method is docs/stability-maps.md.
 
@@ -50,6 +55,14 @@ from .continuation import locate_fold as locate_fold
 from .equilibria import equilibria as equilibria
 from .hopf import hopf_gradient as hopf_gradient
 from .hopf import hopf_points as hopf_points
+from .periodic import PeriodicOrbit as PeriodicOrbit
+from .periodic import continue_cycles as continue_cycles
+from .periodic import cycle_from_hopf as cycle_from_hopf
+from .periodic import periodic_orbit as periodic_orbit
+from .boundaries import fold_of_cycles_curve as fold_of_cycles_curve
+from .boundaries import hopf_curves as hopf_curves
+from .boundaries import trace_hopf_curve as trace_hopf_curve
+from .boundaries import trim_stability_grid as trim_stability_grid
 from .sensitivity import SENSITIVITY_PARAMETERS as SENSITIVITY_PARAMETERS
 from .sensitivity import default_parameters as default_parameters
 from .sensitivity import finite_difference_sensitivities as finite_difference_sensitivities
@@ -73,4 +86,7 @@ __all__ = [
     "large_disturbance_sensitivities",
     # equilibria, continuation, Hopf points
     "equilibria", "continue_equilibria", "locate_fold", "hopf_points", "hopf_gradient",
+    # periodic orbits and two-parameter boundaries
+    "PeriodicOrbit", "periodic_orbit", "continue_cycles", "cycle_from_hopf", "hopf_curves",
+    "trace_hopf_curve", "fold_of_cycles_curve", "trim_stability_grid",
 ]

@@ -1,0 +1,540 @@
+"""Periodic orbits (limit cycles) by shooting, their Floquet multipliers, and branches of them
+in any value with their folds (docs/stability-maps.md).
+
+**The reduced state.** Nothing in docs/model.md depends on the position (flat earth, uniform
+wind) or on the heading ``psi`` (gravity is along the vertical). A cycle is therefore shot
+on the eight states
+
+    x = (u, v, w, p, q, r, theta, phi)
+
+(the generalised velocity in body axes and the 3-2-1 pitch and roll): the quaternion is
+``quaternion_from_euler(0, theta, phi)``, ``nu_dot`` comes from
+:func:`paradyn_jax.vector_field` and ``theta_dot = q cos phi - r sin phi``,
+``phi_dot = p + (q sin phi + r cos phi) tan theta``. This removes the quaternion's norm and
+the neutral heading and position exactly (a cycle of the reduced state is a motion that
+repeats up to a heading change and a drift). A **planar** cycle lies in ``v = p = r = phi =
+0`` and is shot on ``(u, w, q, theta)``; its lateral stability is the lateral block of the
+same monodromy.
+
+**Shooting.** Unknowns ``(x0, T)``; equations ``phi_T(x0) - x0 = 0`` and the phase
+condition ``q(x0) = 0`` (the start is a turning point of ``theta``). Newton's Jacobian
+``[M - I, f(phi_T(x0)); e_q^T, 0]`` holds the monodromy ``M = d phi_T / d x0`` by forward-mode
+autodiff through the diffrax solve (``diffrax.ForwardMode``), so its eigenvalues, the
+**Floquet multipliers**, come with the orbit; one of them is the trivial 1 of the flow
+direction. With ``segments = m > 1`` the period is split into ``m`` arcs shot together
+(multiple shooting), for cycles whose single-shooting Jacobian is ill-conditioned. The
+three-dimensional system has further neutral directions (the spin ``r`` is conserved and the
+body may be turned about its axis of symmetry), so its Newton step is the least-squares one.
+
+**Branches.** :func:`continue_cycles` follows ``(x0, T, p)`` by pseudo-arclength with the
+derivative in ``p`` from the same autodiff pass; a **fold of cycles** (where the branch turns
+back in ``p``: the edge of the region where a stable trim and a stable cycle coexist) is
+where ``det [M - I, f; e_q^T, 0]`` changes sign, and is located by the secant method on that
+determinant along the branch.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.flatten_util import ravel_pytree
+
+from ..eom import prepare_system, vector_field
+from ..errors import ParadynError, SolveError
+from ..kinematics import euler_angles, quaternion_from_euler
+from ..release import initial_state
+from ..solver_config import TRAJECTORY, SolverConfig
+from ..system import System, value
+from .continuation import check_name, value_index, with_value
+
+#: Names of the reduced states of the shooting.
+REDUCED_NAMES = ("u", "v", "w", "p", "q", "r", "theta", "phi")
+#: Indices of the planar states ``(u, w, q, theta)`` in :data:`REDUCED_NAMES`.
+PLANAR = (0, 2, 4, 6)
+#: Indices of the lateral states ``(v, p, r, phi)``.
+LATERAL_REDUCED = (1, 3, 5, 7)
+#: Samples of the orbit saved over one period (the amplitude is read from them).
+ORBIT_SAMPLES = 401
+#: Default integration of the shooting: Tsit5 at rtol 1e-10, atol 1e-12.
+SHOOTING = SolverConfig(rtol=1e-10, atol=1e-12, max_steps=100_000)
+
+
+def reduced_field(t, x: Array, system) -> Array:
+    """``dx/dt`` of the eight reduced states :data:`REDUCED_NAMES` (docs/model.md sections
+    4-5; heading and position left out). ``system`` may be prepared."""
+    del t
+    theta, phi = x[6], x[7]
+    q_wxyz = quaternion_from_euler(jnp.zeros_like(theta), theta, phi)
+    y = jnp.concatenate([x[:6], q_wxyz, jnp.zeros((3,), x.dtype)])
+    nu_dot = vector_field(0.0, y, system)[:6]
+    p, q, r = x[3], x[4], x[5]
+    theta_dot = q * jnp.cos(phi) - r * jnp.sin(phi)
+    phi_dot = p + (q * jnp.sin(phi) + r * jnp.cos(phi)) * jnp.tan(theta)
+    return jnp.concatenate([nu_dot, jnp.stack([theta_dot, phi_dot])])
+
+
+def reduce_state(y: Array) -> Array:
+    """The reduced state (8,) of a docs/model.md state (13,)."""
+    _, theta, phi = euler_angles(y[6:10])
+    return jnp.concatenate([y[:6], jnp.stack([theta, phi])])
+
+
+def full_state(x: Array) -> Array:
+    """The docs/model.md state (13,) of a reduced state: heading 0, position 0."""
+    x = jnp.asarray(x)
+    q_wxyz = quaternion_from_euler(jnp.zeros_like(x[6]), x[6], x[7])
+    return jnp.concatenate([x[:6], q_wxyz, jnp.zeros((3,), x.dtype)])
+
+
+# ------------------------------------------------------------------- flow program ----
+def _variational_field(t, state, args):
+    """The reduced field with its first variational equations: ``state = (x, Phi)``,
+    ``Phi = d x / d (x0, p)`` (8, 9); ``Phi_dot = [f_x Phi_x, f_x Phi_p + f_p]``."""
+    del t
+    x, Phi = state
+    flat, unravel, idx, p = args
+
+    def f(x, p):
+        s = unravel(flat.at[idx].set(p.astype(flat.dtype)))
+        return reduced_field(0.0, x, s)
+
+    fx, fp = jax.jacfwd(f, argnums=(0, 1))(x, p)
+    Phi_dot = fx @ Phi
+    Phi_dot = Phi_dot.at[:, -1].add(fp)
+    return f(x, p), Phi_dot
+
+
+@eqx.filter_jit
+def _flow(x0, T, pv, idx, system, config):
+    """The reduced flow over ``[0, T]`` from ``x0`` with the flattened system entry ``idx``
+    set to ``pv``, with its variational equations: the end state, the monodromy
+    ``d x(T) / d x0``, ``d x(T) / d p``, the field at the end, the orbit saved at
+    :data:`ORBIT_SAMPLES` times and whether the solve succeeded. The step-size control sees
+    ``Phi`` too, so the monodromy is as accurate as the orbit."""
+    flat, unravel = ravel_pytree(system)
+    ts = jnp.linspace(0.0, 1.0, ORBIT_SAMPLES, dtype=x0.dtype) * T
+    Phi0 = jnp.concatenate([jnp.eye(8, dtype=x0.dtype), jnp.zeros((8, 1), x0.dtype)], axis=1)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_variational_field), config.solver, t0=0.0, t1=T, dt0=config.dt0,
+        y0=(x0, Phi0), args=(flat, unravel, idx, pv), saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=config.stepsize_controller, max_steps=config.max_steps,
+        throw=False)
+    xs, Phis = sol.ys
+    end = xs[-1]
+    s = unravel(flat.at[idx].set(pv.astype(flat.dtype)))
+    return (end, Phis[-1][:, :8], Phis[-1][:, 8], reduced_field(0.0, end, s), xs,
+            sol.result == diffrax.RESULTS.successful)
+
+
+class _Flow(NamedTuple):
+    end: np.ndarray        # (8,)
+    M: np.ndarray          # (8, 8) monodromy d end / d x0
+    dp: np.ndarray         # (8,) d end / d p
+    f_end: np.ndarray      # (8,) reduced field at the end
+    ys: np.ndarray         # (ORBIT_SAMPLES, 8)
+    ok: bool
+
+
+def _flow_np(system, x0, T, name, p, config) -> _Flow:
+    dtype = jnp.result_type(system.D0, float)
+    idx = jnp.asarray(value_index(system, name))
+    end, J_x, J_p, f_end, ys, ok = _flow(jnp.asarray(x0, dtype), jnp.asarray(T, dtype),
+                                         jnp.asarray(p, dtype), idx, system, config)
+    return _Flow(*(np.asarray(a, dtype=float) for a in (end, J_x, J_p, f_end, ys)), bool(ok))
+
+
+# ------------------------------------------------------------------------ result ----
+class PeriodicOrbit(NamedTuple):
+    """A limit cycle (NumPy values; SI units, angles in deg where the name says so).
+
+    Attributes:
+        period_s: the period ``T``, s.
+        amplitude_deg: half the peak-to-peak of the pitch ``theta`` over one period, deg.
+        y0: (13,) docs/model.md state at the start of the orbit (a turning point of theta;
+            heading and position 0): ``pj.simulate(system, y0, ts)`` repeats the orbit.
+        x0: (8,) the same start in the reduced states :data:`REDUCED_NAMES`.
+        floquet_multipliers: eigenvalues of the monodromy of the shot states (complex): the
+            planar four ``(u, w, q, theta)`` for a planar orbit, all eight otherwise; the
+            trivial multiplier 1 (the flow direction) is among them.
+        lateral_multipliers: for a planar orbit, the multipliers of its lateral block
+            ``(v, p, r, phi)`` (two of them are 1: the conserved spin and the turn about the
+            axis of symmetry); empty otherwise.
+        stable: whether every non-trivial multiplier of ``floquet_multipliers`` lies inside
+            the unit circle (for a planar orbit: stable to planar disturbances). Trivial:
+            the one nearest 1 and any other within :data:`TRIVIAL_TOL` of 1.
+        stable_3d: stable to every disturbance (planar and lateral multipliers, trivial
+            ones left out).
+        planar: whether the orbit was shot in the plane.
+        ts: (ORBIT_SAMPLES,) times over one period, s; ``xs``: the reduced states there.
+        monodromy: (8, 8) ``d phi_T / d x0`` in the reduced states.
+        residual: max-norm of the shooting residual; ``iterations``: Newton steps.
+        parameter: ``(name, value)`` of the branch the orbit lies on, or None.
+    """
+
+    period_s: float
+    amplitude_deg: float
+    y0: np.ndarray
+    x0: np.ndarray
+    floquet_multipliers: np.ndarray
+    lateral_multipliers: np.ndarray
+    stable: bool
+    stable_3d: bool
+    planar: bool
+    ts: np.ndarray
+    xs: np.ndarray
+    monodromy: np.ndarray
+    residual: float
+    iterations: int
+    parameter: tuple | None = None
+
+
+#: A multiplier this close to 1 is counted as trivial (a symmetry or a conserved quantity).
+TRIVIAL_TOL = 1e-4
+
+
+def _nontrivial(mult: np.ndarray, at_least: int) -> np.ndarray:
+    """``mult`` without the trivial multipliers: the ``at_least`` nearest 1 and any other
+    within :data:`TRIVIAL_TOL` of 1 (the spin ``r`` is conserved and the body may be turned
+    about its axis, so off the plane there are two or three; on a coning orbit the turn
+    about the axis is the flow itself)."""
+    order = np.argsort(np.abs(mult - 1.0))
+    rest = mult[order[at_least:]]
+    return rest[np.abs(rest - 1.0) > TRIVIAL_TOL]
+
+
+def _amplitude_deg(xs: np.ndarray) -> float:
+    theta = np.degrees(xs[:, 6])
+    return 0.5 * float(np.max(theta) - np.min(theta))
+
+
+def _make_orbit(x0, T, fl: _Flow, planar: bool, residual: float, iterations: int,
+                parameter=None) -> PeriodicOrbit:
+    M = fl.M
+    if planar:
+        P, L = np.array(PLANAR), np.array(LATERAL_REDUCED)
+        mult = np.linalg.eigvals(M[np.ix_(P, P)])
+        lat = np.linalg.eigvals(M[np.ix_(L, L)])
+        stable = bool(np.all(np.abs(_nontrivial(mult, 1)) < 1.0))
+        stable_3d = stable and bool(np.all(np.abs(_nontrivial(lat, 1)) < 1.0))
+    else:
+        mult = np.linalg.eigvals(M)
+        lat = np.zeros((0,), complex)
+        stable = stable_3d = bool(np.all(np.abs(_nontrivial(mult, 1)) < 1.0))
+    order = np.argsort(-np.abs(mult))
+    return PeriodicOrbit(
+        period_s=float(T), amplitude_deg=_amplitude_deg(fl.ys), y0=np.asarray(full_state(x0)),
+        x0=np.asarray(x0, dtype=float), floquet_multipliers=mult[order],
+        lateral_multipliers=lat, stable=stable, stable_3d=stable_3d, planar=planar,
+        ts=np.linspace(0.0, T, ORBIT_SAMPLES), xs=fl.ys, monodromy=M,
+        residual=float(residual), iterations=int(iterations), parameter=parameter)
+
+
+# ---------------------------------------------------------------------- shooting ----
+def _shoot_system(x0, T, fl: _Flow, planar: bool):
+    """Residual and Jacobian of ``(phi_T(x0) - x0, q(x0))`` in the shot unknowns
+    ``(x0[S], T)`` (S: the planar indices, or all eight)."""
+    S = np.array(PLANAR if planar else range(8))
+    n = len(S)
+    R = np.append((fl.end - x0)[S], x0[4])
+    J = np.zeros((n + 1, n + 1))
+    J[:n, :n] = fl.M[np.ix_(S, S)] - np.eye(n)
+    J[:n, n] = fl.f_end[S]
+    J[n, list(S).index(4)] = 1.0
+    return R, J, S
+
+
+def shoot(system: System, x0, T: float, *, planar: bool = True, config: SolverConfig = SHOOTING,
+          tol: float = 1e-9, max_iter: int = 25, name: str = "mu11") -> PeriodicOrbit:
+    """Newton on the shooting equations from the reduced state ``x0`` (8,) and period ``T``
+    (s). ``name`` only addresses the (unchanged) system value the flow program is built for.
+
+    Raises:
+        SolveError: when the solve fails or Newton does not converge.
+    """
+    x = np.asarray(x0, dtype=float).copy()
+    if planar:
+        x[np.array(LATERAL_REDUCED)] = 0.0
+    p = float(value(system, name))
+    for k in range(max_iter + 1):
+        fl = _flow_np(system, x, T, name, p, config)
+        if not fl.ok:
+            raise SolveError(f"periodic orbit: the solve over one period (T = {T:.4g} s) "
+                             "failed")
+        R, J, S = _shoot_system(x, T, fl, planar)
+        res = float(np.max(np.abs(R)))
+        if res <= tol:
+            return _make_orbit(x, T, fl, planar, res, k)
+        step = (np.linalg.solve(J, -R) if planar else np.linalg.lstsq(J, -R, rcond=1e-10)[0])
+        # Keep the step modest: a tenth of the period and 0.2 rad in the angles.
+        limit = max(abs(step[-1]) / (0.1 * T), np.max(np.abs(step[:-1])) / 0.2 /
+                    max(1.0, np.max(np.abs(x[S])) / 0.2))
+        step = step / max(1.0, limit)
+        x[S] += step[:-1]
+        T += step[-1]
+    raise SolveError(f"periodic orbit: Newton did not converge in {max_iter} steps "
+                     f"(residual {res:.3g})")
+
+
+def settled_cycle(system: System, theta0_deg: float = 30.0, *, planar: bool = True,
+                  t_settle: float = 200.0, dt: float = 0.02,
+                  config: SolverConfig | None = None) -> tuple[np.ndarray, float]:
+    """The start of a cycle from a long simulation (:func:`paradyn_jax.simulate`) of the
+    docs/model.md section 9 release at ``theta0_deg``: the reduced state at the last but
+    one maximum of ``theta`` and the time between the last two maxima, s. Off the plane
+    (``planar=False``) the release has a small roll rate (0.01 rad/s) so that a
+    three-dimensional motion can grow.
+
+    Raises:
+        ParadynError: when the motion settles without a cycle, or diverges.
+    """
+    from ..simulate import simulate
+
+    omega = (0.0, 0.0, 0.0) if planar else (0.01, 0.0, 0.0)
+    y0 = initial_state(system, theta0_deg, omega_B=omega)
+    n = int(round(t_settle / dt)) + 1
+    ts = jnp.linspace(0.0, t_settle, n, dtype=y0.dtype)
+    sol = simulate(system, y0, ts, config=config, throw=False)
+    if not bool(sol.ok):
+        raise SolveError(f"periodic orbit: the release at {theta0_deg:g} deg does not settle "
+                         f"(solver: {sol.status})")
+    ys = np.asarray(sol.ys, dtype=float)
+    theta = np.asarray(euler_angles(sol.ys[:, 6:10])[:, 1], dtype=float)
+    tail = theta[n // 2:]
+    if np.degrees(np.max(tail) - np.min(tail)) < 0.02:
+        raise ParadynError(f"periodic orbit: the release at {theta0_deg:g} deg settles to a "
+                           "steady descent; no cycle to start from")
+    interior = (theta[1:-1] > theta[:-2]) & (theta[1:-1] >= theta[2:])
+    maxima = np.flatnonzero(interior) + 1
+    maxima = maxima[maxima > n // 2]
+    if len(maxima) < 2:
+        raise ParadynError(f"periodic orbit: no settled oscillation after the release at "
+                           f"{theta0_deg:g} deg")
+    i, j = maxima[-2], maxima[-1]
+    return np.asarray(reduce_state(jnp.asarray(ys[i])), dtype=float), float(ts[j] - ts[i])
+
+
+def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True, *,
+                   t_settle: float = 200.0, config: SolverConfig = SHOOTING,
+                   start: tuple | None = None) -> PeriodicOrbit:
+    """The limit cycle that the docs/model.md section 9 release at ``theta0_deg`` settles
+    on, converged by shooting, with its Floquet multipliers.
+
+    Args:
+        system: the :class:`paradyn_jax.System`.
+        theta0_deg: release pitch, deg.
+        planar: shoot in the plane ``(u, w, q, theta)`` (the Table 1 motion); False: the
+            three-dimensional (coning) cycle of a release with a small roll rate.
+        t_settle: length of the settling simulation, s.
+        config: the shooting's integration settings (default :data:`SHOOTING`); the
+            settling simulation uses :data:`paradyn_jax.solver_config.TRAJECTORY`.
+        start: ``(x0, T)`` to shoot from instead of a settling simulation (reduced state
+            (8,), period s).
+
+    Returns:
+        :class:`PeriodicOrbit` (``period_s``, ``amplitude_deg``, ``y0``,
+        ``floquet_multipliers``, ``stable``...).
+    """
+    x0, T = settled_cycle(system, theta0_deg, planar=planar, t_settle=t_settle,
+                          config=TRAJECTORY) if start is None else start
+    return shoot(system, x0, T, planar=planar, config=config)
+
+
+# ---------------------------------------------------------------------- branches ----
+def _branch_jacobian(x, T, fl, planar, S_scale, span):
+    R, J, S = _shoot_system(x, T, fl, planar)
+    Jp = np.append(fl.dp[S], 0.0)
+    return R, np.column_stack([J * S_scale, Jp * span]), J, S
+
+
+def _cycle_record(orbit: PeriodicOrbit, p: float, det: float) -> dict:
+    return {"value": float(p), "period_s": orbit.period_s, "amplitude_deg": orbit.amplitude_deg,
+            "stable": orbit.stable, "stable_3d": orbit.stable_3d,
+            "floquet_multipliers": orbit.floquet_multipliers, "x0": orbit.x0, "det": det}
+
+
+def continue_cycles(system: System, name: str, lo: float, hi: float,
+                    orbit: PeriodicOrbit, *, ds: float = 0.05, ds_min: float = 1e-3,
+                    ds_max: float = 0.2, max_points: int = 60, direction: int = 0,
+                    theta_ref: float | None = None, config: SolverConfig = SHOOTING,
+                    min_amplitude_deg: float = 0.05) -> dict:
+    """Follow a planar cycle branch through ``orbit`` (on ``system`` as given) as ``name``
+    moves within ``[lo, hi]``, by pseudo-arclength on ``(x0, T, p)``; folds of cycles are
+    located on the way.
+
+    Args:
+        system, name, lo, hi: the system, a scalar :func:`paradyn_jax.replace` name and its
+            range; the branch stops at the range's ends, when the amplitude falls below
+            ``min_amplitude_deg`` (the cycle shrinks into its Hopf point) or after
+            ``max_points``.
+        orbit: a planar :class:`PeriodicOrbit` of ``system``, or ``(x0, T)`` near one (the
+            start is corrected onto the branch with ``theta(0)`` held).
+        ds, ds_min, ds_max: arclength step (velocities scaled by the speed, ``q`` by
+            ``2 pi / T``, ``T`` by itself, ``p`` by ``hi - lo``).
+        direction: +1 / -1: start towards increasing / decreasing ``p`` (0: increasing).
+        theta_ref: instead of ``direction``, start the way the cycle grows: ``theta(0)``
+            moving away from ``theta_ref`` (rad; the trim's pitch, for a start at a Hopf
+            point).
+        config: integration settings of the shooting.
+
+    Returns:
+        dict: ``name``; ``points`` (list of dicts: ``value``, ``period_s``,
+        ``amplitude_deg``, ``stable``, ``stable_3d``, ``floquet_multipliers``, ``x0``,
+        ``det``); ``folds`` (list of dicts: ``value``, ``period_s``, ``amplitude_deg``,
+        ``x0``).
+    """
+    check_name(system, name)
+    if isinstance(orbit, tuple):  # (x0, T): a start that need not be converged
+        x_, T_ = np.asarray(orbit[0], dtype=float), float(orbit[1])
+        fl = _flow_np(system, x_, T_, name, float(value(system, name)), config)
+        orbit = _make_orbit(x_, T_, fl, True, float("nan"), 0)
+    if not orbit.planar:
+        raise ParadynError("continue_cycles: the branch of a planar orbit only")
+    lo, hi = float(lo), float(hi)
+    span = hi - lo
+    p0 = float(value(system, name))
+    x, T = orbit.x0.copy(), orbit.period_s
+    S = np.array(PLANAR)
+    speed = float(np.hypot(x[0], x[2]))
+    omega0 = 2 * np.pi / T
+    # x[S] = scale * z; T = T0 * z_T; p = p0 + span * z_p
+    scale = np.array([speed, speed, omega0 * 0.3, 0.3, T])
+
+    def from_z(z):
+        xx = np.zeros(8)
+        xx[S] = z[:4] * scale[:4]
+        return xx, z[4] * scale[4], p0 + z[5] * span
+
+    def evaluate(z):
+        xx, TT, pp = from_z(z)
+        fl = _flow_np(system, xx, TT, name, pp, config)
+        R, Jz, J, _ = _branch_jacobian(xx, TT, fl, True, scale, span)
+        return fl, R, Jz, J, (xx, TT, pp)
+
+    z = np.concatenate([x[S] / scale[:4], [1.0, 0.0]])
+    # Put the start on the branch with theta(0) held (a start near a Hopf point is only
+    # approximately a cycle).
+    e_theta = np.eye(6)[3]
+    for _ in range(10):
+        fl, R, Jz, J, _ = evaluate(z)
+        if np.max(np.abs(R)) <= 1e-9:
+            break
+        z = z - np.linalg.solve(np.vstack([Jz, e_theta]), np.append(R, 0.0))
+    x, T, p0_ = from_z(z)
+    t = np.linalg.svd(Jz)[2][-1]
+    if theta_ref is not None:
+        if t[3] * (z[3] - theta_ref / scale[3]) < 0:
+            t = -t
+    elif direction and np.sign(t[5]) != np.sign(direction):
+        t = -t
+    elif not direction and t[5] < 0:
+        t = -t
+    points = [_cycle_record(_make_orbit(x, T, fl, True, 0.0, 0), p0_, float(np.linalg.det(J)))]
+    folds = []
+    h = ds
+    history = [(z, t)]
+    while len(points) < max_points:
+        zp = z + h * t
+        zn, conv = zp.copy(), False
+        for _ in range(8):
+            fl, R, Jz, J, _ = evaluate(zn)
+            G = np.append(R, np.dot(t, zn - zp))
+            if not fl.ok:
+                break
+            if np.max(np.abs(R)) <= 1e-9:
+                conv = True
+                break
+            zn = zn - np.linalg.solve(np.vstack([Jz, t]), G)
+        tn = np.linalg.svd(Jz)[2][-1]
+        tn = -tn if np.dot(tn, t) < 0 else tn
+        # Refuse a corrector that fails, falls back behind the last point or turns the
+        # tangent sharply (it has jumped to another part of the branch).
+        if not conv or np.dot(zn - z, t) <= 0 or np.dot(tn, t) < 0.8:
+            if h <= ds_min:
+                break
+            h = max(h / 2, ds_min)
+            continue
+        xx, TT, pp = from_z(zn)
+        orb = _make_orbit(xx, TT, fl, True, float(np.max(np.abs(R))), 0, (name, pp))
+        det = float(np.linalg.det(J))
+        prev = points[-1]
+        if orb.amplitude_deg < 0.5 * prev["amplitude_deg"] and h > ds_min:
+            h = max(h / 2, ds_min)  # a corrector that fell onto the trim: step back
+            continue
+        if np.sign(tn[5]) != np.sign(t[5]):
+            fold = _locate_cycle_fold(evaluate, z, t, zn - z, from_z)
+            if fold is not None:
+                folds.append(fold)
+        z, t = zn, tn
+        history.append((z, t))
+        points.append(_cycle_record(orb, pp, det))
+        h = min(1.3 * h, ds_max)
+        if not lo <= pp <= hi or orb.amplitude_deg < min_amplitude_deg:
+            break
+    return {"name": name, "points": points, "folds": folds}
+
+
+def _locate_cycle_fold(evaluate, z0, t0, dz, from_z, max_iter: int = 12) -> dict | None:
+    """The fold between ``z0`` and ``z0 + dz``: the secant method on the ``p`` component of
+    the branch tangent (zero exactly where ``[M - I, f; e_q^T, 0]`` is singular), each
+    point corrected onto the branch on the hyperplane ``t0 . (z - z0) = s``."""
+    def at(s):
+        zp = z0 + s * dz
+        zn = zp.copy()
+        for _ in range(10):
+            fl, R, Jz, J, _ = evaluate(zn)
+            G = np.append(R, np.dot(dz, zn - zp))
+            if np.max(np.abs(R)) <= 1e-10:
+                break
+            zn = zn - np.linalg.solve(np.vstack([Jz, dz]), G)
+        tn = np.linalg.svd(Jz)[2][-1]
+        tn = -tn if np.dot(tn, t0) < 0 else tn
+        return zn, tn[5], fl
+
+    a, b = 0.0, 1.0
+    za, fa, _ = at(a)
+    zb, fb, fl = at(b)
+    for _ in range(max_iter):
+        if fb == fa:
+            break
+        c = b - fb * (b - a) / (fb - fa)
+        zc, fc, fl = at(c)
+        a, fa, b, fb, zb = b, fb, c, fc, zc
+        if abs(fc) < 1e-10:
+            break
+    xx, TT, pp = from_z(zb)
+    return {"value": float(pp), "period_s": float(TT), "amplitude_deg": _amplitude_deg(fl.ys),
+            "x0": xx, "tangent_p": float(fb)}
+
+
+def cycle_from_hopf(system: System, hopf: dict, *, amplitude_deg: float = 0.5,
+                    config: SolverConfig = SHOOTING) -> PeriodicOrbit:
+    """A small planar cycle near a longitudinal Hopf point (:func:`.hopf.hopf_points`): the
+    trim plus the critical eigenvector scaled to ``amplitude_deg`` of ``theta``, started at
+    a turning point of ``theta``, shot on the system at the Hopf value (the cycle there is
+    degenerate, so the branch of :func:`continue_cycles` then moves it off)."""
+    if hopf["plane"] != "longitudinal":
+        raise ParadynError("cycle_from_hopf: planar cycles start at longitudinal Hopf points")
+    from .continuation import _BLOCKS
+
+    s = with_value(system, hopf["name"], hopf["value"])
+    from .continuation import point
+    d = point(s, hopf["trim"]["x"], (hopf["name"],), (hopf["value"],))
+    idx = np.array(_BLOCKS["longitudinal"])          # (u, w, q, theta) of the nine states
+    w, V = np.linalg.eig(d.A[np.ix_(idx, idx)])
+    v = V[:, int(np.argmin(np.abs(w - 1j * hopf["omega_rad_s"])))]
+    # The phase at which q is real-zero: a turning point of theta.
+    phase = np.angle(v[2]) + np.pi / 2
+    v = np.real(v * np.exp(-1j * phase))
+    v = v / abs(v[3]) * np.radians(amplitude_deg)
+    x = np.zeros(8)
+    xt = hopf["trim"]["x"]
+    x[np.array(PLANAR)] = np.array([xt[0], xt[1], 0.0, xt[2]]) + v
+    fl = _flow_np(s, x, hopf["period_s"], hopf["name"], hopf["value"], config)
+    return _make_orbit(x, hopf["period_s"], fl, True, float("nan"), 0,
+                       (hopf["name"], hopf["value"]))
