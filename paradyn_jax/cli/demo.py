@@ -382,7 +382,7 @@ def _bifurcation_md(s: dict) -> list[str]:
               f"{b['hi']:g}; a Hopf point is where a complex pair of the linearisation "
               "crosses the imaginary axis (located by Newton on Re λ = 0)."), "",
               ("| μ33 | mode | plane | ω, rad/s | period, s | trim α, deg | "
-              "∂(Re λ)/∂μ33, 1/s | unstable |"), "|---" * 8 + "|"]
+              "∂(Re λ)/∂μ33, 1/s | unstable side |"), "|---" * 8 + "|"]
     for h in b["points"]:
         parts.append(f"| {rp.fmt(h['value'], '.4f')} | {h['mode']} | {h['plane']} | "
                      f"{rp.fmt(h['omega_rad_s'], '.4f')} | {rp.fmt(h['period_s'], '.3f')} | "
