@@ -66,6 +66,10 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.details
 
+# docs/hooks.py completes this navigation at build time: every page of docs/ that it does not
+# name (stability-maps.md, logger-import.md, forward-mode.md, ... as they are written) is
+# added under "Guides" with its first heading as title, and every examples/*.py script gets a
+# page under "Examples". So a new page or example never fails the strict build as omitted.
 nav:
   - Home: index.md
   - Guides:

@@ -433,6 +433,9 @@ def nav_pages(nav) -> list[str]:
     return out
 
 
+#: The example scripts of the current build (read once, in :func:`on_config`).
+_SCRIPTS: list[pathlib.Path] = []
+
 #: The navigation section that pages not named in ``mkdocs.yml`` are added to.
 MORE_SECTION = "Guides"
 
@@ -442,6 +445,7 @@ def on_config(config):
     does not name yet (under "Guides", titled by its first heading), to the navigation."""
     _tree.cache_clear()              # each build (``mkdocs serve`` rebuilds) reads the source anew
     owners.cache_clear()
+    _SCRIPTS[:] = example_scripts()  # one list of examples for the whole build
     for item in missing_docstrings():
         log.warning(f"public name without a docstring: {item}")
     if config.nav is None:
@@ -457,7 +461,7 @@ def on_config(config):
                 break
         else:
             config.nav.append({MORE_SECTION: extra})
-    scripts = example_scripts()
+    scripts = _SCRIPTS
     if scripts and config.nav is not None:
         entries = [{example_markdown(p)[0]: f"examples/{p.stem}.md"} for p in scripts]
         for section in config.nav:
@@ -473,7 +477,7 @@ def on_files(files, config):
     """Add one generated page per example script."""
     from mkdocs.structure.files import File
 
-    for path in example_scripts():
+    for path in _SCRIPTS:
         files.append(File.generated(config, f"examples/{path.stem}.md",
                                     content=example_markdown(path)[1]))
     return files
@@ -495,7 +499,7 @@ def on_page_markdown(markdown, page, config, files):
             return cli_markdown(arg)
         if kind == "commands":
             return command_table(arg)
-        scripts = example_scripts()
+        scripts = _SCRIPTS
         if not scripts:
             return "No example scripts yet."
         return "\n".join(f"- [{example_markdown(p)[0]}](examples/{p.stem}.md): "
