@@ -66,17 +66,20 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.details
 
-# docs/hooks.py completes this navigation at build time: every page of docs/ that it does not
-# name (stability-maps.md, logger-import.md, forward-mode.md, ... as they are written) is
-# added under "Guides" with its first heading as title, and every examples/*.py script gets a
-# page under "Examples". So a new page or example never fails the strict build as omitted.
+# docs/hooks.py completes this navigation at build time: a page of docs/ that it does not
+# name yet is added under "Guides" with its first heading as title, and every examples/*.py
+# script gets a page under "Examples". So a new page or example never fails the strict build
+# as omitted.
 nav:
   - Home: index.md
   - Guides:
       - Fitting added mass to a drop test: guides/fit-drop-test.md
+      - Logger data in: logger-import.md
       - A sweep study: guides/sweep-study.md
-      - A gradient-based stability study: guides/stability-study.md
       - Sweeps on a cluster: cluster.md
+      - A gradient-based stability study: guides/stability-study.md
+      - Stability maps: stability-maps.md
+      - Forward-mode derivatives: forward-mode.md
   - Examples:
       - examples.md
   - Reference:
