@@ -352,8 +352,8 @@ _LINK = re.compile(r"(!?)\[([^\]]*)\]\(([^)\s]+)\)")
 
 def _relink(text: str, script: pathlib.Path) -> str:
     """Links of a script's text, written relative to the script, made relative to its page
-    (the generated page of the script, one folder below the site root): a page of docs/ stays a link, any other file of the
-    repository becomes its path in code."""
+    (generated one folder below the site root): a page of docs/ stays a link, any other file
+    of the repository becomes its path in code."""
     docs = ROOT / "docs"
 
     def fix(m):
