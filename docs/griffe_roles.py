@@ -1,12 +1,12 @@
-"""A griffe extension of the documentation site, for two habits of the project's docstrings
-that Markdown and griffe's Google parser do not know:
+"""A griffe extension of the documentation site, for habits of the project's docstrings that
+Markdown and griffe's Google parser do not know:
 
 - code named with Sphinx roles (``:func:`paradyn_jax.simulate```, ``:mod:`~fit.kalman```),
   which Markdown would print as they are: each role becomes inline code of its target (``~``
   keeps the last part), and a paragraph's closing ``::`` before a literal block becomes ``:``;
 - one ``Args:`` (or ``Attributes:``) item for several names (``rtol, atol: shorthand for
-  ...``), which griffe would take for one parameter that is not in the signature: the item is given to the first
-  name, and each further name gets an item that points to it;
+  ...``), which griffe would take for one parameter that is not in the signature: the item
+  is given to the first name, and each further name gets an item that points to it;
 - reST simple tables (rows between ``====  ====`` borders), which Markdown would run together
   into one paragraph: each is shown as it is written, in a text block;
 - constants documented by ``#:`` comment lines right above them (``#: Units of ...``): the

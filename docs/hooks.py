@@ -7,8 +7,9 @@
   that shares its module's name (``paradyn_jax.simulate``) is shown as the function it is at
   run time, not as the module griffe would otherwise see.
 - A public name without a docstring (for a constant: a string right after it, or ``#:``
-  comment lines right above it, as ``docs/griffe_roles.py`` reads them) is a warning, which ``mkdocs build --strict`` turns into a
-  failed build (:func:`missing_docstrings`; ``tests/test_docs.py`` runs the same check).
+  comment lines right above it, as ``docs/griffe_roles.py`` reads them) is a warning, which
+  ``mkdocs build --strict`` turns into a failed build (:func:`missing_docstrings`;
+  ``tests/test_docs.py`` runs the same check).
 - ``<!-- modules -->`` documents the public modules of :data:`PUBLIC_MODULES` whole, less
   the names an API page already shows.
 - ``<!-- cli: paradyn -->`` and ``<!-- cli: paradyn-fit -->`` become the ``--help`` text of
