@@ -7,7 +7,6 @@ differences of the Hopf location, and the settled cycle of a long simulation."""
 
 import json
 
-import equinox as eqx
 import numpy as np
 import pytest
 
@@ -78,14 +77,12 @@ def test_hopf_point_where_the_pair_crosses(system, lateral_hopf):
     h = lateral_hopf[0]
     assert h["plane"] == "lateral" and h["value"] == pytest.approx(0.335, abs=2e-3)
     assert abs(h["eigenvalue"][0]) < 1e-10 and h["omega_rad_s"] > 0.5
-    linearize = eqx.filter_jit(st.linearize)
     signs = []
     for delta in (-1e-3, 1e-3):
         p = h["value"] + delta
-        x, _, ok = newton_trim(system, h["trim"]["x"], "mu33", p)
-        assert ok
-        A = np.asarray(linearize(pj.replace(system, mu33=p), st.planar_state(*x)))
-        lam = block_eigenvalues(A)["lateral"]
+        x, d, ok = newton_trim(system, h["trim"]["x"], "mu33", p)
+        assert ok and np.max(np.abs(d.F)) < 1e-9
+        lam = block_eigenvalues(d.A)["lateral"]   # the nine-state linearisation there
         near = lam[np.argmin(np.abs(lam - 1j * h["omega_rad_s"]))]
         assert abs(near.imag - h["omega_rad_s"]) < 1e-2
         assert abs(near.real - delta * h["crossing_speed"]) < 1e-5
@@ -135,7 +132,7 @@ def test_periodic_orbit_against_a_long_simulation(cycle_system, orbit):
     assert orbit.amplitude_deg == pytest.approx(amplitude, abs=0.01)
     assert 5.0 < orbit.amplitude_deg < 30.0
     # one period from y0 comes back to y0 (up to heading and drift)
-    back = pj.simulate(cycle_system, orbit.y0, np.array([0.0, orbit.period_s]))
+    back = pj.simulate(cycle_system, orbit.y0, np.linspace(0.0, orbit.period_s, len(ts)))
     assert np.asarray(back.ys[-1, :6]) == pytest.approx(orbit.y0[:6], abs=1e-6)
     # the trim is stable in the plane there: a stable trim and a stable cycle coexist
     pend = [m for e in pj.equilibria(cycle_system) if e["kind"] == "glide"

@@ -34,6 +34,12 @@ def register(sub) -> None:
     p.add_argument("--plot", metavar="FILE", help="write the figure (.png, .pdf, .svg)")
     p.add_argument("--no-cycles", action="store_true",
                    help="equilibria, Hopf points and folds only (no periodic orbits)")
+    p.add_argument("--release-cycle", type=float, default=None, metavar="VALUE",
+                   help="also follow, both ways, the planar cycle that the --theta0 release "
+                        "settles on at --param = VALUE (e.g. the stable branch of a "
+                        "subcritical Hopf point, with its fold of cycles)")
+    p.add_argument("--theta0", type=float, default=30.0,
+                   help="release pitch of --release-cycle, deg (default 30)")
     p.add_argument("--grid", type=int, default=21, metavar="N",
                    help="with --param2: N x N grid of the trim's linear stability behind the "
                         "boundaries (default 21)")
@@ -93,6 +99,7 @@ def _strip_modes(entry: dict) -> dict:
 
 
 def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles: bool = True,
+                release_cycle: float | None = None, theta0_deg: float = 30.0,
                 grid: int = 21, fold_slices: int = 6, config=None, log=print) -> dict:
     """The ``paradyn bifurcation`` results as one dictionary (plain values and arrays).
 
@@ -101,6 +108,8 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
         name, lo, hi: the continuation value and its range.
         second: ``(name2, lo2, hi2)`` for the two-parameter map, or None.
         cycles: also follow the planar cycles born at the longitudinal Hopf points.
+        release_cycle: also follow, both ways, the planar cycle that the ``theta0_deg``
+            release (docs/model.md section 9) settles on at ``name = release_cycle``.
         grid: points per axis of the trim-stability grid of the map.
         fold_slices: values of ``name2`` at which the fold of cycles is tracked.
         config: shooting settings (default :data:`paradyn_jax.stability.periodic.SHOOTING`).
@@ -166,6 +175,25 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
                 f"{len(br['points'])} orbits, folds at "
                 + (", ".join(f"{f['value']:.6f} (amplitude {f['amplitude_deg']:.2f} deg)"
                              for f in br["folds"]) or "none"))
+        if release_cycle is not None:
+            at = with_value(system, name, release_cycle)
+            orbit = periodic.periodic_orbit(at, theta0_deg=theta0_deg, config=config)
+            pts, folds = [], []
+            for direction in (-1, 1):
+                br = periodic.continue_cycles(at, name, lo, hi, orbit, direction=direction,
+                                              config=config)
+                if direction == -1:
+                    pts = br["points"][::-1]       # ends at the start
+                else:
+                    pts = pts + br["points"][1:]
+                folds += br["folds"]
+            out["cycles"].append({"from_release": release_cycle, "theta0_deg": theta0_deg,
+                                  "points": pts, "folds": folds})
+            log(f"  cycles from the {theta0_deg:g} deg release at {name} = {release_cycle:g} "
+                f"(period {orbit.period_s:.4f} s, amplitude {orbit.amplitude_deg:.3f} deg): "
+                f"{len(pts)} orbits, folds at "
+                + (", ".join(f"{f['value']:.6f} (amplitude {f['amplitude_deg']:.2f} deg)"
+                             for f in folds) or "none"))
         timings["cycles_s"] = time.perf_counter() - t
     if second:
         name2, lo2, hi2 = second
@@ -174,7 +202,9 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
         v1, v2 = np.linspace(lo, hi, grid), np.linspace(lo2, hi2, grid)
         stab = boundaries.trim_stability_grid(system, name, v1, name2, v2)
         folds_curve = None
-        cycle_folds = [f for c in out["cycles"] for f in c["folds"]]
+        # The fold of the branch a release settles on first (the edge of coexistence).
+        cycle_folds = ([f for c in out["cycles"] if "from_release" in c for f in c["folds"]]
+                       + [f for c in out["cycles"] if "from_hopf" in c for f in c["folds"]])
         if cycle_folds and fold_slices > 0:
             p2 = float(np.clip(float(st.parameter_value(system, name2)), lo2, hi2))
             folds_curve = boundaries.fold_of_cycles_curve(
@@ -324,7 +354,15 @@ def run_bifurcation(args) -> int:
             raise CommandError("--plot: needs matplotlib (pip install 'paradyn-jax[plot]')") \
                 from None
     system = pj.load_system(args.config)
+    if args.release_cycle is not None:
+        v = finite_float(str(args.release_cycle), "--release-cycle")
+        if not first[1] <= v <= first[2]:
+            raise CommandError(f"--release-cycle {v:g}: outside --param {args.param}")
+        if not abs(args.theta0) < 90:
+            raise CommandError(f"--theta0: must be within (-90, 90) deg, got {args.theta0:g}")
     result = bifurcation(system, *first, second=second, cycles=not args.no_cycles,
+                         release_cycle=None if args.no_cycles else args.release_cycle,
+                         theta0_deg=args.theta0,
                          grid=args.grid, fold_slices=args.fold_slices, config=config)
     result["config"] = pj.to_config(system)
     if args.json:

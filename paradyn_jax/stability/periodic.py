@@ -389,7 +389,7 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
         ``x0``).
     """
     check_name(system, name)
-    if isinstance(orbit, tuple):  # (x0, T): a start that need not be converged
+    if not isinstance(orbit, PeriodicOrbit):  # (x0, T): a start that need not be converged
         x_, T_ = np.asarray(orbit[0], dtype=float), float(orbit[1])
         fl = _flow_np(system, x_, T_, name, float(value(system, name)), config)
         orbit = _make_orbit(x_, T_, fl, True, float("nan"), 0)
