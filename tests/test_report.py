@@ -140,4 +140,4 @@ def test_bifurcation_section_names_every_hopf_point_and_the_coexistence():
     assert "coexist" in text and "0.375" in text
     assert "coexist" not in "\n".join(_bifurcation_md(
         {"quick": False, "bifurcation": dict(s["bifurcation"], limit_cycle_from=0.9)}))
-    assert "Not computed in --quick." in "\n".join(_bifurcation_md({"quick": True}))
+    assert "Not computed in --quick" in "\n".join(_bifurcation_md({"quick": True}))

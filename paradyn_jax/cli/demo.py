@@ -6,7 +6,8 @@
    mu33 = A33/m) at Cmq = -0.08, with heatmaps in which the cases that cannot be measured are
    hatched (:func:`paradyn_jax.report.map_flags`), and the paper's four trend statements
    checked on the measured cases.
-3. Trim, every linear mode and the exact sensitivities of the baseline case.
+3. Trim, every linear mode and the exact sensitivities of the baseline case, and (not in
+   ``--quick``) the Hopf points of its steady descent along mu33 (:func:`paradyn_jax.hopf_points`).
 4. The identification of mu11 and mu33 from the sample drops in ``data/drops`` (run through
    the ``paradyn-fit`` command, so the simulator package never imports the fitting layer).
 5. ``DIR/report.md`` linking everything, and a one-screen summary on the terminal.
@@ -41,7 +42,7 @@ def register(sub) -> None:
                                    "everything.")
     p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
     p.add_argument("--quick", action="store_true",
-                   help="a sub-minute version: short records, a 9x9 sweep, no fit")
+                   help="a short version: short records, a 9x9 sweep, no Hopf points, no fit")
     p.add_argument("--drops", default=None,
                    help="a drop-test file or a glob pattern of them for step 4 (default: "
                         "data/drops/*.h5 of the checkout)")
@@ -172,8 +173,7 @@ def run(args) -> int:
     attitude_drops, imu_drops = _split_drops(drops)
     if args.drops:
         attitude_drops, imu_drops = drops, []
-    hopf_points = getattr(pj, "hopf_points", None)  # the bifurcation layer, where built
-    bifurcation = hopf_points is not None and not quick
+    bifurcation = not quick  # a continuation of tens of seconds: the full run only
     steps = _Steps((4 if quick else (6 if imu_drops else 5)) + int(bifurcation))
     t_start = time.perf_counter()
     t1 = 30.0 if quick else 60.0
@@ -251,11 +251,11 @@ def run(args) -> int:
                f"{len(report['modes'])} modes, {len(unstable)} unstable")
 
     # Bifurcation -----------------------------------------------------------------------
-    # The Hopf points of the baseline's steady descent along mu33 (report section 4). The
-    # cycle branches and folds of ``paradyn bifurcation`` belong here too, once built.
+    # The Hopf points of the baseline's steady descent along mu33 (report section 4; the
+    # cycle branches and folds are ``paradyn bifurcation``'s).
     if bifurcation:
         steps.start("Hopf points of the baseline's steady descent along mu33 = 0..1")
-        points = hopf_points(system, "mu33", 0.0, 1.0)
+        points = pj.hopf_points(system, "mu33", 0.0, 1.0)
         summary["bifurcation"] = {
             "name": "mu33", "lo": 0.0, "hi": 1.0,
             "points": [{k: h[k] for k in ("value", "omega_rad_s", "period_s", "mode",
@@ -375,8 +375,7 @@ def _bifurcation_md(s: dict) -> list[str]:
     b = s.get("bifurcation")
     parts = ["## 4. Hopf points of the baseline along μ33", ""]
     if b is None:
-        return parts + ["Not computed " + ("in --quick." if s["quick"] else
-                                           "(no bifurcation layer in this build)."), ""]
+        return parts + ["Not computed in --quick (the continuation takes tens of seconds).", ""]
     parts += [(f"The steady descent of the baseline (μ11 {BASELINE['mu11']:g}, Cmq "
               f"{rp.fmt(BASELINE['Cmq'], 'g')}) continued in μ33 from {b['lo']:g} to "
               f"{b['hi']:g}; a Hopf point is where a complex pair of the linearisation "
