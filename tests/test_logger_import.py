@@ -209,6 +209,11 @@ TRUTH = {"mu11": 0.31, "mu33": 0.47}
 SIGNALS = ("pos_ned", "vel_ned", "gyro", "accel")
 
 
+def _num(x) -> str:
+    """A number as a logger writes it at full precision; an empty cell for no sample."""
+    return "" if math.isnan(x) else repr(float(x))
+
+
 def write_logger_files(drop, folder):
     """The drop as a logger writes it: LOG.csv at the record's rate (ms, deg/s, g) and
     GPS.csv at the fixes only (ms, lat/lon in deg, altitude in m, NED velocity); the mapping
@@ -217,14 +222,14 @@ def write_logger_files(drop, folder):
     gyro = drop.signals["gyro"].values / DEG
     accel = drop.signals["accel"].values / STANDARD_GRAVITY
     log = _write_csv(folder / "LOG.csv", HEADER,
-                     [[t, *map(repr, g), *map(repr, a)] for t, g, a in zip(ms, gyro, accel)])
+                     [[t, *map(_num, g), *map(_num, a)] for t, g, a in zip(ms, gyro, accel)])
     pos, vel = drop.signals["pos_ned"].values, drop.signals["vel_ned"].values
     fix = np.isfinite(pos[:, 0])
     origin = (ORIGIN_DEG[0] * DEG, ORIGIN_DEG[1] * DEG, ORIGIN_DEG[2])
     lat, lon, alt = ned_to_geodetic(pos[fix], origin)
     gps = _write_csv(folder / "GPS.csv", ["time_ms", "lat_deg", "lon_deg", "alt_m", "vn", "ve",
                                           "vd"],
-                     [[t, repr(a / DEG), repr(o / DEG), repr(h), *map(repr, v)]
+                     [[t, _num(a / DEG), _num(o / DEG), _num(h), *map(_num, v)]
                       for t, a, o, h, v in zip(ms[fix], lat, lon, alt, vel[fix])])
     sig = {k: drop.signals[k].sigma for k in SIGNALS}
     mapping = {"time": {"column": "t_ms", "units": "ms"},
