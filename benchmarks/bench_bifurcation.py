@@ -59,8 +59,8 @@ def run(args) -> dict:
 
 def report(r: dict) -> str:
     b, o = r["branch"], r["orbit"]
-    lines = [f"branch of {NAME} in [{LO:g}, {HI:g}] with Hopf points: {b['median_s']:.2f} s "
-             f"warm (target {b['target_s']:g} s; first call {b['first_call_s']:.1f} s)"]
+    lines = [(f"branch of {NAME} in [{LO:g}, {HI:g}] with Hopf points: {b['median_s']:.2f} s "
+             f"warm (target {b['target_s']:g} s; first call {b['first_call_s']:.1f} s)")]
     for h in b["hopf_points"]:
         lines.append(f"  Hopf {NAME} = {h['value']:.6f} ({h['mode']}, {h['plane']}), omega "
                      f"{h['omega_rad_s']:.4f} rad/s, |Re lambda| {h['abs_re_lambda']:.1e}")
@@ -73,8 +73,8 @@ def report(r: dict) -> str:
 
 
 if __name__ == "__main__":
-    from paradyn_jax.stability.periodic import SHOOTING
     from paradyn_jax.solver_config import TRAJECTORY
+    from paradyn_jax.stability.periodic import SHOOTING
 
     sys.exit(main("bifurcation", __doc__, run, report,
                   configs={"shooting": SHOOTING, "settling": TRAJECTORY}))

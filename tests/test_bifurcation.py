@@ -44,9 +44,9 @@ def orbit(cycle_system):
 
 def test_baseline_trim_and_modes(system):
     eqs = pj.equilibria(system)
-    glide = [e for e in eqs if e["kind"] == "glide" and e["sense"] == 1][0]
+    glide = next(e for e in eqs if e["kind"] == "glide" and e["sense"] == 1)
     assert glide["alpha_deg"] == pytest.approx(13.32, abs=0.01)
-    pend = [m for m in glide["modes"] if m["name"] == "pendulum"][0]
+    pend = next(m for m in glide["modes"] if m["name"] == "pendulum")
     assert pend["damping_ratio"] == pytest.approx(0.378, abs=1e-3)
     assert pend["period_s"] == pytest.approx(5.68, abs=0.01)
     lat = [m for m in glide["modes"] if m["plane"] == "lateral" and m["kind"] == "oscillatory"]
@@ -80,7 +80,7 @@ def test_hopf_point_where_the_pair_crosses(system, lateral_hopf):
     signs = []
     for delta in (-1e-3, 1e-3):
         p = h["value"] + delta
-        x, d, ok = newton_trim(system, h["trim"]["x"], "mu33", p)
+        _x, d, ok = newton_trim(system, h["trim"]["x"], "mu33", p)
         assert ok and np.max(np.abs(d.F)) < 1e-9
         lam = block_eigenvalues(d.A)["lateral"]   # the nine-state linearisation there
         near = lam[np.argmin(np.abs(lam - 1j * h["omega_rad_s"]))]
@@ -135,8 +135,8 @@ def test_periodic_orbit_against_a_long_simulation(cycle_system, orbit):
     back = pj.simulate(cycle_system, orbit.y0, np.linspace(0.0, orbit.period_s, len(ts)))
     assert np.asarray(back.ys[-1, :6]) == pytest.approx(orbit.y0[:6], abs=1e-6)
     # the trim is stable in the plane there: a stable trim and a stable cycle coexist
-    pend = [m for e in pj.equilibria(cycle_system) if e["kind"] == "glide"
-            for m in e["modes"] if m["name"] == "pendulum"][0]
+    pend = next(m for e in pj.equilibria(cycle_system) if e["kind"] == "glide"
+            for m in e["modes"] if m["name"] == "pendulum")
     assert pend["stable"] and orbit.stable
 
 

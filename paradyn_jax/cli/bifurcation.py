@@ -298,7 +298,7 @@ def plot(result: dict, path: str) -> None:
             ax.contour(v1, v2, lat, levels=[0.0], colors="C2", linestyles=":", linewidths=1)
         for (i, j), text in _region_labels(lon, lat).items():
             ax.text(v1[i], v2[j], text, fontsize=7, ha="center", va="center",
-                    bbox=dict(boxstyle="round", fc="white", alpha=0.7, lw=0))
+                    bbox={"boxstyle": "round", "fc": "white", "alpha": 0.7, "lw": 0})
         n2 = m["param2"]["name"]
         ax.set_xlabel(f"{name} (added-mass ratio)" if name.startswith("mu") else name)
         ax.set_ylabel(f"{n2} (added-mass ratio)" if n2.startswith("mu") else n2)
@@ -336,6 +336,7 @@ def _region_labels(lon, lat) -> dict:
 def run_bifurcation(args) -> int:
     enable_x64()
     import paradyn_jax as pj
+
     from ..io import write_json
 
     first = parse_range(args.param, "--param")

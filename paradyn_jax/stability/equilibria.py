@@ -30,8 +30,7 @@ from jax import Array
 
 from ..aero import pchip
 from ..kinematics import rotation_matrix
-from ..system import System
-from ..system import value
+from ..system import System, value
 from .continuation import newton_trim
 from .equilibrium import Trim, _default_tol, planar_state, trim_residual
 from .modal import modes

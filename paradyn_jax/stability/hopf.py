@@ -23,8 +23,14 @@ import numpy as np
 
 from ..errors import ParadynError
 from ..system import System, value
-from .continuation import (_BLOCKS, check_name, continue_equilibria, newton_trim, point,
-                           with_value)
+from .continuation import (
+    _BLOCKS,
+    check_name,
+    continue_equilibria,
+    newton_trim,
+    point,
+    with_value,
+)
 from .equilibrium import planar_state
 from .modal import modes
 

@@ -45,7 +45,7 @@ import numpy as np
 from jax import Array
 from jax.flatten_util import ravel_pytree
 
-from ..eom import prepare_system, vector_field
+from ..eom import vector_field
 from ..errors import ParadynError, SolveError
 from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
@@ -297,7 +297,7 @@ def settled_cycle(system: System, theta0_deg: float = 30.0, *, planar: bool = Tr
 
     omega = (0.0, 0.0, 0.0) if planar else (0.01, 0.0, 0.0)
     y0 = initial_state(system, theta0_deg, omega_B=omega)
-    n = int(round(t_settle / dt)) + 1
+    n = round(t_settle / dt) + 1
     ts = jnp.linspace(0.0, t_settle, n, dtype=y0.dtype)
     sol = simulate(system, y0, ts, config=config, throw=False)
     if not bool(sol.ok):
@@ -430,9 +430,7 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
     if theta_ref is not None:
         if t[3] * (z[3] - theta_ref / scale[3]) < 0:
             t = -t
-    elif direction and np.sign(t[5]) != np.sign(direction):
-        t = -t
-    elif not direction and t[5] < 0:
+    elif direction and np.sign(t[5]) != np.sign(direction) or not direction and t[5] < 0:
         t = -t
     points = [_cycle_record(_make_orbit(x, T, fl, True, 0.0, 0), p0_, float(np.linalg.det(J)))]
     folds = []
@@ -487,7 +485,7 @@ def _locate_cycle_fold(evaluate, z0, t0, dz, from_z, max_iter: int = 12) -> dict
         zp = z0 + s * dz
         zn = zp.copy()
         for _ in range(10):
-            fl, R, Jz, J, _ = evaluate(zn)
+            fl, R, Jz, _J, _ = evaluate(zn)
             G = np.append(R, np.dot(dz, zn - zp))
             if np.max(np.abs(R)) <= 1e-10:
                 break
@@ -497,7 +495,7 @@ def _locate_cycle_fold(evaluate, z0, t0, dz, from_z, max_iter: int = 12) -> dict
         return zn, tn[5], fl
 
     a, b = 0.0, 1.0
-    za, fa, _ = at(a)
+    _za, fa, _ = at(a)
     zb, fb, fl = at(b)
     for _ in range(max_iter):
         if fb == fa:
