@@ -35,10 +35,11 @@ __all__ = ["LoggerMapping", "LoggerImportError", "import_logger", "read_mapping"
 STANDARD_GRAVITY = 9.80665
 
 _FT = 0.3048
-#: Units a column may be in, by kind: name -> factor to the format's SI unit. Angles of
-#: latitude and longitude convert to rad.
+#: Units a column may be in, by kind: name -> factor to the format's SI unit, except time:
+#: name -> the number of its units in a second (a stamp is divided by it, exactly for whole
+#: ms and us). Latitude and longitude convert to rad.
 UNITS: Mapping[str, Mapping[str, float]] = {
-    "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6},
+    "time": {"s": 1.0, "ms": 1e3, "us": 1e6},
     "rate": {"rad/s": 1.0, "deg/s": math.pi / 180.0},
     "acceleration": {"m/s^2": 1.0, "g": STANDARD_GRAVITY},
     "angle": {"deg": math.pi / 180.0, "rad": 1.0},
@@ -208,16 +209,17 @@ class LoggerMapping:
     mapping file of docs/logger-import.md, checked on construction by :meth:`from_dict`).
 
     Attributes:
-        time: the LOG file's time column; ``time_factor``: its unit in s (``s``, ``ms``,
-            ``us``).
+        time: the LOG file's time column; ``time_factor``: its units per second (``s`` 1,
+            ``ms`` 1000, ``us`` 10^6).
         gyro: body angular rates (p, q, r): columns, factor to rad/s (``rad/s``,
             ``deg/s``), signs per axis, 1-sigma noise in rad/s (or ``None``).
         accel: specific force, body axes: columns, factor to m/s^2 (``m/s^2``, ``g`` =
             :data:`STANDARD_GRAVITY`), signs, sigma in m/s^2.
         sensor_position: the accelerometer's position from O, body axes, m (3,).
         gps_time, gps_time_factor, gps_time_offset: the GPS time column (in the GPS file,
-            or the LOG file when there is none), its unit in s, and the offset (s) added to
-            it to put it on the LOG clock.
+            or the LOG file when there is none; ``None``: the LOG's column name), its units
+            per second (``None``: the LOG time's), and the offset (s) added to it to put it
+            on the LOG clock.
         geodetic: (latitude, longitude, altitude) columns, or ``None``; ``angle_factor``
             (``deg``, ``rad``) and ``altitude_factor`` (``m``, ``ft``; height up).
         position: local (north, east, down) columns instead, factor ``m`` or ``ft``.
@@ -237,7 +239,7 @@ class LoggerMapping:
     accel: _Triad | None = None
     sensor_position: np.ndarray | None = None
     gps_time: str | None = None
-    gps_time_factor: float = 1.0
+    gps_time_factor: float | None = None
     gps_time_offset: float = 0.0
     geodetic: tuple[str, str, str] | None = None
     angle_factor: float = math.pi / 180.0
@@ -516,8 +518,9 @@ def _cell(table: _Table, column: str, k: int, text: str) -> float:
     return x
 
 
-def _time(table: _Table, column: str, factor: float, offset: float = 0.0) -> np.ndarray:
-    """A strictly increasing time column, s."""
+def _time(table: _Table, column: str, per_second: float, offset: float = 0.0) -> np.ndarray:
+    """A strictly increasing time column, s (stamps divided by ``per_second``, plus
+    ``offset``)."""
     j = table.column_index(column)
     t = np.empty(len(table.rows))
     for k, row in enumerate(table.rows):
@@ -531,7 +534,7 @@ def _time(table: _Table, column: str, factor: float, offset: float = 0.0) -> np.
         raise LoggerImportError(f"{table.where(column, k)}: time not strictly increasing "
                                 f"({table.rows[k][j].strip()} after "
                                 f"{table.rows[k - 1][j].strip()})")
-    return t * factor + offset
+    return t / per_second + offset
 
 
 def _columns(table: _Table, columns: Sequence[str], rows: np.ndarray | None = None
@@ -644,7 +647,7 @@ def import_logger(log: str | os.PathLike, gps: str | os.PathLike | None = None, 
         if gps is not None:
             gps_table = _read_table(os.fspath(gps), m.delimiter)
             gps_time = m.gps_time or m.time
-            gps_factor = m.gps_time_factor if m.gps_time else m.time_factor
+            gps_factor = m.gps_time_factor if m.gps_time_factor is not None else m.time_factor
             times.append(_time(gps_table, gps_time, gps_factor, m.gps_time_offset))
             names.append(gps_table.name)
             src = 1
@@ -657,15 +660,14 @@ def import_logger(log: str | os.PathLike, gps: str | os.PathLike | None = None, 
             v, present = _columns(gps_table, m.geodetic)
             lat, lon = v[:, 0] * m.angle_factor, v[:, 1] * m.angle_factor
             alt = v[:, 2] * m.altitude_factor
-            for col, x, limit in ((m.geodetic[0], lat, math.pi / 2),
-                                  (m.geodetic[1], lon, 2 * math.pi)):
+            for what, col, x, limit in (("latitude", m.geodetic[0], lat, math.pi / 2),
+                                        ("longitude", m.geodetic[1], lon, 2 * math.pi)):
                 bad = np.flatnonzero(present & ~(np.abs(x) <= limit))
                 if bad.size:
                     k = int(bad[0])
-                    raise LoggerImportError(f"{gps_table.where(col, k)}: "
-                                            f"{'latitude' if limit < 2 else 'longitude'} out "
-                                            f"of range ({gps_table.rows[k][gps_table.index[col]].strip()}"
-                                            f"; angle units {_unit_name('angle', m.angle_factor)})")
+                    text = gps_table.rows[k][gps_table.index[col]].strip()
+                    raise LoggerImportError(f"{gps_table.where(col, k)}: {what} out of range "
+                                            f"({text} {_unit_name('angle', m.angle_factor)})")
             origin = m.origin
             if origin is None:
                 k = int(np.flatnonzero(present)[0])

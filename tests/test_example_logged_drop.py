@@ -29,7 +29,7 @@ def test_logged_drop_example_runs_and_recovers_the_added_mass(tmp_path):
     assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     drop = read_droptest(out / "drop.h5")
     assert drop.format_version == 2 and drop.source == "measured"
-    assert drop.duration == 10.0 and abs(drop.signal_rate("pos_ned") - 5.0) < 1e-9
+    assert abs(drop.duration - 10.0) < 1e-9 and abs(drop.signal_rate("pos_ned") - 5.0) < 1e-9
     record = json.loads((out / "fit.json").read_text())
     for name, true in SIMULATED.items():
         est = record["parameters"][name]
