@@ -293,6 +293,8 @@ def _fit_parser(module) -> argparse.ArgumentParser:
                        f"'{PROG} synth CONFIG --out DROP.h5' (synthetic drop); "
                        f"each takes --help.")
     module.register_fit_arguments(p)
+    from paradyn_jax import __version__
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.set_defaults(run=module.run_fit, command="fit")
     return p
 

@@ -115,7 +115,9 @@ def test_console_scripts_of_the_wheel_run(fresh, tmp_path):
     for command in ("simulate", "assess", "table1", "stability", "sweep", "demo"):
         assert command in help_text
     fit_help = run(fresh, fresh["bin"] / "paradyn-fit", "--help").stdout
-    assert "--free" in fit_help
+    assert "--free" in fit_help and "--version" in fit_help
+    version = run(fresh, fresh["bin"] / "paradyn", "--version").stdout.strip()
+    assert version == f"paradyn {project_version()}"   # the one place: pyproject.toml
 
     out = tmp_path / "descent.csv"
     proc = run(fresh, fresh["bin"] / "paradyn", "simulate", str(CONFIG), "--t1", "3",
