@@ -17,7 +17,7 @@
 # `pj.sweep(..., executor=DaskExecutor(client))` cuts the cases into chunks and runs each
 # chunk as one Dask task; a task runs the usual lane engine on its worker and sends NumPy
 # arrays back, and only this process (the client) writes the results file
-# ([docs/cluster.md](../docs/cluster.md)). This example
+# (`docs/cluster.md`). This example
 #
 # 1. sweeps the cases once on this machine, on one device, as the reference;
 # 2. starts a `LocalCluster` of two single-threaded worker processes (on many machines,
