@@ -140,15 +140,13 @@ def test_periodic_orbit_against_a_long_simulation(cycle_system, orbit):
     assert pend["stable"] and orbit.stable
 
 
-def test_trivial_floquet_multiplier(cycle_system, orbit):
-    from paradyn_jax.stability.periodic import reduced_field
-
+def test_trivial_floquet_multiplier(orbit):
     mult = orbit.floquet_multipliers
     assert len(mult) == 4
     assert np.min(np.abs(mult - 1.0)) < 1e-6
     # the flow direction is its eigenvector: M f(x0) = f(x0)
     x0 = orbit.x0
-    f0 = np.asarray(reduced_field(0.0, np.asarray(x0), cycle_system))
+    f0 = orbit.flow_direction
     Mf = orbit.monodromy @ f0
     assert np.linalg.norm(Mf - f0) < 1e-6 * np.linalg.norm(f0)
     assert x0[4] == pytest.approx(0.0, abs=1e-9)  # the phase condition: q = 0 at the start

@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from ..aero import system_aero_pieces
+from ..eom import prepare_system
 from ..errors import ParadynError
 from ..system import System, replace, scalar_names, value
 from .equilibrium import _default_tol, planar_state
@@ -114,9 +116,12 @@ class PointData(NamedTuple):
 @eqx.filter_jit
 def _point(x3, pv, idx, system):
     flat, unravel = ravel_pytree(system)
+    # No scalar name addresses the coefficient tables: their interpolant is built once,
+    # outside the derivatives (a smaller program to compile).
+    aero = system_aero_pieces(system)
 
     def field(x3, pv):
-        s = unravel(flat.at[idx].set(pv.astype(flat.dtype)))
+        s = prepare_system(unravel(flat.at[idx].set(pv.astype(flat.dtype))), aero)
         y = planar_state(x3[0], x3[1], x3[2])
         x9 = jnp.concatenate([y[:6], jnp.zeros((3,), y.dtype)])
 

@@ -29,10 +29,9 @@ import numpy as np
 from jax import Array
 
 from ..aero import pchip
-from ..kinematics import rotation_matrix
 from ..system import System, value
 from .continuation import newton_trim
-from .equilibrium import Trim, _default_tol, planar_state, trim_residual
+from .equilibrium import Trim, _default_tol, trim_residual
 from .modal import modes
 
 #: Angle-of-attack grid of the scan for steady descents, deg (0.25 deg spacing).
@@ -66,15 +65,28 @@ def _scan(system: System):
     return alpha, jax.vmap(moment_residual, (0, None))(alpha, system), states
 
 
-def _trim_of(x: np.ndarray, residual: float, iterations: int, tol: float) -> Trim:
+def planar_state_np(x) -> np.ndarray:
+    """:func:`paradyn_jax.stability.planar_state` of ``x = (u, w, theta)`` in NumPy (13,)."""
     u, w, theta = (float(v) for v in x)
-    y = planar_state(u, w, theta)
-    v_E = np.asarray(rotation_matrix(y[6:10]) @ y[0:3])
-    return Trim(state=y, alpha_deg=jnp.asarray(np.degrees(np.arctan2(abs(u), w))),
-                speed=jnp.asarray(np.hypot(u, w)), theta_deg=jnp.asarray(np.degrees(theta)),
-                glide_angle_deg=jnp.asarray(np.degrees(np.arctan2(abs(v_E[0]), v_E[2]))),
-                converged=jnp.asarray(residual <= tol), residual=jnp.asarray(residual),
-                iterations=jnp.asarray(iterations))
+    return np.array([u, 0.0, w, 0.0, 0.0, 0.0, np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0,
+                     0.0, 0.0, 0.0])
+
+
+def _trim_of(x: np.ndarray, residual: float, iterations: int, tol: float) -> Trim:
+    """The :class:`paradyn_jax.stability.Trim` of a planar trim ``x`` (NumPy values)."""
+    u, w, theta = (float(v) for v in x)
+    # Earth-frame velocity of a pure pitch theta: (u cos + w sin, 0, -u sin + w cos).
+    v_north = u * np.cos(theta) + w * np.sin(theta)
+    v_down = -u * np.sin(theta) + w * np.cos(theta)
+    return Trim(state=planar_state_np(x), alpha_deg=np.degrees(np.arctan2(abs(u), w)),
+                speed=np.hypot(u, w), theta_deg=np.degrees(theta),
+                glide_angle_deg=np.degrees(np.arctan2(abs(v_north), v_down)),
+                converged=residual <= tol, residual=residual, iterations=iterations)
+
+
+@eqx.filter_jit
+def _cn(system: System, alpha_deg):
+    return pchip(system.aero_alpha_deg, system.aero_CN, alpha_deg)
 
 
 def equilibria(system: System, *, both_senses: bool = True) -> list[dict]:
@@ -122,11 +134,11 @@ def equilibria(system: System, *, both_senses: bool = True) -> list[dict]:
                 "inverted_descent" if alpha_deg > 180 - 1e-6 else "glide")
         table = modes(system, tr, d.A)
         unstable = [m["name"] for m in table if m["stable"] is False]
-        cn = float(pchip(system.aero_alpha_deg, system.aero_CN, alpha_deg))
+        cn = float(_cn(system, jnp.asarray(alpha_deg)))
         entry = {"kind": kind, "sense": 1, "alpha_deg": alpha_deg,
                  "theta_deg": float(tr.theta_deg) + 0.0, "speed": float(tr.speed),
                  "glide_angle_deg": float(tr.glide_angle_deg),
-                 "state": np.asarray(tr.state, dtype=float), "x": x,
+                 "state": tr.state, "x": x,
                  "residual": float(tr.residual), "converged": ok, "cn": cn,
                  "stable": not unstable, "unstable_modes": unstable, "modes": table,
                  "A": d.A}
@@ -134,6 +146,6 @@ def equilibria(system: System, *, both_senses: bool = True) -> list[dict]:
         if both_senses and kind == "glide":
             mirror = dict(entry, sense=-1, theta_deg=-entry["theta_deg"],
                           x=x * np.array([-1.0, 1.0, -1.0]))
-            mirror["state"] = np.asarray(planar_state(*mirror["x"]), dtype=float)
+            mirror["state"] = planar_state_np(mirror["x"])
             out.append(mirror)
     return out

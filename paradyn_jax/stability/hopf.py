@@ -31,7 +31,6 @@ from .continuation import (
     point,
     with_value,
 )
-from .equilibrium import planar_state
 from .modal import modes
 
 
@@ -71,7 +70,7 @@ def refine_hopf(system: System, name: str, p0: float, x0, plane: str, lam_guess:
     if omega < 1e-8:
         return None
     s = with_value(system, name, p)
-    from .equilibria import _trim_of
+    from .equilibria import _trim_of, planar_state_np
     table = modes(s, _trim_of(x, 0.0, 0, 1.0), d.A)
     mode = min((m for m in table if m["plane"] == plane and m["kind"] == "oscillatory"),
                key=lambda m: abs(complex(*m["eigenvalue"]) - complex(0.0, omega)))
@@ -83,7 +82,7 @@ def refine_hopf(system: System, name: str, p0: float, x0, plane: str, lam_guess:
         "unstable_side": "above" if dlam.real > 0 else "below",
         "trim": {"x": x, "alpha_deg": float(np.degrees(np.arctan2(abs(x[0]), x[1]))),
                  "theta_deg": float(np.degrees(x[2])) + 0.0,
-                 "state": np.asarray(planar_state(*x), dtype=float)},
+                 "state": planar_state_np(x)},
         "modes": table,
     }
 

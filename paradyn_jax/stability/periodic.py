@@ -45,7 +45,8 @@ import numpy as np
 from jax import Array
 from jax.flatten_util import ravel_pytree
 
-from ..eom import vector_field
+from ..aero import system_aero_pieces
+from ..eom import prepare_system, vector_field
 from ..errors import ParadynError, SolveError
 from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
@@ -95,13 +96,15 @@ def full_state(x: Array) -> Array:
 # ------------------------------------------------------------------- flow program ----
 def _variational_field(t, state, args):
     """The reduced field with its first variational equations: ``state = (x, Phi)``,
-    ``Phi = d x / d (x0, p)`` (8, 9); ``Phi_dot = [f_x Phi_x, f_x Phi_p + f_p]``."""
+    ``Phi = d x / d (x0, p)`` (8, 9); ``Phi_dot = [f_x Phi_x, f_x Phi_p + f_p]``. The
+    coefficient tables' interpolant ``aero`` is built once per solve (no scalar name
+    addresses the tables)."""
     del t
     x, Phi = state
-    flat, unravel, idx, p = args
+    flat, unravel, idx, p, aero = args
 
     def f(x, p):
-        s = unravel(flat.at[idx].set(p.astype(flat.dtype)))
+        s = prepare_system(unravel(flat.at[idx].set(p.astype(flat.dtype))), aero)
         return reduced_field(0.0, x, s)
 
     fx, fp = jax.jacfwd(f, argnums=(0, 1))(x, p)
@@ -122,7 +125,8 @@ def _flow(x0, T, pv, idx, system, config):
     Phi0 = jnp.concatenate([jnp.eye(8, dtype=x0.dtype), jnp.zeros((8, 1), x0.dtype)], axis=1)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_variational_field), config.solver, t0=0.0, t1=T, dt0=config.dt0,
-        y0=(x0, Phi0), args=(flat, unravel, idx, pv), saveat=diffrax.SaveAt(ts=ts),
+        y0=(x0, Phi0), args=(flat, unravel, idx, pv, system_aero_pieces(system)),
+        saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=config.stepsize_controller, max_steps=config.max_steps,
         throw=False)
     xs, Phis = sol.ys
@@ -174,6 +178,8 @@ class PeriodicOrbit(NamedTuple):
         ts: (ORBIT_SAMPLES,) times over one period, s; ``xs``: the reduced states there.
         monodromy: (8, 8) ``d phi_T / d x0`` in the reduced states.
         residual: max-norm of the shooting residual; ``iterations``: Newton steps.
+        flow_direction: (8,) the reduced field at the end of the period (at ``x0`` on a
+            converged orbit: the eigenvector of the trivial multiplier).
         parameter: ``(name, value)`` of the branch the orbit lies on, or None.
     """
 
@@ -191,6 +197,7 @@ class PeriodicOrbit(NamedTuple):
     monodromy: np.ndarray
     residual: float
     iterations: int
+    flow_direction: np.ndarray
     parameter: tuple | None = None
 
 
@@ -232,7 +239,8 @@ def _make_orbit(x0, T, fl: _Flow, planar: bool, residual: float, iterations: int
         x0=np.asarray(x0, dtype=float), floquet_multipliers=mult[order],
         lateral_multipliers=lat, stable=stable, stable_3d=stable_3d, planar=planar,
         ts=np.linspace(0.0, T, ORBIT_SAMPLES), xs=fl.ys, monodromy=M,
-        residual=float(residual), iterations=int(iterations), parameter=parameter)
+        residual=float(residual), iterations=int(iterations), flow_direction=fl.f_end,
+        parameter=parameter)
 
 
 # ---------------------------------------------------------------------- shooting ----
