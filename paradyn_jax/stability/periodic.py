@@ -370,7 +370,7 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
                     orbit: PeriodicOrbit, *, ds: float = 0.05, ds_min: float = 1e-3,
                     ds_max: float = 0.2, max_points: int = 60, direction: int = 0,
                     theta_ref: float | None = None, config: SolverConfig = SHOOTING,
-                    min_amplitude_deg: float = 0.05) -> dict:
+                    min_amplitude_deg: float = 0.05, max_period_factor: float = 2.5) -> dict:
     """Follow a planar cycle branch through ``orbit`` (on ``system`` as given) as ``name``
     moves within ``[lo, hi]``, by pseudo-arclength on ``(x0, T, p)``; folds of cycles are
     located on the way.
@@ -378,8 +378,10 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
     Args:
         system, name, lo, hi: the system, a scalar :func:`paradyn_jax.replace` name and its
             range; the branch stops at the range's ends, when the amplitude falls below
-            ``min_amplitude_deg`` (the cycle shrinks into its Hopf point) or after
-            ``max_points``.
+            ``min_amplitude_deg`` (the cycle shrinks into its Hopf point), when the period
+            exceeds ``max_period_factor`` times the start's (the cycle nears a homoclinic
+            orbit of the vertical descent, a saddle, where the branch winds through ever
+            more folds) or after ``max_points``.
         orbit: a planar :class:`PeriodicOrbit` of ``system``, or ``(x0, T)`` near one (the
             start is corrected onto the branch with ``theta(0)`` held).
         ds, ds_min, ds_max: arclength step (velocities scaled by the speed, ``q`` by
@@ -434,6 +436,9 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
             break
         z = z - np.linalg.solve(np.vstack([Jz, e_theta]), np.append(R, 0.0))
     x, T, p0_ = from_z(z)
+    if not (np.all(np.isfinite(Jz)) and np.max(np.abs(R)) <= 1e-7):
+        raise SolveError(f"continue_cycles: the start is not a cycle of {name} = {p0:g} "
+                         f"(residual {np.max(np.abs(R)):.3g})")
     t = np.linalg.svd(Jz)[2][-1]
     if theta_ref is not None:
         if t[3] * (z[3] - theta_ref / scale[3]) < 0:
@@ -450,14 +455,17 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
         for _ in range(8):
             fl, R, Jz, J, _ = evaluate(zn)
             G = np.append(R, np.dot(t, zn - zp))
-            if not fl.ok:
+            if not (fl.ok and np.all(np.isfinite(G))):
                 break
             if np.max(np.abs(R)) <= 1e-9:
                 conv = True
                 break
             zn = zn - np.linalg.solve(np.vstack([Jz, t]), G)
-        tn = np.linalg.svd(Jz)[2][-1]
-        tn = -tn if np.dot(tn, t) < 0 else tn
+        if conv and np.all(np.isfinite(Jz)):
+            tn = np.linalg.svd(Jz)[2][-1]
+            tn = -tn if np.dot(tn, t) < 0 else tn
+        else:
+            conv, tn = False, t
         # Refuse a corrector that fails, falls back behind the last point or turns the
         # tangent sharply (it has jumped to another part of the branch).
         if not conv or np.dot(zn - z, t) <= 0 or np.dot(tn, t) < 0.8:
@@ -473,14 +481,18 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
             h = max(h / 2, ds_min)  # a corrector that fell onto the trim: step back
             continue
         if np.sign(tn[5]) != np.sign(t[5]):
-            fold = _locate_cycle_fold(evaluate, z, t, zn - z, from_z)
+            try:
+                fold = _locate_cycle_fold(evaluate, z, t, zn - z, from_z)
+            except SolveError:
+                fold = None
             if fold is not None:
                 folds.append(fold)
         z, t = zn, tn
         history.append((z, t))
         points.append(_cycle_record(orb, pp, det))
         h = min(1.3 * h, ds_max)
-        if not lo <= pp <= hi or orb.amplitude_deg < min_amplitude_deg:
+        if (not lo <= pp <= hi or orb.amplitude_deg < min_amplitude_deg
+                or TT > max_period_factor * points[0]["period_s"]):
             break
     return {"name": name, "points": points, "folds": folds}
 
@@ -498,6 +510,8 @@ def _locate_cycle_fold(evaluate, z0, t0, dz, from_z, max_iter: int = 12) -> dict
             if np.max(np.abs(R)) <= 1e-10:
                 break
             zn = zn - np.linalg.solve(np.vstack([Jz, dz]), G)
+        if not np.all(np.isfinite(Jz)):
+            raise SolveError("fold of cycles: the solve failed on the way")
         tn = np.linalg.svd(Jz)[2][-1]
         tn = -tn if np.dot(tn, t0) < 0 else tn
         return zn, tn[5], fl
