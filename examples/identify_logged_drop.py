@@ -38,11 +38,11 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import fit  # noqa: E402
-import paradyn_jax as pj  # noqa: E402
-from fit.logger import STANDARD_GRAVITY, ned_to_geodetic  # noqa: E402
-from fit.plots import plot_fit  # noqa: E402
-from paradyn_jax.io import write_json  # noqa: E402
+import fit
+import paradyn_jax as pj
+from fit.logger import STANDARD_GRAVITY, ned_to_geodetic
+from fit.plots import plot_fit
+from paradyn_jax.io import write_json
 
 QUICK = os.environ.get("PARADYN_EXAMPLE_QUICK", "") == "1"
 OUT = pathlib.Path(os.environ.get("PARADYN_EXAMPLE_OUTPUT", "example-output"))
@@ -101,8 +101,8 @@ def write_logger_files(drop, folder):
 
 
 log_csv, gps_csv = write_logger_files(flight, OUT / "logger")
-print(open(log_csv).read().splitlines()[1:4])
-print(open(gps_csv).read().splitlines()[:3])
+print("\n".join(log_csv.read_text().splitlines()[:4]))
+print("\n".join(gps_csv.read_text().splitlines()[:3]))
 
 # %% [markdown]
 # ## 2. The column map
@@ -164,10 +164,10 @@ print(f"{drop.n_samples} samples over {drop.duration:g} s; "
 # (about -g along z in steady descent) and the GPS track.
 
 # %%
-import matplotlib  # noqa: E402
+import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
 for c, axis in enumerate("xyz"):

@@ -285,7 +285,7 @@ def test_imported_signals_equal_the_original_to_rounding(round_trip):
 
 
 def test_imported_file_fits_to_the_same_estimate_as_its_hdf5(round_trip):
-    drop, _, (fit_h5, fit_csv) = round_trip
+    _, _, (fit_h5, fit_csv) = round_trip
     for name in TRUTH:
         assert fit_csv.values[name] == pytest.approx(fit_h5.values[name], rel=1e-7, abs=1e-9)
         assert fit_csv.std[name] == pytest.approx(fit_h5.std[name], rel=1e-5)
