@@ -44,6 +44,39 @@ def host_devices(argv=None) -> int:
     return known.devices
 
 
+def chosen_host_devices(argv=None) -> int | None:
+    """Read ``--devices`` from the command line and, only where it is given, give JAX that
+    many host (CPU) devices; returns it, or None where it is not given: then nothing is set
+    and ``import paradyn_jax`` applies its every-core rule (``paradyn_jax.devices``), as for
+    a user's script that sets no flag.
+
+    Call before JAX computes anything (the count is fixed when its backend starts)."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--devices", type=int, default=None)
+    known, _ = p.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if known.devices is None:
+        return None
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", known.devices)
+    return known.devices
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity mask)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def per_round_ratio(times: dict, num: str, den: str) -> float:
+    """The median over rounds of ``time[num] / time[den]`` from :func:`interleaved`'s
+    samples (both timed in every round)."""
+    return statistics.median(a / b for a, b in zip(times[num]["samples_s"],
+                                                   times[den]["samples_s"]))
+
+
 def enable_x64():
     import jax
 

@@ -1,16 +1,30 @@
 """Benchmark: the batched large-disturbance sweep ``pj.sweep`` against the plain ``vmap`` path,
 the Numba ``prange`` comparator and ``scipy.integrate.solve_ivp``.
 
-    python benchmarks/bench_sweep.py [--quick] [--json FILE] [--cases 4096] [--devices 2]
+    python benchmarks/bench_sweep.py [--quick] [--json FILE] [--cases 4096] [--devices N]
     python benchmarks/bench_sweep.py --cases 1000000 --memory [--json FILE]   # long
 
 Cases (``_common.parachute``, ``_common.sweep_cases``): the flat circular personnel parachute,
 ``kirchhoff``, Cmq = -0.08, ``mu11`` uniform in [0, 0.5] and ``mu33`` uniform in [0, 1]
 (seed 0), theta0 = 30 deg, t1 = 60 s, float64, the sweep default ``paradyn_jax.solver_config.
-SWEEP`` (Tsit5, rtol 1e-6, atol 1e-8, PI controller 0.4/0.3). JAX runs on ``--devices`` host devices (``jax_num_cpu_devices``; the sweep
-shards over them) and Numba on as many threads, so both use the same cores.
+SWEEP`` (Tsit5, rtol 1e-6, atol 1e-8, PI controller 0.4/0.3). Without ``--devices`` the script
+sets no JAX flag: ``import paradyn_jax`` gives JAX one CPU device per core of the affinity mask
+(``paradyn_jax.devices``), as in a user's script, and Numba runs on as many threads; with
+``--devices N`` JAX gets N host devices (``jax_num_cpu_devices``; the sweep shards over them)
+and the general Numba comparator N threads. The specialised kernel always runs on every core.
 
 Measured (cases/s; compile apart, warm runs the median of repeats):
+
+- the default call (``pj.sweep(system, cases, theta0_deg=30.0, t1=60.0)`` as the README
+  shows it: no configuration, executor or device flag) against the hand-specialised Numba
+  kernel (``numba_specialised.build``: the model's constants baked in, DP5(4) with the
+  general comparator's controller, and again with diffrax's PI controller 0.4/0.3) on every
+  core and the general comparator, all four round-robin on the same cases: cases/s of each
+  and the medians of the per-round ratios (target: default call >= 1.0x the specialised
+  kernel); and the agreement of the specialised kernel with the general one case for case
+  (classes, damping ratio and period), beside the floor of that agreement: the general
+  kernel against itself with every ``mu11`` moved by one ulp (the step sequence of a
+  DP5(4) solve at rtol 1e-6 changes with the last bit of its input);
 
 - ``pj.sweep`` (lane pool, Tsit5): first call (compile + run) and warm runs over all cases,
   round-robin with the Numba runs (each round runs both);
@@ -51,9 +65,11 @@ import _common
 from _common import (SEED, T1, THETA0, enable_x64, interleaved, machine, parachute,
                      repeats, sweep_cases, table, timed)
 
-# Host devices must be set before JAX computes anything.
-_N_DEV = _common.host_devices()
+# Host devices must be set before JAX computes anything: --devices N sets them here;
+# without it nothing is set and ``import paradyn_jax`` applies its every-core rule.
+_DEV_CHOSEN = _common.chosen_host_devices()
 enable_x64()
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import paradyn_jax as pj  # noqa: E402
@@ -62,12 +78,20 @@ from paradyn_jax.batch import LanesExecutor, VmapExecutor  # noqa: E402
 from paradyn_jax.batch.engine import BURST, MAX_LANES  # noqa: E402
 from paradyn_jax.solver_config import SWEEP  # noqa: E402
 
+_N_DEV = jax.local_device_count()
+#: Threads of the general Numba comparator (the specialised kernel takes every core).
+_NB_THREADS = _DEV_CHOSEN or _common.available_cores()
+
 #: The nearer-matched-accuracy row: Numba's own method (Dopri5) with the sweep's PI controller
 #: at a tighter tolerance (atol scaled alike).
 MATCHED_RTOL = 7e-7
 MATCHED = SWEEP.replace(solver="dopri5", rtol=MATCHED_RTOL,
                         atol=MATCHED_RTOL * SWEEP.atol / SWEEP.rtol)
 MATCHED_NAME = "pj.sweep (lanes) dopri5 rtol 7e-7"
+#: The rows of the default call and of the specialised kernel.
+DEFAULT_NAME = "pj.sweep default call"
+SPEC_NAME = "numba specialised DP5"
+SPEC_PID_NAME = "numba specialised DP5, PI 0.4/0.3"
 #: The cross-checks of the reference: Dopri8 at rtol = atol = 1e-11.
 TIGHT = SWEEP.replace(solver="dopri8", rtol=1e-11, atol=1e-11, max_steps=1_000_000)
 
@@ -123,6 +147,30 @@ def compare(got: dict, ref: dict, idx=None) -> dict:
     return out
 
 
+def agreement(got: dict, ref: dict) -> dict:
+    """Case-for-case agreement of two runs over the same cases: classes and statuses equal,
+    and the median, 90th percentile and largest differences of the damping ratio and the
+    period (s). ``agrees``: every class equal and the median and 90th percentile differences
+    at most 1e-6 and 1e-5 (damping ratio; period in s)."""
+    out = {"cases": int(len(ref["damping_ratio"])),
+           "class_equal": float(np.mean(np.asarray(got["class"]) == np.asarray(ref["class"]))),
+           "status_equal": float(np.mean(np.asarray(got["status"]) == np.asarray(ref["status"]))),
+           "steps_equal": float(np.mean(np.asarray(got["steps"]) == np.asarray(ref["steps"])))}
+    ok = out["class_equal"] == 1.0
+    for key in ("damping_ratio", "period_s"):
+        a = np.asarray(got[key], float)
+        b = np.asarray(ref[key], float)
+        both = np.isfinite(a) & np.isfinite(b)
+        d = np.abs(a[both] - b[both]) if both.any() else np.zeros(1)
+        out[key] = {"median": float(np.median(d)), "p90": float(np.percentile(d, 90)),
+                    "max": float(np.max(d)), "within_1e-6": float(np.mean(d <= 1e-6)),
+                    "nan_mismatch": int(np.sum(np.isfinite(a) != np.isfinite(b)))}
+        ok = ok and out[key]["nan_mismatch"] == 0 and out[key]["median"] <= 1e-6 \
+            and out[key]["p90"] <= 1e-5
+    out["agrees"] = bool(ok)
+    return out
+
+
 def solve_ivp_cases(system, mu11, mu33):
     """docs/model.md section 9 with solve_ivp RK45 and the tracker on 0.01 s samples."""
     import numba_model as nm
@@ -168,7 +216,9 @@ def run(args) -> dict:
     acc_idx = sub  # 64 cases with --quick, else 256
     ivp_idx = sub[: (4 if args.quick else 16)]
     out = {"benchmark": "sweep", "machine": machine(), "cases": n, "devices": _N_DEV,
-           "numba_threads": _N_DEV, "repeats": R, "t1": T1, "theta0_deg": THETA0,
+           "devices_set_by": "--devices" if _DEV_CHOSEN else "paradyn_jax.devices (no flag)",
+           "device_rule": pj.devices.status()["reason"],
+           "numba_threads": _NB_THREADS, "repeats": R, "t1": T1, "theta0_deg": THETA0,
            "rtol": SWEEP.rtol, "atol": SWEEP.atol, "seed": SEED, "methods": {}}
     kw = dict(theta0_deg=THETA0, t1=T1, config=SWEEP)
     sweep = pj.sweep
@@ -179,7 +229,7 @@ def run(args) -> dict:
         t0 = time.perf_counter()
         fast = sweep(system, sw_cases, **kw)
         first = time.perf_counter() - t0
-    nm.set_threads(_N_DEV)
+    nm.set_threads(_NB_THREADS)
     P = nm.params_for_cases(system, mu11=mu11, mu33=mu33)
     t0 = time.perf_counter()
     nm.run_cases(P[:2], THETA0, T1, SWEEP.rtol, SWEEP.atol)
@@ -190,6 +240,7 @@ def run(args) -> dict:
         res["fast"] = sweep(system, sw_cases, **kw)
 
     def run_numba():
+        nm.set_threads(_NB_THREADS)
         res["numba"] = nm.run_cases(P, THETA0, T1, SWEEP.rtol, SWEEP.atol)
 
     times = interleaved({"numba": run_numba, "fast": run_fast}, repeats=R)
@@ -208,6 +259,67 @@ def run(args) -> dict:
     out["fast_over_numba_per_round"] = 1.0 / times["fast"]["ratio_to_first"]
     print(f"pj.sweep lanes: {n / warm:.0f} cases/s (first call {first:.1f} s); "
           f"numba: {n / nwarm:.0f} cases/s", flush=True)
+
+    # The default call against the hand-specialised kernel on every core (and the general
+    # comparator), round-robin: the bar of a compiled scalar loop with nothing general left.
+    import numba_specialised as ns
+
+    spec_threads = ns.set_threads()
+    specs = {SPEC_NAME: ns.build(system, rtol=SWEEP.rtol, atol=SWEEP.atol, t1=T1),
+             SPEC_PID_NAME: ns.build(system, rtol=SWEEP.rtol, atol=SWEEP.atol, t1=T1,
+                                     controller="pid", pcoeff=SWEEP.pcoeff,
+                                     icoeff=SWEEP.icoeff)}
+    spec_compile = {k: v.warm() for k, v in specs.items()}
+    with compile_events() as dev_ev:
+        t0 = time.perf_counter()
+        sweep(system, sw_cases, theta0_deg=THETA0, t1=T1)    # the README's call
+        dfirst = time.perf_counter() - t0
+
+    def run_default():
+        res["default"] = sweep(system, sw_cases, theta0_deg=THETA0, t1=T1)
+
+    def spec_runner(name):
+        def run_spec():
+            ns.set_threads(spec_threads)
+            res[name] = specs[name].run(mu11, mu33, THETA0)
+        return run_spec
+
+    dtimes = interleaved({"default": run_default, SPEC_NAME: spec_runner(SPEC_NAME),
+                          SPEC_PID_NAME: spec_runner(SPEC_PID_NAME), "numba": run_numba},
+                         repeats=R)
+    out["methods"][DEFAULT_NAME] = {
+        "cases": n, "call": "pj.sweep(system, cases, theta0_deg=30.0, t1=60.0)",
+        "first_call_s": dfirst, "compile_s": sum(dev_ev.values()),
+        "run_s": dtimes["default"]["median_s"], "samples_s": dtimes["default"]["samples_s"],
+        "cases_per_s": n / dtimes["default"]["median_s"],
+        "mean_steps": float(np.mean(res["default"]["steps"])),
+        "device": _common.device()}
+    for name, k in specs.items():
+        out["methods"][name] = {
+            "cases": n, "compile_s": spec_compile[name], "threads": spec_threads,
+            "run_s": dtimes[name]["median_s"], "samples_s": dtimes[name]["samples_s"],
+            "cases_per_s": n / dtimes[name]["median_s"],
+            "mean_steps": float(np.mean(res[name]["steps"])), "settings": k.settings}
+    out["default_call"] = {
+        name: 1.0 / _common.per_round_ratio(dtimes, "default", name)
+        for name in (SPEC_NAME, SPEC_PID_NAME, "numba")}
+    out["default_call"]["numba_cases_per_s_same_rounds"] = n / dtimes["numba"]["median_s"]
+    out["default_call"]["specialised_over_numba"] = _common.per_round_ratio(
+        dtimes, "numba", SPEC_NAME)
+    out["default_call"]["bar"] = min(out["default_call"][SPEC_NAME],
+                                     out["default_call"][SPEC_PID_NAME])
+    spec_nb = numba_named(res[SPEC_NAME])
+    nudged = nm.run_cases(nm.params_for_cases(system, mu11=np.nextafter(mu11, np.inf),
+                                              mu33=mu33), THETA0, T1, SWEEP.rtol, SWEEP.atol)
+    out["specialised_vs_numba"] = agreement(spec_nb, nb)
+    out["specialised_vs_numba"]["floor"] = agreement(numba_named(nudged), nb)
+    dev = _common.device()
+    print(f"default pj.sweep call: {n / dtimes['default']['median_s']:.0f} cases/s on "
+          f"{dev['device_count']} x {dev['device_kind']}; specialised Numba "
+          f"{n / dtimes[SPEC_NAME]['median_s']:.0f} (PI: "
+          f"{n / dtimes[SPEC_PID_NAME]['median_s']:.0f}) cases/s on {spec_threads} threads; "
+          f"general Numba {n / dtimes['numba']['median_s']:.0f} cases/s; default / specialised "
+          f"{out['default_call']['bar']:.2f}", flush=True)
 
     # Nearer-matched accuracy: the lanes with the comparator's method (Dopri5) at the tighter
     # tolerance MATCHED_RTOL (at one tolerance Numba's controller takes more steps than
@@ -290,6 +402,9 @@ def run(args) -> dict:
         "pj.sweep (lanes)": compare({k: fast[k][acc_idx] for k in fast}, ref),
         "pj.sweep (vmap)": compare({k: vm[k][:len(acc_idx)] for k in vm}, ref),
         "numba prange DP5": compare({k: nb[k][acc_idx] for k in nb}, ref),
+        DEFAULT_NAME: compare({k: res["default"][k][acc_idx] for k in res["default"]}, ref),
+        **{name: compare({k: v[acc_idx] for k, v in numba_named(res[name]).items()}, ref)
+           for name in (SPEC_NAME, SPEC_PID_NAME)},
         MATCHED_NAME: compare({k: matched[k][acc_idx] for k in matched}, ref),
         "scipy solve_ivp RK45": compare(ivp, {k: ref[k][:len(ivp_idx)] for k in ref}),
     }
@@ -300,6 +415,9 @@ def run(args) -> dict:
         "fast_over_vmap": c["pj.sweep (lanes)"] / c["pj.sweep (vmap)"],
         "fast_over_solve_ivp": c["pj.sweep (lanes)"] / c["scipy solve_ivp RK45"],
         "numba_over_solve_ivp": c["numba prange DP5"] / c["scipy solve_ivp RK45"],
+        "default_over_specialised": out["default_call"][SPEC_NAME],
+        "default_over_specialised_pid": out["default_call"][SPEC_PID_NAME],
+        "specialised_over_numba": out["default_call"]["specialised_over_numba"],
     }
     out["ratios"]["matched_over_numba"] = out["matched_over_numba_per_round"]
     # "At equal or better accuracy": every error statistic of the matched row at or below
@@ -310,7 +428,8 @@ def run(args) -> dict:
     out["matched_accuracy_vs_numba"] = {k: ma[k] / na[k] for k in stats}
     out["matched_at_or_below_numba"] = bool(
         all(ma[k] <= na[k] for k in stats) and ma["class_agreement"] >= na["class_agreement"])
-    out["targets"] = {"fast_over_numba": ">= 0.5", "fast_over_solve_ivp": ">= 200"}
+    out["targets"] = {"fast_over_numba": ">= 0.5", "fast_over_solve_ivp": ">= 200",
+                      "default_over_specialised": ">= 1.0"}
     out["class_counts"] = counts(fast["class"], CLASSES)
     return out
 
@@ -375,6 +494,31 @@ def report(r: dict) -> str:
              f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
              f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
              f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")
+    dc = r.get("default_call")
+    if dc:
+        sm = r["methods"][SPEC_NAME]
+        dev = r["methods"][DEFAULT_NAME]["device"]
+        ok = dc["bar"] >= 1.0
+        text += (f"\ndefault call ({r['methods'][DEFAULT_NAME]['call']}; devices: "
+                 f"{r['devices_set_by']}, {dev['device_count']} x {dev['device_kind']}) "
+                 f"{r['methods'][DEFAULT_NAME]['cases_per_s']:.0f} cases/s, specialised "
+                 f"Numba ({sm['threads']} threads) {sm['cases_per_s']:.0f}, with PI 0.4/0.3 "
+                 f"{r['methods'][SPEC_PID_NAME]['cases_per_s']:.0f}, general Numba "
+                 f"{dc['numba_cases_per_s_same_rounds']:.0f} (same rounds)"
+                 f"\n  default / specialised {dc[SPEC_NAME]:.2f}, / specialised PI "
+                 f"{dc[SPEC_PID_NAME]:.2f}, / general {dc['numba']:.2f}; specialised / general "
+                 f"{dc['specialised_over_numba']:.2f} (medians of per-round ratios); target "
+                 f"(default >= 1.0x the specialised kernel): {'met' if ok else 'NOT met'}")
+        ag = r["specialised_vs_numba"]
+
+        def stats(a):
+            return (f"classes equal {a['class_equal']:.3f}, steps equal {a['steps_equal']:.2f}, "
+                    + ", ".join(f"|d{k}| median {a[key]['median']:.1e} p90 {a[key]['p90']:.1e} "
+                                f"max {a[key]['max']:.1e}"
+                                for k, key in (("xi", "damping_ratio"), ("T", "period_s"))))
+        text += (f"\n  specialised vs general Numba, case for case: {stats(ag)}; agrees: "
+                 f"{'yes' if ag['agrees'] else 'NO'}"
+                 f"\n  floor (general vs itself, mu11 + 1 ulp): {stats(ag['floor'])}")
     lm = r["methods"].get("pj.sweep (lanes)", {})
     if "compile_events_s" in lm:
         parts = ", ".join(f"{k} {v:.2f}" for k, v in lm["compile_events_s"].items())
@@ -407,13 +551,16 @@ def main(argv=None) -> int:
     def arguments(p):
         p.add_argument("--memory", action="store_true",
                        help="only run --cases cases through pj.sweep and report peak RSS")
+        p.add_argument("--devices", type=int, default=None,
+                       help="host devices (jax_num_cpu_devices) and general Numba threads "
+                            "(default: none set; paradyn_jax's rule, one per core)")
 
     def configs(args):
         return {"sweep": SWEEP} if args.memory else {
             "sweep": SWEEP, "matched": MATCHED, "reference cross-checks": TIGHT}
 
     return _common.main("sweep", __doc__, lambda a: run_memory(a) if a.memory else run(a),
-                        report, argv, configs=configs, cases=(4096, 512), devices=True,
+                        report, argv, configs=configs, cases=(4096, 512),
                         arguments=arguments)
 
 

@@ -127,3 +127,41 @@ def test_run_cases_metrics_equal_assess_arrays():
     loose = nm.run_cases(params, np.full(3, 30.0), 60.0, rtol=1e-6, atol=1e-8)
     np.testing.assert_array_equal(loose["class"], got["class"])
     np.testing.assert_allclose(loose["damping_ratio"], got["damping_ratio"], atol=1e-3)
+
+
+def test_specialised_kernel_agrees_with_the_general_one():
+    """``benchmarks/numba_specialised.py`` (constants baked in, closed-form mass inverse,
+    direct table lookup, inline arctangent, fastmath) does the general comparator's work: 16
+    sweep cases at the sweep tolerance give the same classes and statuses, and damping ratios
+    and periods within the spread that the last bit of the input already makes (a DP5(4)
+    step sequence at rtol 1e-6 changes with it); its arctangent is within 2 ulp of
+    ``math.atan2``."""
+    import math
+
+    import numba_specialised as ns
+
+    base = pj.personnel("flat_circular", Cmq=-0.08, formulation="kirchhoff")
+    rng = np.random.default_rng(16)
+    mu11, mu33 = rng.uniform(0.0, 0.5, 16), rng.uniform(0.0, 1.0, 16)
+    mu11[:3] = [c["mu11"] for c in CASES]
+    mu33[:3] = [c["mu33"] for c in CASES]
+    got = ns.build(base, rtol=1e-6, atol=1e-8, t1=60.0).run(mu11, mu33, 30.0)
+    ref = nm.run_cases(nm.params_for_cases(base, mu11=mu11, mu33=mu33), np.full(16, 30.0),
+                       60.0, rtol=1e-6, atol=1e-8)
+    np.testing.assert_array_equal(got["class"], ref["class"])
+    np.testing.assert_array_equal(got["status"], ref["status"])
+    np.testing.assert_array_equal(got["cycles"] > 0, ref["cycles"] > 0)
+    for key, median_tol, max_tol in (("damping_ratio", 1e-6, 1e-3), ("period_s", 1e-5, 1e-2),
+                                     ("final_alpha_deg", 1e-5, 1e-2)):
+        a, b = got[key], ref[key]
+        np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b), err_msg=key)
+        d = np.abs(a - b)[np.isfinite(b)]
+        assert np.median(d) <= median_tol and np.max(d) <= max_tol, (key, d)
+    np.testing.assert_allclose(got["steps"], ref["steps"], rtol=0.05, atol=5)
+
+    y = np.abs(rng.normal(size=3000)) * 10.0 ** rng.uniform(-6, 3, 3000)
+    x = rng.normal(size=3000) * 10.0 ** rng.uniform(-6, 3, 3000)
+    y[:10], x[10:20] = 0.0, 0.0
+    for yi, xi in zip(y, x):
+        exact = math.atan2(yi, xi)
+        assert abs(ns.atan2_upper(yi, xi) - exact) <= 2 * np.spacing(exact), (yi, xi)
