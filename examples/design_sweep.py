@@ -48,7 +48,8 @@ import numpy as np  # noqa: E402
 
 import paradyn_jax as pj  # noqa: E402  (before any JAX array: one CPU device per core)
 from paradyn_jax.batch import file as sweep_file  # noqa: E402
-from paradyn_jax.cli.demo import BASELINE, _trend_checks  # noqa: E402
+from paradyn_jax.cli.demo import BASELINE  # noqa: E402
+from paradyn_jax.report import trend_checks  # noqa: E402
 from paradyn_jax.cli.sweep import plot_sweep_figure  # noqa: E402
 from paradyn_jax.solver_config import SWEEP  # noqa: E402
 
@@ -121,7 +122,7 @@ fig.savefig(os.path.join(OUT, "maps.png"), dpi=110)
 # `A33 = mu33 m`; docs/model.md section 3), so a trend in `mu11` is a trend in A11.
 
 # %%
-checks = _trend_checks(res, (N, N))
+checks = trend_checks(res, (N, N), BASELINE)
 for c in checks:
     print(f"[{'PASS' if c['pass'] else 'FAIL'}] {c['statement']} (slope {c['slope']:+.3g})")
 print(f"{sum(c['pass'] for c in checks)}/{len(checks)} of the paper's trends")

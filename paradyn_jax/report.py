@@ -453,3 +453,39 @@ def plot_sweep_map(res: dict, xname: str, yname: str, shape: tuple[int, int], cl
     fig.suptitle(f"{title}: added-mass ratios swept, Cmq = {fmt(cmq, 'g')} (the paper's "
                  f"l_p), 30° planar release", fontsize=11)
     return fig
+
+
+def trend_checks(res: dict, shape, baseline: dict, shown=None) -> list[dict]:
+    """The paper's four statements (damping rises with A11 and falls with A33, and so does
+    the period), checked on the slices of a (mu11, mu33) grid sweep through ``baseline``.
+
+    Args:
+        res: the sweep's outputs (``mu11``, ``mu33``, ``damping_ratio``, ``period_s``; (N,)
+            each, the grid in C order with mu11 the slow axis).
+        shape: the grid's shape ``(n_mu11, n_mu33)``.
+        baseline: the values the slices pass through, ``{"mu11": ..., "mu33": ...}``.
+        shown: bool (N,), the cases to use (default all; e.g. :func:`map_flags`'s
+            ``"shown"``).
+
+    Returns:
+        One dict per statement: ``statement``, ``slope`` (least-squares slope of the metric
+        along the slice, over the cases where it is finite; per unit ratio), ``pass`` and
+        ``cases``.
+    """
+    mu11 = res["mu11"].reshape(shape)
+    mu33 = res["mu33"].reshape(shape)
+    i = int(np.argmin(np.abs(mu11[:, 0] - baseline["mu11"])))
+    j = int(np.argmin(np.abs(mu33[0, :] - baseline["mu33"])))
+    shown = np.ones(mu11.size, bool) if shown is None else np.asarray(shown, bool)
+    checks = []
+    for metric, label in (("damping_ratio", "damping"), ("period_s", "period")):
+        z = np.where(shown, res[metric], np.nan).reshape(shape)
+        for axis, along, vals, want in (("mu11", z[:, j], mu11[:, j], +1),
+                                        ("mu33", z[i, :], mu33[i, :], -1)):
+            ok = np.isfinite(along)
+            slope = float(np.polyfit(vals[ok], along[ok], 1)[0]) if ok.sum() >= 2 else np.nan
+            word = "increases" if want > 0 else "decreases"
+            checks.append({"statement": f"{label} {word} with {axis.replace('mu', 'A')}",
+                           "slope": slope, "pass": bool(np.sign(slope) == want),
+                           "cases": int(ok.sum())})
+    return checks

@@ -141,3 +141,21 @@ def test_bifurcation_section_names_every_hopf_point_and_the_coexistence():
     assert "coexist" not in "\n".join(_bifurcation_md(
         {"quick": False, "bifurcation": dict(s["bifurcation"], limit_cycle_from=0.9)}))
     assert "Not computed in --quick" in "\n".join(_bifurcation_md({"quick": True}))
+
+
+def test_trend_checks_read_the_slopes_through_the_baseline():
+    from paradyn_jax.report import trend_checks
+
+    m11, m33 = np.meshgrid(np.linspace(0, 0.5, 5), np.linspace(0, 1, 6), indexing="ij")
+    res = {"mu11": m11.ravel(), "mu33": m33.ravel(),
+           "damping_ratio": (0.3 + m11 - 0.2 * m33).ravel(),
+           "period_s": (5.0 + 2 * m11 - m33).ravel()}
+    base = {"mu11": 0.25, "mu33": 0.4}
+    checks = trend_checks(res, m11.shape, base)
+    assert [c["pass"] for c in checks] == [True] * 4
+    assert np.isclose(checks[0]["slope"], 1.0) and np.isclose(checks[1]["slope"], -0.2)
+    res["period_s"] = (5.0 - 2 * m11 - m33).ravel()       # the period now falls with A11
+    assert [c["pass"] for c in trend_checks(res, m11.shape, base)] == [True, True, False, True]
+    hidden = np.ones(m11.size, bool)
+    hidden[:] = False
+    assert all(c["cases"] == 0 for c in trend_checks(res, m11.shape, base, hidden))

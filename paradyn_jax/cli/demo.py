@@ -96,29 +96,6 @@ def _split_drops(files: list[str]) -> tuple[list[str], list[str]]:
     return attitude, imu
 
 
-def _trend_checks(res: dict, shape, shown=None) -> list[dict]:
-    """The paper's four statements, on the slices of the sweep through the baseline: the
-    sign of the least-squares slope of the metric along each slice, over the cases
-    ``shown`` (bool (N,); default all) where the metric is finite."""
-    mu11 = res["mu11"].reshape(shape)
-    mu33 = res["mu33"].reshape(shape)
-    i = int(np.argmin(np.abs(mu11[:, 0] - BASELINE["mu11"])))
-    j = int(np.argmin(np.abs(mu33[0, :] - BASELINE["mu33"])))
-    shown = np.ones(mu11.size, bool) if shown is None else np.asarray(shown, bool)
-    checks = []
-    for metric, label in (("damping_ratio", "damping"), ("period_s", "period")):
-        z = np.where(shown, res[metric], np.nan).reshape(shape)
-        for axis, along, vals, want in (("mu11", z[:, j], mu11[:, j], +1),
-                                        ("mu33", z[i, :], mu33[i, :], -1)):
-            ok = np.isfinite(along)
-            slope = float(np.polyfit(vals[ok], along[ok], 1)[0]) if ok.sum() >= 2 else np.nan
-            word = "increases" if want > 0 else "decreases"
-            checks.append({"statement": f"{label} {word} with {axis.replace('mu', 'A')}",
-                           "slope": slope, "pass": bool(np.sign(slope) == want),
-                           "cases": int(ok.sum())})
-    return checks
-
-
 def _run_fit(drops, out_dir, free=("mu11", "mu33"), extra=(), stem="fit") -> dict:
     """``paradyn-fit`` on the drops; returns its JSON with the truth of each file added."""
     import h5py
@@ -223,7 +200,7 @@ def run(args) -> int:
     with atomic_path(os.path.join(out, "sweep.png")) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
-    checks = _trend_checks(res, (n, n), flags["shown"])
+    checks = rp.trend_checks(res, (n, n), BASELINE, flags["shown"])
     summary["sweep"] = {"cases": n * n, "seconds": sweep_time, "checks": checks,
                         "classes": {c: int(np.sum(res["class"] == c)) for c in CLASSES
                                     if np.any(res["class"] == c)},
