@@ -141,6 +141,20 @@ def test_mapping_file_toml_and_json_and_the_command_line(tmp_path, config_file, 
     np.testing.assert_array_equal(d.signals["pos_ned"].values[8], [8.0, 16.0, -8.0])
 
 
+def test_time_offset_crop_and_logger_clock(tmp_path, config_file):
+    """gps.time_offset moves the GPS stamps onto the LOG clock (here onto LOG stamps, so no
+    row of its own), record.start/end cut the record, zero_time = false keeps the clock."""
+    log, gps = _small_log(tmp_path, n=20)
+    mapping = json.loads(json.dumps(MAPPING))
+    mapping["gps"]["time_offset"] = -0.003
+    mapping["record"] = {"start": 0.02, "end": 0.15, "zero_time": False}
+    drop = import_logger(log, gps, mapping=mapping, config=config_file)
+    np.testing.assert_allclose(drop.time, np.arange(2, 16) * 0.01, atol=1e-15)
+    fixes = np.isfinite(drop.signals["pos_ned"].values[:, 0])
+    np.testing.assert_allclose(drop.time[fixes], [0.05, 0.10], atol=1e-15)
+    assert np.all(np.isfinite(drop.signals["gyro"].values))
+
+
 # -- refusals -----------------------------------------------------------------------------
 
 def _rows(n=12):
@@ -190,6 +204,15 @@ def test_refusals_of_the_mapping_and_of_empty_files(tmp_path, config_file, capsy
     empty.write_text("")
     with pytest.raises(LoggerImportError, match="empty.csv: empty file"):
         import_logger(str(empty), mapping=IMU_ONLY, config=config_file)
+    gps = _write_csv(tmp_path / "gps.csv", ["t_ms", "lat", "lon", "alt"],
+                     [[0, 91.0, 8.0, 400.0]])
+    with pytest.raises(LoggerImportError, match="gps.csv: a GPS file was given, but mapping "
+                                                "maps no GPS column"):
+        import_logger(log, gps, mapping=IMU_ONLY, config=config_file)
+    with pytest.raises(LoggerImportError, match=r"gps.csv: column 'lat', row 1 \(line 2\): "
+                                                r"latitude out of range \(91.0 deg\)"):
+        import_logger(log, gps, mapping={**IMU_ONLY, "gps": MAPPING["gps"]},
+                      config=config_file)
     with pytest.raises(LoggerImportError, match="accel.sensor_position: missing"):
         import_logger(log, mapping={**IMU_ONLY, "accel": {"columns": ["ax", "ay", "az"],
                                                           "units": "g"}}, config=config_file)
