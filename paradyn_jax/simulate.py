@@ -121,7 +121,9 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
             ``max_steps``, ``dt0``, adjoint); default
             :data:`paradyn_jax.solver_config.TRAJECTORY` (Tsit5, rtol 1e-8, atol 1e-10).
             With ``adjoint=paradyn_jax.StageJacobianAdjoint()`` reverse-mode gradients cost
-            ~2x a forward solve (Tsit5 and Dopri5).
+            ~2x a forward solve (Tsit5 and Dopri5). ``jax.jvp`` and ``jax.jacfwd`` work with
+            every adjoint: a ``custom_vjp`` adjoint's solve switches to
+            ``diffrax.ForwardMode()`` for them (docs/forward-mode.md).
         throw: if True a failed solve raises; if False the failure is ``Solution.result``.
         rtol, atol: shorthand for ``config.replace(rtol=..., atol=...)``.
         **deprecated: the loose keywords of the first release (``solver``, ``max_steps``,
