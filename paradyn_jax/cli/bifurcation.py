@@ -40,6 +40,8 @@ def register(sub) -> None:
                         "subcritical Hopf point, with its fold of cycles)")
     p.add_argument("--theta0", type=float, default=30.0,
                    help="release pitch of --release-cycle, deg (default 30)")
+    p.add_argument("--cycle-points", type=int, default=60, metavar="N",
+                   help="most orbits per cycle branch and direction (default 60)")
     p.add_argument("--grid", type=int, default=21, metavar="N",
                    help="with --param2: N x N grid of the trim's linear stability behind the "
                         "boundaries (default 21)")
@@ -100,7 +102,8 @@ def _strip_modes(entry: dict) -> dict:
 
 def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles: bool = True,
                 release_cycle: float | None = None, theta0_deg: float = 30.0,
-                grid: int = 21, fold_slices: int = 6, config=None, log=print) -> dict:
+                cycle_points: int = 60, grid: int = 21, fold_slices: int = 6, config=None,
+                log=print) -> dict:
     """The ``paradyn bifurcation`` results as one dictionary (plain values and arrays).
 
     Args:
@@ -110,6 +113,7 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
         cycles: also follow the planar cycles born at the longitudinal Hopf points.
         release_cycle: also follow, both ways, the planar cycle that the ``theta0_deg``
             release (docs/model.md section 9) settles on at ``name = release_cycle``.
+        cycle_points: most orbits per cycle branch (and per direction).
         grid: points per axis of the trim-stability grid of the map.
         fold_slices: values of ``name2`` at which the fold of cycles is tracked.
         config: shooting settings (default :data:`paradyn_jax.stability.periodic.SHOOTING`).
@@ -161,7 +165,8 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
             start = periodic.cycle_from_hopf(system, h, config=config)
             at = with_value(system, name, h["value"])
             br = periodic.continue_cycles(at, name, lo, hi, start, config=config,
-                                          theta_ref=h["trim"]["x"][2])
+                                          theta_ref=h["trim"]["x"][2],
+                                          max_points=cycle_points)
             # Subcritical: the small cycles lie on the side where the trim is stable.
             near = br["points"][min(2, len(br["points"]) - 1)]["value"]
             below = near < h["value"]
@@ -181,7 +186,7 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
             pts, folds = [], []
             for direction in (-1, 1):
                 br = periodic.continue_cycles(at, name, lo, hi, orbit, direction=direction,
-                                              config=config)
+                                              config=config, max_points=cycle_points)
                 if direction == -1:
                     pts = br["points"][::-1]       # ends at the start
                 else:
@@ -345,6 +350,8 @@ def run_bifurcation(args) -> int:
     _check_out(args.plot, "--plot")
     if args.grid < 2:
         raise CommandError(f"--grid: must be >= 2, got {args.grid}")
+    if args.cycle_points < 2:
+        raise CommandError(f"--cycle-points: must be >= 2, got {args.cycle_points}")
     if args.fold_slices < 0:
         raise CommandError(f"--fold-slices: must be >= 0, got {args.fold_slices}")
     config = solver_config(args)
@@ -363,7 +370,7 @@ def run_bifurcation(args) -> int:
             raise CommandError(f"--theta0: must be within (-90, 90) deg, got {args.theta0:g}")
     result = bifurcation(system, *first, second=second, cycles=not args.no_cycles,
                          release_cycle=None if args.no_cycles else args.release_cycle,
-                         theta0_deg=args.theta0,
+                         theta0_deg=args.theta0, cycle_points=args.cycle_points,
                          grid=args.grid, fold_slices=args.fold_slices, config=config)
     result["config"] = pj.to_config(system)
     if args.json:
