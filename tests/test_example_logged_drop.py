@@ -18,7 +18,7 @@ SIMULATED = {"mu11": 0.31, "mu33": 0.47}           # what the quick flight was s
 
 def test_logged_drop_example_runs_and_recovers_the_added_mass(tmp_path):
     out = tmp_path / "out"
-    env = dict(os.environ, PARADYN_EXAMPLE_QUICK="1", PARADYN_EXAMPLE_OUTPUT=str(out),
+    env = dict(os.environ, PARADYN_EXAMPLE_QUICK="1", PARADYN_EXAMPLE_OUT=str(out),
                MPLBACKEND="Agg")
     proc = subprocess.run([sys.executable, str(EXAMPLE)], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=900)
