@@ -24,8 +24,8 @@
 # 5. the report: the estimate with its uncertainty, the fit's figures and a JSON record.
 #
 # Run it with `python examples/identify_logged_drop.py`, or open it as a notebook with
-# jupytext. `PARADYN_EXAMPLE_OUT` (or `PARADYN_EXAMPLE_OUTPUT`) names the output folder
-# (default `./example-output`);
+# jupytext. `PARADYN_EXAMPLE_OUT` names the output folder
+# (default `./example-output/identify_logged_drop`);
 # `PARADYN_EXAMPLE_QUICK=1` shortens the drop and the fit (the test suite's run).
 
 # %%
@@ -47,7 +47,7 @@ from paradyn_jax.io import write_json
 
 QUICK = os.environ.get("PARADYN_EXAMPLE_QUICK", "") == "1"
 OUT = pathlib.Path(os.environ.get("PARADYN_EXAMPLE_OUT")
-                   or os.environ.get("PARADYN_EXAMPLE_OUTPUT") or "example-output")
+                   or os.path.join("example-output", "identify_logged_drop"))
 OUT.mkdir(parents=True, exist_ok=True)
 pj.enable_compilation_cache()      # a second run loads the compiled programs from disk
 
