@@ -12,12 +12,15 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
-# The command lines started as subprocesses share one persistent compilation cache for the
-# session (they compile the same programs), kept out of the user's ~/.cache.
+# One persistent compilation cache for the whole run, kept out of the user's ~/.cache: the
+# command lines started as subprocesses, the examples and both pytest-xdist workers compile
+# many of the same programs, and each is compiled once. The first process (the xdist
+# controller, or plain pytest) makes the folder; the workers inherit it and leave it alone.
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     _CACHE = tempfile.mkdtemp(prefix="paradyn-test-xla-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 DATA = pathlib.Path(__file__).parent / "data"
 
