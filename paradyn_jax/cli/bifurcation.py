@@ -274,6 +274,7 @@ def plot(result: dict, path: str) -> None:
     ax.set_xlabel(f"{name} (added-mass ratio)" if name.startswith("mu") else name)
     ax.set_ylabel("cycle amplitude, half peak-to-peak of theta (deg)")
     ax.set_title("Bifurcation diagram of the planar motion")
+    ax.set_xlim(result["param"]["lo"], result["param"]["hi"])
     ax.grid(alpha=0.3)
     if has_map:
         m = result["map"]

@@ -430,11 +430,12 @@ def continue_cycles(system: System, name: str, lo: float, hi: float,
     # Put the start on the branch with theta(0) held (a start near a Hopf point is only
     # approximately a cycle).
     e_theta = np.eye(6)[3]
-    for _ in range(10):
+    for _ in range(20):
         fl, R, Jz, J, _ = evaluate(z)
-        if np.max(np.abs(R)) <= 1e-9:
+        if np.max(np.abs(R)) <= 1e-9 or not np.all(np.isfinite(Jz)):
             break
-        z = z - np.linalg.solve(np.vstack([Jz, e_theta]), np.append(R, 0.0))
+        dz = np.linalg.solve(np.vstack([Jz, e_theta]), np.append(R, 0.0))
+        z = z - dz / max(1.0, np.linalg.norm(dz) / 0.1)  # damped: a start far off the branch
     x, T, p0_ = from_z(z)
     if not (np.all(np.isfinite(Jz)) and np.max(np.abs(R)) <= 1e-7):
         raise SolveError(f"continue_cycles: the start is not a cycle of {name} = {p0:g} "
