@@ -62,6 +62,92 @@ def _fit(drops, free, options):
     return res, time.perf_counter() - t
 
 
+def _truth_start(drops, free, options) -> dict:
+    """The diagnosis of a fit: the same cost minimised from the truth (physical values,
+    initial state, wind and biases of ``/truth``). Output error: Levenberg-Marquardt on the
+    whole record; filter error: Fisher scoring with the process noise at its first guess.
+    Returns ``{"cost_at_truth", "cost", "values", "std"}`` (chi2 for output error, NLL for
+    filter error): where ``cost`` is below the estimate's, the fit stopped in a local
+    minimum; where the estimate's is lower (or equal) and the truth is outside 3 sigma, the
+    sigma is wrong."""
+    import numpy as np
+
+    from fit.optimizers import Objective, levenberg_marquardt
+    from fit.parameters import (ACCEL_BIAS, GYRO_BIAS, NUISANCE_SIZE, POS, RATES, VEL, WIND,
+                                physical_to_internal)
+    from fit.problem import Problem
+    from fit.progress import FitProgress
+    from fit.statistics import parameter_statistics
+    if options.process_noise:
+        from fit.filter_error import (FilterErrorOptions, FilterErrorProblem, _covariance,
+                                      fisher_scoring)
+        fe = options.filter_error or FilterErrorOptions()
+        pr = FilterErrorProblem(drops, free, wind=options.wind, options=fe)
+        x = pr.x0.copy()
+        x[:pr.n_phys] = physical_to_internal(pr.drops[0].prepared.system, pr.specs, TRUTH)
+        for d, drop in zip(pr.drops, drops):
+            b = d.layout.blocks()
+            blocks = [("wind", "wind_ned")] if d.layout.wind else []
+            blocks += [(f"{n}_bias", f"{n}_bias") for n in d.layout.biased]
+            for block, key in blocks:
+                x[d.columns[b[block]]] = drop.truth[key]
+        at_truth = pr.value(x)
+        fe_x, state, _, _ = fisher_scoring(pr, x, iterations=fe.iterations, tol=fe.tol)
+        C, _ = _covariance(pr, fe_x, state[1], state[2])
+        D = pr.physical_jacobian(fe_x)
+        std = np.sqrt(np.abs(np.diag(D @ C[:pr.n_phys, :pr.n_phys] @ D.T)))
+        return {"cost_at_truth": float(at_truth), "cost": float(state[0]),
+                "values": pr.physical(fe_x), "std": dict(zip(free, std.tolist()))}
+    pr = Problem(drops, free, wind=options.wind, gyro_bias=options.gyro_bias,
+                 accel_bias=options.accel_bias, config=options.solver_config)
+    for k, d in enumerate(drops):
+        y0 = np.asarray(d.truth["initial_state"], dtype=np.float64)
+        eta = np.zeros(NUISANCE_SIZE)
+        eta[RATES], eta[VEL], eta[POS] = y0[3:6], y0[0:3], y0[10:13]
+        eta[WIND] = d.truth["wind_ned"]
+        eta[GYRO_BIAS], eta[ACCEL_BIAS] = d.truth["gyro_bias"], d.truth["accel_bias"]
+        pr.restart(k, eta, y0[6:10])
+    obj = Objective(pr)
+    x = pr.x_from(TRUTH)
+    at_truth = float(obj(x)["chi2"])
+    x, _, _ = levenberg_marquardt(obj, x, max_iter=options.lm_iterations, tol=options.tol,
+                                  progress=FitProgress(False), stage="from the truth")
+    st = parameter_statistics(pr, x, obj(x))
+    return {"cost_at_truth": at_truth, "cost": float(st["chi2"]), "values": st["values"],
+            "std": dict(zip(free, (float(s) for s in st["std"])))}
+
+
+def _row(res, sec, free, drops, options, diagnose: bool) -> dict:
+    cost = float(res.nll) if options.process_noise else float(res.cost)
+    row = {"values": dict(res.values), "std": dict(res.std), "seconds": sec,
+           "ok": all(res.std[k] == res.std[k] for k in free), "chi2_per_n": res.chi2_per_n,
+           "cost": cost, "converged": bool(res.converged),
+           "z": {k: (res.values[k] - TRUTH[k]) / res.std[k] if res.std[k] > 0 else float("nan")
+                 for k in free}}
+    row["within_3sigma"] = bool(row["ok"] and all(abs(row["z"][k]) <= 3 for k in free))
+    if diagnose:
+        t = _truth_start(drops, free, options)
+        row["from_truth"] = t
+        if row["within_3sigma"]:
+            row["diagnosis"] = "covers"
+        elif t["cost"] < cost - 0.5:
+            row["diagnosis"] = "local minimum"
+        else:
+            row["diagnosis"] = "sigma too small"
+    return row
+
+
+def _print_row(label: str, row: dict, free) -> None:
+    text = f"  {label}: " + ", ".join(
+        f"{k} {row['values'][k]:.4f} +- {row['std'][k]:.2g} ({row['z'][k]:+.1f})" for k in free)
+    text += f"; cost {row['cost']:.1f} ({row['seconds']:.0f} s)"
+    if "from_truth" in row:
+        t = row["from_truth"]
+        text += (f"; from the truth: cost {t['cost']:.1f} (at the truth {t['cost_at_truth']:.1f})"
+                 f" -> {row['diagnosis']}")
+    print(text, flush=True)
+
+
 def _coverage(rows, free) -> dict:
     import numpy as np
 
@@ -72,11 +158,15 @@ def _coverage(rows, free) -> dict:
         per = {n: float(np.mean([abs(r["values"][n] - TRUTH[n]) <= k * r["std"][n]
                                  for r in rows if r["ok"]])) if rows else float("nan")
                for n in free}
-        out[f"within_{k}sigma"] = {"all": float(np.mean(inside)) if inside else float("nan"),
-                                   **per}
+        # Failed fits (NaN sigma) count as misses of the coverage.
+        out[f"within_{k}sigma"] = {"all": float(np.sum(inside) / len(rows)) if rows
+                                   else float("nan"), **per}
     out["fits"] = len(rows)
     out["failed"] = sum(not r["ok"] for r in rows)
     out["median_seconds"] = float(np.median([r["seconds"] for r in rows])) if rows else None
+    out["diagnosis"] = {d: sum(r.get("diagnosis") == d for r in rows)
+                        for d in ("covers", "local minimum", "sigma too small")}
+    out["rows"] = rows
     return out
 
 
@@ -84,69 +174,100 @@ def run(args) -> dict:
     enable_x64()
     import fit
 
-    n = args.drops or (3 if args.quick else 20)
-    t1 = 15.0 if args.quick else 40.0
-    rate = 50.0 if args.quick else 100.0
+    n = args.drops or (6 if args.quick else 20)
+    t1 = args.t1 or (15.0 if args.quick else 40.0)
+    rate = args.rate or (50.0 if args.quick else 100.0)
     free = list(TRUTH)
     base = fit.FitOptions(wind=True)
     conditions = {"calm": (0.0, False, [("output-error", base)]),
-                  "turbulent": (0.02, False, [("output-error", base)]),
+                  "turbulent": (args.turbulence, False,
+                                [("output-error", base),
+                                 ("filter-error", base.replace(process_noise=True))]),
                   "aero": (0.0, True, [("output-error", base)])}
-    if "process_noise" in fit.FitOptions.__dataclass_fields__:
-        conditions["turbulent"][2].append(("filter-error", base.replace(process_noise=True)))
-    result = {"drops": n, "t1": t1, "rate": rate, "truth": TRUTH, "conditions": {}}
+    methods_wanted = args.methods.split(",") if args.methods else None
+    result = {"drops": n, "t1": t1, "rate": rate, "truth": TRUTH, "conditions": {},
+              "seed0": args.seed0}
     for cond, (turb, aero, methods) in conditions.items():
         if args.only and cond not in args.only.split(","):
             continue
-        drops = [_drop(s, t1=t1, rate=rate, turbulence=turb, aero_error=aero)
-                 for s in range(n)]
+        seeds = range(args.seed0, args.seed0 + n)
+        drops = [_drop(s, t1=t1, rate=rate, turbulence=turb, aero_error=aero) for s in seeds]
         for name, opts in methods:
+            if methods_wanted and name not in methods_wanted:
+                continue
             rows = []
-            for d in drops:
+            for s, d in zip(seeds, drops):
                 res, sec = _fit([d], free, opts)
-                rows.append({"values": res.values, "std": res.std, "seconds": sec,
-                             "ok": all(res.std[k] == res.std[k] for k in free),
-                             "chi2_per_n": res.chi2_per_n})
-                print(f"  {cond} {name}: " + ", ".join(
-                    f"{k} {res.values[k]:.4f} +- {res.std[k]:.2g}" for k in free)
-                    + f" ({sec:.0f} s)", flush=True)
+                row = _row(res, sec, free, [d], opts, args.diagnose)
+                row["seed"] = s
+                rows.append(row)
+                _print_row(f"{cond} {name} seed {s}", row, free)
             result["conditions"][f"{cond} / {name}"] = _coverage(rows, free)
     if args.target:
-        drops = [_drop(s, t1=40.0, rate=100.0, turbulence=0.0, aero_error=False)
-                 for s in range(100, 103)]
-        res, sec = _fit(drops, free, base)
-        result["target"] = {"values": res.values, "std": res.std, "seconds": sec,
-                            "within_3sigma": all(abs(res.values[k] - TRUTH[k])
-                                                 <= 3 * res.std[k] for k in free)}
+        result["target"] = []
+        sets = [[int(v) for v in s.split(",")] for s in args.target_seeds.split(";")]
+        for turb, name, opts in ((0.0, "calm", base),
+                                 (args.turbulence, "turbulent / filter-error",
+                                  base.replace(process_noise=True))):
+            if name not in args.target_conditions.split(";") and \
+                    name.split(" ")[0] not in args.target_conditions.split(";"):
+                continue
+            for seeds in sets:
+                drops = [_drop(s, t1=40.0, rate=100.0, turbulence=turb, aero_error=False)
+                         for s in seeds]
+                res, sec = _fit(drops, free, opts)
+                row = _row(res, sec, free, drops, opts, args.diagnose)
+                row.update(seeds=seeds, condition=name)
+                result["target"].append(row)
+                _print_row(f"target {name} seeds {seeds}", row, free)
     return result
 
 
 def report(r: dict) -> str:
-    lines = [f"coverage over {r['drops']} drops per condition ({r['t1']:g} s, "
-             f"{r['rate']:g} Hz IMU, 5 Hz GPS, no attitude, no initial state, unknown wind; "
-             f"free {', '.join(r['truth'])})",
+    lines = [f"coverage over {r['drops']} drops per condition (seeds {r['seed0']}..; "
+             f"{r['t1']:g} s, {r['rate']:g} Hz IMU, 5 Hz GPS, no attitude, no initial "
+             f"state, unknown wind; free {', '.join(r['truth'])})",
              f"{'condition / method':32s} {'2 sigma':>8s} {'3 sigma':>8s} {'failed':>7s} "
-             f"{'median s':>9s}"]
+             f"{'median s':>9s}  diagnosis of the misses"]
     for name, c in r["conditions"].items():
+        diag = c["diagnosis"]
         lines.append(f"{name:32s} {c['within_2sigma']['all']:8.2f} "
                      f"{c['within_3sigma']['all']:8.2f} {c['failed']:7d} "
-                     f"{c['median_seconds']:9.1f}")
-    if "target" in r:
-        t = r["target"]
-        lines.append("target, three 40 s IMU + GPS drops: " + ", ".join(
-            f"{k} {t['values'][k]:.4f} +- {t['std'][k]:.2g}" for k in r["truth"])
-            + f"; truth within 3 sigma: {t['within_3sigma']}; {t['seconds']:.0f} s "
-            "(target <= 60 s)")
+                     f"{c['median_seconds']:9.1f}  local minimum {diag['local minimum']}, "
+                     f"sigma too small {diag['sigma too small']}")
+    for t in r.get("target", []):
+        limit = 60 if t["condition"] == "calm" else 180
+        lines.append(f"target {t['condition']}, three 40 s IMU + GPS drops (seeds "
+                     f"{t['seeds']}): " + ", ".join(
+                         f"{k} {t['values'][k]:.4f} +- {t['std'][k]:.2g} ({t['z'][k]:+.1f})"
+                         for k in r["truth"])
+                     + f"; within 3 sigma: {t['within_3sigma']}; {t['seconds']:.0f} s "
+                     f"(target <= {limit} s)")
     lines.append("targets: 3 sigma coverage >= 0.95 calm, >= 0.90 turbulent (filter-error)")
     return "\n".join(lines)
 
 
 def _arguments(p):
     p.add_argument("--drops", type=int, default=None,
-                   help="drops per condition (default 20, 3 with --quick)")
+                   help="drops per condition (default 20, 6 with --quick)")
+    p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--t1", type=float, default=None,
+                   help="record length, s (default 40, 15 with --quick)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="IMU rate, Hz (default 100, 50 with --quick)")
+    p.add_argument("--turbulence", type=float, default=0.02,
+                   help="turbulence level of the turbulent condition (default 0.02)")
     p.add_argument("--only", default=None, help="conditions to run: calm,turbulent,aero")
+    p.add_argument("--methods", default=None,
+                   help="methods to run: output-error,filter-error (default both)")
+    p.add_argument("--diagnose", action="store_true",
+                   help="also fit from the truth: local minimum or wrong sigma, per miss")
     p.add_argument("--target", action="store_true",
-                   help="also the three-drop 40 s target fit")
+                   help="also the three-drop 40 s target fits")
+    p.add_argument("--target-seeds", default="10,11,12;30,31,32;50,51,52",
+                   help="seed sets of the target fits, ';' between sets")
+    p.add_argument("--target-conditions", default="calm;turbulent",
+                   help="target conditions: calm;turbulent (default both)")
 
 
 if __name__ == "__main__":

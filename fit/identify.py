@@ -232,6 +232,8 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
 
     # 0. The yaw of drops whose data cannot tell it; 1. scan the first horizon.
     yaw_seconds = _choose_yaw(problem, horizons, options, prog)
+    if options.nuisance_first:
+        _fit_nuisance(problem, obj, horizons, options, prog)
     candidates, compile_seconds = _scan(problem, obj, horizons, options, prog)
     compile_seconds = yaw_seconds or compile_seconds
 
@@ -328,6 +330,26 @@ def _choose_yaw(problem: Problem, horizons: Sequence[float], options: FitOptions
             f"yaw start {math.degrees(base[k] + 2.0 * math.pi * j / n):.0f} deg, the best of "
             f"{n}")
     return first_seconds
+
+
+def _fit_nuisance(problem: Problem, obj: Objective, horizons: Sequence[float],
+                  options: FitOptions, progress: FitProgress) -> None:
+    """Step 0b: Levenberg-Marquardt over the nuisance entries alone on the first horizon,
+    the physical parameters held at the guess; every drop restarts from the result
+    (:meth:`fit.problem.Problem.restart`), so that the scan compares parameter values, not
+    the errors of the start estimate (a wind start 1.4 m/s off turns the release's angle of
+    attack by some 13 degrees, more misfit than any added mass explains)."""
+    if problem.n_x == problem.n_phys:
+        return
+    obj.horizon = horizons[0] if len(horizons) > 1 else None
+    label = f"nuisance [{min(horizons[0], problem.duration):.3g} s]"
+    progress.start(label, options.stage_lm_iterations)
+    x, _, _ = levenberg_marquardt(obj, problem.x0, max_iter=options.stage_lm_iterations,
+                                  tol=options.stage_tol, progress=progress, stage=label,
+                                  columns=np.arange(problem.n_phys, problem.n_x))
+    progress.close()
+    for k, p in enumerate(problem.drops):
+        problem.restart(k, problem.nuisance(x, k), p.q_ref)
 
 
 def _scan(problem: Problem, obj: Objective, horizons: Sequence[float], options: FitOptions,

@@ -195,8 +195,8 @@ def gn_decrease(A: np.ndarray, g: np.ndarray) -> float:
 
 
 def levenberg_marquardt(obj: Objective, x: np.ndarray, *, max_iter: int, tol: float,
-                        progress: FitProgress, stage: str,
-                        lam0: float = 1e-3) -> tuple[np.ndarray, int, bool]:
+                        progress: FitProgress, stage: str, lam0: float = 1e-3,
+                        columns: np.ndarray | None = None) -> tuple[np.ndarray, int, bool]:
     """Levenberg-Marquardt on the residuals of ``obj``.
 
     The step solves ``(J^T J + lam D) dx = -J^T r`` with ``D = diag(J^T J)``; ``lam`` follows
@@ -209,8 +209,11 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, *, max_iter: int, tol: fl
     decrease is below ``10 tol`` ends the search). Twelve rejections in a row of steps that
     promise more end the search as not converged. A trial point whose simulation fails is
     rejected like a worse one. The linear systems are solved in Jacobi-scaled coordinates.
+    ``columns`` (indices into ``x``) restricts the steps to those entries, the others held
+    (the nuisance-first stage of :func:`fit.identify`).
 
     Returns ``(x, iterations, converged)``."""
+    sub = np.arange(np.size(x)) if columns is None else np.asarray(columns, dtype=np.int64)
     out = obj(x)
     lam, nu = lam0, 2.0
     small = 0
@@ -218,7 +221,8 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, *, max_iter: int, tol: fl
     converged = False
     it = 0
     while it < max_iter:
-        A, g = np.asarray(out["JtJ"]), np.asarray(out["Jtr"])
+        A = np.asarray(out["JtJ"])[np.ix_(sub, sub)]
+        g = np.asarray(out["Jtr"])[sub]
         if gn_decrease(A, g) < tol and bool(np.all(out["ok"])):
             converged = True
             break
@@ -229,10 +233,12 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, *, max_iter: int, tol: fl
         for _ in range(12):
             M = As + lam * np.eye(As.shape[0])
             try:
-                dx = -d * np.linalg.solve(M, gs)
+                ds = -d * np.linalg.solve(M, gs)
             except np.linalg.LinAlgError:
-                dx = -d * np.linalg.lstsq(M, gs, rcond=None)[0]
-            predicted = -(2.0 * g @ dx + dx @ A @ dx)
+                ds = -d * np.linalg.lstsq(M, gs, rcond=None)[0]
+            predicted = -(2.0 * g @ ds + ds @ A @ ds)
+            dx = np.zeros(np.size(x))
+            dx[sub] = ds
             trial = obj(x + dx)
             c_new = float(trial["chi2"])
             if math.isfinite(c_new) and c_new < chi2 and bool(np.all(trial["ok"])):

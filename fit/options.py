@@ -90,6 +90,9 @@ class FitOptions:
         starts: how many of the best scan points start the first stage (default 2).
         restart_chi2: reduced chi2 above which the continuation is retried from the other
             starts (default 2).
+        nuisance_first: before the scan, fit the nuisance entries alone on the first
+            horizon with the physical parameters at the guess, and start every drop from
+            the result (default True).
         solver_config: the :class:`paradyn_jax.SolverConfig` of the simulations (default
             :data:`paradyn_jax.solver_config.FIT`: Tsit5, rtol 1e-6, atol 1e-8, 20 000
             steps); the residuals solve it in forward mode whatever its adjoint.
@@ -126,6 +129,7 @@ class FitOptions:
     scan_points: int | None = None
     starts: int = 2
     restart_chi2: float = 2.0
+    nuisance_first: bool = True
     solver_config: SolverConfig = FIT
     process_noise: bool = False
     filter_error: Any = None
@@ -135,7 +139,7 @@ class FitOptions:
         if self.method not in ("lbfgs", "lm"):
             raise FitError(f"method: must be 'lbfgs' or 'lm', got {self.method!r}")
         for name in ("wind", "refine_initial", "scan", "gyro_bias", "accel_bias",
-                     "time_offset", "process_noise"):
+                     "time_offset", "process_noise", "nuisance_first"):
             set_(self, name, bool(getattr(self, name)))
         for name in ("first_horizon", "stage_tol", "tol", "restart_chi2", "growth_limit",
                      "min_horizon_step"):
