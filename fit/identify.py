@@ -18,7 +18,15 @@ over 5 s, ``mu11`` and ``mu33`` are so correlated that a local method started fa
 
 0. where the data cannot tell a drop's initial yaw (no attitude signal, little horizontal
    acceleration at release), scores the first horizon from ``yaw_starts`` yaw values and
-   starts each such drop from its best;
+   starts each such drop from its best; then (``nuisance_first``) fits the nuisance
+   parameters alone over the first horizon, the physical ones held at the guess, and starts
+   every drop from the result. Without it, a drop measured by an inertial unit and a GPS
+   starts from a wind taken as the mean GPS drift, which a gliding canopy makes 1-2 m/s
+   wrong; the release's air velocity inherits the error (some 13 degrees of angle of
+   attack), every scan point then fits worse than the misfit any added mass explains, and
+   the first stage slides to ``mu33 -> 0`` (4 of the first 9 calm drops of
+   ``benchmarks/bench_coverage.py``, each with a cost 100 times the one a fit from the truth
+   reaches);
 1. **scans** the cost over the first horizon ``T_1`` (default 5 s) on a grid of the free
    parameters over a search box (:data:`fit.options.SEARCH_BOX`; 25 points for two
    parameters), the nuisance parameters at their estimates from the first samples;
@@ -167,6 +175,9 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
 
     The procedure (see the module docstring; the statistics are :mod:`fit.statistics`'s):
 
+    0. **start**: the yaw multi-start of drops whose data cannot tell the yaw, then
+       (``nuisance_first``) Levenberg-Marquardt over the nuisance parameters alone on the
+       first horizon, the physical ones at the guess;
     1. **scan**: the cost over the first horizon ``T_1`` at the first guess and at a grid of
        the free parameters over a search box (:data:`fit.options.SEARCH_BOX`), nuisance
        parameters at their start estimates;
@@ -232,10 +243,10 @@ def identify(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
 
     # 0. The yaw of drops whose data cannot tell it; 1. scan the first horizon.
     yaw_seconds = _choose_yaw(problem, horizons, options, prog)
-    if options.nuisance_first:
-        _fit_nuisance(problem, obj, horizons, options, prog)
+    nuisance_seconds = (_fit_nuisance(problem, obj, horizons, options, prog)
+                        if options.nuisance_first else None)
     candidates, compile_seconds = _scan(problem, obj, horizons, options, prog)
-    compile_seconds = yaw_seconds or compile_seconds
+    compile_seconds = yaw_seconds or nuisance_seconds or compile_seconds
 
     # 2. First stage from the best few.
     firsts = []
@@ -333,15 +344,20 @@ def _choose_yaw(problem: Problem, horizons: Sequence[float], options: FitOptions
 
 
 def _fit_nuisance(problem: Problem, obj: Objective, horizons: Sequence[float],
-                  options: FitOptions, progress: FitProgress) -> None:
+                  options: FitOptions, progress: FitProgress) -> float | None:
     """Step 0b: Levenberg-Marquardt over the nuisance entries alone on the first horizon,
     the physical parameters held at the guess; every drop restarts from the result
     (:meth:`fit.problem.Problem.restart`), so that the scan compares parameter values, not
     the errors of the start estimate (a wind start 1.4 m/s off turns the release's angle of
-    attack by some 13 degrees, more misfit than any added mass explains)."""
+    attack by some 13 degrees, more misfit than any added mass explains). Returns the
+    seconds of the first evaluation (it compiles the residual program), or ``None`` when
+    there is no nuisance entry."""
     if problem.n_x == problem.n_phys:
-        return
+        return None
     obj.horizon = horizons[0] if len(horizons) > 1 else None
+    t0 = _time.perf_counter()
+    obj(problem.x0)
+    first_seconds = _time.perf_counter() - t0
     label = f"nuisance [{min(horizons[0], problem.duration):.3g} s]"
     progress.start(label, options.stage_lm_iterations)
     x, _, _ = levenberg_marquardt(obj, problem.x0, max_iter=options.stage_lm_iterations,
@@ -350,6 +366,7 @@ def _fit_nuisance(problem: Problem, obj: Objective, horizons: Sequence[float],
     progress.close()
     for k, p in enumerate(problem.drops):
         problem.restart(k, problem.nuisance(x, k), p.q_ref)
+    return first_seconds
 
 
 def _scan(problem: Problem, obj: Objective, horizons: Sequence[float], options: FitOptions,
