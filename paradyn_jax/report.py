@@ -489,3 +489,67 @@ def trend_checks(res: dict, shape, baseline: dict, shown=None) -> list[dict]:
                            "slope": slope, "pass": bool(np.sign(slope) == want),
                            "cases": int(ok.sum())})
     return checks
+
+
+# -------------------------------------------------------------------- bifurcation ----
+def cycle_folds(result: dict) -> list[dict]:
+    """The folds of cycles of a :func:`paradyn_jax.cli.bifurcation.bifurcation` result, in
+    increasing parameter value.
+
+    Args:
+        result: its ``cycles`` list (each branch with ``folds`` and ``from_release`` or
+            ``from_hopf``) is read.
+
+    Returns:
+        list of dicts: ``value`` (the parameter at the fold), ``amplitude_deg`` (half the
+        peak-to-peak of θ, deg), ``period_s`` (s) and ``branch`` (``"release"``: the
+        branch the release settles on, whose fold is the edge of the coexistence of a
+        stable trim and a stable cycle; ``"hopf"``: a branch born at a Hopf point).
+    """
+    out = []
+    for c in result.get("cycles", []):
+        branch = "release" if "from_release" in c else "hopf"
+        for f in c.get("folds", []):
+            out.append({"value": float(f["value"]), "amplitude_deg": float(f["amplitude_deg"]),
+                        "period_s": float(f["period_s"]), "branch": branch})
+    return sorted(out, key=lambda f: f["value"])
+
+
+def coexistence(hopf_points: list[dict], folds: list[dict]) -> tuple[float, float] | None:
+    """The range of the parameter in which a stable trim and a stable planar cycle coexist:
+    from the fold of the release's cycles up to the longitudinal Hopf point above it whose
+    trim is unstable above (a subcritical pendulum Hopf point), or None.
+
+    Args:
+        hopf_points: with ``value``, ``plane`` and ``unstable_side``.
+        folds: :func:`cycle_folds`.
+
+    Returns:
+        ``(fold value, Hopf value)`` or None.
+    """
+    release = [f["value"] for f in folds if f["branch"] == "release"]
+    for h in sorted(hopf_points, key=lambda h: h["value"]):
+        if h["plane"] != "longitudinal" or h["unstable_side"] != "above":
+            continue
+        below = [v for v in release if v < h["value"]]
+        if below:
+            return min(below), float(h["value"])
+    return None
+
+
+def cycle_folds_markdown(folds: list[dict], name: str) -> list[str]:
+    """The folds of cycles as a Markdown table (value, amplitude, period, branch).
+
+    Args:
+        folds: :func:`cycle_folds`.
+        name: the parameter's name (a label of :data:`PARAMETER_LABELS` where it has one).
+    """
+    label = name.replace("mu", "μ") if name.startswith("mu") else name
+    lines = [f"| fold of cycles, {label} | amplitude, deg | period, s | branch |",
+             "|---" * 4 + "|"]
+    for f in folds:
+        lines.append(f"| {fmt(f['value'], '.4f')} | {fmt(f['amplitude_deg'], '.2f')} | "
+                     f"{fmt(f['period_s'], '.2f')} | "
+                     + ("the release's cycle" if f["branch"] == "release"
+                        else "born at a Hopf point") + " |")
+    return lines

@@ -141,6 +141,47 @@ def test_bifurcation_section_names_every_hopf_point_and_the_coexistence():
     assert "coexist" not in "\n".join(_bifurcation_md(
         {"quick": False, "bifurcation": dict(s["bifurcation"], limit_cycle_from=0.9)}))
     assert "Not computed in --quick" in "\n".join(_bifurcation_md({"quick": True}))
+    # With the release's cycle branch: the figure, the fold table and the exact range.
+    fold = {"value": 0.4594, "amplitude_deg": 14.40, "period_s": 6.07, "branch": "release"}
+    full = dict(s["bifurcation"], release_cycle=0.6, theta0_deg=30.0, cycle_folds=[fold],
+                figure="bifurcation.png", data="bifurcation.json")
+    text = "\n".join(_bifurcation_md({"quick": False, "bifurcation": full}))
+    assert "![bifurcation diagram](bifurcation.png)" in text and "bifurcation.json" in text
+    assert "| 0.4594 | 14.40 | 6.07 | the release's cycle |" in text
+    assert ("Between the fold of cycles at μ33 0.4594 and the pendulum Hopf point at 0.7860"
+            in text) and "lateral Hopf point at 0.3350" in text
+
+
+def _diagram():
+    return {"cycles": [
+        {"from_hopf": 0.786, "points": [], "folds": [
+            {"value": 0.528, "amplitude_deg": 7.99, "period_s": 6.26, "x0": [0.0]}]},
+        {"from_release": 0.6, "theta0_deg": 30.0, "points": [], "folds": [
+            {"value": np.float64(0.4594), "amplitude_deg": 14.4, "period_s": 6.07}]}]}
+
+
+def test_cycle_folds_are_every_branch_s_folds_in_increasing_value():
+    folds = rp.cycle_folds(_diagram())
+    assert [(f["value"], f["branch"]) for f in folds] == [(0.4594, "release"), (0.528, "hopf")]
+    assert all(type(f["value"]) is float and "x0" not in f for f in folds)
+    assert rp.cycle_folds({"cycles": []}) == [] and rp.cycle_folds({}) == []
+    lines = rp.cycle_folds_markdown(folds, "mu33")
+    assert lines[0].startswith("| fold of cycles, μ33 |") and len(lines) == 4
+    assert lines[3] == "| 0.5280 | 7.99 | 6.26 | born at a Hopf point |"
+
+
+def test_coexistence_runs_from_the_release_fold_to_the_subcritical_hopf_point_above():
+    folds = rp.cycle_folds(_diagram())
+    lateral = {"value": 0.335, "plane": "lateral", "unstable_side": "above"}
+    pendulum = {"value": 0.786, "plane": "longitudinal", "unstable_side": "above"}
+    assert rp.coexistence([lateral, pendulum], folds) == (0.4594, 0.786)
+    # A fold of a Hopf-born branch, a fold above the Hopf point, or a Hopf point whose
+    # trim is unstable below is no edge of coexistence.
+    assert rp.coexistence([lateral, pendulum], [f for f in folds if f["branch"] == "hopf"]) \
+        is None
+    assert rp.coexistence([dict(pendulum, value=0.4)], folds) is None
+    assert rp.coexistence([dict(pendulum, unstable_side="below")], folds) is None
+    assert rp.coexistence([lateral], folds) is None
 
 
 def test_trend_checks_read_the_slopes_through_the_baseline():

@@ -7,7 +7,9 @@
    hatched (:func:`paradyn_jax.report.map_flags`), and the paper's four trend statements
    checked on the measured cases.
 3. Trim, every linear mode and the exact sensitivities of the baseline case, and (not in
-   ``--quick``) the Hopf points of its steady descent along mu33 (:func:`paradyn_jax.hopf_points`).
+   ``--quick``) its bifurcation diagram along mu33: the Hopf points of the steady descent and
+   the planar cycle branch that the 30 deg release settles on, with its fold of cycles
+   (``DIR/bifurcation.png`` and ``.json``, :mod:`paradyn_jax.cli.bifurcation`).
 4. The identification of mu11 and mu33 from the sample drops in ``data/drops`` (run through
    the ``paradyn-fit`` command, so the simulator package never imports the fitting layer).
 5. ``DIR/report.md`` linking everything, and a one-screen summary on the terminal.
@@ -31,6 +33,13 @@ from ..errors import CommandError
 from .common import enable_x64
 
 BASELINE = {"mu11": 0.2, "mu33": 0.4, "Cmq": -0.08}
+#: The demo's bifurcation diagram (report section 4): the baseline continued in ``name`` over
+#: ``[lo, hi]``, with the planar cycle branch that the ``theta0_deg`` release settles on at
+#: ``name = release_cycle``, followed both ways for at most ``cycle_points`` orbits each (enough
+#: to pass its fold of cycles near mu33 0.459). The branches born at the Hopf points are left
+#: to ``paradyn bifurcation``: on the baseline they need many more orbits to reach a fold.
+BIFURCATION = {"name": "mu33", "lo": 0.0, "hi": 1.0, "release_cycle": 0.6, "theta0_deg": 30.0,
+               "cycle_points": 16}
 
 
 def register(sub) -> None:
@@ -137,6 +146,8 @@ def run(args) -> int:
     from ..batch import file as sweep_file
     from ..io import atomic_path, write_json
     from ..solver_config import SWEEP
+    from .bifurcation import plain
+    from .bifurcation import plot as plot_bifurcation
     from .stability import _trajectories, analyse, run_table1_cases
 
     out = args.out
@@ -228,19 +239,33 @@ def run(args) -> int:
                f"{len(report['modes'])} modes, {len(unstable)} unstable")
 
     # Bifurcation -----------------------------------------------------------------------
-    # The Hopf points of the baseline's steady descent along mu33 (report section 4; the
-    # cycle branches and folds are ``paradyn bifurcation``'s).
+    # The Hopf points of the baseline's steady descent along mu33 and the cycle branch of the
+    # 30 deg release with its fold (report section 4).
     if bifurcation:
-        steps.start("Hopf points of the baseline's steady descent along mu33 = 0..1")
-        points = pj.hopf_points(system, "mu33", 0.0, 1.0)
+        b = BIFURCATION
+        steps.start(f"bifurcation diagram of the baseline along {b['name']} = {b['lo']:g}.."
+                    f"{b['hi']:g}: Hopf points, the cycles of the {b['theta0_deg']:g} deg "
+                    f"release at {b['name']} {b['release_cycle']:g} and their fold")
+        t_bif = time.perf_counter()
+        diagram = _bifurcation_diagram(system)
+        write_json(os.path.join(out, "bifurcation.json"), plain(diagram))
+        plot_bifurcation(diagram, os.path.join(out, "bifurcation.png"))
+        folds = rp.cycle_folds(diagram)
         summary["bifurcation"] = {
-            "name": "mu33", "lo": 0.0, "hi": 1.0,
+            "name": b["name"], "lo": b["lo"], "hi": b["hi"],
+            "release_cycle": b["release_cycle"], "theta0_deg": b["theta0_deg"],
             "points": [{k: h[k] for k in ("value", "omega_rad_s", "period_s", "mode",
                                           "plane", "unstable_side", "crossing_speed")}
-                       | {"alpha_deg": h["trim"]["alpha_deg"]} for h in points],
+                       | {"alpha_deg": h["trim"]["alpha_deg"]}
+                       for h in diagram["hopf_points"]],
+            "cycle_folds": folds, "orbits": sum(len(c["points"]) for c in diagram["cycles"]),
+            "figure": "bifurcation.png", "data": "bifurcation.json",
+            "timings": diagram["timings"], "seconds": time.perf_counter() - t_bif,
             "limit_cycle_from": _limit_cycle_onset(res, (n, n), "mu33")}
-        steps.done(", ".join(f"{h['mode']} at mu33 {h['value']:.4f}" for h in points)
-                   or "none")
+        steps.done("; ".join(
+            [f"Hopf ({h['mode']}) at {b['name']} {h['value']:.4f}"
+             for h in diagram["hopf_points"]]
+            + [f"fold of cycles at {b['name']} {f['value']:.4f}" for f in folds]) or "none")
 
     # 4. Fit ----------------------------------------------------------------------------
     if not quick:
@@ -278,6 +303,7 @@ def run(args) -> int:
 
 def _summary_text(s: dict) -> str:
     """The one-screen terminal summary (ASCII: the damping ratio is ``zeta``)."""
+    from .. import report as rp
     from ..report import fmt
 
     lines = ["paradyn-jax demo" + (" (quick)" if s["quick"] else "")
@@ -315,6 +341,22 @@ def _summary_text(s: dict) -> str:
             d = sens[name]
             lines.append(f"  d/d{name}: dzeta {fmt(d['dzeta'], '+.4f')}, dT "
                          f"{fmt(d['dT'], '+.4f')} s")
+    b = s.get("bifurcation")
+    if b is not None:
+        lines.append(f"Bifurcation along {b['name']} {b['lo']:g}..{b['hi']:g} "
+                     f"({b['seconds']:.0f} s, {b['orbits']} orbits):")
+        for h in b["points"]:
+            lines.append(f"  Hopf ({h['mode']}, {h['plane']}) at {b['name']} "
+                         f"{fmt(h['value'], '.4f')}, omega {fmt(h['omega_rad_s'], '.4f')} "
+                         f"rad/s, unstable {h['unstable_side']}")
+        for f in b["cycle_folds"]:
+            lines.append(f"  fold of cycles at {b['name']} {fmt(f['value'], '.4f')}, "
+                         f"amplitude {fmt(f['amplitude_deg'], '.2f')} deg, period "
+                         f"{fmt(f['period_s'], '.2f')} s")
+        both = rp.coexistence(b["points"], b["cycle_folds"])
+        if both is not None:
+            lines.append(f"  stable trim and stable planar cycle coexist for {b['name']} "
+                         f"{fmt(both[0], '.4f')}..{fmt(both[1], '.4f')}")
     if "fit" not in s:
         lines.append("Fit: skipped in --quick")
     for key, title in (("fit", "Fit"), ("fit_imu", "Fit, inertial-unit drop")):
@@ -336,6 +378,56 @@ def _summary_text(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _bifurcation_diagram(system, log=None) -> dict:
+    """The :data:`BIFURCATION` diagram of ``system`` in the layout of
+    :func:`paradyn_jax.cli.bifurcation.bifurcation` (``plot`` and ``plain`` read it).
+
+    The branch, its Hopf points and folds come from ``bifurcation(..., cycles=False)``; the
+    one cycle branch is then the release's, followed both ways from the orbit shot at
+    ``release_cycle`` (``cycles=True`` would also follow the branches born at the Hopf
+    points, the slow part, and ``cycles=False`` alone leaves out the release's branch).
+
+    Args:
+        system: the :class:`paradyn_jax.System` (the baseline).
+        log: where progress lines go (default: indented under the step's line).
+
+    Returns:
+        dict: ``param``, ``equilibria``, ``branch``, ``hopf_points``, ``folds``, ``cycles``
+        (one entry: ``from_release``, ``theta0_deg``, ``points``, ``folds``), ``timings``
+        (s) and ``config``.
+    """
+    import paradyn_jax as pj
+
+    from .. import stability as st
+    from .bifurcation import bifurcation
+
+    b = BIFURCATION
+    log = log or (lambda line: print("      " + line.strip(), flush=True))
+    name, lo, hi = b["name"], b["lo"], b["hi"]
+    result = bifurcation(system, name, lo, hi, cycles=False, log=log)
+    t = time.perf_counter()
+    at = pj.replace(system, **{name: b["release_cycle"]})
+    orbit = st.periodic_orbit(at, theta0_deg=b["theta0_deg"])
+    points, folds = [], []
+    for direction in (-1, 1):
+        branch = st.continue_cycles(at, name, lo, hi, orbit, direction=direction,
+                                    max_points=b["cycle_points"])
+        # Downwards reversed so that the list runs through the start in increasing order.
+        points = branch["points"][::-1] if direction < 0 else points + branch["points"][1:]
+        folds += branch["folds"]
+    result["cycles"].append({"from_release": b["release_cycle"],
+                             "theta0_deg": b["theta0_deg"], "points": points,
+                             "folds": folds})
+    result["timings"]["cycles_s"] = time.perf_counter() - t
+    result["config"] = pj.to_config(system)
+    log(f"cycles of the {b['theta0_deg']:g} deg release at {name} {b['release_cycle']:g} "
+        f"(period {orbit.period_s:.4f} s, amplitude {orbit.amplitude_deg:.3f} deg): "
+        f"{len(points)} orbits, folds at "
+        + (", ".join(f"{f['value']:.4f}" for f in folds) or "none")
+        + f" ({result['timings']['cycles_s']:.1f} s)")
+    return result
+
+
 def _limit_cycle_onset(res: dict, shape, name: str):
     """The smallest ``name`` at which the 30 deg release reaches a limit cycle on the sweep's
     slice through the baseline mu11 (None if nowhere)."""
@@ -350,9 +442,11 @@ def _bifurcation_md(s: dict) -> list[str]:
     from .. import report as rp
 
     b = s.get("bifurcation")
-    parts = ["## 4. Hopf points of the baseline along μ33", ""]
+    parts = ["## 4. Bifurcation diagram of the baseline along μ33", ""]
     if b is None:
         return parts + ["Not computed in --quick (the continuation takes tens of seconds).", ""]
+    if b.get("figure"):
+        parts += [f"![bifurcation diagram]({b['figure']})", ""]
     parts += [(f"The steady descent of the baseline (μ11 {BASELINE['mu11']:g}, Cmq "
               f"{rp.fmt(BASELINE['Cmq'], 'g')}) continued in μ33 from {b['lo']:g} to "
               f"{b['hi']:g}; a Hopf point is where a complex pair of the linearisation "
@@ -364,15 +458,43 @@ def _bifurcation_md(s: dict) -> list[str]:
                      f"{rp.fmt(h['omega_rad_s'], '.4f')} | {rp.fmt(h['period_s'], '.3f')} | "
                      f"{rp.fmt(h['alpha_deg'], '.2f')} | {rp.fmt(h['crossing_speed'], '.3g')} | "
                      f"{h['unstable_side']} |")
+    folds = b.get("cycle_folds") or []
+    if "release_cycle" in b:
+        parts += ["", (f"The planar cycle that the {b['theta0_deg']:g}° release settles on at "
+                  f"μ33 {b['release_cycle']:g} is followed both ways by shooting (Floquet "
+                  "multipliers give its stability in the plane; stable solid, unstable "
+                  "dashed); its fold of cycles is where the branch turns back:"), ""]
+        parts += (rp.cycle_folds_markdown(folds, "mu33") if folds
+                  else ["No fold of cycles on the computed branch."])
     pend = [h for h in b["points"] if h["plane"] == "longitudinal"]
+    lateral = [h for h in b["points"] if h["plane"] == "lateral"
+               and h["unstable_side"] == "above"]
+    both = rp.coexistence(b["points"], folds)
     onset = b.get("limit_cycle_from")
-    if pend and onset is not None and onset < pend[0]["value"]:
+    if both is not None:
+        parts += ["", (f"Between the fold of cycles at μ33 {rp.fmt(both[0], '.4f')} and the "
+                  f"pendulum Hopf point at {rp.fmt(both[1], '.4f')} a stable trim and a stable "
+                  "planar cycle coexist: a small disturbance decays to the trim and a large "
+                  "release lands on the cycle; below the fold the cycle does not exist, "
+                  "above the Hopf point the trim is unstable in the plane."
+                  + (f" The sweep's 30° releases on the slice μ11 {BASELINE['mu11']:g} reach "
+                     f"a limit cycle from μ33 {rp.fmt(onset, '.3f')}, the grid's view of the "
+                     "same fold." if onset is not None else "")
+                  + (f" Both are statements about the plane: above the lateral Hopf point "
+                     f"at {rp.fmt(lateral[0]['value'], '.4f')} the trim is laterally "
+                     "unstable." if lateral else ""))]
+    elif pend and onset is not None and onset < pend[0]["value"]:
         parts += ["", (f"The 30° release reaches a limit cycle from μ33 "
                   f"{rp.fmt(onset, '.3f')} on the map's slice at μ11 "
                   f"{BASELINE['mu11']:g}, below the pendulum Hopf point at "
                   f"{rp.fmt(pend[0]['value'], '.4f')}: between them the trim is stable to "
                   "small planar disturbances and a large one lands on a cycle, so a stable "
                   "trim and a stable cycle coexist.")]
+    if b.get("data"):
+        parts += ["", (f"Data: `{b['data']}` (the `paradyn bifurcation` layout: the branch "
+                  "with its eigenvalues, the Hopf points, every orbit with its Floquet "
+                  "multipliers); the branches born at the Hopf points are "
+                  "`paradyn bifurcation`'s (docs/stability-maps.md).")]
     return parts + [""]
 
 
