@@ -150,6 +150,10 @@ def test_bifurcation_section_names_every_hopf_point_and_the_coexistence():
     assert "| 0.4594 | 14.40 | 6.07 | the release's cycle |" in text
     assert ("Between the fold of cycles at μ33 0.4594 and the pendulum Hopf point at 0.7860"
             in text) and "lateral Hopf point at 0.3350" in text
+    # The sweep's onset is named the same edge only within a few grid steps of the fold.
+    assert "grid's view" not in text
+    near = dict(full, limit_cycle_from=0.475)
+    assert "grid's view" in "\n".join(_bifurcation_md({"quick": False, "bifurcation": near}))
 
 
 def _diagram():

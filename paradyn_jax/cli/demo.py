@@ -39,7 +39,7 @@ BASELINE = {"mu11": 0.2, "mu33": 0.4, "Cmq": -0.08}
 #: to pass its fold of cycles near mu33 0.459). The branches born at the Hopf points are left
 #: to ``paradyn bifurcation``: on the baseline they need many more orbits to reach a fold.
 BIFURCATION = {"name": "mu33", "lo": 0.0, "hi": 1.0, "release_cycle": 0.6, "theta0_deg": 30.0,
-               "cycle_points": 16}
+               "cycle_points": 12}
 
 
 def register(sub) -> None:
@@ -478,8 +478,10 @@ def _bifurcation_md(s: dict) -> list[str]:
                   "release lands on the cycle; below the fold the cycle does not exist, "
                   "above the Hopf point the trim is unstable in the plane."
                   + (f" The sweep's 30° releases on the slice μ11 {BASELINE['mu11']:g} reach "
-                     f"a limit cycle from μ33 {rp.fmt(onset, '.3f')}, the grid's view of the "
-                     "same fold." if onset is not None else "")
+                     f"a limit cycle from μ33 {rp.fmt(onset, '.3f')}"
+                     # within a few grid steps: the same edge, seen by 60 s runs
+                     + (", the grid's view of the same fold." if abs(onset - both[0]) <= 0.05
+                        else ".") if onset is not None else "")
                   + (f" Both are statements about the plane: above the lateral Hopf point "
                      f"at {rp.fmt(lateral[0]['value'], '.4f')} the trim is laterally "
                      "unstable." if lateral else ""))]
