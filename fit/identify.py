@@ -20,7 +20,8 @@ over 5 s, ``mu11`` and ``mu33`` are so correlated that a local method started fa
    acceleration at release), scores the first horizon from ``yaw_starts`` yaw values and
    starts each such drop from its best; then (``nuisance_first``) fits the nuisance
    parameters alone over the first horizon, the physical ones held at the guess, and starts
-   every drop from the result. Without it, a drop measured by an inertial unit and a GPS
+   every drop from the result (where a drop's wind is fitted or its attitude aligned from
+   the inertial unit). Without it, a drop measured by an inertial unit and a GPS
    starts from a wind taken as the mean GPS drift, which a gliding canopy makes 1-2 m/s
    wrong; the release's air velocity inherits the error (some 13 degrees of angle of
    attack), every scan point then fits worse than the misfit any added mass explains, and
@@ -57,7 +58,7 @@ import numpy as np
 from .errors import FitError
 from .optimizers import LBFGS, Objective, levenberg_marquardt
 from .options import SEARCH_BOX, FitOptions, fold_legacy
-from .parameters import ATT
+from .parameters import ATT, WIND
 from .prepare import restart_values
 from .problem import Problem
 from .progress import FitProgress
@@ -352,7 +353,12 @@ def _fit_nuisance(problem: Problem, obj: Objective, horizons: Sequence[float],
     attack by some 13 degrees, more misfit than any added mass explains). Returns the
     seconds of the first evaluation (it compiles the residual program), or ``None`` when
     there is no nuisance entry."""
-    if problem.n_x == problem.n_phys:
+    # Only where the start's air velocity is uncertain: the wind fitted (its start is the
+    # mean GPS drift) or the attitude aligned from the inertial unit. A start from attitude
+    # and rate signals is already at the noise level (the stage would only cost evaluations:
+    # 82 against 63 on data/drops/dropout_theta40_noinit.h5, the same estimate).
+    if problem.n_x == problem.n_phys or not any(
+            p.free[WIND].any() or math.isfinite(p.yaw_std) for p in problem.drops):
         return None
     obj.horizon = horizons[0] if len(horizons) > 1 else None
     t0 = _time.perf_counter()

@@ -92,7 +92,8 @@ class FitOptions:
             starts (default 2).
         nuisance_first: before the scan, fit the nuisance entries alone on the first
             horizon with the physical parameters at the guess, and start every drop from
-            the result (default True).
+            the result, where some drop's wind is fitted or its attitude was aligned from
+            the inertial unit (default True).
         solver_config: the :class:`paradyn_jax.SolverConfig` of the simulations (default
             :data:`paradyn_jax.solver_config.FIT`: Tsit5, rtol 1e-6, atol 1e-8, 20 000
             steps); the residuals solve it in forward mode whatever its adjoint.
