@@ -294,3 +294,31 @@ def test_turbulence_shows_as_model_error(truth_system, single_release):
                for w in res.warnings), res.warnings
     assert res.drops[0].not_white()
     assert "residuals not white" in res.summary()
+
+
+def test_levenberg_marquardt_on_chosen_columns_holds_the_others():
+    """The nuisance-first stage steps only the nuisance columns: on a linear least-squares
+    toy, the held entry stays put and the others reach NumPy's least-squares solution with
+    it fixed."""
+    from types import SimpleNamespace
+
+    from fit.optimizers import levenberg_marquardt
+    from fit.progress import FitProgress
+
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((40, 3))
+    b = rng.standard_normal(40)
+
+    def obj(x):
+        r = A @ x - b
+        return {"chi2": float(r @ r), "JtJ": A.T @ A, "Jtr": A.T @ r, "ok": np.array([True]),
+                "n_active": 40}
+    obj.problem = SimpleNamespace(physical=lambda x: {})
+    x0 = np.array([0.7, 0.0, 0.0])
+    x, _, converged = levenberg_marquardt(obj, x0, max_iter=50, tol=1e-10,
+                                          progress=FitProgress(False), stage="toy",
+                                          columns=np.array([1, 2]))
+    expected = np.linalg.lstsq(A[:, 1:], b - A[:, 0] * 0.7, rcond=None)[0]
+    assert converged
+    assert x[0] == 0.7
+    assert np.allclose(x[1:], expected, rtol=1e-6, atol=1e-8)
