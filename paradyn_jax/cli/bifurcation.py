@@ -121,7 +121,7 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
     """
     from .. import stability as st
     from ..stability import boundaries, periodic
-    from ..stability.continuation import check_name, with_value
+    from ..stability.points import check_name, with_value
 
     config = periodic.SHOOTING if config is None else config
     for flag, n in (("--param", name),) + ((("--param2", second[0]),) if second else ()):

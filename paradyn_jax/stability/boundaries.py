@@ -29,7 +29,8 @@ import numpy as np
 
 from ..errors import ParadynError
 from ..system import System, value
-from .continuation import block_eigenvalues, check_name, point, with_value
+from .continuation import block_eigenvalues
+from .points import check_name, point, with_value
 from .hopf import _block_eig, hopf_points
 
 

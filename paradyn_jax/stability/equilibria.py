@@ -30,7 +30,7 @@ from jax import Array
 
 from ..aero import pchip
 from ..system import System, value
-from .continuation import newton_trim
+from .points import newton_trim
 from .equilibrium import Trim, _default_tol, trim_residual
 from .modal import modes
 

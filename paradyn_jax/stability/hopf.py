@@ -23,14 +23,8 @@ import numpy as np
 
 from ..errors import ParadynError
 from ..system import System, value
-from .continuation import (
-    _BLOCKS,
-    check_name,
-    continue_equilibria,
-    newton_trim,
-    point,
-    with_value,
-)
+from .continuation import continue_equilibria
+from .points import _BLOCKS, check_name, newton_trim, point, with_value
 from .modal import modes
 
 

@@ -52,7 +52,7 @@ from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
 from ..solver_config import TRAJECTORY, SolverConfig
 from ..system import System, value
-from .continuation import check_name, value_index, with_value
+from .points import check_name, value_index, with_value
 
 #: Names of the reduced states of the shooting.
 REDUCED_NAMES = ("u", "v", "w", "p", "q", "r", "theta", "phi")
@@ -541,10 +541,10 @@ def cycle_from_hopf(system: System, hopf: dict, *, amplitude_deg: float = 0.5,
     degenerate, so the branch of :func:`continue_cycles` then moves it off)."""
     if hopf["plane"] != "longitudinal":
         raise ParadynError("cycle_from_hopf: planar cycles start at longitudinal Hopf points")
-    from .continuation import _BLOCKS
+    from .points import _BLOCKS
 
     s = with_value(system, hopf["name"], hopf["value"])
-    from .continuation import point
+    from .points import point
     d = point(s, hopf["trim"]["x"], (hopf["name"],), (hopf["value"],))
     idx = np.array(_BLOCKS["longitudinal"])          # (u, w, q, theta) of the nine states
     w, V = np.linalg.eig(d.A[np.ix_(idx, idx)])
