@@ -14,8 +14,15 @@ are fitted and the fraction of estimates within 2 and 3 sigma of the truth is co
 
 Targets (issue: identification from drops as they are flown): 3 sigma coverage >= 95 %
 calm, >= 90 % turbulent with the filter-error method; three 40 s IMU + GPS drops at 100 Hz
-with mu11, mu33, Cmq and every nuisance free: truth within 3 sigma, wall <= 60 s calm
-(``--target``).
+with mu11, mu33, Cmq and every nuisance free: truth within 3 sigma, wall <= 60 s calm,
+<= 180 s with the filter-error method on turbulent drops (``--target``, seed sets
+``--target-seeds``).
+
+``--diagnose`` also minimises each drop's cost from the truth (its physical values, initial
+state, wind and biases): a miss whose fit from the truth ends lower than the estimate is a
+local minimum, one whose estimate is as low or lower has a sigma that is too small.
+``--quick``: 6 drops of 15 s at 50 Hz; ``--t1``, ``--rate``, ``--drops``, ``--seed0``,
+``--methods`` narrow a run.
 """
 
 from __future__ import annotations
