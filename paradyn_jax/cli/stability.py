@@ -392,62 +392,13 @@ def _trajectories(rows, theta0_deg, t1, config=TRAJECTORY):
 
 
 def _plot_table1(rows, directory, theta0_deg, t1, config=TRAJECTORY) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..io import atomic_path
+    """The ``--plots`` figures: the demo report's (:func:`paradyn_jax.report.plot_table1_figures`)."""
+    from ..report import plot_table1_figures
 
     if os.path.exists(directory) and not os.path.isdir(directory):
         raise CommandError(f"--plots {directory}: exists and is not a folder")
-    os.makedirs(directory, exist_ok=True)
-    traj = _trajectories(rows, theta0_deg, t1, config)
-    written = []
-
-    def title(r):
-        ours = f"{r['class']}, xi {_fmt(r['damping_ratio'], '.3f')}, T {_fmt(r['period_s'], '.2f')} s"
-        return (f"case {r['case']}: {r['canopy']}, {r['model']}, mu11 {r['mu11']:g}, "
-                f"mu33 {r['mu33']:g}, l_p {r['l_p']:g}\nmodel: {ours} | paper: "
-                f"{r['paper']['text']}")
-
-    for r in rows:
-        ts, th = traj[r["case"]]
-        fig, ax = plt.subplots(figsize=(8, 3.6))
-        ax.plot(ts, th, lw=1.0)
-        ax.axhline(0.0, color="0.6", lw=0.6)
-        ax.set_xlabel("t, s")
-        ax.set_ylabel("theta, deg")
-        ax.set_title(title(r), fontsize=8)
-        ax.grid(True, lw=0.3)
-        fig.tight_layout()
-        path = os.path.join(directory, f"case{r['case']:02d}.png")
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-        plt.close(fig)
-        written.append(path)
-    fig, axes = plt.subplots(4, 3, figsize=(13, 11), sharex=True)
-    for ax, r in zip(axes.flat, rows):
-        ts, th = traj[r["case"]]
-        ax.plot(ts, th, lw=0.8)
-        ax.axhline(0.0, color="0.6", lw=0.5)
-        ax.set_title(f"{r['case']}: {r['canopy']} {r['model']} ({r['mu11']:g}, {r['mu33']:g}, "
-                     f"{r['l_p']:g})\n{r['class']} | paper {r['paper']['class']}", fontsize=8)
-        ax.grid(True, lw=0.3)
-    for ax in axes.flat[len(rows):]:
-        ax.axis("off")
-    for ax in axes[-1]:
-        ax.set_xlabel("t, s")
-    for ax in axes[:, 0]:
-        ax.set_ylabel("theta, deg")
-    fig.suptitle(f"Table 1 cases: theta(t) from a {theta0_deg:g} deg release", fontsize=10)
-    fig.tight_layout()
-    path = os.path.join(directory, "table1.png")
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=90, format="png")
-    plt.close(fig)
-    written.append(path)
-    return written
+    return plot_table1_figures(rows, _trajectories(rows, theta0_deg, t1, config), directory,
+                               theta0_deg)
 
 
 def run_table1(args) -> int:
