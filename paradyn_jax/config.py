@@ -438,8 +438,13 @@ def _check_release(config: dict, dtype) -> None:
         host = jax.devices("cpu")[0]
     except RuntimeError:
         host = None
+    from .exported import call_stored, store_folder
+
     with jax.default_device(host), jax.ensure_compile_time_eval():
-        values = _release(system_from_config(config, dtype))
+        system = system_from_config(config, dtype)
+        # A command line (compilation cache on) reads the traced program back from disk.
+        values = (call_stored("release-check", _release, (system,)) if store_folder()
+                  else _release(system))
     pieces, V_e, y0, dy = (np.asarray(x) for x in values)
     rows = np.flatnonzero(~np.all(np.isfinite(pieces), axis=-1))
     if rows.size:

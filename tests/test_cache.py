@@ -1,6 +1,7 @@
 """The command lines keep their compiled programs in JAX's persistent compilation cache (a
-second run loads them), the largest one included (its runtime checks traced without a host
-callback); PARADYN_COMPILATION_CACHE=0 turns the cache off."""
+second run loads them) and their traced ones beside it (paradyn_jax.exported: a second run
+does not trace), the largest one included (its runtime checks traced without a host
+callback); PARADYN_COMPILATION_CACHE=0 turns both off."""
 
 import os
 import subprocess
@@ -27,7 +28,12 @@ def first_run(flat_circular_config, tmp_path_factory):
 
 def test_the_trajectory_program_is_cached(first_run):
     names = os.listdir(first_run)
-    assert any(n.startswith("jit__trajectory-") for n in names), names
+    # The compiled program of the stored trajectory program, and the stored program itself
+    # (with the release check of the configuration's loading).
+    assert any(n.startswith("jit_call-") for n in names), names
+    stored = os.listdir(first_run / "paradyn-exported")
+    for name in ("simulate-", "release-check-"):
+        assert sum(n.startswith(name) and n.endswith(".jaxexport") for n in stored) == 1, stored
 
 
 def test_a_second_run_gives_the_same_file(first_run, flat_circular_config, tmp_path):

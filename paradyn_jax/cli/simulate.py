@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 
-import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from ..errors import CommandError, SolveError
@@ -29,15 +29,27 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-@eqx.filter_jit
+#: The solver outcomes the trajectory program reports, by index.
+_RESULTS = ("successful", "max_steps_reached", "singular", "breakdown", "dt_min_reached",
+            "event_occurred")
+
+
 def _trajectory(system, ts, theta0_deg, phi0_deg, config):
-    """The release, the solve and the angles as one program: one trace and one compile (or
-    one load from the persistent cache) instead of a hundred small eager ones."""
+    """The release, the solve and the angles as one program (one trace and one compile, or
+    one stored program: :mod:`paradyn_jax.exported`), as a dict of arrays."""
+    import diffrax
+
     import paradyn_jax as pj
 
     y0 = pj.initial_state(system, theta0_deg, phi0_deg=phi0_deg)
     sol = pj.simulate(system, y0, ts, config=config, throw=False)
-    return sol, sol.euler_angles(), sol.tilt()
+    code = len(_RESULTS)  # "failed"
+    for i, name in reversed(list(enumerate(_RESULTS))):
+        member = getattr(diffrax.RESULTS, name, None)
+        if member is not None:
+            code = jnp.where(sol.result == member, i, code)
+    return {"ys": sol.ys, "result": code, "num_steps": sol.num_steps,
+            "euler": sol.euler_angles(), "tilt": sol.tilt()}
 
 
 def run(args) -> int:
@@ -59,11 +71,18 @@ def run(args) -> int:
     ts = np.linspace(0.0, args.t1, n)
     from ..cache import cacheable_errors
 
+    from ..exported import call_stored
+
+    dtype = system.D0.dtype
     with cacheable_errors():  # solved with throw=False and checked below
-        sol, euler, tilt = _trajectory(system, ts, args.theta0, args.phi0, solve)
-    if not bool(sol.ok):
-        raise SolveError(f"{args.config}: the solve failed ({sol.status}); nothing written")
-    ys, euler, tilt = np.asarray(sol.ys), np.asarray(euler), np.asarray(tilt)
+        res = call_stored("simulate", _trajectory,
+                          (system, ts.astype(dtype), np.asarray(args.theta0, dtype),
+                           np.asarray(args.phi0, dtype)), (solve,))
+    code = int(res["result"])
+    if code != 0:
+        status = _RESULTS[code] if code < len(_RESULTS) else "failed"
+        raise SolveError(f"{args.config}: the solve failed ({status}); nothing written")
+    ys, euler, tilt = np.asarray(res["ys"]), np.asarray(res["euler"]), np.asarray(res["tilt"])
     if not np.all(np.isfinite(ys)):
         raise SolveError(f"{args.config}: the trajectory is not finite; nothing written")
     config = json.dumps(pj.to_config(system))
@@ -88,5 +107,5 @@ def run(args) -> int:
         table = np.column_stack([ts, ys, euler, tilt])
         with atomic_path(out) as tmp:
             np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.17g")
-    print(f"wrote {out}: {n} samples over {args.t1:g} s, {int(sol.num_steps)} solver steps")
+    print(f"wrote {out}: {n} samples over {args.t1:g} s, {int(res['num_steps'])} solver steps")
     return 0

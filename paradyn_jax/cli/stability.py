@@ -295,6 +295,17 @@ def _assess_line(r: dict) -> str:
     return ", ".join(parts)
 
 
+#: Sampling interval of ``paradyn assess``, s (pj.assess's default).
+ASSESS_DT = 0.01
+
+
+def _assess_program(system, theta0_deg, t1, dt, config):
+    """:func:`paradyn_jax.assess` as arrays (the program ``paradyn assess`` runs)."""
+    from ..assessment import assess_arrays
+
+    return assess_arrays(system, theta0_deg, t1, dt=dt, config=config)
+
+
 def run_assess(args) -> int:
     enable_x64()
     import paradyn_jax as pj
@@ -302,9 +313,16 @@ def run_assess(args) -> int:
     _check_release(args)
     _check_out(args.json)
     system = pj.load_system(args.config)
+    import numpy as np
+
+    from ..assessment import to_python
+    from ..exported import call_stored
+
+    theta0 = np.asarray(args.theta0, system.D0.dtype)
     with cacheable_errors():  # the result is checked: a failed solve is "divergent"
-        result = pj.assess(system, theta0_deg=args.theta0, t1=args.t1,
-                           config=solver_config(args))
+        # pj.assess as a stored program (paradyn_jax.exported): no trace on a second run.
+        result = to_python(call_stored("assess", _assess_program, (system, theta0),
+                                       (float(args.t1), ASSESS_DT, solver_config(args))))
     print(f"{args.config}: {_assess_line(result)}")
     if args.json:
         write_json(args.json, result)

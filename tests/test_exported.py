@@ -1,0 +1,102 @@
+"""Stored programs (paradyn_jax.exported): a program traced once is read back from disk by a
+later call with no trace, gives the same numbers as the jitted function, and anything wrong
+with the store (a damaged file, programs of older code, no folder) costs a trace, never a
+failure."""
+
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import paradyn_jax as pj
+import paradyn_jax.exported as exported
+from paradyn_jax.exported import call_stored
+
+TRACES = []
+
+
+def rates(system, y, scale):
+    """A small program of a system (arrays and static fields) and a state."""
+    TRACES.append(1)  # runs once per trace, never when a stored program runs
+    return {"dy": scale * pj.vector_field(0.0, y, system), "D0": system.D0}
+
+
+@pytest.fixture()
+def fresh(monkeypatch):
+    """No program read in this process yet."""
+    monkeypatch.setattr(exported, "_LOADED", {})
+    TRACES.clear()
+
+
+@pytest.fixture(scope="module")
+def case():
+    system = pj.personnel("flat_circular", mu11=0.3)
+    return system, pj.initial_state(system, 25.0)
+
+
+def test_a_stored_program_runs_without_a_trace_and_agrees(fresh, case, tmp_path, monkeypatch):
+    system, y = case
+    direct = rates(system, y, 2.0)
+    TRACES.clear()
+    first = call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
+    assert len(TRACES) == 1
+    files = os.listdir(tmp_path)
+    assert len(files) == 1 and files[0].startswith("rates-") and files[0].endswith(".jaxexport")
+    # A new process in effect: nothing loaded, the program comes from the file.
+    monkeypatch.setattr(exported, "_LOADED", {})
+    again = call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
+    assert len(TRACES) == 1
+    for out in (first, again):
+        np.testing.assert_allclose(out["dy"], direct["dy"], rtol=1e-14, atol=1e-14)
+        assert float(out["D0"]) == float(system.D0)
+    # New values of the same shapes run the same program; the numbers follow them.
+    other = pj.replace(system, mu11=0.45)
+    out = call_stored("rates", rates, (other, y), (2.0,), folder=str(tmp_path))
+    assert len(TRACES) == 1
+    np.testing.assert_allclose(out["dy"], rates(other, y, 2.0)["dy"], rtol=1e-14, atol=1e-14)
+
+
+def test_a_different_program_is_not_confused_with_a_stored_one(fresh, case, tmp_path):
+    system, y = case
+    call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
+    # Another static argument, another static field, another dtype: three new programs.
+    call_stored("rates", rates, (system, y), (3.0,), folder=str(tmp_path))
+    tory = pj.personnel("flat_circular", mu11=0.3, formulation="tory_ayres")
+    out = call_stored("rates", rates, (tory, y), (2.0,), folder=str(tmp_path))
+    direct = rates(tory, y, 2.0)["dy"]
+    assert np.max(np.abs(direct - rates(system, y, 2.0)["dy"])) > 1e-6
+    np.testing.assert_allclose(out["dy"], direct, rtol=1e-14, atol=1e-14)
+    call_stored("rates", rates, (system, y.astype(jnp.float32)), (2.0,), folder=str(tmp_path))
+    assert len(os.listdir(tmp_path)) == 4
+    assert len(TRACES) == 6  # four programs traced, two direct calls
+
+
+def test_a_damaged_file_is_traced_anew_and_replaced(fresh, case, tmp_path, monkeypatch):
+    system, y = case
+    call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
+    (path,) = [tmp_path / n for n in os.listdir(tmp_path)]
+    path.write_bytes(b"not a program")
+    monkeypatch.setattr(exported, "_LOADED", {})
+    out = call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
+    assert len(TRACES) == 2
+    np.testing.assert_allclose(out["dy"], rates(system, y, 2.0)["dy"], rtol=1e-14, atol=1e-14)
+    assert path.read_bytes() != b"not a program"
+
+
+def test_programs_of_older_code_are_removed(fresh, case, tmp_path):
+    system, y = case
+    stale = tmp_path / ("rates-" + "0" * 12 + "-" + "1" * 40 + ".jaxexport")
+    stale.write_bytes(b"old")
+    keep = tmp_path / ("rates-fold-" + "0" * 12 + "-" + "1" * 40 + ".jaxexport")
+    keep.write_bytes(b"another program's name")
+    call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
+    names = os.listdir(tmp_path)
+    assert stale.name not in names and keep.name in names and len(names) == 2
+
+
+def test_without_a_folder_the_function_is_only_jitted(fresh, case, monkeypatch):
+    system, y = case
+    monkeypatch.setattr(exported, "store_folder", lambda: None)
+    out = call_stored("rates", rates, (system, y), (2.0,))
+    np.testing.assert_allclose(out["dy"], rates(system, y, 2.0)["dy"], rtol=1e-14, atol=1e-14)
