@@ -22,7 +22,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 #: Sub-folder of the compilation-cache folder that holds the stored programs.
 SUBFOLDER = "paradyn-exported"
