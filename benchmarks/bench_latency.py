@@ -9,6 +9,11 @@ The commands run with the persistent compilation cache (``paradyn_jax.cache``) i
 their own: the first run fills it (reported apart), the timed runs are second runs. All
 three run round-robin, ``--repeats`` times; the report gives the median wall time of each and
 the ratios to the SciPy script (target: <= 2x for simulate and assess).
+
+The first ``pj.sweep`` call from Python (512 cases, the README's call), in fresh processes
+that opt in to the cache with ``pj.enable_compilation_cache()``: its compile is the first
+call's time minus a second, warm call's in the same process; the first process fills the
+cache, the second loads from it (target: <= 3 s).
 """
 
 from __future__ import annotations
@@ -38,6 +43,32 @@ sol = solve_ivp(rhs_numpy, (0.0, {T1}), data["y0"], method="RK45", t_eval=ts,
                 rtol={RTOL}, atol={ATOL}, args=(data["params"],))
 np.save(sys.argv[2], np.column_stack([sol.t, sol.y.T]))
 """
+
+
+SWEEP_SCRIPT = """
+import json, sys, time
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import paradyn_jax as pj
+pj.enable_compilation_cache(sys.argv[1])
+system = pj.load_system(sys.argv[2])
+rng = np.random.default_rng(0)
+cases = {"mu11": rng.uniform(0, 0.5, 512), "mu33": rng.uniform(0, 1, 512)}
+t = time.perf_counter()
+pj.sweep(system, cases, theta0_deg=30.0, t1=60.0)
+first = time.perf_counter() - t
+t = time.perf_counter()
+pj.sweep(system, cases, theta0_deg=30.0, t1=60.0)
+warm = time.perf_counter() - t
+print(json.dumps({"first_s": first, "warm_s": warm, "compile_s": first - warm}))
+"""
+
+
+def _sweep_first_call(script, folder, config, env) -> dict:
+    out = subprocess.run([sys.executable, script, folder, config], check=True, env=env,
+                         capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _timed(cmd, env) -> float:
@@ -93,7 +124,13 @@ def run(args) -> dict:
         ours = f["state"][...]
     err = float(np.max(np.abs(ours[-1] - ref[-1, 1:])))
     import_s = _timed([sys.executable, "-c", "import paradyn_jax"], env)
-    return {"repeats": repeats, "first_s": first,
+    sweep_script = os.path.join(work, "first_sweep.py")
+    with open(sweep_script, "w") as f:
+        f.write(SWEEP_SCRIPT)
+    sweep_folder = os.path.join(work, "xla-sweep")
+    sweep = {"cold_cache": _sweep_first_call(sweep_script, sweep_folder, config, env),
+             "warm_cache": _sweep_first_call(sweep_script, sweep_folder, config, env)}
+    return {"repeats": repeats, "first_s": first, "first_sweep": sweep,
             "median_s": {k: statistics.median(v) for k, v in times.items()},
             "runs_s": times, "end_state_max_abs_diff": err, "import_paradyn_jax_s": import_s}
 
@@ -108,6 +145,14 @@ def report(r: dict) -> str:
                  f"paradyn simulate vs the SciPy script: max |diff| "
                  f"{r['end_state_max_abs_diff']:.1e} (both rtol {RTOL:g})")
     lines.append("target: paradyn simulate and paradyn assess <= 2x the SciPy script")
+    sw = r.get("first_sweep")
+    if sw:
+        c, w = sw["cold_cache"], sw["warm_cache"]
+        lines.append(f"first pj.sweep call (512 cases, fresh process, pj.enable_compilation_"
+                     f"cache()): compile {c['compile_s']:.2f} s with an empty cache, "
+                     f"{w['compile_s']:.2f} s from the cache (first call {w['first_s']:.2f} s, "
+                     f"warm {w['warm_s']:.2f} s); target <= 3 s: "
+                     f"{'met' if w['compile_s'] <= 3.0 else 'NOT met'}")
     return "\n".join(lines)
 
 
