@@ -45,9 +45,12 @@ def register(sub) -> None:
     p.add_argument("--grid", type=int, default=21, metavar="N",
                    help="with --param2: N x N grid of the trim's linear stability behind the "
                         "boundaries (default 21)")
-    p.add_argument("--fold-slices", type=int, default=6, metavar="N",
-                   help="with --param2: values of the second parameter at which the fold of "
-                        "cycles is tracked (default 6)")
+    p.add_argument("--fold-points", type=int, default=40, metavar="N",
+                   help="with --param2: most points of the fold-of-cycles curve each way "
+                        "from its start, traced by continuation (default 40; 0: no curve)")
+    p.add_argument("--fold-slices", type=int, default=None, metavar="N",
+                   help="former flag of the slice-by-slice fold tracking: 0 leaves the "
+                        "fold-of-cycles curve out, any other N traces it (--fold-points)")
     add_solver_args(p, SHOOTING)
     p.set_defaults(run=run_bifurcation)
 
@@ -102,8 +105,8 @@ def _strip_modes(entry: dict) -> dict:
 
 def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles: bool = True,
                 release_cycle: float | None = None, theta0_deg: float = 30.0,
-                cycle_points: int = 60, grid: int = 21, fold_slices: int = 6, config=None,
-                log=print) -> dict:
+                cycle_points: int = 60, grid: int = 21, fold_points: int = 40, config=None,
+                log=print, fold_slices: int | None = None) -> dict:
     """The ``paradyn bifurcation`` results as one dictionary (plain values and arrays).
 
     Args:
@@ -115,15 +118,26 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
             release (docs/model.md section 9) settles on at ``name = release_cycle``.
         cycle_points: most orbits per cycle branch (and per direction).
         grid: points per axis of the trim-stability grid of the map.
-        fold_slices: values of ``name2`` at which the fold of cycles is tracked.
+        fold_points: most points of the fold-of-cycles curve each way from its start
+            (0: no curve).
         config: shooting settings (default :data:`paradyn_jax.stability.periodic.SHOOTING`).
         log: where progress lines go.
+        fold_slices: the former name of ``fold_points`` (0 still leaves the curve out).
+
+    Every fold of cycles is located exactly
+    (:func:`paradyn_jax.stability.cycle_folds.locate_cycle_fold`) and carries
+    ``fold_residual`` and ``sensitivities``: ``{q: d value*/d q}`` by the implicit function
+    theorem for the default sensitivity parameters and ``name2``.
     """
     from .. import stability as st
     from ..stability import boundaries, periodic
+    from ..stability import cycle_folds as cycle_folds_mod
     from ..stability.points import check_name, with_value
 
     config = periodic.SHOOTING if config is None else config
+    fold_names = tuple(q for q in st.default_parameters(system) if q != name)
+    if second and second[0] not in fold_names:
+        fold_names += (second[0],)
     for flag, n in (("--param", name),) + ((("--param2", second[0]),) if second else ()):
         try:
             check_name(system, n)
@@ -131,6 +145,8 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
             raise CommandError(f"{flag}: {e}") from None
     if second and second[0] == name:
         raise CommandError(f"--param2: {name} is already --param")
+    if fold_slices is not None:
+        fold_points = fold_points if fold_slices else 0
     timings = {}
     t = time.perf_counter()
     eqs = st.equilibria(system)
@@ -181,24 +197,13 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
                 + (", ".join(f"{f['value']:.6f} (amplitude {f['amplitude_deg']:.2f} deg)"
                              for f in br["folds"]) or "none"))
         if release_cycle is not None:
-            at = with_value(system, name, release_cycle)
-            orbit = periodic.periodic_orbit(at, theta0_deg=theta0_deg, config=config)
-            pts, folds = [], []
-            for direction in (-1, 1):
-                br = periodic.continue_cycles(at, name, lo, hi, orbit, direction=direction,
-                                              config=config, max_points=cycle_points)
-                if direction == -1:
-                    pts = br["points"][::-1]       # ends at the start
-                else:
-                    pts = pts + br["points"][1:]
-                folds += br["folds"]
-            out["cycles"].append({"from_release": release_cycle, "theta0_deg": theta0_deg,
-                                  "points": pts, "folds": folds})
-            log(f"  cycles from the {theta0_deg:g} deg release at {name} = {release_cycle:g} "
-                f"(period {orbit.period_s:.4f} s, amplitude {orbit.amplitude_deg:.3f} deg): "
-                f"{len(pts)} orbits, folds at "
-                + (", ".join(f"{f['value']:.6f} (amplitude {f['amplitude_deg']:.2f} deg)"
-                             for f in folds) or "none"))
+            entry, _orbit = release_cycles(system, name, lo, hi, release_cycle,
+                                           theta0_deg=theta0_deg, cycle_points=cycle_points,
+                                           config=config, log=log)
+            out["cycles"].append(entry)
+        for c in out["cycles"]:
+            c["folds"] = [located_fold(system, name, f, fold_names, config=config, log=log)
+                          for f in c["folds"]]
         timings["cycles_s"] = time.perf_counter() - t
     if second:
         name2, lo2, hi2 = second
@@ -210,19 +215,97 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
         # The fold of the branch a release settles on first (the edge of coexistence).
         cycle_folds = ([f for c in out["cycles"] if "from_release" in c for f in c["folds"]]
                        + [f for c in out["cycles"] if "from_hopf" in c for f in c["folds"]])
-        if cycle_folds and fold_slices > 0:
+        cycle_folds = [f for f in cycle_folds if "w_dot_dp" in f]
+        t_fold = time.perf_counter()
+        if cycle_folds and fold_points > 0:
             p2 = float(np.clip(float(st.parameter_value(system, name2)), lo2, hi2))
+            base = with_value(system, name2, p2)
+            start = cycle_folds[0]
+            if p2 != float(st.parameter_value(system, name2)):
+                start = cycle_folds_mod.locate_cycle_fold(base, name, start, config=config)
             folds_curve = boundaries.fold_of_cycles_curve(
-                with_value(system, name2, p2), name, (lo, hi), name2,
-                np.linspace(lo2, hi2, fold_slices), cycle_folds[0], config=config)
+                base, name, (lo, hi), name2, (lo2, hi2), start, config=config,
+                sensitivities=tuple(q for q in fold_names if q != name2),
+                max_points=fold_points, log=log)
         timings["map_s"] = time.perf_counter() - t
         out["map"] = {"param2": {"name": name2, "lo": lo2, "hi": hi2},
                       "hopf_curves": curves, "trim_stability": stab,
                       "fold_of_cycles": folds_curve}
+        if folds_curve is not None:
+            timings["fold_curve_s"] = time.perf_counter() - t_fold
         log(f"map in ({name}, {name2}): {len(curves)} Hopf curves"
-            + (f", fold of cycles at {len(folds_curve['points'])} values of {name2}"
+            + (f", fold-of-cycles curve of {len(folds_curve['points'])} points"
                if folds_curve else "") + f" ({timings['map_s']:.1f} s)")
+    for c in out["cycles"]:
+        c["folds"] = [{k: f[k] for k in FOLD_KEYS if k in f} for f in c["folds"]]
     return out
+
+
+#: Keys of a located fold of cycles that the results carry (the rest is the Newton's own).
+FOLD_KEYS = ("value", "period_s", "amplitude_deg", "x0", "floquet_multipliers",
+             "fold_residual", "shooting_residual", "iterations", "sensitivities")
+
+
+def located_fold(system, name: str, fold: dict, others=(), *, config=None, log=print) -> dict:
+    """A fold of cycles of :func:`paradyn_jax.stability.continue_cycles` located exactly
+    (:func:`paradyn_jax.stability.cycle_folds.locate_cycle_fold` from its secant estimate),
+    with ``sensitivities``: ``{q: d value*/d q}`` for each name of ``others`` (the implicit
+    function theorem). The estimate is kept, with ``fold_residual`` None, where Newton
+    fails.
+
+    Returns:
+        dict: the keys :data:`FOLD_KEYS`, and ``w_dot_dp``, ``left_null_vector``,
+        ``shooting_jacobian`` and ``shooting_dp`` (what continuing the fold needs).
+    """
+    from ..stability import cycle_folds
+    from ..stability.periodic import SHOOTING
+
+    config = SHOOTING if config is None else config
+    try:
+        f = cycle_folds.locate_cycle_fold(system, name, fold, config=config)
+    except ParadynError as e:
+        log(f"  fold of cycles near {name} = {fold['value']:.6f}: not located exactly ({e})")
+        return dict(fold, fold_residual=None, sensitivities={})
+    f["sensitivities"] = cycle_folds.fold_sensitivities(system, f, others, config=config)
+    log(f"  fold of cycles at {name} = {f['value']:.6f} (fold condition |g| "
+        f"{f['fold_residual']:.1e}): "
+        + ", ".join(f"d/d{q} {d:+.4g}" for q, d in f["sensitivities"].items()))
+    return f
+
+
+def release_cycles(system, name: str, lo: float, hi: float, at_value: float, *,
+                   theta0_deg: float = 30.0, cycle_points: int = 60, config=None,
+                   log=print) -> dict:
+    """The planar cycle branch through the cycle that the ``theta0_deg`` release
+    (docs/model.md section 9) settles on at ``name = at_value``, followed both ways
+    (:func:`paradyn_jax.stability.continue_cycles`).
+
+    Returns:
+        ``(entry, orbit)``: the ``cycles`` entry (``from_release``: ``at_value``,
+        ``theta0_deg``, ``points`` in increasing arclength through the start, ``folds``:
+        the secant estimates) and the :class:`paradyn_jax.stability.PeriodicOrbit` at the
+        start.
+    """
+    from ..stability import periodic
+    from ..stability.points import with_value
+
+    config = periodic.SHOOTING if config is None else config
+    at = with_value(system, name, at_value)
+    orbit = periodic.periodic_orbit(at, theta0_deg=theta0_deg, config=config)
+    points, folds = [], []
+    for direction in (-1, 1):
+        br = periodic.continue_cycles(at, name, lo, hi, orbit, direction=direction,
+                                      config=config, max_points=cycle_points)
+        # Downwards reversed so that the list runs through the start in increasing order.
+        points = br["points"][::-1] if direction < 0 else points + br["points"][1:]
+        folds += br["folds"]
+    log(f"  cycles from the {theta0_deg:g} deg release at {name} = {at_value:g} "
+        f"(period {orbit.period_s:.4f} s, amplitude {orbit.amplitude_deg:.3f} deg): "
+        f"{len(points)} orbits, folds near "
+        + (", ".join(f"{f['value']:.6f} (amplitude {f['amplitude_deg']:.2f} deg)"
+                     for f in folds) or "none"))
+    return {"from_release": at_value, "theta0_deg": theta0_deg, "points": points,
+            "folds": folds}, orbit
 
 
 def plot(result: dict, path: str) -> None:
@@ -353,7 +436,9 @@ def run_bifurcation(args) -> int:
         raise CommandError(f"--grid: must be >= 2, got {args.grid}")
     if args.cycle_points < 2:
         raise CommandError(f"--cycle-points: must be >= 2, got {args.cycle_points}")
-    if args.fold_slices < 0:
+    if args.fold_points < 0:
+        raise CommandError(f"--fold-points: must be >= 0, got {args.fold_points}")
+    if args.fold_slices is not None and args.fold_slices < 0:
         raise CommandError(f"--fold-slices: must be >= 0, got {args.fold_slices}")
     config = solver_config(args)
     if args.plot:
@@ -372,7 +457,8 @@ def run_bifurcation(args) -> int:
     result = bifurcation(system, *first, second=second, cycles=not args.no_cycles,
                          release_cycle=None if args.no_cycles else args.release_cycle,
                          theta0_deg=args.theta0, cycle_points=args.cycle_points,
-                         grid=args.grid, fold_slices=args.fold_slices, config=config)
+                         grid=args.grid, fold_points=args.fold_points,
+                         fold_slices=args.fold_slices, config=config)
     result["config"] = pj.to_config(system)
     if args.json:
         write_json(args.json, plain(result))

@@ -383,9 +383,11 @@ def _bifurcation_diagram(system, log=None) -> dict:
     :func:`paradyn_jax.cli.bifurcation.bifurcation` (``plot`` and ``plain`` read it).
 
     The branch, its Hopf points and folds come from ``bifurcation(..., cycles=False)``; the
-    one cycle branch is then the release's, followed both ways from the orbit shot at
-    ``release_cycle`` (``cycles=True`` would also follow the branches born at the Hopf
-    points, the slow part, and ``cycles=False`` alone leaves out the release's branch).
+    one cycle branch is then the release's
+    (:func:`paradyn_jax.cli.bifurcation.release_cycles`, both ways from the orbit shot at
+    ``release_cycle``), with its folds of cycles located exactly
+    (:func:`paradyn_jax.cli.bifurcation.located_fold`; ``cycles=True`` would also follow
+    the branches born at the Hopf points, the slow part).
 
     Args:
         system: the :class:`paradyn_jax.System` (the baseline).
@@ -398,33 +400,22 @@ def _bifurcation_diagram(system, log=None) -> dict:
     """
     import paradyn_jax as pj
 
-    from .. import stability as st
-    from .bifurcation import bifurcation
+    from .bifurcation import FOLD_KEYS, bifurcation, located_fold, release_cycles
 
     b = BIFURCATION
     log = log or (lambda line: print("      " + line.strip(), flush=True))
     name, lo, hi = b["name"], b["lo"], b["hi"]
     result = bifurcation(system, name, lo, hi, cycles=False, log=log)
     t = time.perf_counter()
-    at = pj.replace(system, **{name: b["release_cycle"]})
-    orbit = st.periodic_orbit(at, theta0_deg=b["theta0_deg"])
-    points, folds = [], []
-    for direction in (-1, 1):
-        branch = st.continue_cycles(at, name, lo, hi, orbit, direction=direction,
-                                    max_points=b["cycle_points"])
-        # Downwards reversed so that the list runs through the start in increasing order.
-        points = branch["points"][::-1] if direction < 0 else points + branch["points"][1:]
-        folds += branch["folds"]
-    result["cycles"].append({"from_release": b["release_cycle"],
-                             "theta0_deg": b["theta0_deg"], "points": points,
-                             "folds": folds})
+    entry, _orbit = release_cycles(system, name, lo, hi, b["release_cycle"],
+                                   theta0_deg=b["theta0_deg"], cycle_points=b["cycle_points"],
+                                   log=log)
+    entry["folds"] = [{k: v for k, v in located_fold(system, name, f, log=log).items()
+                       if k in FOLD_KEYS} for f in entry["folds"]]
+    result["cycles"].append(entry)
     result["timings"]["cycles_s"] = time.perf_counter() - t
     result["config"] = pj.to_config(system)
-    log(f"cycles of the {b['theta0_deg']:g} deg release at {name} {b['release_cycle']:g} "
-        f"(period {orbit.period_s:.4f} s, amplitude {orbit.amplitude_deg:.3f} deg): "
-        f"{len(points)} orbits, folds at "
-        + (", ".join(f"{f['value']:.4f}" for f in folds) or "none")
-        + f" ({result['timings']['cycles_s']:.1f} s)")
+    log(f"cycles of the release: {result['timings']['cycles_s']:.1f} s")
     return result
 
 

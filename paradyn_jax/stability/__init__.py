@@ -21,6 +21,9 @@ step of the study:
   exact derivatives (:func:`hopf_gradient`);
 - :mod:`.periodic`: limit cycles by shooting with their Floquet multipliers
   (:func:`periodic_orbit`), cycle branches and their folds (:func:`continue_cycles`);
+- :mod:`.cycle_folds`: folds of cycles located exactly (:func:`locate_cycle_fold`), their
+  derivatives by the implicit function theorem (:func:`fold_sensitivity`) and the curve of
+  them in two values (:func:`trace_fold_of_cycles`);
 - :mod:`.boundaries`: Hopf curves and the fold-of-cycles curve in two values
   (:func:`hopf_curves`, :func:`fold_of_cycles_curve`) over the trim's linear stability
   (:func:`trim_stability_grid`).
@@ -60,6 +63,10 @@ from .periodic import continue_cycles as continue_cycles
 from .periodic import cycle_from_hopf as cycle_from_hopf
 from .periodic import periodic_orbit as periodic_orbit
 from .boundaries import fold_of_cycles_curve as fold_of_cycles_curve
+from .cycle_folds import fold_sensitivities as fold_sensitivities
+from .cycle_folds import fold_sensitivity as fold_sensitivity
+from .cycle_folds import locate_cycle_fold as locate_cycle_fold
+from .cycle_folds import trace_fold_of_cycles as trace_fold_of_cycles
 from .boundaries import hopf_curves as hopf_curves
 from .boundaries import trace_hopf_curve as trace_hopf_curve
 from .boundaries import trim_stability_grid as trim_stability_grid
@@ -89,4 +96,6 @@ __all__ = [
     # periodic orbits and two-parameter boundaries
     "PeriodicOrbit", "periodic_orbit", "continue_cycles", "cycle_from_hopf", "hopf_curves",
     "trace_hopf_curve", "fold_of_cycles_curve", "trim_stability_grid",
+    # folds of cycles
+    "locate_cycle_fold", "fold_sensitivity", "fold_sensitivities", "trace_fold_of_cycles",
 ]

@@ -12,15 +12,16 @@ at the Hopf points of a one-parameter branch in ``p1`` and is followed both ways
 leaves the box.
 
 **Fold of cycles.** The fold of a planar cycle branch in ``p1`` (:func:`.periodic.continue_cycles`)
-is tracked across ``p2``: at each new ``p2`` the previous fold's orbit is corrected onto the
-branch and a short continuation either way finds the turning point again (the secant method
-on the branch tangent, :mod:`.periodic`). Between the fold of cycles and a subcritical Hopf
-point a stable trim and a stable cycle coexist: which one a release reaches depends on the
-release angle.
+is traced by continuation in ``(p1, p2)`` (:mod:`.cycle_folds`): each point is located
+exactly by Newton on the shooting equations and the bordered singularity condition of the
+shooting Jacobian, and the tangent ``dp1*/dp2`` comes from the implicit function theorem.
+Between the fold of cycles and a subcritical Hopf point a stable trim and a stable cycle
+coexist: which one a release reaches depends on the release angle.
 
 **Derivatives.** :func:`paradyn_jax.stability.hopf_gradient` gives ``dp1*/dq`` of a Hopf
 point for any other value ``q`` by the implicit function theorem (``q = p2`` gives the slope
-of the Hopf curve).
+of the Hopf curve); :func:`paradyn_jax.stability.fold_sensitivity` gives it for a fold of
+cycles.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ import numpy as np
 from ..errors import ParadynError
 from ..system import System, value
 from .continuation import block_eigenvalues
-from .points import check_name, point, with_value
 from .hopf import _block_eig, hopf_points
+from .points import check_name, point, with_value
 
 
 def _trim2(system, x0, names, values, tol=1e-10, max_iter=30):
@@ -171,45 +172,39 @@ def trim_stability_grid(system: System, name1: str, values1, name2: str, values2
 
 
 def fold_of_cycles_curve(system: System, name1: str, range1: tuple, name2: str, values2,
-                         fold: dict, *, config=None) -> dict:
-    """The fold of planar cycles in ``name1`` tracked over the values ``values2`` of
-    ``name2``, from a fold found on ``system`` (``fold``: an entry of the ``folds`` of
-    :func:`paradyn_jax.stability.continue_cycles`, at ``name2`` = its value in ``system``).
+                         fold: dict, *, config=None, sensitivities=(), ds: float = 0.06,
+                         ds_max: float = 0.15, max_points: int = 40, log=None) -> dict:
+    """The fold of planar cycles in ``name1`` traced by continuation in ``(name1, name2)``
+    (:func:`paradyn_jax.stability.cycle_folds.trace_fold_of_cycles`: predictor along the
+    tangent ``d name1*/d name2`` of the implicit function theorem, corrector the exact fold
+    Newton), from a fold found on ``system``.
+
+    Args:
+        system: the :class:`paradyn_jax.System`, with ``name2`` at the start's value.
+        name1, range1: the value the branch folds in and its range.
+        name2, values2: the second value and its range ``(lo2, hi2)`` (any values: their
+            smallest and largest are the range).
+        fold: a fold of cycles in ``name1`` on ``system``: an entry of the ``folds`` of
+            :func:`paradyn_jax.stability.continue_cycles` (located exactly first), or of
+            :func:`paradyn_jax.stability.cycle_folds.locate_cycle_fold`.
+        config: the shooting's integration settings (default
+            :data:`paradyn_jax.stability.periodic.SHOOTING`).
+        sensitivities: other names ``q`` whose ``d name1*/d q`` is given at every point.
+        ds, ds_max, max_points: the first and the largest step along the curve in the box
+            scaled to the unit square, and the most points each way.
+        log: where a line per point goes (None: nowhere).
 
     Returns:
-        ``{"names", "points": (N, 2), "period_s": (N,), "amplitude_deg": (N,)}``; slices
-        where the fold is lost are left out.
+        ``{"names", "points": (N, 2), "period_s": (N,), "amplitude_deg": (N,), "slope": (N,)
+        (d name1*/d name2), "fold_residual": (N,), "x0": (N, 8), "sensitivities":
+        {q: (N,)}}``, ordered along the curve with ``name2`` increasing.
     """
-    from .periodic import SHOOTING, continue_cycles
+    from .cycle_folds import trace_fold_of_cycles
+    from .periodic import SHOOTING
 
     config = SHOOTING if config is None else config
-    pts, periods, amps = [], [], []
     v2 = np.asarray(values2, dtype=float)
-    p2_0 = float(value(system, name2))
-    # Up from the start's value, then down from it again: each fold starts the next.
-    for side in (np.sort(v2[v2 >= p2_0]), np.sort(v2[v2 < p2_0])[::-1]):
-        current = fold
-        for b in side:
-            s = with_value(with_value(system, name2, float(b)), name1, current["value"])
-            found = None
-            for direction in (1, -1):
-                try:
-                    br = continue_cycles(s, name1, *range1,
-                                         (current["x0"], current["period_s"]),
-                                         direction=direction, ds=0.02, ds_max=0.04,
-                                         max_points=8, config=config)
-                except ParadynError:
-                    continue
-                if br["folds"]:
-                    found = br["folds"][0]
-                    break
-            if found is None:
-                break
-            pts.append((found["value"], float(b)))
-            periods.append(found["period_s"])
-            amps.append(found["amplitude_deg"])
-            current = found
-    order2 = np.argsort([p[1] for p in pts]) if pts else []
-    return {"names": (name1, name2), "points": np.array(pts)[order2] if pts else np.zeros((0, 2)),
-            "period_s": np.array(periods)[order2] if pts else np.zeros(0),
-            "amplitude_deg": np.array(amps)[order2] if pts else np.zeros(0)}
+    box = (tuple(float(v) for v in range1), (float(np.min(v2)), float(np.max(v2))))
+    return trace_fold_of_cycles(system, (name1, name2), box, fold, ds=ds, ds_max=ds_max,
+                                max_points=max_points, sensitivities=tuple(sensitivities),
+                                config=config, log=log)
