@@ -109,3 +109,16 @@ def test_cli_refuses_a_negative_fold_points(flat_circular_config, capsys):
                "mu11=0:0.5", "--fold-points", "-1"])
     err = capsys.readouterr().err
     assert rc == 2 and "--fold-points" in err and len(err.strip().splitlines()) == 1
+
+
+def test_diagram_lines_meet_where_stability_changes():
+    from paradyn_jax.cli.bifurcation import _split_at_changes
+
+    x = np.array([0.0, 0.1, 0.2, 0.3])
+    flags = np.array([True, True, False, False])
+    xs, ys, fs = _split_at_changes(x, np.zeros(4), flags, lambda i: (0.1234, 0.0))
+    solid = xs[fs & np.isfinite(ys)]
+    dashed = xs[~fs & np.isfinite(ys)]
+    # the stable line ends and the unstable one starts exactly at the joint (a Hopf point)
+    assert solid.max() == dashed.min() == 0.1234
+    assert list(xs[fs]) == [0.0, 0.1, 0.1234] and list(xs[~fs]) == [0.1234, 0.2, 0.3]

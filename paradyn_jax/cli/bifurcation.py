@@ -325,19 +325,36 @@ def plot(result: dict, path: str) -> None:
     br = result["branch"]
     P = np.asarray(br["values"])
     stable = np.asarray(br["stable_longitudinal"], dtype=bool)
+    crossings = [h["value"] for h in result["hopf_points"] if h["plane"] == "longitudinal"] \
+        + [f["value"] for f in result["folds"]]
+
+    def trim_joint(i):
+        # Stability is lost at the Hopf point (or fold) between the two branch points.
+        inside = [v for v in crossings if min(P[i], P[i + 1]) <= v <= max(P[i], P[i + 1])]
+        return (inside[0] if inside else 0.5 * (P[i] + P[i + 1])), 0.0
+
+    xs, ys, fs = _split_at_changes(P, np.zeros_like(P), stable, trim_joint)
     for flag, style, label in ((True, "-", "trim, stable in the plane"),
                                (False, "--", "trim, unstable in the plane")):
-        y = np.where(stable == flag, 0.0, np.nan)
-        ax.plot(P, y, style, color="k", lw=2, label=label)
+        ax.plot(xs, np.where(fs == flag, ys, np.nan), style, color="k", lw=2, label=label)
     for c in result["cycles"]:
         pts = c["points"]
         v = np.array([q["value"] for q in pts])
         a = np.array([q["amplitude_deg"] for q in pts])
-        s = np.array([q["stable"] for q in pts])
+        s = np.array([q["stable"] for q in pts], dtype=bool)
+
+        def cycle_joint(i, v=v, a=a, folds=c["folds"]):
+            # A cycle branch changes stability at its fold: join the two parts there.
+            lo_a, hi_a = min(a[i], a[i + 1]), max(a[i], a[i + 1])
+            inside = [f for f in folds if lo_a <= f["amplitude_deg"] <= hi_a]
+            if inside:
+                return inside[0]["value"], inside[0]["amplitude_deg"]
+            return 0.5 * (v[i] + v[i + 1]), 0.5 * (a[i] + a[i + 1])
+
+        xs, ys, fs = _split_at_changes(v, a, s, cycle_joint)
         for flag, style, label in ((True, "-", "cycle, stable"), (False, "--", "cycle, unstable")):
-            m = np.where(s == flag, a, np.nan)
-            # join the two styles where they meet
-            ax.plot(v, m, style, color="C0", lw=1.8, label=label)
+            ax.plot(xs, np.where(fs == flag, ys, np.nan), style, color="C0", lw=1.8,
+                    label=label)
         for f in c["folds"]:
             ax.plot(f["value"], f["amplitude_deg"], "v", color="C3", ms=9)
             ax.annotate(f"fold of cycles\n{f['value']:.4f}", (f["value"], f["amplitude_deg"]),
@@ -398,6 +415,24 @@ def plot(result: dict, path: str) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=ext, dpi=120)
     plt.close(fig)
+
+
+def _split_at_changes(x, y, flags, joint):
+    """The line ``(x, y)`` with a joint point inserted wherever ``flags`` changes between
+    ``i`` and ``i + 1`` (``joint(i) -> (xj, yj)``), once at the end of the old run and once
+    at the start of the new: ``(xs, ys, fs)``, so that each style's line
+    (``np.where(fs == flag, ys, nan)``) reaches the joint."""
+    xs, ys, fs = [], [], []
+    for i in range(len(x)):
+        xs.append(x[i])
+        ys.append(y[i])
+        fs.append(bool(flags[i]))
+        if i + 1 < len(x) and bool(flags[i + 1]) != bool(flags[i]):
+            xj, yj = joint(i)
+            xs += [xj, xj]
+            ys += [yj, yj]
+            fs += [bool(flags[i]), bool(flags[i + 1])]
+    return np.array(xs, dtype=float), np.array(ys, dtype=float), np.array(fs, dtype=bool)
 
 
 def _region_labels(lon, lat) -> dict:
