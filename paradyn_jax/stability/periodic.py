@@ -18,13 +18,24 @@ same monodromy.
 
 **Shooting.** Unknowns ``(x0, T)``; equations ``phi_T(x0) - x0 = 0`` and the phase
 condition ``q(x0) = 0`` (the start is a turning point of ``theta``). Newton's Jacobian
-``[M - I, f(phi_T(x0)); e_q^T, 0]`` holds the monodromy ``M = d phi_T / d x0`` by forward-mode
-autodiff through the diffrax solve (``diffrax.ForwardMode``), so its eigenvalues, the
-**Floquet multipliers**, come with the orbit; one of them is the trivial 1 of the flow
-direction. With ``segments = m > 1`` the period is split into ``m`` arcs shot together
-(multiple shooting), for cycles whose single-shooting Jacobian is ill-conditioned. The
-three-dimensional system has further neutral directions (the spin ``r`` is conserved and the
-body may be turned about its axis of symmetry), so its Newton step is the least-squares one.
+``[M - I, f(phi_T(x0)); e_q^T, 0]`` holds the monodromy ``M = d phi_T / d x0`` from the
+first variational equations integrated with the orbit (:func:`_flow`), so its eigenvalues,
+the **Floquet multipliers**, come with the orbit; one of them is the trivial 1 of the flow
+direction. The three-dimensional system has further neutral directions (the spin ``r`` is
+conserved and the body may be turned about its axis of symmetry), so its Newton step is the
+least-squares one.
+
+**Multiple shooting** (``segments = m > 1``): the period is split into ``m`` arcs of
+``T / m`` from ``x_0 ... x_{m-1}``, shot together: unknowns ``(x_0[S], ..., x_{m-1}[S], T)``,
+equations ``phi_{T/m}(x_i) - x_{i+1} = 0`` (``x_m = x_0``) and ``q(x_0) = 0``. Each arc is
+one call of the same compiled flow program (the same shapes for every ``m``), the
+Jacobian is block-cyclic with the arcs' ``M_i``, ``-I`` and ``f_i / m``, and the monodromy
+is the product ``M_{m-1} ... M_0``, whose eigenvalues are the Floquet multipliers. A single
+shooting Jacobian holds the whole period's growth ``|mu_max|``, each arc only about
+``|mu_max|^(1/m)``: for a strongly unstable or long cycle Newton's linearisation stays
+accurate. ``segments="auto"`` (:func:`choose_segments`) keeps one arc while
+``cond [M - I, f; e_q^T, 0] <= 1e6`` and ``|mu_max| <= 10``, else takes
+``ceil(log |mu_max| / log 10)`` arcs (2 to 8).
 
 **Branches.** :func:`continue_cycles` follows ``(x0, T, p)`` by pseudo-arclength with the
 derivative in ``p`` from the same autodiff pass; a **fold of cycles** (where the branch turns
@@ -50,6 +61,7 @@ from ..eom import prepare_system, vector_field
 from ..errors import ParadynError, SolveError
 from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
+from ..runge_kutta import control_step, end_clip_floor, explicit_tableau, first_step
 from ..solver_config import TRAJECTORY, SolverConfig
 from ..system import System, value
 from .points import check_name, value_index, with_value
@@ -94,46 +106,121 @@ def full_state(x: Array) -> Array:
 
 
 # ------------------------------------------------------------------- flow program ----
-def _variational_field(t, state, args):
-    """The reduced field with its first variational equations: ``state = (x, Phi)``,
-    ``Phi = d x / d (x0, p)`` (8, 9); ``Phi_dot = [f_x Phi_x, f_x Phi_p + f_p]``. The
-    coefficient tables' interpolant ``aero`` is built once per solve (no scalar name
-    addresses the tables)."""
-    del t
-    x, Phi = state
-    flat, unravel, idx, p, aero = args
+def _stage_matrix(tableau) -> np.ndarray:
+    """``A`` (s, s) with ``Y_i = y + h sum_j A[i, j] f_j`` of an explicit FSAL tableau; its
+    last row is ``b`` (the last stage is the solution)."""
+    rows = [np.asarray(a, dtype=np.float64) for a in tableau.a_lower]
+    A = np.zeros((len(rows) + 1, len(rows) + 1))
+    for i, a in enumerate(rows):
+        A[i + 1, :a.shape[0]] = a
+    return A
+
+
+def _variational_rhs(Y: Array, flat: Array, unravel, idx, p: Array, aero) -> Array:
+    """The reduced field with its first variational equations on the flat state
+    ``Y = (x, vec Phi)`` (8 + 72,), ``Phi = d x / d (x0, p)`` (8, 9):
+    ``Phi_dot = [f_x Phi_x, f_x Phi_p + f_p]``, one forward-mode pass over the nine tangent
+    columns (the primal field comes with it). The coefficient tables' interpolant ``aero``
+    is built once per solve (no scalar name addresses the tables)."""
+    x, Phi = Y[:8], Y[8:].reshape(8, 9)
 
     def f(x, p):
         s = prepare_system(unravel(flat.at[idx].set(p.astype(flat.dtype))), aero)
         return reduced_field(0.0, x, s)
 
-    fx, fp = jax.jacfwd(f, argnums=(0, 1))(x, p)
-    Phi_dot = fx @ Phi
-    Phi_dot = Phi_dot.at[:, -1].add(fp)
-    return f(x, p), Phi_dot
+    dp = jnp.zeros((9,), x.dtype).at[8].set(1.0)   # only the last column moves p
+    f0, cols = jax.vmap(lambda dx, dq: jax.jvp(f, (x, p), (dx, dq)),
+                        in_axes=(1, 0), out_axes=(None, 1))(Phi, dp)
+    return jnp.concatenate([f0, cols.ravel()])
 
 
 @eqx.filter_jit
-def _flow(x0, T, pv, idx, system, config):
+def _flow(x0, T, pv, idx, system, config, max_steps):
     """The reduced flow over ``[0, T]`` from ``x0`` with the flattened system entry ``idx``
     set to ``pv``, with its variational equations: the end state, the monodromy
-    ``d x(T) / d x0``, ``d x(T) / d p``, the field at the end, the orbit saved at
-    :data:`ORBIT_SAMPLES` times and whether the solve succeeded. The step-size control sees
-    ``Phi`` too, so the monodromy is as accurate as the orbit."""
+    ``d x(T) / d x0``, ``d x(T) / d p``, the field at the end, the orbit at
+    :data:`ORBIT_SAMPLES` equally spaced times and whether the solve succeeded.
+
+    The adaptive loop is diffrax's step for step (the solver's Butcher tableau, the
+    ``PIDController`` of ``config`` through :func:`paradyn_jax.runge_kutta.control_step`,
+    the same first step) with the stages in one inner loop, so the variational field
+    appears once in the program (diffrax's ``diffeqsolve`` traces it three times: a third of
+    the compile time). The step-size control sees ``Phi`` too, so the monodromy is as
+    accurate as the orbit; the samples come from the solver's dense interpolation of ``x``
+    alone (``Phi`` is kept at the end only). ``config`` comes from :func:`_program_config`
+    (tolerances as arrays) and ``max_steps`` as an array, so one program serves every
+    tolerance: the settling at :data:`paradyn_jax.solver_config.TRAJECTORY`'s and the
+    shooting at :data:`SHOOTING`'s."""
     flat, unravel = ravel_pytree(system)
-    ts = jnp.linspace(0.0, 1.0, ORBIT_SAMPLES, dtype=x0.dtype) * T
-    Phi0 = jnp.concatenate([jnp.eye(8, dtype=x0.dtype), jnp.zeros((8, 1), x0.dtype)], axis=1)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_variational_field), config.solver, t0=0.0, t1=T, dt0=config.dt0,
-        y0=(x0, Phi0), args=(flat, unravel, idx, pv, system_aero_pieces(system)),
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=config.stepsize_controller, max_steps=config.max_steps,
-        throw=False)
-    xs, Phis = sol.ys
-    end = xs[-1]
-    s = unravel(flat.at[idx].set(pv.astype(flat.dtype)))
-    return (end, Phis[-1][:, :8], Phis[-1][:, 8], reduced_field(0.0, end, s), xs,
-            sol.result == diffrax.RESULTS.successful)
+    args = (flat, unravel, idx, pv, system_aero_pieces(system))
+    solver, controller = config.solver, config.stepsize_controller
+    tableau = explicit_tableau(solver)
+    A = jnp.asarray(_stage_matrix(tableau), x0.dtype)           # (s, s), last row b (SSAL)
+    b_err = jnp.asarray(np.asarray(tableau.b_error, float), x0.dtype)
+    s = A.shape[0]
+
+    def rhs(Y):
+        return _variational_rhs(Y, *args)
+
+    term = diffrax.ODETerm(lambda t, Y, a: rhs(Y))
+    dtype = x0.dtype
+    T = jnp.asarray(T, dtype)
+    t0 = jnp.zeros((), dtype)
+    Phi0 = jnp.concatenate([jnp.eye(8, dtype=dtype), jnp.zeros((8, 1), dtype)], axis=1)
+    Y0 = jnp.concatenate([x0, Phi0.ravel()])
+    error_order = solver.error_order(term)
+    tnext, cstate = controller.init(term, t0, T, Y0, first_step(config.dt0), None,
+                                    solver.func, error_order)
+    floor = end_clip_floor(T)
+    ts = jnp.linspace(0.0, 1.0, ORBIT_SAMPLES, dtype=dtype) * T
+
+    def stages(Y, K, h, first):
+        """All stage derivatives of one step; ``K[0]`` (the FSAL derivative) is computed
+        by the same call on the first step only."""
+        def stage(i, K):
+            return K.at[i].set(rhs(Y + h * (A[i] @ K)))
+        return jax.lax.fori_loop(jnp.where(first, 0, 1), s, stage, K)
+
+    def cond(c):
+        return ((c["t"] < T) & (c["n"] < max_steps)
+                & (c["result"] == diffrax.RESULTS.successful))
+
+    def body(c):
+        t, tn, Y = c["t"], c["tnext"], c["Y"]
+        h = tn - t
+        K = stages(Y, c["K"], h, c["n"] == 0)
+        Y1 = Y + h * (A[-1] @ K)
+        err = h * (b_err @ K)
+        keep, t_new, tn_new, cstate, cres = control_step(
+            controller, error_order, None, t, tn, Y, Y1, err, c["cstate"], T, floor)
+        interp = solver.interpolation_cls(t0=t, t1=tn, y0=Y[:8], y1=Y1[:8], k=h * K[:, :8])
+
+        def save_cond(sc):
+            i, _ = sc
+            return keep & (i < ORBIT_SAMPLES) & (ts[jnp.minimum(i, ORBIT_SAMPLES - 1)] <= tn)
+
+        def save_body(sc):
+            i, xs = sc
+            return i + 1, xs.at[i].set(interp.evaluate(ts[i]))
+
+        i, xs = jax.lax.while_loop(save_cond, save_body, (c["i"], c["xs"]))
+        # Keep K[0] as the next step's FSAL derivative: the last stage's if kept.
+        K_next = jnp.where(keep, K.at[0].set(K[-1]), K)
+        return {"t": t_new, "tnext": tn_new, "Y": jnp.where(keep, Y1, Y), "K": K_next,
+                "cstate": cstate, "i": i, "xs": xs, "n": c["n"] + 1,
+                "result": diffrax.RESULTS.where(c["result"] == diffrax.RESULTS.successful,
+                                                cres, c["result"])}
+
+    carry = {"t": t0, "tnext": jnp.minimum(tnext, T), "Y": Y0,
+             "K": jnp.zeros((s, Y0.shape[0]), dtype), "cstate": cstate,
+             "i": jnp.zeros((), jnp.int32), "xs": jnp.full((ORBIT_SAMPLES, 8), jnp.nan, dtype),
+             "n": jnp.zeros((), jnp.int32), "result": diffrax.RESULTS.successful}
+    c = jax.lax.while_loop(cond, body, carry)
+    Y = c["Y"]
+    Phi = Y[8:].reshape(8, 9)
+    ok = ((c["t"] >= T) & (c["result"] == diffrax.RESULTS.successful)
+          & jnp.all(jnp.isfinite(Y)) & (c["i"] == ORBIT_SAMPLES))
+    return Y[:8], Phi[:, :8], Phi[:, 8], c["K"][0, :8], c["xs"], ok
 
 
 class _Flow(NamedTuple):
@@ -145,11 +232,29 @@ class _Flow(NamedTuple):
     ok: bool
 
 
+#: ``max_steps`` of the configuration the flow program is compiled with (the true count is
+#: an argument).
+_PROGRAM_MAX_STEPS = 1
+
+
+def _program_config(config: SolverConfig, dtype) -> SolverConfig:
+    """``config`` with the controller's ``rtol`` and ``atol`` as arrays and ``max_steps``
+    fixed, so that its static part (the compile key) is the same for every tolerance."""
+    config = config.replace(max_steps=_PROGRAM_MAX_STEPS)
+    ctl = config.stepsize_controller
+    return eqx.tree_at(lambda c: (c.stepsize_controller.rtol, c.stepsize_controller.atol),
+                       config, (jnp.asarray(ctl.rtol, dtype), jnp.asarray(ctl.atol, dtype)))
+
+
 def _flow_np(system, x0, T, name, p, config) -> _Flow:
+    """One call of the flow program (:func:`_flow`) with NumPy in and out: the reduced flow
+    over ``T`` (s) from ``x0`` (8,) with the value ``name`` set to ``p``."""
     dtype = jnp.result_type(system.D0, float)
     idx = jnp.asarray(value_index(system, name))
     end, J_x, J_p, f_end, ys, ok = _flow(jnp.asarray(x0, dtype), jnp.asarray(T, dtype),
-                                         jnp.asarray(p, dtype), idx, system, config)
+                                         jnp.asarray(p, dtype), idx, system,
+                                         _program_config(config, dtype),
+                                         jnp.asarray(config.max_steps, jnp.int32))
     return _Flow(*(np.asarray(a, dtype=float) for a in (end, J_x, J_p, f_end, ys)), bool(ok))
 
 
@@ -181,6 +286,7 @@ class PeriodicOrbit(NamedTuple):
         flow_direction: (8,) the reduced field at the end of the period (at ``x0`` on a
             converged orbit: the eigenvector of the trivial multiplier).
         parameter: ``(name, value)`` of the branch the orbit lies on, or None.
+        segments: the arcs of the (multiple) shooting it was converged with (1: single).
     """
 
     period_s: float
@@ -199,6 +305,7 @@ class PeriodicOrbit(NamedTuple):
     iterations: int
     flow_direction: np.ndarray
     parameter: tuple | None = None
+    segments: int = 1
 
 
 #: A multiplier this close to 1 is counted as trivial (a symmetry or a conserved quantity).
@@ -220,8 +327,16 @@ def _amplitude_deg(xs: np.ndarray) -> float:
     return 0.5 * float(np.max(theta) - np.min(theta))
 
 
+def _full_state_np(x) -> np.ndarray:
+    """:func:`full_state` in NumPy (no eager JAX operations on the host path)."""
+    x = np.asarray(x, dtype=float)
+    ct, st = np.cos(x[6] / 2), np.sin(x[6] / 2)
+    cf, sf = np.cos(x[7] / 2), np.sin(x[7] / 2)
+    return np.concatenate([x[:6], [ct * cf, ct * sf, st * cf, -st * sf], np.zeros(3)])
+
+
 def _make_orbit(x0, T, fl: _Flow, planar: bool, residual: float, iterations: int,
-                parameter=None) -> PeriodicOrbit:
+                parameter=None, segments: int = 1) -> PeriodicOrbit:
     M = fl.M
     if planar:
         P, L = np.array(PLANAR), np.array(LATERAL_REDUCED)
@@ -235,12 +350,12 @@ def _make_orbit(x0, T, fl: _Flow, planar: bool, residual: float, iterations: int
         stable = stable_3d = bool(np.all(np.abs(_nontrivial(mult, 1)) < 1.0))
     order = np.argsort(-np.abs(mult))
     return PeriodicOrbit(
-        period_s=float(T), amplitude_deg=_amplitude_deg(fl.ys), y0=np.asarray(full_state(x0)),
+        period_s=float(T), amplitude_deg=_amplitude_deg(fl.ys), y0=_full_state_np(x0),
         x0=np.asarray(x0, dtype=float), floquet_multipliers=mult[order],
         lateral_multipliers=lat, stable=stable, stable_3d=stable_3d, planar=planar,
         ts=np.linspace(0.0, T, ORBIT_SAMPLES), xs=fl.ys, monodromy=M,
         residual=float(residual), iterations=int(iterations), flow_direction=fl.f_end,
-        parameter=parameter)
+        parameter=parameter, segments=int(segments))
 
 
 # ---------------------------------------------------------------------- shooting ----
@@ -257,10 +372,138 @@ def _shoot_system(x0, T, fl: _Flow, planar: bool):
     return R, J, S
 
 
+def _multi_shoot_system(xs: np.ndarray, T: float, flows: list, planar: bool):
+    """Residual and Jacobian of the multiple-shooting equations in the unknowns
+    ``(x_0[S], ..., x_{m-1}[S], T)``: arc ``i`` runs from ``x_i`` over ``T / m``, and
+
+        phi_{T/m}(x_i) - x_{i+1} = 0   (i < m - 1),   phi_{T/m}(x_{m-1}) - x_0 = 0,
+        q(x_0) = 0.
+
+    The block of arc ``i`` is ``M_i`` at ``x_i``, ``-I`` at the next start and
+    ``f(phi(x_i)) / m`` in ``T``: a block-cyclic matrix whose blocks grow like one arc's
+    ``|M_i|``, not the whole period's."""
+    S = np.array(PLANAR if planar else range(8))
+    n, m = len(S), len(flows)
+    R = np.zeros(m * n + 1)
+    J = np.zeros((m * n + 1, m * n + 1))
+    for i, fl in enumerate(flows):
+        k = (i + 1) % m
+        rows = slice(i * n, (i + 1) * n)
+        R[rows] = (fl.end - xs[k])[S]
+        J[rows, i * n:(i + 1) * n] = fl.M[np.ix_(S, S)]
+        J[rows, k * n:(k + 1) * n] -= np.eye(n)
+        J[rows, -1] = fl.f_end[S] / m
+    R[-1] = xs[0][4]
+    J[-1, list(S).index(4)] = 1.0
+    return R, J, S
+
+
+def _arcs(system, xs, T, name, p, config) -> list:
+    """The flows of the ``m = len(xs)`` arcs of ``T / m`` (one compiled program for every
+    ``m``: each arc is one call of :func:`_flow` with the same shapes)."""
+    return [_flow_np(system, x, T / len(xs), name, p, config) for x in xs]
+
+
+def _chain(flows: list, T: float) -> _Flow:
+    """The whole period from its arcs: the monodromy ``M_{m-1} ... M_0``, ``d x(T) / d p``
+    by the chain rule, the last arc's end and field, and the arcs' samples resampled to
+    :data:`ORBIT_SAMPLES` equally spaced times over ``T``."""
+    M, dp = np.eye(8), np.zeros(8)
+    for fl in flows:
+        M, dp = fl.M @ M, fl.M @ dp + fl.dp
+    m = len(flows)
+    if m == 1:
+        ys = flows[0].ys
+    else:
+        tau = np.linspace(0.0, T / m, ORBIT_SAMPLES)
+        t_all = np.concatenate([i * T / m + tau[:-1] for i in range(m)] + [[T]])
+        y_all = np.concatenate([fl.ys[:-1] for fl in flows] + [flows[-1].ys[-1:]])
+        t_out = np.linspace(0.0, T, ORBIT_SAMPLES)
+        ys = np.stack([np.interp(t_out, t_all, y_all[:, j]) for j in range(8)], axis=1)
+    return _Flow(flows[-1].end, M, dp, flows[-1].f_end, ys, all(fl.ok for fl in flows))
+
+
+#: ``segments="auto"``: single shooting while its Jacobian's condition number stays below
+#: this and the largest Floquet multiplier below :data:`AUTO_GROWTH` ...
+AUTO_CONDITION = 1e6
+#: ... else as many arcs as make one arc's growth ``|mu_max|^(1/m)`` at most this.
+AUTO_GROWTH = 10.0
+#: The most arcs ``segments="auto"`` chooses.
+AUTO_MAX_SEGMENTS = 8
+
+
+def choose_segments(fl: _Flow, x0, T: float, planar: bool) -> int:
+    """The number of arcs of ``segments="auto"`` from one single-shooting flow at the start:
+    1 while ``cond [M - I, f; e_q^T, 0] <= AUTO_CONDITION`` and ``|mu_max| <=
+    AUTO_GROWTH``; else ``ceil(log |mu_max| / log AUTO_GROWTH)`` (at least 2, at most
+    :data:`AUTO_MAX_SEGMENTS`)."""
+    _R, J, S = _shoot_system(np.asarray(x0, float), T, fl, planar)
+    if not np.all(np.isfinite(J)):
+        return AUTO_MAX_SEGMENTS
+    cond = np.linalg.cond(J)
+    mu = float(np.max(np.abs(np.linalg.eigvals(fl.M[np.ix_(S, S)]))))
+    if cond <= AUTO_CONDITION and mu <= AUTO_GROWTH:
+        return 1
+    need = int(np.ceil(np.log(max(mu, AUTO_GROWTH)) / np.log(AUTO_GROWTH)))
+    return int(min(max(need, 2), AUTO_MAX_SEGMENTS))
+
+
+def shooting_condition(system: System, orbit: PeriodicOrbit, segments: int, *,
+                       config: SolverConfig = SHOOTING, name: str = "mu11") -> float:
+    """The 2-norm condition number of the Newton matrix of the shooting with ``segments``
+    arcs (1: ``[M - I, f; e_q^T, 0]``; else :func:`_multi_shoot_system`'s) at a converged
+    ``orbit`` of ``system``, the arcs started on the orbit's samples."""
+    m = int(segments)
+    p = float(value(system, name))
+    xs = _arc_starts(orbit.ts, orbit.xs, orbit.x0, m, orbit.planar)
+    flows = _arcs(system, xs, orbit.period_s, name, p, config)
+    if m == 1:
+        return float(np.linalg.cond(_shoot_system(xs[0], orbit.period_s, flows[0],
+                                                  orbit.planar)[1]))
+    return float(np.linalg.cond(_multi_shoot_system(xs, orbit.period_s, flows,
+                                                    orbit.planar)[1]))
+
+
+def arc_starts(orbit: PeriodicOrbit, m: int) -> np.ndarray:
+    """(m, 8) starts of ``m`` arcs of ``T / m`` on ``orbit`` (its samples interpolated): the
+    ``guess`` of :func:`shoot` for a neighbouring orbit (a branch's next point, a value
+    changed a little), where a flow from ``x0`` alone would leave a strongly unstable
+    cycle within one period."""
+    return _arc_starts(orbit.ts, orbit.xs, orbit.x0, int(m), orbit.planar)
+
+
+def _arc_starts(ts, ys, x0, m: int, planar: bool) -> np.ndarray:
+    """Starts of ``m`` arcs: ``x0`` and the samples ``ys`` at ``ts`` interpolated at
+    ``i T / m`` (lateral states zero for a planar orbit)."""
+    T = ts[-1]
+    xs = np.stack([np.asarray(x0, float)] + [
+        np.array([np.interp(i * T / m, ts, ys[:, j]) for j in range(8)]) for i in range(1, m)])
+    if planar:
+        xs[:, np.array(LATERAL_REDUCED)] = 0.0
+    return xs
+
+
 def shoot(system: System, x0, T: float, *, planar: bool = True, config: SolverConfig = SHOOTING,
-          tol: float = 1e-9, max_iter: int = 25, name: str = "mu11") -> PeriodicOrbit:
+          tol: float = 1e-9, max_iter: int = 25, name: str = "mu11",
+          segments: int | str = 1, guess: np.ndarray | None = None) -> PeriodicOrbit:
     """Newton on the shooting equations from the reduced state ``x0`` (8,) and period ``T``
     (s). ``name`` only addresses the (unchanged) system value the flow program is built for.
+
+    Args:
+        system: the :class:`paradyn_jax.System`.
+        x0, T: the start (reduced state (8,), turning point of ``theta``) and period, s.
+        planar: shoot ``(u, w, q, theta)`` only.
+        config, tol, max_iter: integration settings, the max-norm tolerance of the
+            residual and the most Newton steps.
+        name: any scalar name (addresses the unchanged value in the flow program).
+        segments: ``m`` arcs of ``T / m`` shot together (multiple shooting, module
+            docstring): 1 is single shooting; ``"auto"`` chooses by
+            :func:`choose_segments` from one flow of the start.
+        guess: (m, 8) starts of the arcs, ``guess[0]`` replaced by ``x0`` (e.g.
+            :func:`arc_starts` of a neighbouring orbit). Default: the flow from ``x0``
+            sampled at ``i T / m``, which is a good start only where that flow stays near
+            the cycle for a period (a strongly unstable cycle needs ``guess``: from the
+            flow alone Newton may find another solution, such as a stable cycle run twice).
 
     Raises:
         SolveError: when the solve fails or Newton does not converge.
@@ -268,68 +511,113 @@ def shoot(system: System, x0, T: float, *, planar: bool = True, config: SolverCo
     x = np.asarray(x0, dtype=float).copy()
     if planar:
         x[np.array(LATERAL_REDUCED)] = 0.0
+    T = float(T)
     p = float(value(system, name))
+    first = None
+    if segments == "auto":
+        first = _flow_np(system, x, T, name, p, config)
+        segments = choose_segments(first, x, T, planar) if first.ok else AUTO_MAX_SEGMENTS
+    m = int(segments)
+    if m < 1:
+        raise ParadynError(f"periodic orbit: segments must be >= 1 or 'auto', got {segments}")
+    if guess is not None:
+        xs = np.asarray(guess, dtype=float).reshape(m, 8).copy()
+        xs[0] = x
+    elif m == 1:
+        xs = x[None]
+    else:
+        if first is None:
+            first = _flow_np(system, x, T, name, p, config)
+        ts = np.linspace(0.0, T, ORBIT_SAMPLES)
+        ys = first.ys if first.ok else np.repeat(x[None], ORBIT_SAMPLES, 0)
+        xs = _arc_starts(ts, np.where(np.isfinite(ys), ys, x), x, m, planar)
+    if planar:
+        xs[:, np.array(LATERAL_REDUCED)] = 0.0
+    res = np.inf
     for k in range(max_iter + 1):
-        fl = _flow_np(system, x, T, name, p, config)
-        if not fl.ok:
-            raise SolveError(f"periodic orbit: the solve over one period (T = {T:.4g} s) "
-                             "failed")
-        R, J, S = _shoot_system(x, T, fl, planar)
+        flows = _arcs(system, xs, T, name, p, config)
+        if not all(fl.ok for fl in flows):
+            raise SolveError(f"periodic orbit: the solve over one period (T = {T:.4g} s, "
+                             f"{m} arc(s)) failed")
+        if m == 1:
+            R, J, S = _shoot_system(xs[0], T, flows[0], planar)
+        else:
+            R, J, S = _multi_shoot_system(xs, T, flows, planar)
         res = float(np.max(np.abs(R)))
         if res <= tol:
-            return _make_orbit(x, T, fl, planar, res, k)
+            return _make_orbit(xs[0], T, _chain(flows, T), planar, res, k, segments=m)
         step = (np.linalg.solve(J, -R) if planar else np.linalg.lstsq(J, -R, rcond=1e-10)[0])
         # Keep the step modest: a tenth of the period and 0.2 rad in the angles.
-        limit = max(abs(step[-1]) / (0.1 * T), np.max(np.abs(step[:-1])) / 0.2 /
-                    max(1.0, np.max(np.abs(x[S])) / 0.2))
-        step = step / max(1.0, limit)
-        x[S] += step[:-1]
-        T += step[-1]
-    raise SolveError(f"periodic orbit: Newton did not converge in {max_iter} steps "
-                     f"(residual {res:.3g})")
+        dx = step[:-1].reshape(m, len(S))
+        limit = max(abs(step[-1]) / (0.1 * T), np.max(np.abs(dx)) / 0.2 /
+                    max(1.0, np.max(np.abs(xs[:, S])) / 0.2))
+        scale = 1.0 / max(1.0, limit)
+        xs[:, S] += scale * dx
+        T += scale * step[-1]
+    raise SolveError(f"periodic orbit: Newton did not converge in {max_iter} steps with "
+                     f"{m} arc(s) (residual {res:.3g})")
+
+
+@eqx.filter_jit
+def _release_start(system: System, theta0_deg: Array, omega_B: Array) -> Array:
+    """The reduced state (8,) of the docs/model.md section 9 release (one small program
+    instead of a dozen eager operations)."""
+    return reduce_state(initial_state(system, theta0_deg, omega_B=omega_B))
 
 
 def settled_cycle(system: System, theta0_deg: float = 30.0, *, planar: bool = True,
                   t_settle: float = 200.0, dt: float = 0.02,
                   config: SolverConfig | None = None) -> tuple[np.ndarray, float]:
-    """The start of a cycle from a long simulation (:func:`paradyn_jax.simulate`) of the
-    docs/model.md section 9 release at ``theta0_deg``: the reduced state at the last but
-    one maximum of ``theta`` and the time between the last two maxima, s. Off the plane
-    (``planar=False``) the release has a small roll rate (0.01 rad/s) so that a
-    three-dimensional motion can grow.
+    """The start of a cycle from a long simulation of the docs/model.md section 9 release at
+    ``theta0_deg``: the reduced state at the last but one maximum of ``theta`` and the time
+    between the last two maxima, s. Off the plane (``planar=False``) the release has a small
+    roll rate (0.01 rad/s) so that a three-dimensional motion can grow.
+
+    The simulation runs on the shooting's own compiled flow program (:func:`_flow`, at
+    ``config``'s tolerances, default :data:`paradyn_jax.solver_config.TRAJECTORY`) in arcs
+    of about ``dt * (ORBIT_SAMPLES - 1)`` s (8 s), each sampled every ~``dt`` s: no second
+    program to compile, and each arc restarts the variational equations, so their growth
+    stays bounded.
 
     Raises:
         ParadynError: when the motion settles without a cycle, or diverges.
     """
-    from ..simulate import simulate
-
+    config = TRAJECTORY if config is None else config
     omega = (0.0, 0.0, 0.0) if planar else (0.01, 0.0, 0.0)
-    y0 = initial_state(system, theta0_deg, omega_B=omega)
-    n = round(t_settle / dt) + 1
-    ts = jnp.linspace(0.0, t_settle, n, dtype=y0.dtype)
-    sol = simulate(system, y0, ts, config=config, throw=False)
-    if not bool(sol.ok):
-        raise SolveError(f"periodic orbit: the release at {theta0_deg:g} deg does not settle "
-                         f"(solver: {sol.status})")
-    ys = np.asarray(sol.ys, dtype=float)
-    theta = np.asarray(euler_angles(sol.ys[:, 6:10])[:, 1], dtype=float)
-    tail = theta[n // 2:]
-    if np.degrees(np.max(tail) - np.min(tail)) < 0.02:
+    dtype = jnp.result_type(system.D0, float)
+    x = np.asarray(_release_start(system, jnp.asarray(theta0_deg, dtype),
+                                  jnp.asarray(omega, dtype)), dtype=float)
+    n_arcs = max(2, int(np.ceil(t_settle / (dt * (ORBIT_SAMPLES - 1)))))
+    arc = t_settle / n_arcs
+    name, p = "mu11", float(value(system, "mu11"))
+    tau = np.linspace(0.0, arc, ORBIT_SAMPLES)
+    ts, ys = [], []
+    for k in range(n_arcs):
+        fl = _flow_np(system, x, arc, name, p, config)
+        if not (fl.ok and np.all(np.isfinite(fl.ys))):
+            raise SolveError(f"periodic orbit: the release at {theta0_deg:g} deg does not "
+                             f"settle (the solve failed near t = {k * arc:.4g} s)")
+        if (k + 1) * arc > t_settle / 2:  # the second half is the settled motion
+            ts.append(k * arc + tau[:-1])
+            ys.append(fl.ys[:-1])
+        x = fl.end
+    ts, ys = np.concatenate(ts), np.concatenate(ys)
+    theta = ys[:, 6]
+    if np.degrees(np.max(theta) - np.min(theta)) < 0.02:
         raise ParadynError(f"periodic orbit: the release at {theta0_deg:g} deg settles to a "
                            "steady descent; no cycle to start from")
     interior = (theta[1:-1] > theta[:-2]) & (theta[1:-1] >= theta[2:])
     maxima = np.flatnonzero(interior) + 1
-    maxima = maxima[maxima > n // 2]
     if len(maxima) < 2:
         raise ParadynError(f"periodic orbit: no settled oscillation after the release at "
                            f"{theta0_deg:g} deg")
     i, j = maxima[-2], maxima[-1]
-    return np.asarray(reduce_state(jnp.asarray(ys[i])), dtype=float), float(ts[j] - ts[i])
+    return ys[i].copy(), float(ts[j] - ts[i])
 
 
 def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True, *,
                    t_settle: float = 200.0, config: SolverConfig = SHOOTING,
-                   start: tuple | None = None) -> PeriodicOrbit:
+                   start: tuple | None = None, segments: int | str = 1) -> PeriodicOrbit:
     """The limit cycle that the docs/model.md section 9 release at ``theta0_deg`` settles
     on, converged by shooting, with its Floquet multipliers.
 
@@ -338,11 +626,13 @@ def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True
         theta0_deg: release pitch, deg.
         planar: shoot in the plane ``(u, w, q, theta)`` (the Table 1 motion); False: the
             three-dimensional (coning) cycle of a release with a small roll rate.
-        t_settle: length of the settling simulation, s.
-        config: the shooting's integration settings (default :data:`SHOOTING`); the
-            settling simulation uses :data:`paradyn_jax.solver_config.TRAJECTORY`.
+        t_settle: length of the settling simulation, s (:func:`settled_cycle`: the same
+            compiled flow program as the shooting, at
+            :data:`paradyn_jax.solver_config.TRAJECTORY`'s tolerances).
+        config: the shooting's integration settings (default :data:`SHOOTING`).
         start: ``(x0, T)`` to shoot from instead of a settling simulation (reduced state
             (8,), period s).
+        segments: arcs of the multiple shooting (:func:`shoot`): 1, ``m``, or ``"auto"``.
 
     Returns:
         :class:`PeriodicOrbit` (``period_s``, ``amplitude_deg``, ``y0``,
@@ -350,7 +640,7 @@ def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True
     """
     x0, T = settled_cycle(system, theta0_deg, planar=planar, t_settle=t_settle,
                           config=TRAJECTORY) if start is None else start
-    return shoot(system, x0, T, planar=planar, config=config)
+    return shoot(system, x0, T, planar=planar, config=config, segments=segments)
 
 
 # ---------------------------------------------------------------------- branches ----

@@ -45,15 +45,26 @@ def with_value(system: System, name: str, p) -> System:
     return replace(system, **{name: p})
 
 
+#: :func:`value_index` by system structure (tree, leaf shapes and dtypes) and name.
+_VALUE_INDEX: dict = {}
+
+
 def value_index(system: System, name: str) -> int:
     """The position of the value ``name`` in ``ravel_pytree(system)`` (every scalar name is
-    one entry of the flattened leaves)."""
+    one entry of the flattened leaves). Cached by the system's structure (it does not
+    depend on the values), so the host loops that call the point and flow programs do not
+    flatten the system twice per call."""
+    leaves, tree = jax.tree_util.tree_flatten(system)
+    key = (tree, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves), name)
+    if key in _VALUE_INDEX:
+        return _VALUE_INDEX[key]
     check_name(system, name)
     flat, _ = ravel_pytree(system)
     moved, _ = ravel_pytree(with_value(system, name, value(system, name) + 1.0))
     idx = np.flatnonzero(np.asarray(moved != flat))
     if len(idx) != 1:  # pragma: no cover - every scalar name is one leaf entry
         raise ParadynError(f"parameter {name!r}: not one entry of the system")
+    _VALUE_INDEX[key] = int(idx[0])
     return int(idx[0])
 
 
@@ -111,11 +122,13 @@ def _point(x3, pv, idx, system):
         def f(x9):
             return reduced_vector_field(x9, y[6:10], s)
 
-        return f(x9), jax.jacfwd(f)(x9)
+        out = (f(x9), jax.jacfwd(f)(x9))
+        return out, out
 
-    (f, A) = field(x3, pv)
-    dA_dx, dA_dp = jax.jacfwd(lambda a, b: field(a, b)[1], argnums=(0, 1))(x3, pv)
-    df_dp = jax.jacfwd(lambda b: field(x3, b)[0])(pv)
+    # One forward pass over (x3, pv) gives the field, A and all their first derivatives
+    # (the field is traced once, not three times: a smaller program).
+    ((_df_dx, df_dp), (dA_dx, dA_dp)), (f, A) = jax.jacfwd(
+        field, argnums=(0, 1), has_aux=True)(x3, pv)
     return f, A, dA_dx, dA_dp, df_dp
 
 
