@@ -122,3 +122,19 @@ def test_diagram_lines_meet_where_stability_changes():
     # the stable line ends and the unstable one starts exactly at the joint (a Hopf point)
     assert solid.max() == dashed.min() == 0.1234
     assert list(xs[fs]) == [0.0, 0.1, 0.1234] and list(xs[~fs]) == [0.1234, 0.2, 0.3]
+
+
+def test_cli_fold_record_carries_its_sensitivities(system, fold):
+    import json
+
+    from paradyn_jax.cli.bifurcation import FOLD_KEYS, located_fold, plain
+    from paradyn_jax.io import json_safe
+
+    secant = {"value": fold["value"] + 1e-6, "period_s": fold["period_s"], "x0": fold["x0"]}
+    rec = located_fold(system, "mu33", secant, ("Cmq", "mu33", "nope"), log=lambda s: None)
+    assert rec["value"] == pytest.approx(fold["value"], abs=1e-9)
+    assert set(rec["sensitivities"]) == {"Cmq"}             # not its own value, known names
+    assert rec["sensitivities"]["Cmq"] == pytest.approx(
+        cf.fold_sensitivity(system, fold, "mu33", "Cmq"), rel=1e-5)
+    out = json.loads(json.dumps(json_safe(plain({k: rec[k] for k in FOLD_KEYS}))))
+    assert out["sensitivities"]["Cmq"] < 0 and out["fold_residual"] < 1e-6

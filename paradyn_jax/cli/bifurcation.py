@@ -268,8 +268,9 @@ def located_fold(system, name: str, fold: dict, others=(), *, config=None, log=p
         return dict(fold, fold_residual=None, sensitivities={})
     f["sensitivities"] = cycle_folds.fold_sensitivities(system, f, others, config=config)
     log(f"  fold of cycles at {name} = {f['value']:.6f} (fold condition |g| "
-        f"{f['fold_residual']:.1e}): "
-        + ", ".join(f"d/d{q} {d:+.4g}" for q, d in f["sensitivities"].items()))
+        f"{f['fold_residual']:.1e})"
+        + "".join(f"{', ' if i else ': '}d/d{q} {d:+.4g}"
+                  for i, (q, d) in enumerate(f["sensitivities"].items())))
     return f
 
 
