@@ -81,6 +81,7 @@ def test_fold_curve_by_continuation(system, fold):
                                                  "amplitude_deg", "slope", "sensitivities"}
     assert pts[0] == pytest.approx([fold["value"], 0.2], abs=1e-12)
     assert pts[-1][1] == pytest.approx(0.26, abs=1e-12)   # ends on the box's edge
+    assert curve["ends"] == ("box", "box")
     assert np.all(np.diff(pts[:, 1]) > 0) and np.all(curve["fold_residual"] < 1e-6)
     # The tangent of the implicit function theorem against the chords of the curve.
     chords = np.diff(pts[:, 0]) / np.diff(pts[:, 1])

@@ -234,8 +234,8 @@ def bifurcation(system, name: str, lo: float, hi: float, *, second=None, cycles:
         if folds_curve is not None:
             timings["fold_curve_s"] = time.perf_counter() - t_fold
         log(f"map in ({name}, {name2}): {len(curves)} Hopf curves"
-            + (f", fold-of-cycles curve of {len(folds_curve['points'])} points"
-               if folds_curve else "") + f" ({timings['map_s']:.1f} s)")
+            + (f", fold-of-cycles curve of {len(folds_curve['points'])} points (its ends: "
+               f"{', '.join(folds_curve['ends'])})" if folds_curve else "") + f" ({timings['map_s']:.1f} s)")
     for c in out["cycles"]:
         c["folds"] = [{k: f[k] for k in FOLD_KEYS if k in f} for f in c["folds"]]
     return out

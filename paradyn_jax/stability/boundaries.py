@@ -173,7 +173,8 @@ def trim_stability_grid(system: System, name1: str, values1, name2: str, values2
 
 def fold_of_cycles_curve(system: System, name1: str, range1: tuple, name2: str, values2,
                          fold: dict, *, config=None, sensitivities=(), ds: float = 0.06,
-                         ds_max: float = 0.15, max_points: int = 40, log=None) -> dict:
+                         ds_max: float = 0.15, max_points: int = 40,
+                         max_monodromy: float = 1e6, log=None) -> dict:
     """The fold of planar cycles in ``name1`` traced by continuation in ``(name1, name2)``
     (:func:`paradyn_jax.stability.cycle_folds.trace_fold_of_cycles`: predictor along the
     tangent ``d name1*/d name2`` of the implicit function theorem, corrector the exact fold
@@ -197,7 +198,7 @@ def fold_of_cycles_curve(system: System, name1: str, range1: tuple, name2: str, 
     Returns:
         ``{"names", "points": (N, 2), "period_s": (N,), "amplitude_deg": (N,), "slope": (N,)
         (d name1*/d name2), "fold_residual": (N,), "x0": (N, 8), "sensitivities":
-        {q: (N,)}}``, ordered along the curve with ``name2`` increasing.
+        {q: (N,)}, "ends"}``, ordered along the curve with ``name2`` increasing.
     """
     from .cycle_folds import trace_fold_of_cycles
     from .periodic import SHOOTING
@@ -206,5 +207,6 @@ def fold_of_cycles_curve(system: System, name1: str, range1: tuple, name2: str, 
     v2 = np.asarray(values2, dtype=float)
     box = (tuple(float(v) for v in range1), (float(np.min(v2)), float(np.max(v2))))
     return trace_fold_of_cycles(system, (name1, name2), box, fold, ds=ds, ds_max=ds_max,
-                                max_points=max_points, sensitivities=tuple(sensitivities),
+                                max_points=max_points, max_monodromy=max_monodromy,
+                                sensitivities=tuple(sensitivities),
                                 config=config, log=log)

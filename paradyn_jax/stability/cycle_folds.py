@@ -141,8 +141,9 @@ def locate_cycle_fold(system: System, name: str, guess: dict, *,
         ``shooting_residual`` (max-norm of ``G``, state units), ``smallest_singular_value``
         (of the scaled ``J``), ``iterations``, ``left_null_vector`` (5,) (``w`` of ``J``
         in the rows of ``G``, unscaled), ``w_dot_dp`` (``w . G_p``, the denominator of
-        :func:`fold_sensitivity`), ``shooting_jacobian`` (5, 5) ``J`` and ``shooting_dp``
-        (5,) ``G_p``.
+        :func:`fold_sensitivity`), ``monodromy_max`` (the largest entry of the eight-state
+        monodromy, lateral block included), ``shooting_jacobian`` (5, 5) ``J`` and
+        ``shooting_dp`` (5,) ``G_p``.
 
     Raises:
         SolveError: when the solve fails or Newton does not converge.
@@ -195,6 +196,7 @@ def locate_cycle_fold(system: System, name: str, guess: dict, *,
             "shooting_residual": float(np.max(np.abs(Gs * eq.Dr))),
             "smallest_singular_value": float(np.linalg.svd(Js, compute_uv=False)[-1]),
             "iterations": k, "left_null_vector": w_rows,
+            "monodromy_max": float(np.max(np.abs(fl.M))),
             "shooting_jacobian": Js * eq.Dr[:, None] / eq.Dc,
             "shooting_dp": np.append(fl.dp[eq.S], 0.0),
             "w_dot_dp": float(w_rows @ np.append(fl.dp[eq.S], 0.0))}
@@ -268,7 +270,7 @@ def _in_name1(system, names, fold, free, config):
 
 def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *,
                          ds: float = 0.06, ds_min: float = 0.004, ds_max: float = 0.15,
-                         max_points: int = 40, sensitivities=(),
+                         max_points: int = 40, sensitivities=(), max_monodromy: float = 1e6,
                          config: SolverConfig = SHOOTING, log=None) -> dict:
     """The fold-of-cycles curve through ``fold`` in the plane of ``names = (name1, name2)``,
     traced by continuation both ways until it leaves the box (see the module's docstring).
@@ -283,6 +285,11 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
         ds, ds_min, ds_max: the step along the curve in the box scaled to the unit square.
         max_points: most points each way.
         sensitivities: other names ``q`` whose ``d name1*/d q`` is computed at every point.
+        max_monodromy: the curve ends at a point whose monodromy has a larger entry. The
+            variational solve carries the lateral block too; where the planar cycle is
+            strongly unstable laterally (the release's cycle as ``mu11`` falls towards 0)
+            that block grows by orders of magnitude from one point to the next and each
+            solve takes ten to a hundred times longer.
         config: the shooting's integration settings.
         log: where a line per point goes (None: nowhere).
 
@@ -290,7 +297,9 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
         dict: ``names``; ``points`` (N, 2) ``(name1, name2)`` along the curve, ``name2``
         increasing from the start's end; ``period_s`` (N,), s; ``amplitude_deg`` (N,), deg;
         ``slope`` (N,) ``d name1*/d name2``; ``fold_residual`` (N,); ``x0`` (N, 8);
-        ``sensitivities``: ``{q: (N,)}`` of ``d name1*/d q``.
+        ``sensitivities``: ``{q: (N,)}`` of ``d name1*/d q``; ``ends``: why the curve ends
+        at its first and at its last point (``"box"``, ``"monodromy"``, ``"corrector"`` or
+        ``"max_points"``).
     """
     name1, name2 = names
     check_name(system, name1)
@@ -311,12 +320,17 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
         recs = [(f, p, slope)]
         t_prev = None
         h = ds
+        end = "max_points"
         while len(recs) < max_points:
+            if f["monodromy_max"] > max_monodromy:
+                end = "monodromy"
+                break
             q = (p - low) / span
             t = np.array([slope * span[1] / span[0], 1.0])
             t /= np.linalg.norm(t)
             t = sense * t if t_prev is None else (t if t @ t_prev >= 0 else -t)
             if not (np.all(q >= -1e-9) and np.all(q <= 1 + 1e-9)):
+                end = "box"
                 break
             held = 0 if abs(t[0]) > abs(t[1]) else 1    # the faster-moving value is held
             free = 1 - held
@@ -325,6 +339,7 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
             if not 0.0 <= q_pred[held] <= 1.0:          # end exactly on the box's edge
                 edge = float(np.clip(q_pred[held], 0.0, 1.0))
                 if abs(edge - q[held]) < 1e-9:
+                    end = "box"
                     break
                 q_pred = q + (edge - q[held]) / t[held] * t
                 last = True
@@ -359,10 +374,12 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
                       and abs(fn["period_s"] - guess["period_s"]) <= 0.05 * f["period_s"])
             if not ok:
                 if h <= ds_min:
+                    end = "corrector"
                     break
                 h = max(h / 2, ds_min)
                 continue
             if not (np.all(qn >= -1e-9) and np.all(qn <= 1 + 1e-9)):
+                end = "box"
                 break
             f, p, slope, G2, t_prev = fn1, pn, slope_n, G2n, t
             recs.append((f, p, slope))
@@ -372,12 +389,13 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
             if fn["iterations"] <= 3:
                 h = min(1.3 * h, ds_max)
             if last:
+                end = "box"
                 break
-        halves.append(recs)
-    a, b = halves
-    recs = b[::-1] + a[1:]
+        halves.append((recs, end))
+    (a, end_a), (b, end_b) = halves
+    recs, ends = b[::-1] + a[1:], (end_b, end_a)
     if len(recs) > 1 and recs[-1][1][1] < recs[0][1][1]:
-        recs = recs[::-1]
+        recs, ends = recs[::-1], ends[::-1]
     out_sens = {q: [] for q in sensitivities if q not in names}
     for f, p, _slope in recs:
         s = with_value(with_value(system, name1, p[0]), name2, p[1])
@@ -389,4 +407,5 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
             "slope": np.array([r[2] for r in recs]),
             "fold_residual": np.array([r[0]["fold_residual"] for r in recs]),
             "x0": np.array([r[0]["x0"] for r in recs]),
-            "sensitivities": {q: np.array(v) for q, v in out_sens.items()}}
+            "sensitivities": {q: np.array(v) for q, v in out_sens.items()},
+            "ends": ends}
