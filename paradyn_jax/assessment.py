@@ -181,13 +181,29 @@ def segment_extremum(t_a, th_a, thd_a, t_b, th_b, thd_b):
     return t_a + sr * h, theta_e, kind
 
 
+def tracker_turning_point(s: TrackerState, t_a, th_a, thd_a, t_b, th_b, thd_b,
+                          valid) -> TrackerState:
+    """The hysteresis and cycle arithmetic of one piece ``[t_a, t_b]`` (s) of the record
+    with pitch ``th`` (rad) and rate ``thd`` (rad/s) at both ends: its turning point, if
+    any, is observed (steps 1-2 of the procedure). ``valid`` False leaves the state
+    unchanged. The sweep engine calls this only for the pieces whose rate changes sign
+    (:func:`rate_changes_sign`), buffered over a burst of steps, in their order."""
+    t_e, v_e, kind = segment_extremum(t_a, th_a, thd_a, t_b, th_b, thd_b)
+    return _observe(s, t_e, v_e, valid & (kind != 0))
+
+
+def rate_changes_sign(thd_a, thd_b):
+    """Whether a piece with pitch rates ``thd_a``, ``thd_b`` (rad/s) at its ends holds a
+    turning point (:func:`segment_extremum`'s ``kind != 0``): two comparisons a lane."""
+    return ((thd_a > 0) & (thd_b <= 0)) | ((thd_a < 0) & (thd_b >= 0))
+
+
 def tracker_segment(s: TrackerState, t_a, th_a, thd_a, t_b, th_b, thd_b, tilt_b, z_b,
                     t1) -> TrackerState:
     """Feed one piece of the record: pitch ``th`` (rad) and its rate ``thd`` (rad/s) at both
     ends of ``[t_a, t_b]`` (s), and the tilt (rad) and ``z_D`` (m) at its end. ``t1`` is the
     end of the record (s). Pieces may be solver steps or uniform samples."""
-    t_e, v_e, kind = segment_extremum(t_a, th_a, thd_a, t_b, th_b, thd_b)
-    s = _observe(s, t_e, v_e, kind != 0)
+    s = tracker_turning_point(s, t_a, th_a, thd_a, t_b, th_b, thd_b, jnp.asarray(True))
     in_second_half = (t_b >= 0.5 * t1) & jnp.isnan(s.t_mid)
     return s._replace(
         max_tilt=jnp.maximum(s.max_tilt, jnp.where(jnp.isfinite(tilt_b), tilt_b, jnp.inf)),
@@ -222,6 +238,26 @@ def pitch_terms(y: Array) -> tuple[Array, Array, Array]:
     theta_dot = y[4] * cos_phi - y[5] * sin_phi
     tilt = jnp.arccos(jnp.clip(q0**2 - q1**2 - q2**2 + q3**2, -1.0, 1.0))
     return theta, theta_dot, tilt
+
+
+def pitch_signal(y: Array) -> tuple[Array, Array, Array]:
+    """``(sin(theta), theta_dot, cos(tilt))`` of states with the components on the leading
+    axis (13, ...): the values of :func:`pitch_terms` before their inverse sine and cosine,
+    with one division and one square root (``cos(phi)``, ``sin(phi)`` of the pitch rate
+    from the unnormalised quaternion, whose norm cancels). The sweep engine tracks these
+    on every step and takes the angles only where it needs them (turning points, the end
+    of the record): ``arcsin`` and ``arccos`` are monotone, so the largest tilt is
+    ``arccos`` of the smallest cosine."""
+    q0, q1, q2, q3 = y[6], y[7], y[8], y[9]
+    inv_norm2 = 1.0 / (q0**2 + q1**2 + q2**2 + q3**2)
+    sin_theta = jnp.clip(2 * (q0 * q2 - q3 * q1) * inv_norm2, -1.0, 1.0)
+    a = 2 * (q0 * q1 + q2 * q3)          # |q|^2 sin(phi) cos(theta)
+    b = q0**2 - q1**2 - q2**2 + q3**2    # |q|^2 cos(phi) cos(theta) = |q|^2 cos(tilt)
+    r2 = a**2 + b**2
+    ok = r2 > 0  # phi is undefined at theta = +-90 deg; taken as 0 there (pitch_terms)
+    inv_r = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, r2, 1.0)), 0.0)
+    theta_dot = y[4] * jnp.where(ok, b * inv_r, 1.0) - y[5] * (a * inv_r)
+    return sin_theta, theta_dot, b * inv_norm2
 
 
 def angle_of_attack(system, y_end: Array) -> Array:

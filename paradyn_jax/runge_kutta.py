@@ -99,3 +99,59 @@ def control_step(controller, error_order, args, t, tnext, y, y1, y_error, contro
     clip = tn > t1_floor
     tn = jnp.where(clip, jnp.where(keep, t1, t_new + 0.5 * (t1 - t_new)), tn)
     return StepControl(keep=keep, t=t_new, tnext=tn, controller_state=cstate, result=cres)
+
+
+def lanes_controller_supported(controller) -> bool:
+    """Whether :func:`control_step_lanes` reproduces ``controller``: a plain
+    ``diffrax.PIDController`` with its RMS norm and no ``dtmin`` (clipping the step from
+    below changes the rule); any other controller goes through :func:`control_step`."""
+    import optimistix as optx
+
+    return (type(controller) is diffrax.PIDController and controller.dtmin is None
+            and controller.norm is optx.rms_norm)
+
+
+def control_step_lanes(controller, error_order, t, tnext, y, y1, y_error, controller_state,
+                       t1, t1_floor) -> StepControl:
+    """:func:`control_step` of many lanes at once, the state components on the leading axis
+    (``y``, ``y1``, ``y_error``: (n, L); times and the controller state: (L,)).
+
+    The arithmetic of diffrax's ``PIDController.adapt_step_size`` (its RMS error norm, the
+    PID factor ``safety * e_n^(-k1) * e_{n-1}^(-k2) * e_{n-2}^(-k3)`` clipped to
+    ``[factormin, factormax]`` after a rejection or an acceptance, its state update) written
+    on rows of lanes, so that the norm is a sum of rows instead of one small matrix product
+    per lane; the results agree with :func:`control_step` to the rounding of the norm's sum.
+    Only for :func:`lanes_controller_supported` controllers."""
+    c = controller
+    prev_inv, prev_prev_inv, at_dtmin = controller_state
+    y_error = jnp.where(jnp.isnan(y_error), jnp.inf, y_error)
+    n = y.shape[0]
+    # adapt_step_size: a NaN candidate is scaled with y0 (it is rejected below anyway).
+    y1_scale = jnp.where(jnp.any(jnp.isnan(y1), axis=0), y, y1)
+    scaled = y_error / (c.atol + jnp.maximum(jnp.abs(y), jnp.abs(y1_scale)) * c.rtol)
+    scaled_error = jnp.sqrt(sum(scaled[i] ** 2 for i in range(n))) / np.sqrt(n)
+    keep = scaled_error < 1
+    inv = 1 / scaled_error
+    k1 = (c.icoeff + c.pcoeff + c.dcoeff) / error_order
+    k2 = -(c.pcoeff + 2 * c.dcoeff) / error_order
+    k3 = c.dcoeff / error_order
+    factor = c.safety
+    for k, e in ((k1, inv), (k2, prev_inv), (k3, prev_prev_inv)):
+        if not (isinstance(k, (int, float)) and k == 0):
+            factor = factor * e**k
+    factor = jnp.clip(factor, jnp.where(keep, 1, c.factormin),
+                      jnp.where(keep, c.factormax, c.safety))
+    dt = (tnext - t) * factor
+    inv = jnp.where((inv == 0) | jnp.isinf(inv), 1, inv)
+    if c.dtmax is not None:
+        dt = jnp.minimum(dt, c.dtmax)
+    t_next0 = jnp.where(keep, tnext, t)
+    tn = t_next0 + dt
+    state = (jnp.where(keep, inv, prev_inv), jnp.where(keep, prev_inv, prev_prev_inv),
+             at_dtmin)
+    # control_step: a non-finite candidate is rejected; the end of the record is clipped.
+    keep = keep & jnp.all(jnp.isfinite(y1), axis=0)
+    t_new = jnp.minimum(jnp.where(keep, t_next0, t), t1)
+    clip = tn > t1_floor
+    tn = jnp.where(clip, jnp.where(keep, t1, t_new + 0.5 * (t1 - t_new)), tn)
+    return StepControl(keep=keep, t=t_new, tnext=tn, controller_state=state, result=None)

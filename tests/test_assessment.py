@@ -116,3 +116,19 @@ def test_pitch_terms_equal_the_separate_functions():
     want = (pitch(jnp.asarray(Y[:, 6:10])), pitch_rate(jnp.asarray(Y)), tilt(jnp.asarray(Y[:, 6:10])))
     for g, w in zip(got, want):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=0, atol=1e-12)
+
+
+def test_pitch_signal_gives_the_pitch_terms():
+    """The sweep's per-step signal (sin theta, theta_dot, cos tilt) on rows of states is
+    pitch_terms' (theta, theta_dot, tilt) before arcsin and arccos, gimbal lock included."""
+    from paradyn_jax.assessment import pitch_signal, pitch_terms
+
+    rng = np.random.default_rng(4)
+    Y = rng.normal(size=(300, 13))
+    Y[0, 6:10] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]
+    theta, theta_dot, tilt = jax.vmap(pitch_terms)(jnp.asarray(Y))
+    sin_theta, rate, cos_tilt = pitch_signal(jnp.asarray(Y.T))
+    np.testing.assert_allclose(np.arcsin(np.asarray(sin_theta)), np.asarray(theta), atol=1e-7)
+    np.testing.assert_allclose(np.asarray(sin_theta), np.sin(np.asarray(theta)), atol=1e-13)
+    np.testing.assert_allclose(np.asarray(rate), np.asarray(theta_dot), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(cos_tilt), np.cos(np.asarray(tilt)), atol=1e-13)

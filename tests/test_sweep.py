@@ -148,3 +148,69 @@ def test_bad_case_names_are_refused(system):
         sweep(system, {"mu12": [0.1]})
     with pytest.raises(pj.ParadynError, match="cases.mu33: has 2 entries, others have 1"):
         sweep(system, {"mu11": [0.1], "mu33": [0.1, 0.2]})
+
+
+def test_lane_vector_field_equals_vector_field(system):
+    # The engine's vector field on rows of lanes is docs/model.md's vector_field, for both
+    # formulations with added-mass terms, at states far from the release (large rates,
+    # unnormalised quaternions).
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from paradyn_jax.batch.engine import lane_vector_field
+    from paradyn_jax.eom import prepare_system, vector_field
+
+    rng = np.random.default_rng(5)
+    for formulation in ("kirchhoff", "tory_ayres"):
+        s = pj.replace(system, mu11=0.3, mu33=0.6, mu15=0.0 if formulation == "tory_ayres"
+                       else 0.05, z_cp=0.4, Cmq=-0.1)
+        s = dataclasses.replace(s, formulation=formulation)
+        p = prepare_system(s)
+        Y = np.asarray(pj.initial_state(s, 30.0)) + rng.normal(size=(32, 13)) * 0.5
+        want = jax.vmap(lambda y: vector_field(0.0, y, p))(jnp.asarray(Y))
+        lanes = jax.tree.map(lambda x: jnp.broadcast_to(x, (32,) + jnp.shape(x)),
+                             dataclasses.replace(p, aero=None))
+        got = lane_vector_field(jnp.asarray(Y.T), lanes, p.aero).T
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(want))))
+
+
+def test_lane_controller_equals_control_step():
+    # The controller on rows of lanes makes diffrax's PID decision (through control_step):
+    # acceptance, the times reached and next, the controller state, a NaN error and a
+    # non-finite candidate rejected, the clipping at t1.
+    import jax.numpy as jnp
+
+    from paradyn_jax.runge_kutta import (control_step, control_step_lanes, end_clip_floor,
+                                         lanes_controller_supported)
+
+    ctrl = SWEEP.stepsize_controller
+    assert lanes_controller_supported(ctrl)
+    rng = np.random.default_rng(2)
+    n = 64
+    y = rng.normal(size=(n, 13))
+    y1 = y + rng.normal(size=(n, 13)) * 1e-3
+    err = rng.normal(size=(n, 13)) * 10.0 ** rng.uniform(-10, -5, (n, 1))
+    err[0, 3] = np.nan
+    y1[1, 2] = np.inf
+    t = rng.uniform(0, 40, n)
+    t[2] = 39.99
+    tnext = t + rng.uniform(1e-3, 0.2, n)
+    tnext[2] = 40.0
+    state = (jnp.asarray(rng.uniform(0.5, 3, n)), jnp.asarray(rng.uniform(0.5, 3, n)),
+             jnp.zeros(n, bool))
+    t1 = jnp.asarray(40.0)
+    floor = end_clip_floor(t1)
+    order = 5
+    want = jax.vmap(lambda *a: control_step(ctrl, order, None, *a[:5], a[5:], t1, floor))(
+        jnp.asarray(t), jnp.asarray(tnext), jnp.asarray(y), jnp.asarray(y1), jnp.asarray(err),
+        *state)
+    got = control_step_lanes(ctrl, order, jnp.asarray(t), jnp.asarray(tnext),
+                             jnp.asarray(y.T), jnp.asarray(y1.T), jnp.asarray(err.T), state,
+                             t1, floor)
+    assert 0 < int(np.sum(got.keep)) < n and not got.keep[0] and not got.keep[1]
+    np.testing.assert_array_equal(np.asarray(got.keep), np.asarray(want.keep))
+    for a, b in [(got.t, want.t), (got.tnext, want.tnext)] + list(
+            zip(got.controller_state, want.controller_state)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13)

@@ -18,6 +18,7 @@ devices (the local sweep, and each Dask task on its worker).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable, NamedTuple
 
@@ -27,12 +28,13 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ..aero import descent_speed, system_aero_pieces
-from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_terms,
-                          tracker_finalize, tracker_init, tracker_segment)
-from ..eom import prepare_system, vector_field
-from ..runge_kutta import (control_step, end_clip_floor, explicit_step, explicit_tableau,
-                           first_step)
+from ..aero import descent_speed, system_aero_pieces, tabulated_coefficients
+from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_signal,
+                          rate_changes_sign, tracker_finalize, tracker_init,
+                          tracker_turning_point)
+from ..eom import PreparedSystem, prepare_system, vector_field
+from ..runge_kutta import (control_step, control_step_lanes, end_clip_floor, explicit_step,
+                           explicit_tableau, first_step, lanes_controller_supported)
 from ..release import initial_state
 from ..solver_config import SolverConfig
 from ..system import System
@@ -55,25 +57,119 @@ def default_lanes(cases_per_device: float) -> int:
     return int(min(MAX_LANES, max(MIN_LANES, 2 ** math.ceil(math.log2(want)))))
 
 
+# -- the vector field across lanes ---------------------------------------------------------
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def lane_vector_field(y: Array, p: PreparedSystem, aero) -> Array:
+    """:func:`paradyn_jax.eom.vector_field` of many lanes at once, the components on the
+    leading axis: ``y`` (13, L) -> ``dy/dt`` (13, L) (docs/model.md section 4, Eqs. 1-12).
+
+    The same arithmetic written on rows of lanes, so that every operation is elementwise
+    across contiguous lanes (no 3x3 matrix product, stack or cross product per lane, which
+    XLA runs as a separate small kernel each).
+
+    Args:
+        y: states, (13, L), the components of docs/model.md section 1 by row.
+        p: the lanes' :class:`~paradyn_jax.eom.PreparedSystem`, every leaf with a trailing
+            lane axis (``wind_ned`` (L, 3)); its ``aero`` is not used.
+        aero: the :class:`~paradyn_jax.aero.AeroPieces` all lanes share (one table).
+    """
+    u, v, w, pr, qr, rr = (y[i] for i in range(6))
+    q0, q1, q2, q3 = y[6], y[7], y[8], y[9]
+    # R_EB of the normalised quaternion: the products over |q|^2.
+    inv_n2 = 1.0 / (q0**2 + q1**2 + q2**2 + q3**2)
+    R = ((q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)),
+         (2 * (q1 * q2 + q0 * q3), q0**2 - q1**2 + q2**2 - q3**2, 2 * (q2 * q3 - q0 * q1)),
+         (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0**2 - q1**2 - q2**2 + q3**2))
+    R = tuple(tuple(e * inv_n2 for e in row) for row in R)
+    # Gravity (eom.gravity_force): m R^T (0, 0, g), moment (0, 0, z_G) x F.
+    Fg = tuple(p.weight * e for e in R[2])
+    # Aerodynamics (aero.aerodynamic_force), at the centre of pressure.
+    z_cp = p.z_cp
+    vc0, vc1, vc2 = u + qr * z_cp, v - pr * z_cp, w
+    lat2 = vc0**2 + vc1**2
+    sp2 = lat2 + vc2**2
+    lateral = jnp.where(lat2 > 0, jnp.sqrt(jnp.where(lat2 > 0, lat2, 1.0)), 0.0)
+    speed = jnp.where(sp2 > 0, jnp.sqrt(jnp.where(sp2 > 0, sp2, 1.0)), 0.0)
+    alpha = jnp.arctan2(lateral, vc2)
+    CT, CN_over_sin = tabulated_coefficients(aero, alpha)
+    Fa0 = -p.half_rho_S0 * (CN_over_sin * speed * vc0)
+    Fa1 = -p.half_rho_S0 * (CN_over_sin * speed * vc1)
+    Fa2 = -p.half_rho_S0 * (CT * speed**2)
+    damping = p.pitch_damping * speed
+    tau = (Fg[0] + Fa0, Fg[1] + Fa1, Fg[2] + Fa2,
+           -p.z_G * Fg[1] + (-z_cp * Fa1 + damping * pr),
+           p.z_G * Fg[0] + (z_cp * Fa0 + damping * qr), jnp.zeros_like(u))
+    nu = (u, v, w, pr, qr, rr)
+    V, omega = nu[:3], nu[3:]
+
+    def kirchhoff(M):  # eom.kirchhoff_terms
+        P = M.matvec(nu)
+        a = _cross(omega, P[:3])
+        b, c = _cross(V, P[:3]), _cross(omega, P[3:])
+        return a + tuple(bi + ci for bi, ci in zip(b, c))
+
+    if p.formulation == "tory_ayres":  # eom.tory_ayres_fluid_terms
+        A11, A33, A55, A66 = (p.added.lateral, p.added.axial, p.added.inertia_lateral,
+                              p.added.inertia_axial)
+        fluid = (A11 * (-v * rr + w * qr), A11 * (-w * pr + u * rr), A33 * (-u * qr + v * pr),
+                 -A55 * qr * rr + A66 * qr * rr, A55 * pr * rr - A66 * pr * rr, 0.0)
+        rhs = tuple(ti - ki - fi for ti, ki, fi in zip(tau, kirchhoff(p.rigid), fluid))
+    else:  # kirchhoff, or none (A = 0)
+        rhs = tuple(ti - ki for ti, ki in zip(tau, kirchhoff(p.rigid + p.added)))
+    nu_dot = p.inverse.matvec(rhs)
+    q_dot = 0.5 * jnp.stack([-pr * q1 - qr * q2 - rr * q3, pr * q0 + rr * q2 - qr * q3,
+                             qr * q0 - rr * q1 + pr * q3, rr * q0 + qr * q1 - pr * q2])
+    x_dot = jnp.stack([R[i][0] * u + R[i][1] * v + R[i][2] * w + p.wind_ned[..., i]
+                       for i in range(3)])
+    return jnp.concatenate([nu_dot, q_dot, x_dot])
+
+
 # -- the lane engine ---------------------------------------------------------------------
 
 
 class _Lanes(NamedTuple):
-    """The pool: every field has a leading lane axis."""
+    """The pool: every field has a leading lane axis (inside a burst of steps ``y`` and an
+    explicit solver's FSAL stage ``solver_state`` are held transposed, (13, L))."""
 
     case_id: Array        # int32, -1 when idle
     pending: Array        # bool: finished, result not yet collected
     status: Array         # int32 status code once finished
     values: dict          # the case's swept values
+    prepared: PreparedSystem  # the case's vector-field constants (aero: None, shared)
     t: Array
     tnext: Array
     y: Array              # (L, 13)
-    theta: Array          # pitch and its rate at y (kept to avoid recomputing them)
+    sin_theta: Array      # pitch signal at y (assessment.pitch_signal)
     theta_dot: Array
+    min_cos_tilt: Array   # smallest cos(tilt) seen (the largest tilt)
+    t_mid: Array          # first time in the second half of the record, and z_D there
+    z_mid: Array
     solver_state: object
     controller_state: object
-    tracker: object
+    tracker: object       # the hysteresis and cycle sums (assessment.TrackerState)
     steps: Array
+
+
+class _Turns(NamedTuple):
+    """The steps of a burst, (BURST, L) each, row ``i`` written by the burst's step ``i``:
+    whether the pitch rate changed sign over the (accepted) step, and the piece's ends."""
+
+    turn: Array
+    t_a: Array
+    sin_a: Array
+    thd_a: Array
+    t_b: Array
+    sin_b: Array
+    thd_b: Array
+
+
+#: cos(tilt) below which the tilt passed DIVERGENCE_TILT_DEG (arccos is decreasing).
+_COS_DIVERGENCE = float(np.cos(DIVERGENCE_TILT_DEG * np.pi / 180))
 
 
 class _Engine:
@@ -117,61 +213,117 @@ class _Engine:
             sstate = vector_field(t0, y0, system)  # the FSAL stage of the first step
         else:
             sstate = self.solver.init(self.term, t0, tnext, y0, system)
-        th, thd, tilt0 = pitch_terms(y0)
-        tr = tracker_init(t0, th, y0[12])._replace(max_tilt=tilt0)
-        return dict(t=t0, tnext=jnp.minimum(tnext, t1), y=y0, theta=th,
-                    theta_dot=thd, solver_state=sstate, controller_state=cstate,
-                    tracker=tr)
+        sin_th, thd, cos_tilt = pitch_signal(y0)
+        nan = jnp.full((), jnp.nan, self.dtype)
+        return dict(prepared=dataclasses.replace(system, aero=None), t=t0,
+                    tnext=jnp.minimum(tnext, t1), y=y0, sin_theta=sin_th, theta_dot=thd,
+                    min_cos_tilt=cos_tilt, t_mid=nan, z_mid=nan, solver_state=sstate,
+                    controller_state=cstate, tracker=tracker_init(t0, jnp.arcsin(sin_th)))
 
-    def _step_lane(self, lane: _Lanes, t1, t1_floor, max_steps, base, aero) -> _Lanes:
-        """One attempted step of one lane (a no-op for an idle or finished lane). ``t1`` (s),
-        its clipping floor and ``max_steps`` are traced, as is the base system ``base``, so
-        changing them does not recompile; ``aero``: the base's coefficient pieces, computed
-        once per call."""
-        system = prepare_system(system_of(base, lane.values), aero)
+    def _step_lanes(self, i, lane: _Lanes, turns: _Turns, t1, t1_floor, max_steps, aero):
+        """Step ``i`` of a burst: one attempted step of every lane (a no-op for an idle or
+        finished lane), the state transposed ((13, L)): the stages, the controller, the
+        pitch signal, and row ``i`` of ``turns`` (whether the step holds a turning point
+        of theta, for the hysteresis at the end of the burst, :meth:`_flush_turns`). ``t1``
+        (s), its clipping floor and ``max_steps`` are traced, so changing them does not
+        recompile; ``aero``: the base's coefficient pieces, computed once per call."""
+        p = lane.prepared
         active = (lane.case_id >= 0) & ~lane.pending
         t, tnext, y = lane.t, lane.tnext, lane.y
+        error_order = self.solver.error_order(self.term)
         if self.tableau is not None:
-            y1, y_err, fs = explicit_step(self.tableau, lambda ti, yi: vector_field(ti, yi, system),
+            y1, y_err, fs = explicit_step(self.tableau,
+                                          lambda ti, yi: lane_vector_field(yi, p, aero),
                                           t, y, lane.solver_state, tnext - t)
             sstate = fs[-1]
         else:
-            y1, y_err, _, sstate, _ = self.solver.step(self.term, t, tnext, y, system,
-                                                       lane.solver_state, False)
-        error_order = self.solver.error_order(self.term)
-        ctl = control_step(self.controller, error_order, system, t, tnext, y, y1, y_err,
-                           lane.controller_state, t1, t1_floor)
+            def solver_step(t, tnext, y, p, state):
+                system = dataclasses.replace(p, aero=aero)
+                y1, y_err, _, state, _ = self.solver.step(self.term, t, tnext, y, system,
+                                                          state, False)
+                return y1, y_err, state
+
+            y1, y_err, sstate = jax.vmap(solver_step, in_axes=(0, 0, 1, 0, 0),
+                                         out_axes=(1, 1, 0))(t, tnext, y, p,
+                                                             lane.solver_state)
+
+        if lanes_controller_supported(self.controller):
+            ctl = control_step_lanes(self.controller, error_order, t, tnext, y, y1, y_err,
+                                     lane.controller_state, t1, t1_floor)
+        else:
+            def control(t, tnext, y, y1, y_err, cstate):
+                return control_step(self.controller, error_order, None, t, tnext, y, y1,
+                                    y_err, cstate, t1, t1_floor)
+
+            ctl = jax.vmap(control, in_axes=(0, 0, 1, 1, 1, 0))(t, tnext, y, y1, y_err,
+                                                                 lane.controller_state)
         keep = ctl.keep & active
         t_new, tn, cstate = jnp.where(keep, ctl.t, t), ctl.tnext, ctl.controller_state
         scale = jnp.maximum(1.0, jnp.abs(t1))
-        th1, thd1, tilt1 = pitch_terms(y1)
-        tr = tracker_segment(lane.tracker, t, lane.theta, lane.theta_dot, tnext, th1, thd1,
-                             tilt1, y1[12], t1)
-        sel = lambda a, b: jnp.where(keep, a, b)  # noqa: E731
-        tracker = jax.tree.map(sel, tr, lane.tracker)
+        # The tracker's share of the step: the pitch signal, the largest tilt, the middle
+        # of the record, and the turning pieces written to the burst's buffer.
+        sin1, thd1, cos1 = pitch_signal(y1)
+        turn = keep & rate_changes_sign(lane.theta_dot, thd1)
+        # Row i of the burst's record: one in-place row write per quantity.
+        turns = _Turns(*(buf.at[i].set(v) for buf, v in zip(
+            turns, (turn, t, lane.sin_theta, lane.theta_dot, tnext, sin1, thd1))))
+        min_cos = jnp.where(keep, jnp.minimum(lane.min_cos_tilt,
+                                              jnp.where(jnp.isnan(cos1), -jnp.inf, cos1)),
+                            lane.min_cos_tilt)
+        mid = keep & (tnext >= 0.5 * t1) & jnp.isnan(lane.t_mid)
         steps = lane.steps + active.astype(lane.steps.dtype)
         done = keep & (t_new >= t1)
-        tumbled = tracker.max_tilt > DIVERGENCE_TILT_DEG * np.pi / 180
+        tumbled = min_cos < _COS_DIVERGENCE
         too_many = steps >= max_steps
         stalled = (tn - t_new) < 1e-10 * scale
         status = jnp.where(done, SUCCESSFUL,
                            jnp.where(tumbled, STOPPED_TUMBLING,
                                      jnp.where(too_many, MAX_STEPS, SOLVER_FAILED)))
         finished = active & (done | tumbled | too_many | stalled)
-        return lane._replace(
+        if self.tableau is not None:
+            sstate = jnp.where(keep, sstate, lane.solver_state)
+        else:
+            sstate = jax.tree.map(lambda a, b: jnp.where(keep, a, b), sstate, lane.solver_state)
+        lane = lane._replace(
             pending=lane.pending | finished,
             status=jnp.where(finished, status, lane.status),
-            t=t_new, tnext=jnp.where(active, tn, tnext), y=sel(y1, y),
-            theta=sel(th1, lane.theta), theta_dot=sel(thd1, lane.theta_dot),
-            solver_state=jax.tree.map(sel, sstate, lane.solver_state),
+            t=t_new, tnext=jnp.where(active, tn, tnext), y=jnp.where(keep, y1, y),
+            sin_theta=jnp.where(keep, sin1, lane.sin_theta),
+            theta_dot=jnp.where(keep, thd1, lane.theta_dot), min_cos_tilt=min_cos,
+            t_mid=jnp.where(mid, tnext, lane.t_mid), z_mid=jnp.where(mid, y1[12], lane.z_mid),
+            solver_state=sstate,
             controller_state=jax.tree.map(lambda a, b: jnp.where(active, a, b), cstate,
                                           lane.controller_state),
-            tracker=tracker, steps=steps)
+            steps=steps)
+        return lane, turns
 
-    def _result_lane(self, lane: _Lanes, base):
-        system = system_of(base, lane.values)
+    @staticmethod
+    def _flush_turns(tracker, turns: _Turns):
+        """Feed each lane's turning pieces of the burst to its tracker, in their order: in
+        round ``k`` every lane its ``k``-th piece, as many rounds as the busiest lane has
+        pieces (a lane has one about every forty steps)."""
+        observe = jax.vmap(tracker_turning_point)
+        rank = jnp.cumsum(turns.turn, axis=0, dtype=jnp.int32)  # pieces up to each row
+        n_turns = rank[-1]
+
+        def body(k, tracker):
+            row = jnp.argmax(turns.turn & (rank == k + 1), axis=0)[None]
+            t_a, sin_a, thd_a, t_b, sin_b, thd_b = (
+                jnp.take_along_axis(x, row, axis=0)[0] for x in turns[1:])
+            return observe(tracker, t_a, jnp.arcsin(sin_a), thd_a, t_b, jnp.arcsin(sin_b),
+                           thd_b, k < n_turns)
+
+        return jax.lax.fori_loop(0, jnp.max(n_turns), body, tracker)
+
+    def _result_lane(self, lane: _Lanes):
         ok = (lane.status == SUCCESSFUL) | (lane.status == STOPPED_TUMBLING)
-        m = tracker_finalize(lane.tracker, angle_of_attack(system, lane.y), ok)
+        # The end of the record and the largest tilt, from the signal the steps tracked.
+        c = lane.min_cos_tilt
+        tracker = lane.tracker._replace(
+            max_tilt=jnp.where(c == -jnp.inf, jnp.inf, jnp.arccos(jnp.clip(c, -1.0, 1.0))),
+            t_mid=lane.t_mid, z_mid=lane.z_mid, t_last=lane.t,
+            v_last=jnp.arcsin(lane.sin_theta), z_last=lane.y[12])
+        m = tracker_finalize(tracker, angle_of_attack(lane.prepared, lane.y), ok)
         m["steps"] = lane.steps
         m["status"] = lane.status
         return m
@@ -187,13 +339,13 @@ class _Engine:
         t1_floor = end_clip_floor(t1)
         n_valid = jnp.sum(queue_ids >= 0).astype(jnp.int32)
         out_n = C + L
-        template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0], lanes),
-                                                            base))
+        template = jax.eval_shape(lambda: self._result_lane(jax.tree.map(lambda x: x[0],
+                                                                         lanes)))
         out = {k: jnp.zeros((out_n,) + v.shape, v.dtype) for k, v in template.items()}
         out["case_id"] = jnp.full((out_n,), -1, jnp.int32)
 
         def collect(lanes, out, n_out):
-            res = jax.vmap(self._result_lane, in_axes=(0, None))(lanes, base)
+            res = jax.vmap(self._result_lane)(lanes)
             done = lanes.pending
             slot = jnp.where(done, n_out + jnp.cumsum(done).astype(jnp.int32) - 1, out_n)
             out = {k: v.at[slot].set(lanes.case_id if k == "case_id" else res[k], mode="drop")
@@ -220,18 +372,33 @@ class _Engine:
             lanes = jax.tree.map(sel, fresh, lanes)
             return lanes, ptr + jnp.sum(take).astype(jnp.int32)
 
-        step_all = jax.vmap(self._step_lane, in_axes=(0, None, None, None, None, None))
+        explicit = self.tableau is not None
+
+        def transposed(lanes):
+            # (L, 13) <-> (13, L): once per burst, so that every step is lane-contiguous.
+            sstate = lanes.solver_state.T if explicit else lanes.solver_state
+            return lanes._replace(y=lanes.y.T, solver_state=sstate)
+
+        def burst(lanes):
+            zeros = jnp.zeros((self.burst, L), self.dtype)
+            turns = _Turns(jnp.zeros((self.burst, L), bool), *([zeros] * 6))
+
+            def step(i, c):
+                return self._step_lanes(i, *c, t1, t1_floor, max_steps, aero)
+
+            lanes, turns = jax.lax.fori_loop(0, self.burst, step, (transposed(lanes), turns))
+            lanes = transposed(lanes)
+            return lanes._replace(tracker=self._flush_turns(lanes.tracker, turns))
 
         def body(carry):
             # Refill the idle lanes, a burst of plain steps (no conditional in the hot loop),
-            # then collect the lanes that finished: a finished lane waits at most one burst
-            # for its next case, and no lane is left pending when the loop ends, so the
-            # program holds one copy of the refill and one of the collection.
+            # the burst's turning points to the trackers, then collect the lanes that
+            # finished: a finished lane waits at most one burst for its next case, and no
+            # lane is left pending when the loop ends, so the program holds one copy of the
+            # refill and one of the collection.
             lanes, ptr, out, n_out = carry
             lanes, ptr = refill(lanes, ptr)
-            lanes = jax.lax.fori_loop(
-                0, self.burst, lambda _, l: step_all(l, t1, t1_floor, max_steps, base, aero),
-                lanes)
+            lanes = burst(lanes)
             lanes, out, n_out = collect(lanes, out, n_out)
             return lanes, ptr, out, n_out
 
