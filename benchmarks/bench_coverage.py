@@ -64,8 +64,9 @@ def _drop(seed: int, *, t1: float, rate: float, turbulence: float, aero_error: b
 
 def _fit(drops, free, options):
     import fit
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     res = fit.identify(drops, free, options=options)
+    res.cpu_seconds = time.process_time() - c
     return res, time.perf_counter() - t
 
 
@@ -99,8 +100,13 @@ def _truth_start(drops, free, options) -> dict:
             for block, key in blocks:
                 x[d.columns[b[block]]] = drop.truth[key]
         at_truth = pr.value(x)
-        fe_x, state, _, _ = fisher_scoring(pr, x, iterations=fe.iterations, tol=fe.tol)
-        C, _ = _covariance(pr, fe_x, state[1], state[2])
+        fe_x, state, _, _ = fisher_scoring(pr, x, iterations=fe.iterations, tol=fe.tol,
+                                           fisher_every=fe.fisher_every)
+        C_fisher, _, C_robust = _covariance(pr, fe_x, state[1], state[2], state[4])
+        C = {"fisher": C_fisher, "robust": C_robust}.get(fe.covariance)
+        if C is None:
+            factor = np.sqrt(np.maximum(np.diag(C_robust) / np.diag(C_fisher), 1.0))
+            C = C_fisher * np.outer(factor, factor)
         D = pr.physical_jacobian(fe_x)
         std = np.sqrt(np.abs(np.diag(D @ C[:pr.n_phys, :pr.n_phys] @ D.T)))
         return {"cost_at_truth": float(at_truth), "cost": float(state[0]),
@@ -132,6 +138,13 @@ def _row(res, sec, free, drops, options, diagnose: bool) -> dict:
            "z": {k: (res.values[k] - TRUTH[k]) / res.std[k] if res.std[k] > 0 else float("nan")
                  for k in free}}
     row["within_3sigma"] = bool(row["ok"] and all(abs(row["z"][k]) <= 3 for k in free))
+    row["cpu_seconds"] = getattr(res, "cpu_seconds", float("nan"))
+    row["compile_seconds"] = float(getattr(res, "compile_seconds", float("nan")) or 0.0)
+    if getattr(res, "std_fisher", None):    # the filter-error method: both covariances
+        row["std_fisher"], row["std_robust"] = dict(res.std_fisher), dict(res.std_robust)
+        row["covariance_method"] = res.covariance_method
+        row["iterations"] = res.stages[0]["iterations"]
+        row["evaluations"] = res.evaluations
     if diagnose:
         t = _truth_start(drops, free, options)
         row["from_truth"] = t
@@ -147,7 +160,11 @@ def _row(res, sec, free, drops, options, diagnose: bool) -> dict:
 def _print_row(label: str, row: dict, free) -> None:
     text = f"  {label}: " + ", ".join(
         f"{k} {row['values'][k]:.4f} +- {row['std'][k]:.2g} ({row['z'][k]:+.1f})" for k in free)
-    text += f"; cost {row['cost']:.1f} ({row['seconds']:.0f} s)"
+    text += f"; cost {row['cost']:.1f} ({row['seconds']:.0f} s, cpu {row['cpu_seconds']:.0f} s)"
+    if "std_fisher" in row:
+        text += "; Fisher sigma " + ", ".join(
+            f"{k} {row['std_fisher'][k]:.2g} ({(row['values'][k] - TRUTH[k]) / row['std_fisher'][k]:+.1f})"
+            for k in free) + f"; {row['iterations']} iterations"
     if "from_truth" in row:
         t = row["from_truth"]
         text += (f"; from the truth: cost {t['cost']:.1f} (at the truth {t['cost_at_truth']:.1f})"
@@ -168,6 +185,14 @@ def _coverage(rows, free) -> dict:
         # Failed fits (NaN sigma) count as misses of the coverage.
         out[f"within_{k}sigma"] = {"all": float(np.sum(inside) / len(rows)) if rows
                                    else float("nan"), **per}
+    for key in ("std_fisher", "std_robust"):
+        if rows and all(key in r for r in rows):
+            out[f"within_3sigma_{key[4:]}"] = float(np.mean(
+                [r["ok"] and all(abs(r["values"][n] - TRUTH[n]) <= 3 * r[key][n] for n in free)
+                 for r in rows]))
+            out[f"within_2sigma_{key[4:]}"] = float(np.mean(
+                [r["ok"] and all(abs(r["values"][n] - TRUTH[n]) <= 2 * r[key][n] for n in free)
+                 for r in rows]))
     out["fits"] = len(rows)
     out["failed"] = sum(not r["ok"] for r in rows)
     out["median_seconds"] = float(np.median([r["seconds"] for r in rows])) if rows else None
@@ -242,6 +267,10 @@ def report(r: dict) -> str:
                      f"{c['within_3sigma']['all']:8.2f} {c['failed']:7d} "
                      f"{c['median_seconds']:9.1f}  local minimum {diag['local minimum']}, "
                      f"sigma too small {diag['sigma too small']}")
+        for key in ("fisher", "robust"):
+            if f"within_3sigma_{key}" in c:
+                lines.append(f"{'  with the ' + key + ' sigma':32s} "
+                             f"{c[f'within_2sigma_{key}']:8.2f} {c[f'within_3sigma_{key}']:8.2f}")
     for t in r.get("target", []):
         limit = 60 if t["condition"] == "calm" else 180
         lines.append(f"target {t['condition']}, three 40 s IMU + GPS drops (seeds "

@@ -68,8 +68,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import FitError
-from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS, channel_label,
-                     channels, innovation_information, parachute_filter, signal_matrix,
+from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS,
+                     TRANSITION_JACOBIANS, channel_label, channels, innovation_information,
+                     innovation_scores, parachute_filter, score_covariance, signal_matrix,
                      whiteness)
 from .result import DropFit, FitResult
 from .signals import KNOWN_SIGNALS
@@ -89,6 +90,9 @@ STATE_NOISE_GROUPS: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("rate_axial", (5,)))
 
 NOISE_MODELS = ("force", "markov", "state")
+
+#: The covariances of the estimate the result can report (``FilterErrorOptions.covariance``).
+COVARIANCES = ("larger", "robust", "fisher")
 
 #: First guess of the random force's correlation time (``noise_model="markov"``), s, and its
 #: upper bound; the lower bound is two integration steps.
@@ -123,6 +127,93 @@ BIASED_SIGNALS = ("gyro", "accel")
 MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 
 
+#: The filter's default step over samples where only the inertial unit records (s,
+#: :func:`average_imu`): 10 Hz, fifty steps of the ~5 s pendulum period.
+DEFAULT_FILTER_STEP = 0.1
+
+
+def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float | None
+                ) -> tuple[np.ndarray, dict, dict]:
+    """The inertial unit's samples averaged onto the filter's grid (``FilterErrorOptions
+    filter_step``).
+
+    The grid is every ``n``-th sample, ``n = round(step / dt)`` (``dt`` the median sample
+    interval), plus every sample where another signal (the GPS) has a value. At a grid
+    sample ``k`` each channel of ``gyro`` and ``accel`` is the mean of the samples at the
+    offsets ``-h..h`` around it, ``h = (n - 1) // 2`` (fewer at the ends), offset pairs
+    ``+-o`` kept only where both are measured so that the mean stays centred on ``t_k``; its
+    variance is the raw one over the count (white sensor noise). A centred mean differs from
+    the value at ``t_k`` by ``s'' dt^2 mean(o^2) / 2`` (0.03 % of a period-5-s oscillation's
+    amplitude at 100 Hz, ``n = 10``: a third of the averaged gyro sigma); that term is taken
+    off with ``s''`` from the second difference of the neighbouring grid means (which adds
+    ~3 % of the averaged noise). The filter then steps ``n`` times less often: its work
+    scales with the steps, and at 10 Hz a step is still 2 % of the pendulum period.
+
+    Args:
+        time: (N,) sample times, s.
+        values: name -> (N,) or (N, 3) signal, NaN where not sampled.
+        step: the filter step wanted, s; ``None`` or one sample or less: every sample.
+
+    Returns:
+        ``(index (K,), values on the grid (name -> (K,...)), variance factors (name ->
+        (K,...), 1 but for the averaged signals))``.
+    """
+    time = np.asarray(time, dtype=np.float64)
+    N = time.size
+    imu = [k for k in values if k in BIASED_SIGNALS]
+    dt = float(np.median(np.diff(time))) if N > 1 else 0.0
+    n = 1 if (step is None or dt <= 0) else max(1, int(round(step / dt)))
+    if n == 1 or not imu:
+        return (np.arange(N), {k: np.asarray(v, np.float64) for k, v in values.items()},
+                {k: np.ones_like(np.asarray(v, np.float64)) for k, v in values.items()})
+    centres = np.arange(0, N, n)
+    others = np.zeros(N, bool)
+    for k, v in values.items():
+        if k not in imu:
+            v = np.asarray(v, np.float64)
+            others |= np.isfinite(v if v.ndim == 1 else v).reshape(N, -1).any(axis=1)
+    index = np.union1d(centres, np.flatnonzero(others))
+    on_centre = np.isin(index, centres)
+    half = (n - 1) // 2
+    out_v, out_s = {}, {}
+    for k, v in values.items():
+        v = np.asarray(v, np.float64)
+        if k not in imu:
+            out_v[k], out_s[k] = v[index], np.ones_like(v[index])
+            continue
+        flat = v.reshape(N, -1)
+        mean = np.full((centres.size, flat.shape[1]), np.nan)
+        count = np.zeros_like(mean)
+        moment = np.zeros_like(mean)                 # sum of o^2 over the samples kept
+        for i, c in enumerate(centres):
+            h = min(half, c, N - 1 - c)
+            ok0 = np.isfinite(flat[c])
+            total = np.where(ok0, flat[c], 0.0)
+            cnt = ok0.astype(float)
+            mom = np.zeros(flat.shape[1])
+            for o in range(1, h + 1):
+                pair = np.isfinite(flat[c - o]) & np.isfinite(flat[c + o])
+                total = total + np.where(pair, flat[c - o] + flat[c + o], 0.0)
+                cnt = cnt + 2.0 * pair
+                mom = mom + 2.0 * o * o * pair
+            good = cnt > 0
+            mean[i] = np.where(good, total / np.where(good, cnt, 1.0), np.nan)
+            count[i], moment[i] = cnt, mom
+        # The curvature term, from the second difference of the neighbouring means.
+        spacing = n * dt
+        curv = np.zeros_like(mean)
+        curv[1:-1] = (mean[2:] - 2.0 * mean[1:-1] + mean[:-2]) / spacing**2
+        curv = np.where(np.isfinite(curv), curv, 0.0)
+        mean = mean - curv * dt**2 * moment / (2.0 * np.maximum(count, 1.0))
+        grid = np.full((index.size, flat.shape[1]), np.nan)
+        scale = np.ones_like(grid)
+        grid[on_centre] = mean
+        scale[on_centre] = 1.0 / np.maximum(count, 1.0)
+        shape = (index.size,) + v.shape[1:]
+        out_v[k], out_s[k] = grid.reshape(shape), scale.reshape(shape)
+    return index, out_v, out_s
+
+
 def _kind(noise_model: str, index: int) -> str:
     if noise_model != "state":
         return ("force", "moment")[index // 3]
@@ -144,8 +235,16 @@ class FilterErrorOptions:
     filter_error=FilterErrorOptions(...))``).
 
     Attributes:
-        substeps: fixed RK4 steps per sample interval (default 1: at 25-100 Hz a step is a
+        substeps: fixed RK4 steps per sample interval (default 1: at 10-100 Hz a step is a
             small fraction of the ~5 s pendulum period).
+        transition_jacobian: ``"taylor"`` (default) or ``"flow"``: how the filter gets the
+            covariance's transition matrix (:func:`fit.kalman.ekf`; the Taylor form is the
+            RK4 transition of the model linearised at the step's start, four times cheaper
+            to differentiate).
+        filter_step: the filter's step where only ``gyro`` and ``accel`` record, s (default
+            :data:`DEFAULT_FILTER_STEP`, 0.1): the inertial unit's samples are averaged onto
+            it, their variance divided by the count (:func:`average_imu`); ``None``: a
+            step at every sample.
         noise_discretization: ``"euler"`` or ``"trapezoid"`` (:mod:`fit.kalman`; default
             ``"trapezoid"``).
         noise_model: where the process noise enters. ``"force"``: a white random
@@ -172,6 +271,21 @@ class FilterErrorOptions:
             0.1).
         estimate_sigma: also estimate one log-scale of each signal's sigma (default False:
             the files' sigmas).
+        covariance: which covariance the result's ``std`` and ``covariance`` report:
+            ``"fisher"``, ``F^-1``; ``"robust"``, the sandwich ``F^-1 G F^-1`` with ``G`` the
+            covariance of the per-sample scores (:func:`fit.kalman.score_covariance`); or
+            ``"larger"`` (default): per entry the larger of the two standard deviations, with
+            the correlations of ``F^-1``. Both are in the result (``std_fisher``,
+            ``std_robust``). ``F^-1`` is too small where the innovations are not white with
+            the filter's ``S`` (the filter's Gauss-Markov force is never the gusts' own
+            spectrum); the sandwich is then right on long records but is itself an estimate,
+            noisy and biased low on short ones (the scores sum to zero at the optimum, which
+            takes their lag products down with them): the larger of the two covers both.
+        score_lag: the correlation of the scores counted in ``G`` over this many seconds
+            (Bartlett weights; default 1 s; at most a tenth of the record).
+        fisher_every: the Fisher information is recomputed every this many accepted steps
+            (and before convergence is declared); in between, reverse-mode gradients and a
+            BFGS update of it (:func:`fisher_scoring`; default 4, 1: every step).
         iterations: most Fisher-scoring iterations (default 40).
         tol: converged when the undamped step would lower the NLL by less than this, or two
             accepted steps in a row lower it by less (default 0.05).
@@ -179,22 +293,37 @@ class FilterErrorOptions:
 
     substeps: int = 1
     noise_discretization: str = "trapezoid"
+    transition_jacobian: str = "taylor"
+    filter_step: float | None = DEFAULT_FILTER_STEP
     noise_model: str = "markov"
     noise_groups: tuple | None = None
     noise_guess: Mapping[str, float] | None = None
     initial_std: tuple[float, float, float, float] = (1.0, 0.1, 0.1, 2.0)
     known_initial_std: tuple[float, float, float, float] = (0.01, 0.001, 0.001, 0.1)
     estimate_sigma: bool = False
+    covariance: str = "larger"
+    score_lag: float = 1.0
+    fisher_every: int = 4
     iterations: int = 40
     tol: float = 0.05
 
     def __post_init__(self):
         set_ = object.__setattr__
+        if self.transition_jacobian not in TRANSITION_JACOBIANS:
+            raise FitError(f"transition_jacobian: must be one of "
+                           f"{', '.join(TRANSITION_JACOBIANS)}, got "
+                           f"{self.transition_jacobian!r}")
+        if self.filter_step is not None:
+            v = self.filter_step
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise FitError(f"filter_step: must be a number of seconds > 0 or None, got "
+                               f"{v!r}")
+            set_(self, "filter_step", float(v))
         if self.noise_discretization not in NOISE_DISCRETIZATIONS:
             raise FitError(f"noise_discretization: must be one of "
                            f"{', '.join(NOISE_DISCRETIZATIONS)}, got "
                            f"{self.noise_discretization!r}")
-        for name in ("substeps", "iterations"):
+        for name in ("substeps", "iterations", "fisher_every"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise FitError(f"{name}: must be a whole number >= 1, got {v!r}")
@@ -240,6 +369,12 @@ class FilterErrorOptions:
                                f"position), got {getattr(self, name)!r}")
             set_(self, name, v)
         set_(self, "estimate_sigma", bool(self.estimate_sigma))
+        if self.covariance not in COVARIANCES:
+            raise FitError(f"covariance: must be one of {', '.join(COVARIANCES)}, got "
+                           f"{self.covariance!r}")
+        if not (isinstance(self.score_lag, (int, float)) and self.score_lag >= 0):
+            raise FitError(f"score_lag: must be a number of seconds >= 0, got "
+                           f"{self.score_lag!r}")
 
     def guess_of(self, group: str) -> float:
         """The first-guess density of a noise group."""
@@ -269,6 +404,7 @@ class DropLayout:
     estimate_sigma: bool
     substeps: int
     noise_discretization: str
+    transition_jacobian: str = "taylor"
 
     @property
     def n_phys(self) -> int:
@@ -351,7 +487,9 @@ def _run(layout: DropLayout, z, data, system):
     return parachute_filter(system, data["time"], data["y"] - offsets, data["mask"],
                             layout.names, x0, P0, Q, R, force_time=force_time,
                             sensor_position=data["sensor_position"], substeps=layout.substeps,
-                            noise_discretization=layout.noise_discretization)
+                            noise_discretization=layout.noise_discretization,
+                            transition_jacobian=layout.transition_jacobian,
+                            R_scale=data["r_scale"])
 
 
 @eqx.filter_jit
@@ -363,15 +501,34 @@ def drop_nll(layout: DropLayout, z, data, system):
 
 
 @eqx.filter_jit
+def drop_gradient(layout: DropLayout, z, data, system):
+    """``(NLL, gradient)`` of one drop at ``z`` by reverse mode (``jax.value_and_grad``
+    through the filter): a few likelihood evaluations' work, where the Fisher information
+    (:func:`drop_information`) costs one per parameter and more."""
+    return jax.value_and_grad(lambda z: _run(layout, z, data, system).nll)(z)
+
+
+@eqx.filter_jit
 def drop_information(layout: DropLayout, z, data, system):
-    """The filter's output, the exact gradient and the Fisher information of one drop's NLL
-    at ``z`` (one forward-mode pass, :func:`fit.kalman.innovation_information`)."""
+    """The filter's output, the exact gradient, the Fisher information and the per-sample
+    scores of one drop's NLL at ``z`` (forward mode, :func:`fit.kalman.innovation_information`).
+
+    The derivatives of the innovations and their covariances are one ``jax.jvp`` per
+    parameter in a ``lax.map``, not a ``jax.jacfwd``: on the CPU the filter's small matrix
+    algebra batched over all the tangents at once ran ten times slower per tangent than one
+    tangent at a time (46 against 5 ms a step for 17 parameters)."""
     def nu_S(z):
         out = _run(layout, z, data, system)
-        return (out.innovations, out.S), out
-    (J_nu, J_S), out = jax.jacfwd(nu_S, has_aux=True)(z)
+        return out.innovations, out.S
+
+    def one(direction):
+        return jax.jvp(nu_S, (z,), (direction,))[1]
+    J_nu, J_S = jax.lax.map(one, jnp.eye(z.shape[0], dtype=z.dtype))   # (L, N, m[, m])
+    J_nu, J_S = jnp.moveaxis(J_nu, 0, -1), jnp.moveaxis(J_S, 0, -1)
+    out = _run(layout, z, data, system)
     grad, fisher = innovation_information(J_nu, J_S, out.innovations, out.S, out.mask)
-    return out, grad, fisher
+    scores = innovation_scores(J_nu, J_S, out.innovations, out.S)
+    return out, grad, fisher, scores
 
 
 def _sensor_position(p) -> np.ndarray:
@@ -393,6 +550,8 @@ class _Drop:
     lower: np.ndarray            # bounds of the local entries
     upper: np.ndarray
     labels: list
+    time: np.ndarray = None      # the filter's grid (s) and the signals on it
+    values: dict = None
 
 
 class FilterErrorProblem:
@@ -462,6 +621,7 @@ class FilterErrorProblem:
         self.n_phys = P
         xi0 = physical_to_internal(base, self.specs, self.guess)
         self.drops: list[_Drop] = []
+        self._grids: list = []       # per drop: (grid times, name -> values on the grid)
         x0 = [xi0]
         lower = [np.full(P, -np.inf)]
         upper = [np.full(P, np.inf)]
@@ -484,7 +644,8 @@ class FilterErrorProblem:
                                              if n in names and n in biases),
                                 estimate_sigma=options.estimate_sigma,
                                 substeps=options.substeps,
-                                noise_discretization=options.noise_discretization)
+                                noise_discretization=options.noise_discretization,
+                                transition_jacobian=options.transition_jacobian)
             data = self._data(p, names, layout)
             b = layout.blocks()
             z0 = np.zeros(layout.size)
@@ -494,7 +655,7 @@ class FilterErrorProblem:
             lo[b["noise"]] = z0[b["noise"]] + math.log(NOISE_BOUNDS[0])
             hi[b["noise"]] = z0[b["noise"]] + math.log(NOISE_BOUNDS[1])
             if layout.noise_model == "markov":
-                step = float(np.max(np.diff(p.time))) / options.substeps
+                step = float(np.max(np.diff(np.asarray(data["time"])))) / options.substeps
                 t_min = 2.0 * step
                 z0[b["force_time"]] = math.log(max(FORCE_TIME_GUESS, 2 * t_min))
                 lo[b["force_time"]] = math.log(t_min)
@@ -509,7 +670,8 @@ class FilterErrorProblem:
             lower.append(lo[P:])
             upper.append(hi[P:])
             self.drops.append(_Drop(prepared=p, layout=layout, data=data, columns=cols,
-                                    lower=lo, upper=hi, labels=layout.labels()))
+                                    lower=lo, upper=hi, labels=layout.labels(),
+                                    time=self._grids[-1][0], values=self._grids[-1][1]))
         self.noise_columns = [int(d.columns[j]) for d in self.drops
                               for j in range(d.layout.blocks()["noise"].start,
                                              d.layout.blocks()["noise"].stop)]
@@ -525,7 +687,10 @@ class FilterErrorProblem:
         from paradyn_jax.kinematics import rotation_matrix
         from .parameters import initial_state_from_nuisance
         o = self.options
-        y = signal_matrix({n: p.values(n) for n in names}, names)
+        index, grid, factors = average_imu(p.time, {n: p.values(n) for n in names},
+                                           o.filter_step)
+        y = signal_matrix(grid, names)
+        r_scale = signal_matrix(factors, names)
         chans = channels(names)
         sig = np.array([p.sigma[n][0 if c is None else c] for n, c in chans])
         std = o.initial_std if p.initial_from == "estimated" else o.known_initial_std
@@ -536,7 +701,10 @@ class FilterErrorProblem:
         # The start's air-relative velocity came from the ground velocity less the
         # configuration's wind; with the wind fitted it follows the fitted one (_model).
         R0 = np.asarray(rotation_matrix(jnp.asarray(x0[6:10])))
-        return {"time": jnp.asarray(p.time), "y": jnp.asarray(np.where(np.isfinite(y), y, 0.0)),
+        self._grids.append((p.time[index], grid))
+        return {"time": jnp.asarray(p.time[index]),
+                "y": jnp.asarray(np.where(np.isfinite(y), y, 0.0)),
+                "r_scale": jnp.asarray(np.where(np.isfinite(r_scale), r_scale, 1.0)),
                 "mask": jnp.asarray(np.isfinite(y)), "sigma2": jnp.asarray(sig**2),
                 "x0": jnp.asarray(x0), "P0": jnp.asarray(P0), "R0_T": jnp.asarray(R0.T),
                 "wind0": jnp.asarray(np.asarray(p.system.wind_ned, dtype=np.float64)),
@@ -562,25 +730,46 @@ class FilterErrorProblem:
                                     d.prepared.system))
         return total
 
-    def information(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, list]:
-        """``(NLL, gradient (n_x,), Fisher information (n_x, n_x), per-drop filter outputs)``
-        at ``x``."""
+    def gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``(NLL, gradient (n_x,))`` at ``x`` by reverse mode (:func:`drop_gradient`)."""
+        self.evaluations += 1
+        g = np.zeros(self.n_x)
+        total = 0.0
+        for k, d in enumerate(self.drops):
+            v, gk = drop_gradient(d.layout, jnp.asarray(self.local(x, k)), d.data,
+                                  d.prepared.system)
+            total += float(v)
+            g[d.columns] += np.asarray(gk)
+        if not (math.isfinite(total) and np.all(np.isfinite(g))):
+            return math.inf, g
+        return total, g
+
+    def information(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, list,
+                                                  np.ndarray]:
+        """``(NLL, gradient (n_x,), Fisher information (n_x, n_x), per-drop filter outputs,
+        score covariance G (n_x, n_x))`` at ``x`` (``G``: :func:`fit.kalman.score_covariance`
+        of each drop's per-sample scores over ``FilterErrorOptions.score_lag``, summed over
+        the independent drops)."""
         self.evaluations += 1
         g = np.zeros(self.n_x)
         F = np.zeros((self.n_x, self.n_x))
+        G = np.zeros((self.n_x, self.n_x))
         outs, total = [], 0.0
         for k, d in enumerate(self.drops):
-            out, gk, Fk = drop_information(d.layout, jnp.asarray(self.local(x, k)), d.data,
-                                           d.prepared.system)
+            out, gk, Fk, sk = drop_information(d.layout, jnp.asarray(self.local(x, k)),
+                                               d.data, d.prepared.system)
             out = jax.tree.map(np.asarray, out)
             total += float(out.nll)
             c = d.columns
             g[c] += np.asarray(gk)
             F[np.ix_(c, c)] += np.asarray(Fk)
+            step = float(np.median(np.diff(d.time))) if d.time.size > 1 else 1.0
+            lags = max(0, min(int(round(self.options.score_lag / step)), d.time.size // 10))
+            G[np.ix_(c, c)] += score_covariance(np.asarray(sk), lags)
             outs.append(out)
         if not math.isfinite(total):
             total = math.inf
-        return total, g, F, outs
+        return total, g, F, outs, G
 
     def physical(self, x: np.ndarray) -> dict:
         from .parameters import apply_physical
@@ -605,7 +794,7 @@ def _active(x, g, lower, upper) -> np.ndarray:
 
 
 def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: int, tol: float,
-                   progress=None, lam0: float = 1e-3):
+                   progress=None, lam0: float = 1e-3, fisher_every: int = 4):
     """Levenberg-Marquardt-damped Fisher scoring on the NLL within the parameter bounds.
 
     The step solves ``(F + lam diag F) dx = -g`` over the entries not held at a bound
@@ -614,19 +803,36 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
     would lower the NLL by less than ``tol`` (``g^T F^-1 g / 2``), or two accepted steps in a
     row lower it by less than ``tol``.
 
+    The Fisher information (one forward-mode pass per parameter, :meth:`FilterErrorProblem.
+    information`) is computed at the start, every ``fisher_every`` accepted steps, after a
+    step that put a density at its bound, and before convergence is declared; between those
+    the gradient comes from reverse mode (:meth:`FilterErrorProblem.gradient`, a few
+    likelihoods' work) and ``F`` is carried by the BFGS update of the step and the change
+    of the gradient (skipped where the curvature ``y^T s`` is not positive). The gradient is
+    exact at every point, so the optimum is the likelihood's.
+
     A process-noise density the data do not need shrinks only a few-fold per step (the
     likelihood flattens as it goes to zero), so after each accepted step the densities that
     the step lowered are also tried at their lower bound (together, then one at a time), and
     kept there where that lowers the NLL.
 
-    Returns ``(x, (nll, grad, fisher, outs), iterations, converged)``."""
+    Returns ``(x, (nll, grad, fisher, outs, G), iterations, converged)``, the state
+    from the Fisher information at ``x``."""
     from .optimizers import jacobi_scale
     x = problem.clip(np.asarray(x, dtype=np.float64))
     state = problem.information(x)
+    value, g, F = state[0], state[1], state[2]
+    fresh, since = True, 0
     lam, nu = lam0, 2.0
     small, it, converged = 0, 0, False
+
+    def refresh():
+        nonlocal state, value, g, F, fresh, since
+        state = problem.information(x)
+        value, g, F = state[0], state[1], state[2]
+        fresh, since = True, 0
+
     while it < iterations:
-        value, g, F, _ = state
         free = ~_active(x, g, problem.lower, problem.upper)
         Ff, gf = F[np.ix_(free, free)], g[free]
         d = jacobi_scale(Ff)
@@ -636,8 +842,11 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
         except np.linalg.LinAlgError:
             gain = math.inf
         if gain < tol:
-            converged = True
-            break
+            if fresh:
+                converged = True
+                break
+            refresh()
+            continue
         it += 1
         accepted = False
         for _ in range(12):
@@ -659,19 +868,42 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
             lam *= nu
             nu *= 2.0
         if not accepted:
+            if not fresh:            # the carried F may be what failed: the true one
+                refresh()
+                continue
             converged = gain < 10 * tol
             break
+        stepped = x_new
         x_new, v_new = _probe_lower_bounds(problem, x, x_new, v_new)
         small = small + 1 if value - v_new < tol else 0
+        x_old, g_old = x, g
         x = x_new
-        state = problem.information(x)
-        if progress is not None:
+        since += 1
+        if since >= fisher_every or not np.array_equal(stepped, x_new):
+            refresh()
+        else:
+            value, g = problem.gradient(x)
+            if not math.isfinite(value):
+                refresh()
+            else:
+                fresh = False
+                s_, y_ = x - x_old, g - g_old
+                ys, Fs = float(y_ @ s_), F @ s_
+                sFs = float(s_ @ Fs)
+                if ys > 1e-12 * math.sqrt(float(y_ @ y_) * float(s_ @ s_)) and sFs > 0:
+                    F = F + np.outer(y_, y_) / ys - np.outer(Fs, Fs) / sFs
+                    F = 0.5 * (F + F.T)
+        if progress is not None and fresh:
             progress.update({"stage": "filter error", "method": "fisher scoring",
                              "iteration": it, "chi2_per_n": _chi2(state[3]) / problem.n_data,
                              "params": problem.physical(x)})
         if small >= 2:
+            if not fresh:
+                refresh()
             converged = True
             break
+    if not fresh:
+        refresh()
     return x, state, it, converged
 
 
@@ -724,11 +956,19 @@ class FilterErrorResult(FitResult):
             "n"}`` of the normalised innovations (:func:`fit.kalman.whiteness`), and
             ``"lags"``.
         filtered: per drop, the (N, 13) filtered states ((N, 19) with the Markov force: the
-            force, N and N m, body axes, in the last six columns).
+            force, N and N m, body axes, in the last six columns), N the filter's grid
+            (``DropFit.time``; the inertial unit averaged onto it, :func:`average_imu`).
+        covariance_method: ``"larger"``, ``"robust"`` or ``"fisher"``: what the ``std``,
+            ``covariance`` and the nuisance's ``std`` are (``FilterErrorOptions.covariance``).
+        std_fisher, std_robust: name -> standard deviation of each physical parameter from
+            ``F^-1`` and from the sandwich ``F^-1 G F^-1``.
     """
 
     method: str = "filter_error"
     nll: float = math.nan
+    covariance_method: str = "larger"
+    std_fisher: dict = field(default_factory=dict)
+    std_robust: dict = field(default_factory=dict)
     process_noise: list = field(default_factory=list)
     nuisance: list = field(default_factory=list)
     whiteness: list = field(default_factory=list)
@@ -740,6 +980,8 @@ class FilterErrorResult(FitResult):
         from paradyn_jax.io import json_safe
         out = super().to_json()
         out.update(json_safe({"method": self.method, "nll": self.nll,
+                              "covariance_method": self.covariance_method,
+                              "std_fisher": self.std_fisher, "std_robust": self.std_robust,
                               "process_noise": self.process_noise,
                               "nuisance": self.nuisance, "whiteness": self.whiteness}))
         return out
@@ -768,8 +1010,11 @@ class FilterErrorResult(FitResult):
         return "\n".join(lines)
 
     def _header(self) -> str:
+        ratio = ", ".join(f"{k} {self.std_robust.get(k, math.nan) / v:.2g}"
+                          for k, v in self.std_fisher.items() if v and v > 0)
         return (f"  filter-error method (EKF innovations, process noise estimated): "
-                f"NLL = {self.nll:.6g}")
+                f"NLL = {self.nll:.6g}; sigma from the {self.covariance_method} covariance"
+                + (f" (sandwich / Fisher sigma: {ratio})" if ratio else ""))
 
 
 def identify_filter_error(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
@@ -815,15 +1060,17 @@ def identify_filter_error(drops: Iterable, free: Sequence[str] | str = ("mu11", 
     prog.start("filter error", fe.iterations)
     x, state, iterations, converged = fisher_scoring(problem, problem.x0,
                                                      iterations=fe.iterations, tol=fe.tol,
-                                                     progress=prog)
+                                                     progress=prog,
+                                                     fisher_every=fe.fisher_every)
     prog.close()
     return _result(problem, x, state, iterations, converged,
                    seconds=_time.perf_counter() - t_start, compile_seconds=compile_seconds)
 
 
-def _covariance(problem: FilterErrorProblem, x, g, F) -> tuple[np.ndarray, np.ndarray]:
-    """``(C, held)``: the covariance ``F^-1`` over the entries not at a bound (NaN rows for
-    the held ones), in internal coordinates."""
+def _covariance(problem: FilterErrorProblem, x, g, F, G=None):
+    """``(C, held)``, or with the score covariance ``G`` ``(C, held, C_robust)``: the
+    covariance ``F^-1`` and the sandwich ``F^-1 G F^-1`` over the entries not at a bound (NaN
+    rows for the held ones), in internal coordinates."""
     from .optimizers import jacobi_scale
     held = (x <= problem.lower) | (x >= problem.upper)
     free = ~held
@@ -832,10 +1079,15 @@ def _covariance(problem: FilterErrorProblem, x, g, F) -> tuple[np.ndarray, np.nd
     As = Ff * np.outer(d, d)
     w, V = np.linalg.eigh(As)
     C = np.full_like(F, np.nan)
+    C_robust = np.full_like(F, np.nan)
     if w[0] > w[-1] * 1e-15 and w[0] > 0:
         Cf = (V / w) @ V.T * np.outer(d, d)
         C[np.ix_(free, free)] = Cf
-    return C, held
+        if G is not None:
+            C_robust[np.ix_(free, free)] = Cf @ G[np.ix_(free, free)] @ Cf
+    if G is None:
+        return C, held
+    return C, held, C_robust
 
 
 def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, seconds,
@@ -844,14 +1096,25 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
     from .statistics import COND_LIMIT, REL_STD_LIMIT, nrmse_fit
     from .statistics import std_and_correlation
     from .statistics import whiteness as residual_whiteness
-    nll, g, F, outs = state
+    nll, g, F, outs, G = state
     P = problem.n_phys
-    C, _ = _covariance(problem, x, g, F)
+    C_fisher, _, C_robust = _covariance(problem, x, g, F, G)
+    C = {"fisher": C_fisher, "robust": C_robust}.get(problem.options.covariance)
+    if C is None:        # "larger": per entry the larger sigma, the correlations of F^-1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            factor = np.sqrt(np.diag(C_robust) / np.diag(C_fisher))
+        factor = np.where(np.isfinite(factor), np.maximum(factor, 1.0), 1.0)
+        C = C_fisher * np.outer(factor, factor)
     values = problem.physical(x)
     D = problem.physical_jacobian(x)
-    C_int = C[:P, :P]
+    C_int = C_fisher[:P, :P]
+    std_both = {}
+    for key, Cx in (("fisher", C_fisher), ("robust", C_robust)):
+        Cq = D @ Cx[:P, :P] @ D.T
+        std_both[key] = {k: float(math.sqrt(v)) if v >= 0 else math.nan
+                         for k, v in zip(problem.names, np.diag(Cq))}
     if np.all(np.isfinite(C_int)):
-        Cp = D @ C_int @ D.T
+        Cp = D @ C[:P, :P] @ D.T
         std, corr = std_and_correlation(Cp)
         scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
         Sn = np.linalg.inv(C_int) * np.outer(scale, scale)
@@ -886,7 +1149,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
             c = len(channels([name]))
             sl = slice(start, start + c)
             start += c
-            y = p.values(name)
+            y = d.values[name]
             r = np.where(mask[:, sl], nu[:, sl], np.nan)
             yhat = np.asarray(o.y_pred)[:, sl]
             if name in lay.biased:
@@ -939,7 +1202,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
                             fit_percent=pct, chi2=chi2_k, n=int(mask.sum()),
                             initial_state=np.asarray(o.x_filt[0][:13]),
                             initial_from=p.initial_from, wind_ned=np.asarray(wind_ned),
-                            wind_fitted=lay.wind, time=p.time, measured=measured,
+                            wind_fitted=lay.wind, time=d.time, measured=measured,
                             predicted=predicted, residuals=resid,
                             sigma={nm: p.sigma[nm].tolist() if p.sigma[nm].size > 1
                                    else float(p.sigma[nm][0]) for nm in lay.names},
@@ -977,4 +1240,6 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
                  "chi2_per_n": chi2 / max(n, 1), "parameters": values, "seconds": seconds}],
         starts=[], scan=[], tried=[], evaluations=problem.evaluations, seconds=seconds,
         compile_seconds=compile_seconds, x=x, nll=float(nll), process_noise=noise,
-        nuisance=nuis, whiteness=white, filtered=filtered)
+        nuisance=nuis, whiteness=white, filtered=filtered,
+        covariance_method=problem.options.covariance, std_fisher=std_both["fisher"],
+        std_robust=std_both["robust"])

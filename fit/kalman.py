@@ -20,7 +20,9 @@ One sample ``k`` (``t_{-1} = t_0``, so the first sample has no prediction):
    ``t_{k-1}`` to ``t_k`` by ``substeps`` fixed steps of classical RK4 (or the explicit
    tableau given, :func:`paradyn_jax.runge_kutta.explicit_step`; or a ``transition`` of the
    caller's, e.g. an exact matrix exponential); ``F = d local(Phi(retract(x^+, d)),
-   x^-) / dd`` at ``d = 0`` (``jax.jacfwd``); ``P^- = F P^+ F^T + Q_d`` with, for
+   x^-) / dd`` at ``d = 0`` (``jax.jacfwd``; or, ``transition_jacobian="taylor"``, the RK4
+   transition ``taylor_transition(A_e, dt)`` of the error dynamics ``A_e`` linearised at
+   ``x_{k-1}^+``, four times cheaper); ``P^- = F P^+ F^T + Q_d`` with, for
    ``dt = t_k - t_{k-1}``,
 
    - ``"euler"``: ``Q_d = Q_c dt`` (rectangle rule of ``int_0^dt e^{A s} Q_c e^{A^T s} ds``),
@@ -61,6 +63,10 @@ from jax import Array
 from paradyn_jax.kinematics import normalize, quaternion_multiply, small_rotation, wrap_angle
 
 NOISE_DISCRETIZATIONS = ("euler", "trapezoid")
+
+#: How :func:`ekf` gets the error state's transition matrix ``F`` of a sample interval
+#: (module docstring).
+TRANSITION_JACOBIANS = ("flow", "taylor")
 
 
 class ErrorState(NamedTuple):
@@ -147,6 +153,36 @@ def flow(f: Callable, t0, t1, x: Array, args, substeps: int = 1, tableau=None) -
     return jax.lax.fori_loop(0, substeps, body, x)
 
 
+def taylor_transition(A: Array, dt, substeps: int = 1) -> Array:
+    """``(I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24)^substeps``, ``h = dt / substeps``: the
+    fourth-order Taylor polynomial of ``exp(A dt)``, which is exactly the transition matrix
+    of classical RK4 steps on the linear model ``d' = A d``."""
+    n = A.shape[0]
+    hA = A * (dt / substeps)
+    eye = jnp.eye(n, dtype=A.dtype)
+    T = eye + hA @ (eye + hA @ (eye + hA @ (eye + hA / 4.0) / 3.0) / 2.0)
+    out = T
+    for _ in range(int(substeps) - 1):
+        out = T @ out
+    return out
+
+
+def error_dynamics(f: Callable, error_state: ErrorState, t, x: Array, args) -> Array:
+    """``A_e = d/dd [d/dt local(x_d(t), x(t))]`` at ``d = 0``, ``x_d = retract(x, d)``, both
+    moving with ``f``: the linear dynamics (n_e, n_e) of the error state at ``x``, the chart's
+    own motion included (``- omega x a`` on a body-axis attitude error). One ``jax.jacfwd``
+    of ``f``; ``taylor_transition(A_e, dt)`` is then the RK4 transition of the model
+    linearised at ``x`` (``ekf(..., transition_jacobian="taylor")``)."""
+    retract, local = error_state.retract, error_state.local
+    fx = f(t, x, args)
+
+    def rate(d):
+        z = retract(x, d)
+        return jax.jvp(local, (z, x), (f(t, z, args), fx))[1]
+    n_e = local(x, x).shape[0]
+    return jax.jacfwd(rate)(jnp.zeros(n_e, x.dtype))
+
+
 def _as_matrix(a: Array, size: int) -> Array:
     """A covariance given as its diagonal (size,) or in full (size, size)."""
     a = jnp.asarray(a)
@@ -161,7 +197,8 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         mask: Array | None, Q_c: Array, R: Array, *, args=None, substeps: int = 1,
         error_state: ErrorState = VECTOR_SPACE, wrapped: Sequence[bool] | None = None,
         noise_discretization: str = "euler", transition: Callable | None = None,
-        tableau=None) -> KalmanOutput:
+        tableau=None, transition_jacobian: str = "flow",
+        R_scale: Array | None = None) -> KalmanOutput:
     """The extended Kalman filter of the module docstring over the samples ``ts``.
 
     Args:
@@ -187,6 +224,16 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         transition: optional ``(t0, t1, x, args) -> x(t1)`` replacing the fixed-step flow
             (an exact discretisation of a linear model, for instance).
         tableau: an explicit Butcher tableau for the fixed steps (default classical RK4).
+        transition_jacobian: ``"flow"`` (default): ``F`` is the exact Jacobian of the step
+            (``jax.jacfwd`` of the RK4 flow, ``4 substeps`` evaluations of ``f`` per error
+            direction); ``"taylor"``: ``F = taylor_transition(A_e, dt)``, ``A_e`` the error
+            state's linear dynamics at ``x_{k-1}^+`` (one Jacobian of ``f``), the RK4
+            transition of the model linearised at the start of the interval: the same
+            matrix for a linear model, ``O(dt^2)`` apart otherwise, about four times cheaper
+            (and its parameter derivatives as much). The mean is the full step either way.
+        R_scale: optional (N, m) factors of the measurement-noise variances per sample
+            (``R_k = D_k R D_k``, ``D_k = diag(sqrt(R_scale_k))``): samples that average
+            several raw ones have a smaller variance.
 
     Returns:
         :class:`KalmanOutput`.
@@ -194,6 +241,9 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
     if noise_discretization not in NOISE_DISCRETIZATIONS:
         raise ValueError(f"noise_discretization: must be one of "
                          f"{', '.join(NOISE_DISCRETIZATIONS)}, got {noise_discretization!r}")
+    if transition_jacobian not in TRANSITION_JACOBIANS:
+        raise ValueError(f"transition_jacobian: must be one of "
+                         f"{', '.join(TRANSITION_JACOBIANS)}, got {transition_jacobian!r}")
     substeps = int(substeps)
     if substeps < 1:
         raise ValueError(f"substeps: must be >= 1, got {substeps}")
@@ -217,6 +267,8 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
     eye = jnp.eye(n_e, dtype=P0.dtype)
     log2pi = jnp.log(2.0 * jnp.pi)
     t_prev = jnp.concatenate([ts[:1], ts[:-1]])
+    r_scale = (jnp.ones_like(y_all) if R_scale is None
+               else jnp.broadcast_to(jnp.asarray(R_scale, y_all.dtype), y_all.shape))
 
     def step_map(t0, t1, x):
         if transition is not None:
@@ -225,16 +277,21 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
 
     def sample(carry, inp):
         x, P = carry
-        t0, t1, y, mk = inp
+        t0, t1, y, mk, rs = inp
         # -- predict --------------------------------------------------------------------
         def moved(d):
             x1 = step_map(t0, t1, retract(x, d))
             return x1, x1
-        J, x1 = jax.jacfwd(moved, has_aux=True)(zero)     # (n, n_e)
-        x_pred = retract(x1, zero)
-        G = jax.jacfwd(lambda z: local(z, x_pred))(x1)    # (n_e, n)
-        F = G @ J
         dt = t1 - t0
+        if transition_jacobian == "flow":
+            J, x1 = jax.jacfwd(moved, has_aux=True)(zero)     # (n, n_e)
+            x_pred = retract(x1, zero)
+            G = jax.jacfwd(lambda z: local(z, x_pred))(x1)    # (n_e, n)
+            F = G @ J
+        else:
+            x_pred = retract(step_map(t0, t1, x), zero)
+            F = taylor_transition(error_dynamics(f, error_state, t0, x, args), dt,
+                                  substeps)
         if noise_discretization == "euler":
             Qd = Qc * dt
         else:
@@ -250,7 +307,8 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         mf = mk.astype(P.dtype)
         nu = jnp.where(mk, d, 0.0)
         Hm = H * mf[:, None]
-        Rk = Rm * (mf[:, None] * mf[None, :])
+        rd = jnp.sqrt(rs) * mf
+        Rk = Rm * (rd[:, None] * rd[None, :])
         S = _symmetric(Hm @ P @ Hm.T + Rk) + jnp.diag(1.0 - mf)
         L = jnp.linalg.cholesky(S)
         Sinv_nu = jax.scipy.linalg.cho_solve((L, True), nu)
@@ -266,7 +324,7 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         return (x_upd, P), (term, nu, S, y_hat, x_pred, x_upd, P)
 
     _, (terms, nus, Ss, y_pred, x_pred, x_filt, P_filt) = jax.lax.scan(
-        sample, (jnp.asarray(x0), P0), (t_prev, ts, y_all, mask))
+        sample, (jnp.asarray(x0), P0), (t_prev, ts, y_all, mask, r_scale))
     return KalmanOutput(nll=jnp.sum(terms), nll_terms=terms, innovations=nus, S=Ss,
                         mask=mask, y_pred=y_pred, x_pred=x_pred, x_filt=x_filt,
                         P_filt=P_filt)
@@ -304,6 +362,37 @@ def innovation_information(nu_dot: Array, S_dot: Array, nu: Array, S: Array, mas
     fisher = (jnp.einsum("kmi,kmj->ij", nu_dot, Sinv_nud)
               + 0.5 * jnp.einsum("kmni,knmj->ij", Sinv_Sd, Sinv_Sd))
     return grad, 0.5 * (fisher + fisher.T)
+
+
+def innovation_scores(nu_dot: Array, S_dot: Array, nu: Array, S: Array) -> Array:
+    """(N, L) the score of each sample: the derivative of its NLL term
+    ``1/2 (nu^T S^-1 nu + log det S)`` with respect to the ``L`` parameters,
+    ``nu^T S^-1 nu_i - 1/2 nu^T S^-1 S_i S^-1 nu + 1/2 tr(S^-1 S_i)`` (their sum is the
+    gradient of :func:`innovation_information`). Arguments as there."""
+    L = jax.vmap(jnp.linalg.cholesky)(S)
+    solve = jax.vmap(lambda Lk, b: jax.scipy.linalg.cho_solve((Lk, True), b))
+    Sinv_nu = solve(L, nu)
+    Sinv_Sd = jax.vmap(lambda Lk, Sd: jax.scipy.linalg.cho_solve(
+        (Lk, True), Sd.reshape(Sd.shape[0], -1)).reshape(Sd.shape))(L, S_dot)
+    return (jnp.einsum("km,kml->kl", Sinv_nu, nu_dot)
+            - 0.5 * jnp.einsum("km,kmnl,kn->kl", Sinv_nu, S_dot, Sinv_nu)
+            + 0.5 * jnp.einsum("kmml->kl", Sinv_Sd))
+
+
+def score_covariance(scores: np.ndarray, lags: int) -> np.ndarray:
+    """``G = sum_k s_k s_k^T + sum_{l=1}^{lags} w_l sum_k (s_k s_{k-l}^T + s_{k-l} s_k^T)``,
+    ``w_l = 1 - l / (lags + 1)`` (Bartlett; Newey and West, *Econometrica* 55, 1987): the
+    covariance of the gradient from the per-sample scores (N, L), their correlation over
+    ``lags`` samples included, positive semi-definite. For innovations that are white and of
+    the covariance ``S`` the filter says, ``E[G]`` is the Fisher information; the sandwich
+    ``F^-1 G F^-1`` stays a consistent covariance of the estimate when they are not."""
+    s = np.asarray(scores, dtype=np.float64)
+    G = s.T @ s
+    for lag in range(1, min(int(lags), s.shape[0] - 1) + 1):
+        w = 1.0 - lag / (lags + 1.0)
+        C = s[lag:].T @ s[:-lag]
+        G += w * (C + C.T)
+    return 0.5 * (G + G.T)
 
 
 # -- the parachute ---------------------------------------------------------------------------
@@ -441,7 +530,8 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
                      names: Sequence[str], x0: Array, P0: Array, Q_c: Array, R: Array, *,
                      force_time: Array | None = None, sensor_position: Array | None = None,
                      substeps: int = 1, noise_discretization: str = "euler",
-                     tableau=None) -> KalmanOutput:
+                     tableau=None, transition_jacobian: str = "flow",
+                     R_scale: Array | None = None) -> KalmanOutput:
     """:func:`ekf` over the parachute model of docs/model.md: the state (13,), the
     multiplicative error state (12,) of :data:`PARACHUTE_ERROR_STATE`, ``f`` =
     :func:`paradyn_jax.vector_field`, ``h`` = :func:`fit.signals.model_signals` of ``names``
@@ -464,6 +554,7 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
             force states).
         sensor_position: (3,) the accelerometer's position from O, body axes, m, for
             ``accel`` (default O).
+        transition_jacobian, R_scale: as :func:`ekf`.
     """
     from paradyn_jax.eom import prepare_system
     prepared = prepare_system(system)
@@ -475,7 +566,7 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
     return ekf(f, parachute_measurement(names), x0, P0, ts, measurements, mask, Q_c, R,
                args=args, substeps=substeps, error_state=error_state,
                wrapped=wrapped_channels(names), noise_discretization=noise_discretization,
-               tableau=tableau)
+               tableau=tableau, transition_jacobian=transition_jacobian, R_scale=R_scale)
 
 
 def whiteness(innovations: np.ndarray, S: np.ndarray, mask: np.ndarray,

@@ -74,7 +74,7 @@ def test_information_gradient_matches_finite_differences(turbulent_drop, fe_fit)
     (log mu11), a process-noise density and the force's correlation time."""
     problem = FilterErrorProblem([turbulent_drop], FREE)
     x = np.asarray(fe_fit.x) + 0.05
-    _, g, F, _ = problem.information(x)
+    _, g, F, _, G = problem.information(x)
     labels = ["mu11"] + problem.drops[0].labels[problem.n_phys:]
     for j in (0, labels.index("noise_force_lateral"), labels.index("force_time")):
         h = 1e-5
@@ -83,6 +83,7 @@ def test_information_gradient_matches_finite_differences(turbulent_drop, fe_fit)
         fd = (problem.value(x + e) - problem.value(x - e)) / (2 * h)
         assert g[j] == pytest.approx(fd, rel=1e-5, abs=1e-6), labels[j]
     assert np.all(np.linalg.eigvalsh(F) > 0)
+    assert np.all(np.linalg.eigvalsh(G) > -1e-9 * np.abs(G).max())     # a covariance
 
 
 def test_result_reports_and_serialises(fe_fit):
@@ -138,3 +139,47 @@ def test_bad_options_and_signals(turbulent_drop):
         FilterErrorProblem([turbulent_drop], [])
     with pytest.raises(FitError, match="filter_error"):
         FitOptions(process_noise=True, filter_error="fast")
+
+
+def test_sigmas_fisher_and_robust(fe_fit):
+    """Both covariances are reported; the default sigma is the larger of the two per
+    parameter, and covers the truth (test above); both are of the same order here."""
+    assert fe_fit.covariance_method == "larger"
+    for name in TRUTH:
+        sf, sr = fe_fit.std_fisher[name], fe_fit.std_robust[name]
+        assert math.isfinite(sf) and math.isfinite(sr) and 0.2 < sr / sf < 5.0, (name, sf, sr)
+        assert fe_fit.std[name] == pytest.approx(max(sf, sr), rel=1e-9)
+    assert "sandwich / Fisher sigma" in fe_fit.summary()
+
+
+def test_imu_averaged_onto_the_filter_grid():
+    """:func:`average_imu` at 100 Hz onto a 0.1 s grid: a cubic's centred, curvature-corrected
+    window mean is its value at the grid sample; the variance factor is one over the samples
+    kept; a missing sample drops its mirror too; the GPS samples stay, on the grid or not."""
+    from fit.filter_error import average_imu
+    t = np.arange(401) / 100.0
+    cubic = 0.3 + 0.5 * t - 0.2 * t**2 + 0.04 * t**3
+    gyro = np.stack([cubic, 2 * cubic, -cubic], axis=1)
+    gyro[103, 1] = np.nan                   # the window of sample 100 loses 103 and 97
+    gps = np.full(401, np.nan)
+    gps[::20] = 1.0
+    gps[35] = 2.0                            # off the grid
+    index, values, factors = average_imu(t, {"gyro": gyro, "pos_ned": gps}, 0.1)
+    expected = np.union1d(np.arange(0, 401, 10), [35])
+    np.testing.assert_array_equal(index, expected)
+    g = values["gyro"]
+    interior = (index > 10) & (index < 390) & np.isin(index, np.arange(0, 401, 10))
+    truth = np.stack([cubic, 2 * cubic, -cubic], axis=1)[index]
+    np.testing.assert_allclose(g[interior, 0], truth[interior, 0], rtol=0, atol=1e-12)
+    # Beside the shortened window the correction is exact to the next order only.
+    np.testing.assert_allclose(g[interior], truth[interior], rtol=0, atol=1e-6)
+    raw = np.array([gyro[max(i - 4, 0):i + 5, 0].mean() for i in index[interior]])
+    assert np.max(np.abs(raw - truth[interior, 0])) > 1e-5      # the uncorrected mean is not
+    k100 = int(np.flatnonzero(index == 100)[0])
+    assert factors["gyro"][k100, 0] == pytest.approx(1 / 9)      # offsets -4..4
+    assert factors["gyro"][k100, 1] == pytest.approx(1 / 7)      # the pair +-3 dropped
+    assert np.isnan(g[index == 35]).all()                        # no IMU mean off the grid
+    assert values["pos_ned"][index == 35] == 2.0
+    np.testing.assert_array_equal(values["pos_ned"][index % 20 == 0], 1.0)
+    same, _, ones = average_imu(t, {"gyro": gyro}, None)
+    assert same.size == t.size and np.all(ones["gyro"] == 1.0)

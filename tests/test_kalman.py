@@ -301,3 +301,114 @@ def test_parachute_reverse_mode_gradient_matches_finite_differences(short_drop):
     fd_q = _central(lambda s: float(f(0.25, s)), math.log(0.05), 1e-5)
     assert float(g[0]) == pytest.approx(fd_mu, rel=1e-5)
     assert float(g[1]) == pytest.approx(fd_q, rel=1e-5)
+
+
+# -- the cheaper transition, per-sample noise, the scores ---------------------------------------
+
+def test_taylor_transition_is_the_rk4_matrix_and_its_filter_the_numpy_one():
+    """``transition_jacobian="taylor"`` on the linear toy: the RK4 transition matrix of the
+    linear model (the same filter as the exact flow Jacobian), here with per-sample noise
+    factors ``R_scale`` against the NumPy filter with those variances."""
+    from fit.kalman import taylor_transition
+    A = np.asarray(a_matrix(1.3, 0.1))
+    np.testing.assert_allclose(np.asarray(taylor_transition(jnp.asarray(A), DT, 3)),
+                               rk4_matrix(A, DT, 3), rtol=1e-13, atol=1e-15)
+    ys = holes_data()
+    scale = np.random.default_rng(8).uniform(0.2, 1.0, ys.shape)
+    F = rk4_matrix(A, DT, 2)
+    Qc = np.diag([0.0, 0.04])
+    Qd = 0.5 * (F @ Qc @ F.T + Qc) * DT
+
+    x, P = X0.copy(), P0.copy()
+    nll_np, xs_np = 0.0, []
+    for k, y in enumerate(ys):
+        if k:
+            x, P = F @ x, F @ P @ F.T + Qd
+        keep = np.isfinite(y)
+        if keep.any():
+            H, Rk = C[keep], np.diag((R_DIAG * scale[k])[keep])
+            nu = y[keep] - H @ x
+            S = H @ P @ H.T + Rk
+            K = P @ H.T @ np.linalg.inv(S)
+            x = x + K @ nu
+            P = (np.eye(2) - K @ H) @ P @ (np.eye(2) - K @ H).T + K @ Rk @ K.T
+            nll_np += 0.5 * (nu @ np.linalg.solve(S, nu) + np.linalg.slogdet(S)[1]
+                             + keep.sum() * math.log(2 * math.pi))
+        xs_np.append(x.copy())
+    args = {"omega": jnp.asarray(1.3), "zeta": jnp.asarray(0.1)}
+    out = jax.jit(lambda ys, sc: ekf(
+        f_toy, h_toy, jnp.asarray(X0), jnp.asarray(P0), jnp.arange(N) * DT, ys,
+        jnp.isfinite(ys), jnp.asarray(np.diag(Qc)), jnp.asarray(R_DIAG), args=args,
+        substeps=2, noise_discretization="trapezoid", transition_jacobian="taylor",
+        R_scale=sc))(jnp.asarray(ys), jnp.asarray(scale))
+    assert float(out.nll) == pytest.approx(nll_np, rel=1e-10)
+    np.testing.assert_allclose(np.asarray(out.x_filt), np.array(xs_np), rtol=1e-10,
+                               atol=1e-12)
+
+
+def test_scores_sum_to_the_gradient():
+    """The per-sample scores of the toy (forward-mode derivatives of the innovations and
+    their covariances) sum to the finite-difference gradient of the likelihood."""
+    from fit.kalman import innovation_scores
+    ys = holes_data()
+
+    def nu_S(theta):
+        out = run_toy(ys, omega=theta[0], q=jnp.stack([0.0, jnp.exp(theta[1])]))
+        return out.innovations, out.S
+    theta = jnp.array([1.25, math.log(0.05)])
+    (J_nu, J_S) = jax.jit(jax.jacfwd(nu_S))(theta)
+    nu, S = nu_S(theta)
+    total = np.asarray(innovation_scores(J_nu, J_S, nu, S)).sum(axis=0)
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = 1e-5
+        fd = _central(lambda h: float(run_toy(
+            ys, omega=theta[0] + h * (j == 0),
+            q=jnp.stack([0.0, jnp.exp(theta[1] + h * (j == 1))])).nll), 0.0, 1e-5)
+        assert total[j] == pytest.approx(fd, rel=1e-6)
+
+
+def test_score_covariance_is_the_long_run_variance():
+    """Newey-West on an AR(1) series ``s_k = rho s_{k-1} + e_k``: ``G / N`` tends to the
+    long-run variance ``1 / (1 - rho)^2``, where the lag-0 sum alone gives
+    ``1 / (1 - rho^2)``."""
+    from fit.kalman import score_covariance
+    rng = np.random.default_rng(9)
+    rho, n = 0.6, 200_000
+    e = rng.standard_normal(n)
+    s = np.empty(n)
+    s[0] = e[0]
+    for k in range(1, n):
+        s[k] = rho * s[k - 1] + e[k]
+    G = score_covariance(s[:, None], lags=60)[0, 0] / n
+    assert G == pytest.approx(1.0 / (1.0 - rho) ** 2, rel=0.06)
+    assert score_covariance(s[:, None], lags=0)[0, 0] / n == pytest.approx(
+        1.0 / (1.0 - rho**2), rel=0.03)
+
+
+def test_taylor_transition_of_the_parachute_is_its_flow_jacobian_to_second_order():
+    """On the parachute's multiplicative error state the Taylor transition of
+    :func:`fit.kalman.error_dynamics` differs from the exact Jacobian of the RK4 step (taken
+    here through the flow and the chart) by O(dt^2): a quarter as much at half the step,
+    and within 5 % of the step's own change ``F - I`` at 0.04 s."""
+    from fit.kalman import error_dynamics, taylor_transition
+    system = pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
+    x = pj.initial_state(system, 35.0, phi0_deg=10.0, psi0_deg=40.0, omega_B=(0.3, -0.4, 0.2))
+    x = flow(parachute_vector_field, 0.0, 1.0, x, system, 20)        # a moving state
+
+    @jax.jit
+    def both(dt):
+        def moved(d):
+            return flow(parachute_vector_field, 0.0, dt,
+                        parachute_retract(x, d), system, 1)
+        x1 = moved(jnp.zeros(ERROR_SIZE))
+        exact = jax.jacfwd(lambda d: parachute_local(moved(d), x1))(jnp.zeros(ERROR_SIZE))
+        A = error_dynamics(parachute_vector_field, PARACHUTE_ERROR_STATE, 0.0, x, system)
+        return exact, taylor_transition(A, dt)
+    errs, rel = [], []
+    for dt in (0.04, 0.02):
+        exact, taylor = (np.asarray(a) for a in both(dt))
+        errs.append(np.abs(taylor - exact).max())
+        rel.append(errs[-1] / np.abs(exact - np.eye(ERROR_SIZE)).max())
+    assert rel[0] < 5e-2, rel
+    assert 3.0 < errs[0] / errs[1] < 5.0, errs
