@@ -57,11 +57,12 @@ from jax import Array
 from jax.flatten_util import ravel_pytree
 
 from ..aero import system_aero_pieces
+from ..cache import cacheable_errors
 from ..eom import prepare_system, vector_field
 from ..errors import ParadynError, SolveError
 from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
-from ..runge_kutta import control_step, end_clip_floor, explicit_tableau, first_step
+from ..runge_kutta import END_CLIP_ULP, control_step, explicit_tableau, first_step
 from ..solver_config import TRAJECTORY, SolverConfig
 from ..system import System, value
 from .points import check_name, value_index, with_value
@@ -134,6 +135,16 @@ def _variational_rhs(Y: Array, flat: Array, unravel, idx, p: Array, aero) -> Arr
     return jnp.concatenate([f0, cols.ravel()])
 
 
+def _end_clip_floor(T: Array) -> Array:
+    """:func:`paradyn_jax.runge_kutta.end_clip_floor` of a positive ``T``: the float
+    ``END_CLIP_ULP`` ULP below it, by one integer subtraction on its bits (positive floats
+    are ordered as their bit patterns) instead of a hundred ``nextafter`` operations, which
+    took 0.7 s of the flow program's compile."""
+    bits = jnp.int64 if T.dtype == jnp.float64 else jnp.int32
+    as_int = jax.lax.bitcast_convert_type(T, bits)
+    return jax.lax.bitcast_convert_type(as_int - END_CLIP_ULP, T.dtype)
+
+
 @eqx.filter_jit
 def _flow(x0, T, pv, idx, system, config, max_steps):
     """The reduced flow over ``[0, T]`` from ``x0`` with the flattened system entry ``idx``
@@ -171,7 +182,7 @@ def _flow(x0, T, pv, idx, system, config, max_steps):
     error_order = solver.error_order(term)
     tnext, cstate = controller.init(term, t0, T, Y0, first_step(config.dt0), None,
                                     solver.func, error_order)
-    floor = end_clip_floor(T)
+    floor = _end_clip_floor(T)
     ts = jnp.linspace(0.0, 1.0, ORBIT_SAMPLES, dtype=dtype) * T
 
     def stages(Y, K, h, first):
@@ -248,13 +259,17 @@ def _program_config(config: SolverConfig, dtype) -> SolverConfig:
 
 def _flow_np(system, x0, T, name, p, config) -> _Flow:
     """One call of the flow program (:func:`_flow`) with NumPy in and out: the reduced flow
-    over ``T`` (s) from ``x0`` (8,) with the value ``name`` set to ``p``."""
+    over ``T`` (s) from ``x0`` (8,) with the value ``name`` set to ``p``. Traced without
+    equinox's host-callback checks (:func:`paradyn_jax.cache.cacheable_errors`: ``ok`` and
+    the finiteness of the results are the checks), so that the persistent compilation
+    cache can keep the program."""
     dtype = jnp.result_type(system.D0, float)
     idx = jnp.asarray(value_index(system, name))
-    end, J_x, J_p, f_end, ys, ok = _flow(jnp.asarray(x0, dtype), jnp.asarray(T, dtype),
-                                         jnp.asarray(p, dtype), idx, system,
-                                         _program_config(config, dtype),
-                                         jnp.asarray(config.max_steps, jnp.int32))
+    with cacheable_errors():
+        end, J_x, J_p, f_end, ys, ok = _flow(jnp.asarray(x0, dtype), jnp.asarray(T, dtype),
+                                             jnp.asarray(p, dtype), idx, system,
+                                             _program_config(config, dtype),
+                                             jnp.asarray(config.max_steps, jnp.int32))
     return _Flow(*(np.asarray(a, dtype=float) for a in (end, J_x, J_p, f_end, ys)), bool(ok))
 
 
@@ -577,7 +592,9 @@ def settled_cycle(system: System, theta0_deg: float = 30.0, *, planar: bool = Tr
     ``config``'s tolerances, default :data:`paradyn_jax.solver_config.TRAJECTORY`) in arcs
     of about ``dt * (ORBIT_SAMPLES - 1)`` s (8 s), each sampled every ~``dt`` s: no second
     program to compile, and each arc restarts the variational equations, so their growth
-    stays bounded.
+    stays bounded. A planar settling stops before ``t_settle`` (but not before a quarter of
+    it) once three successive maxima of ``theta`` agree to :data:`SETTLED_TOL`; the start
+    is taken from the second half of the time simulated.
 
     Raises:
         ParadynError: when the motion settles without a cycle, or diverges.
@@ -597,22 +614,49 @@ def settled_cycle(system: System, theta0_deg: float = 30.0, *, planar: bool = Tr
         if not (fl.ok and np.all(np.isfinite(fl.ys))):
             raise SolveError(f"periodic orbit: the release at {theta0_deg:g} deg does not "
                              f"settle (the solve failed near t = {k * arc:.4g} s)")
-        if (k + 1) * arc > t_settle / 2:  # the second half is the settled motion
-            ts.append(k * arc + tau[:-1])
-            ys.append(fl.ys[:-1])
+        ts.append(k * arc + tau[:-1])
+        ys.append(fl.ys[:-1])
         x = fl.end
+        # Off the plane the roll grows from 0.01 rad/s and theta alone can look settled
+        # before it has: the whole t_settle there.
+        if planar and (k + 1) * arc >= t_settle / 4 and _settled(np.concatenate(ys)[:, 6]):
+            break
     ts, ys = np.concatenate(ts), np.concatenate(ys)
+    half = ts >= 0.5 * ts[-1]            # the second half is the settled motion
+    ts, ys = ts[half], ys[half]
     theta = ys[:, 6]
     if np.degrees(np.max(theta) - np.min(theta)) < 0.02:
         raise ParadynError(f"periodic orbit: the release at {theta0_deg:g} deg settles to a "
                            "steady descent; no cycle to start from")
-    interior = (theta[1:-1] > theta[:-2]) & (theta[1:-1] >= theta[2:])
-    maxima = np.flatnonzero(interior) + 1
+    maxima = _maxima(theta)
     if len(maxima) < 2:
         raise ParadynError(f"periodic orbit: no settled oscillation after the release at "
                            f"{theta0_deg:g} deg")
     i, j = maxima[-2], maxima[-1]
     return ys[i].copy(), float(ts[j] - ts[i])
+
+
+#: The settling stops early (after a quarter of ``t_settle``) once three successive maxima
+#: of ``theta`` (refined by a parabola through the samples) agree to this, rad.
+SETTLED_TOL = 1e-6
+
+
+def _maxima(theta: np.ndarray) -> np.ndarray:
+    """Indices of the interior sample maxima of ``theta``."""
+    return np.flatnonzero((theta[1:-1] > theta[:-2]) & (theta[1:-1] >= theta[2:])) + 1
+
+
+def _settled(theta: np.ndarray) -> bool:
+    """Whether the last three maxima of the sampled ``theta`` agree to :data:`SETTLED_TOL`
+    (each the vertex of the parabola through its sample and the two beside it)."""
+    k = _maxima(theta)
+    if len(k) < 3:
+        return False
+    y0, y1, y2 = theta[k[-3:] - 1], theta[k[-3:]], theta[k[-3:] + 1]
+    curv = y0 - 2 * y1 + y2
+    d = 0.5 * (y0 - y2) / np.where(curv != 0, curv, -1.0)
+    top = y1 - 0.25 * (y0 - y2) * d
+    return bool(np.max(top) - np.min(top) < SETTLED_TOL)
 
 
 def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True, *,
