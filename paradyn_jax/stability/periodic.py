@@ -295,7 +295,8 @@ class PeriodicOrbit(NamedTuple):
         stable_3d: stable to every disturbance (planar and lateral multipliers, trivial
             ones left out).
         planar: whether the orbit was shot in the plane.
-        ts: (ORBIT_SAMPLES,) times over one period, s; ``xs``: the reduced states there.
+        ts: (ORBIT_SAMPLES,) times over one period, s; ``xs``: the reduced states there
+            (with several arcs, the arcs' samples interpolated linearly onto ``ts``).
         monodromy: (8, 8) ``d phi_T / d x0`` in the reduced states.
         residual: max-norm of the shooting residual; ``iterations``: Newton steps.
         flow_direction: (8,) the reduced field at the end of the period (at ``x0`` on a
