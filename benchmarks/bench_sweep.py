@@ -51,6 +51,9 @@ its own longer steps): the largest absolute difference, the cases where one side
 (NaN), and the share of cases whose class agrees; the median and 90th percentile besides
 the largest difference (one hard case decides the largest).
 
+``--profile [--lanes L] [--profile-before FILE]``: where a lane step's time goes
+(:func:`run_profile`); nothing else.
+
 ``--memory`` runs ``--cases`` cases through ``pj.sweep`` (chunked by the engine) and reports
 the peak resident set size (``resource.getrusage``) and the throughput; nothing else.
 """
@@ -461,7 +464,139 @@ def run_memory(args) -> dict:
             "status": counts(res["status"]), "class_counts": counts(res["class"], CLASSES)}
 
 
+def run_profile(args) -> dict:
+    """Where a lane step's time goes (``--profile``): the engine's pieces on one device at
+    ``--lanes`` lanes, each inside one compiled loop (no dispatch, no compilation timed),
+    process CPU time, the minimum of ``--repeats`` interleaved rounds: one right-hand side
+    (``lane_vector_field``), the Tsit5 step (6 right-hand sides and the stages), the step
+    and the PID controller, the engine's whole step without and with the tracker's burst
+    flush; and the whole sweep (``run_lanes`` on ``--cases`` cases) per attempted lane
+    step, with ``--profile-before FILE`` also that of an engine module read from FILE (an
+    earlier ``paradyn_jax/batch/engine.py``, e.g. ``git show REV:paradyn_jax/batch/engine.py
+    > FILE``), round-robin with the current one."""
+    import importlib.util
+
+    import jax.numpy as jnp
+
+    from paradyn_jax.aero import system_aero_pieces
+    from paradyn_jax.batch import engine as E
+    from paradyn_jax.runge_kutta import control_step_lanes, end_clip_floor, explicit_step
+
+    L, N, R = args.lanes, 320, repeats(args, default=7, quick=3)
+    system = parachute()
+    cases = sweep_cases(L)
+    mesh = E._mesh([jax.devices()[0]])
+    eng = E._Engine(system, ("mu11", "mu33"), config=SWEEP, lanes=L, theta0_deg=THETA0,
+                    mesh=mesh)
+    aero = system_aero_pieces(system)
+    t1 = jnp.asarray(T1)
+    tf = end_clip_floor(t1)
+    values = {k: jnp.asarray(cases[k]) for k in ("mu11", "mu33")}
+    lanes = E._Lanes(case_id=jnp.arange(L, dtype=jnp.int32), pending=jnp.zeros(L, bool),
+                     status=jnp.zeros(L, jnp.int32), values=values,
+                     steps=jnp.zeros(L, jnp.int32), **eng._init_lanes(values, t1, system, aero))
+    lanes = lanes._replace(y=lanes.y.T, solver_state=lanes.solver_state.T)
+
+    def rhs(lanes):
+        return E.lane_vector_field(lanes.y, lanes.prepared, aero)
+
+    def one_rhs(lanes):
+        return jax.lax.fori_loop(0, N, lambda i, y: y + 1e-9 * E.lane_vector_field(
+            y, lanes.prepared, aero), lanes.y)
+
+    def stepper(control):
+        def loop(lanes):
+            def body(i, c):
+                y, f0, t, tn, cs = c
+                y1, err, fs = explicit_step(eng.tableau, lambda ti, yi: E.lane_vector_field(
+                    yi, lanes.prepared, aero), t, y, f0, tn - t)
+                if not control:
+                    return y + 1e-9 * y1, fs[-1], t, tn, cs
+                ctl = control_step_lanes(eng.controller, 5, t, tn, y, y1, err, cs, t1, tf)
+                keep = ctl.keep  # restart at 0 s: every step a real one
+                return (jnp.where(keep, y1, y), jnp.where(keep, fs[-1], f0),
+                        jnp.where(keep, ctl.t, t) % 50.0, ctl.tnext % 50.0 + 1e-3,
+                        ctl.controller_state)
+            return jax.lax.fori_loop(0, N, body, (lanes.y, lanes.solver_state, lanes.t,
+                                                  lanes.tnext, lanes.controller_state))
+        return loop
+
+    def whole(flush):
+        def loop(lanes):
+            def burst(i, lanes):
+                zeros = jnp.zeros((eng.burst, L), lanes.t.dtype)
+                c = (lanes, E._Turns(jnp.zeros((eng.burst, L), bool), *([zeros] * 6)))
+                c = jax.lax.fori_loop(0, eng.burst, lambda j, c: eng._step_lanes(
+                    j, *c, t1, tf, 10**9, aero), c)
+                tr = eng._flush_turns(c[0].tracker, c[1]) if flush else c[0].tracker
+                return c[0]._replace(tracker=tr, pending=jnp.zeros(L, bool))
+            return jax.lax.fori_loop(0, N // eng.burst, burst, lanes)
+        return loop
+
+    pieces = {"one right-hand side": one_rhs, "Tsit5 step (6 RHS + stages)": stepper(False),
+              "step + PID controller": stepper(True), "engine step, no tracker flush":
+              whole(False), "engine step": whole(True)}
+    compiled = {k: jax.jit(f).lower(lanes).compile(compiler_options=E._POOL_COMPILER_OPTIONS)
+                for k, f in pieces.items()}
+    best = dict.fromkeys(compiled, np.inf)
+
+    def sweep_runner(mod, n):
+        c = sweep_cases(n)
+        counted = {}
+
+        def go():
+            steps = []
+            mod.run_lanes(system, {"mu11": c["mu11"], "mu33": c["mu33"]}, n,
+                          lambda i, ch: steps.append(int(np.sum(ch["steps"]))), t1=T1,
+                          config=SWEEP, theta0_deg=THETA0, lanes=L, devices=[jax.devices()[0]])
+            counted["steps"] = sum(steps)
+        return go, counted
+
+    sweeps = {"current engine": sweep_runner(E, args.cases)}
+    if args.profile_before:
+        spec = importlib.util.spec_from_file_location("paradyn_jax.batch._engine_before",
+                                                      args.profile_before)
+        before = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(before)
+        sweeps = {"engine before": sweep_runner(before, args.cases), **sweeps}
+    for go, _ in sweeps.values():
+        go()
+    sweep_best = dict.fromkeys(sweeps, np.inf)
+    for _ in range(R):
+        for k, f in compiled.items():
+            t0 = time.process_time()
+            jax.block_until_ready(f(lanes))
+            best[k] = min(best[k], time.process_time() - t0)
+        for k, (go, _) in sweeps.items():
+            t0 = time.process_time()
+            go()
+            sweep_best[k] = min(sweep_best[k], time.process_time() - t0)
+    import re
+    text = compiled["engine step, no tracker flush"].as_text()
+    comps = re.split(r"\n(?=\S)", text)
+    fusions = max(len(re.findall(r" fusion\(", c)) for c in comps
+                  if not c.startswith("%fused"))
+    return {"benchmark": "sweep_profile", "machine": machine(), "lanes": L, "steps": N,
+            "ns_per_lane_step": {k: v / N / L * 1e9 for k, v in best.items()},
+            "step_body_fusions": fusions,
+            "sweep_cases": args.cases,
+            "sweep_ns_per_attempted_lane_step": {
+                k: sweep_best[k] / c["steps"] * 1e9 for k, (_, c) in sweeps.items()},
+            "sweep_steps_per_case": {k: c["steps"] / args.cases for k, (_, c) in
+                                     sweeps.items()}}
+
+
 def report(r: dict) -> str:
+    if r["benchmark"] == "sweep_profile":
+        lines = [f"lane-step profile, {r['lanes']} lanes on one device, process CPU time "
+                 f"(min of rounds), ns per lane per step:"]
+        lines += [f"  {k:32s} {v:7.0f}" for k, v in r["ns_per_lane_step"].items()]
+        lines.append(f"  fusions in the compiled step: {r['step_body_fusions']}")
+        lines += [f"  whole sweep, {k} ({r['sweep_cases']} cases, "
+                  f"{r['sweep_steps_per_case'][k]:.0f} attempted steps a case): {v:7.0f} ns "
+                  "per attempted lane step" for k, v in
+                  r["sweep_ns_per_attempted_lane_step"].items()]
+        return "\n".join(lines)
     if r["benchmark"] == "sweep_memory":
         return (f"{r['cases']} cases on {r['devices']} devices: {r['run_s']:.0f} s, "
                 f"{r['cases_per_s']:.0f} cases/s; peak RSS {r['peak_rss_mib']:.0f} MiB "
@@ -551,15 +686,24 @@ def main(argv=None) -> int:
     def arguments(p):
         p.add_argument("--memory", action="store_true",
                        help="only run --cases cases through pj.sweep and report peak RSS")
+        p.add_argument("--profile", action="store_true",
+                       help="only the lane-step profile (run_profile): where a step's time "
+                            "goes, on one device")
+        p.add_argument("--lanes", type=int, default=MAX_LANES,
+                       help="lanes of the profile (default: the engine's MAX_LANES)")
+        p.add_argument("--profile-before", default=None, metavar="FILE",
+                       help="with --profile: also time the whole sweep with the engine "
+                            "module in FILE (an earlier paradyn_jax/batch/engine.py)")
         p.add_argument("--devices", type=int, default=None,
                        help="host devices (jax_num_cpu_devices) and general Numba threads "
                             "(default: none set; paradyn_jax's rule, one per core)")
 
     def configs(args):
-        return {"sweep": SWEEP} if args.memory else {
+        return {"sweep": SWEEP} if args.memory or args.profile else {
             "sweep": SWEEP, "matched": MATCHED, "reference cross-checks": TIGHT}
 
-    return _common.main("sweep", __doc__, lambda a: run_memory(a) if a.memory else run(a),
+    return _common.main("sweep", __doc__, lambda a: (run_profile(a) if a.profile else
+                                                     run_memory(a) if a.memory else run(a)),
                         report, argv, configs=configs, cases=(4096, 512),
                         arguments=arguments)
 
