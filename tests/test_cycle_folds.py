@@ -139,3 +139,20 @@ def test_cli_fold_record_carries_its_sensitivities(system, fold):
         cf.fold_sensitivity(system, fold, "mu33", "Cmq"), rel=1e-5)
     out = json.loads(json.dumps(json_safe(plain({k: rec[k] for k in FOLD_KEYS}))))
     assert out["sensitivities"]["Cmq"] < 0 and out["fold_residual"] < 1e-6
+
+
+def test_the_planar_only_flow_keeps_the_planar_block(system, fold):
+    """The fold's solves leave the lateral block out of the step-size control: the planar
+    monodromy, d x / d p and the end state agree with the full solve's to its tolerance."""
+    from paradyn_jax.stability.periodic import SHOOTING, _flow_np
+
+    s = pj.replace(system, mu33=fold["value"])
+    args = (s, fold["x0"], fold["period_s"], "mu33", fold["value"], SHOOTING)
+    full, planar = _flow_np(*args), _flow_np(*args, planar_only=True)
+    P = np.array(PLANAR)
+    assert full.ok and planar.ok
+    np.testing.assert_allclose(planar.M[np.ix_(P, P)], full.M[np.ix_(P, P)], rtol=0,
+                               atol=1e-7 * np.max(np.abs(full.M[np.ix_(P, P)])))
+    np.testing.assert_allclose(planar.dp[P], full.dp[P], rtol=0,
+                               atol=1e-7 * np.max(np.abs(full.dp[P])))
+    np.testing.assert_allclose(planar.end, full.end, rtol=0, atol=1e-9)

@@ -88,7 +88,7 @@ class _Scaled:
     def evaluate(self, z):
         """``(flow, G_s (5,), J_s (5, 5), G_p,s (5,))`` at ``z``."""
         x, T, p = self.from_z(z)
-        fl = _flow_np(self.system, x, T, self.name, p, self.config)
+        fl = _flow_np(self.system, x, T, self.name, p, self.config, planar_only=True)
         if not (fl.ok and np.all(np.isfinite(fl.M))):
             raise SolveError(f"fold of cycles: the solve over one period failed at "
                              f"{self.name} = {p:.6g}, T = {T:.4g} s")
@@ -141,8 +141,9 @@ def locate_cycle_fold(system: System, name: str, guess: dict, *,
         ``shooting_residual`` (max-norm of ``G``, state units), ``smallest_singular_value``
         (of the scaled ``J``), ``iterations``, ``left_null_vector`` (5,) (``w`` of ``J``
         in the rows of ``G``, unscaled), ``w_dot_dp`` (``w . G_p``, the denominator of
-        :func:`fold_sensitivity`), ``monodromy_max`` (the largest entry of the eight-state
-        monodromy, lateral block included), ``shooting_jacobian`` (5, 5) ``J`` and
+        :func:`fold_sensitivity`), ``monodromy_max`` (the largest entry of the planar
+        monodromy; the flow's step size follows the planar block only, see
+        :func:`.periodic._error_weight`), ``shooting_jacobian`` (5, 5) ``J`` and
         ``shooting_dp`` (5,) ``G_p``.
 
     Raises:
@@ -196,7 +197,7 @@ def locate_cycle_fold(system: System, name: str, guess: dict, *,
             "shooting_residual": float(np.max(np.abs(Gs * eq.Dr))),
             "smallest_singular_value": float(np.linalg.svd(Js, compute_uv=False)[-1]),
             "iterations": k, "left_null_vector": w_rows,
-            "monodromy_max": float(np.max(np.abs(fl.M))),
+            "monodromy_max": float(np.max(np.abs(fl.M[np.ix_(eq.S, eq.S)]))),
             "shooting_jacobian": Js * eq.Dr[:, None] / eq.Dc,
             "shooting_dp": np.append(fl.dp[eq.S], 0.0),
             "w_dot_dp": float(w_rows @ np.append(fl.dp[eq.S], 0.0))}
@@ -205,7 +206,8 @@ def locate_cycle_fold(system: System, name: str, guess: dict, *,
 def _dG_dq(system, fold, name1, other, config) -> np.ndarray:
     """``G_q`` (5,) at ``fold``: one variational solve with ``other`` as its value."""
     s = with_value(system, name1, fold["value"])
-    fl = _flow_np(s, fold["x0"], fold["period_s"], other, float(value(s, other)), config)
+    fl = _flow_np(s, fold["x0"], fold["period_s"], other, float(value(s, other)), config,
+                  planar_only=True)
     if not fl.ok:
         raise SolveError(f"fold sensitivity: the solve over one period failed ({other})")
     return np.append(fl.dp[np.array(PLANAR)], 0.0)
@@ -285,11 +287,11 @@ def trace_fold_of_cycles(system: System, names: tuple, box: tuple, fold: dict, *
         ds, ds_min, ds_max: the step along the curve in the box scaled to the unit square.
         max_points: most points each way.
         sensitivities: other names ``q`` whose ``d name1*/d q`` is computed at every point.
-        max_monodromy: the curve ends at a point whose monodromy has a larger entry. The
-            variational solve carries the lateral block too; where the planar cycle is
-            strongly unstable laterally (the release's cycle as ``mu11`` falls towards 0)
-            that block grows by orders of magnitude from one point to the next and each
-            solve takes ten to a hundred times longer.
+        max_monodromy: the curve ends at a point whose planar monodromy has a larger
+            entry (the cycle is then too unstable in the plane for single shooting). The
+            lateral block, which grows by orders of magnitude where the planar cycle is
+            strongly unstable laterally (the release's cycle as ``mu11`` falls towards 0),
+            does not steer the flow's step size here (:func:`.periodic._error_weight`).
         config: the shooting's integration settings.
         log: where a line per point goes (None: nowhere).
 

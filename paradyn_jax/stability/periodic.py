@@ -146,7 +146,7 @@ def _end_clip_floor(T: Array) -> Array:
 
 
 @eqx.filter_jit
-def _flow(x0, T, pv, idx, system, config, max_steps):
+def _flow(x0, T, pv, idx, system, config, max_steps, error_weight):
     """The reduced flow over ``[0, T]`` from ``x0`` with the flattened system entry ``idx``
     set to ``pv``, with its variational equations: the end state, the monodromy
     ``d x(T) / d x0``, ``d x(T) / d p``, the field at the end, the orbit at
@@ -161,7 +161,10 @@ def _flow(x0, T, pv, idx, system, config, max_steps):
     alone (``Phi`` is kept at the end only). ``config`` comes from :func:`_program_config`
     (tolerances as arrays) and ``max_steps`` as an array, so one program serves every
     tolerance: the settling at :data:`paradyn_jax.solver_config.TRAJECTORY`'s and the
-    shooting at :data:`SHOOTING`'s."""
+    shooting at :data:`SHOOTING`'s. ``error_weight`` (80,) multiplies the error estimate of
+    ``(x, vec Phi)`` component by component: ones, or zeros on the lateral block of ``Phi``
+    for a planar cycle whose lateral monodromy is not wanted (:func:`_flow_np`
+    ``planar_only``)."""
     flat, unravel = ravel_pytree(system)
     args = (flat, unravel, idx, pv, system_aero_pieces(system))
     solver, controller = config.solver, config.stepsize_controller
@@ -201,7 +204,7 @@ def _flow(x0, T, pv, idx, system, config, max_steps):
         h = tn - t
         K = stages(Y, c["K"], h, c["n"] == 0)
         Y1 = Y + h * (A[-1] @ K)
-        err = h * (b_err @ K)
+        err = h * (b_err @ K) * error_weight
         keep, t_new, tn_new, cstate, cres = control_step(
             controller, error_order, None, t, tn, Y, Y1, err, c["cstate"], T, floor)
         interp = solver.interpolation_cls(t0=t, t1=tn, y0=Y[:8], y1=Y1[:8], k=h * K[:, :8])
@@ -257,7 +260,23 @@ def _program_config(config: SolverConfig, dtype) -> SolverConfig:
                        config, (jnp.asarray(ctl.rtol, dtype), jnp.asarray(ctl.atol, dtype)))
 
 
-def _flow_np(system, x0, T, name, p, config) -> _Flow:
+def _error_weight(planar_only: bool) -> np.ndarray:
+    """The error weights of ``(x, vec Phi)`` (80,): ones, or with ``planar_only`` zeros on
+    every entry of ``Phi`` (8, 9) in a lateral row or a lateral column. On a planar cycle
+    the variational equations do not couple the two blocks, so the planar block and
+    ``d x / d p`` keep their accuracy while the step size no longer follows a lateral
+    block that grows by orders of magnitude over one period."""
+    w = np.ones((8, 9))
+    if planar_only:
+        lat = np.array(LATERAL_REDUCED)
+        w[lat, :] = 0.0
+        w[:, lat] = 0.0
+    w = np.concatenate([np.ones(8), w.ravel()])
+    # The controller's norm is the RMS over all 80: scaled, it is the RMS over those kept.
+    return w * np.sqrt(w.size / np.count_nonzero(w))
+
+
+def _flow_np(system, x0, T, name, p, config, planar_only: bool = False) -> _Flow:
     """One call of the flow program (:func:`_flow`) with NumPy in and out: the reduced flow
     over ``T`` (s) from ``x0`` (8,) with the value ``name`` set to ``p``. Traced without
     equinox's host-callback checks (:func:`paradyn_jax.cache.cacheable_errors`: ``ok`` and
@@ -269,7 +288,8 @@ def _flow_np(system, x0, T, name, p, config) -> _Flow:
         end, J_x, J_p, f_end, ys, ok = _flow(jnp.asarray(x0, dtype), jnp.asarray(T, dtype),
                                              jnp.asarray(p, dtype), idx, system,
                                              _program_config(config, dtype),
-                                             jnp.asarray(config.max_steps, jnp.int32))
+                                             jnp.asarray(config.max_steps, jnp.int32),
+                                             jnp.asarray(_error_weight(planar_only), dtype))
     return _Flow(*(np.asarray(a, dtype=float) for a in (end, J_x, J_p, f_end, ys)), bool(ok))
 
 
