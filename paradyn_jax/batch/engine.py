@@ -4,9 +4,18 @@ A pool of *lanes*. Each lane steps its own case with the solver's Butcher tablea
 explicit methods such as Tsit5 the stages are written out, which XLA fuses far better than a
 loop over stages; other solvers use their own diffrax step) and diffrax's PID step-size
 controller with the adaptive-step rule of :mod:`paradyn_jax.runge_kutta` (the one the adjoint
-uses too), feeds every accepted step to the online tracker of :mod:`paradyn_jax.assessment`
+uses too), feeds its accepted steps to the online tracker of :mod:`paradyn_jax.assessment`
 (no trajectory is kept), and takes the next case from the queue as soon as its case
-finishes. Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest
+finishes.
+
+Inside a burst of steps the state is held as rows of lanes, (13, L): the vector field
+(:func:`lane_vector_field`) and the controller
+(:func:`paradyn_jax.runge_kutta.control_step_lanes`) are elementwise across contiguous
+lanes, and each case's vector-field constants are prepared once, at its refill. Per step
+the tracker costs a few selects: the pitch signal (:func:`paradyn_jax.assessment.
+pitch_signal`), the sign of its rate and one row of the burst's record; at the end of the
+burst only the pieces that hold a turning point of theta go through the hysteresis and
+cycle arithmetic, each lane's in their order (the same observations as step by step). Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest
 finishes (the slowest case of a random (mu11, mu33) batch takes about 4x the mean number of
 steps); lanes keep the hardware busy instead. Lanes carry over from one chunk of cases to the
 next, so the pool drains once per sweep, not per chunk. The batch is sharded over the given
