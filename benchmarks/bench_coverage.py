@@ -204,6 +204,8 @@ def _coverage(rows, free) -> dict:
 
 def run(args) -> dict:
     enable_x64()
+    import jax
+    jax.config.update("jax_cpu_enable_async_dispatch", False)   # one program at a time
     import fit
 
     n = args.drops or (6 if args.quick else 20)

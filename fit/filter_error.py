@@ -509,25 +509,44 @@ def drop_gradient(layout: DropLayout, z, data, system):
 
 
 @eqx.filter_jit
-def drop_information(layout: DropLayout, z, data, system):
-    """The filter's output, the exact gradient, the Fisher information and the per-sample
-    scores of one drop's NLL at ``z`` (forward mode, :func:`fit.kalman.innovation_information`).
-
-    The derivatives of the innovations and their covariances are one ``jax.jvp`` per
-    parameter in a ``lax.map``, not a ``jax.jacfwd``: on the CPU the filter's small matrix
-    algebra batched over all the tangents at once ran ten times slower per tangent than one
-    tangent at a time (46 against 5 ms a step for 17 parameters)."""
+def drop_tangent(layout: DropLayout, z, direction, data, system):
+    """The derivatives of one drop's innovations (N, m) and their covariances (N, m, m) at
+    ``z`` along ``direction`` (one ``jax.jvp`` through the filter), and the filter's output."""
     def nu_S(z):
         out = _run(layout, z, data, system)
-        return out.innovations, out.S
+        return (out.innovations, out.S), out
+    _, tangents, out = jax.jvp(nu_S, (z,), (direction,), has_aux=True)
+    return tangents, out
 
-    def one(direction):
-        return jax.jvp(nu_S, (z,), (direction,))[1]
-    J_nu, J_S = jax.lax.map(one, jnp.eye(z.shape[0], dtype=z.dtype))   # (L, N, m[, m])
-    J_nu, J_S = jnp.moveaxis(J_nu, 0, -1), jnp.moveaxis(J_S, 0, -1)
-    out = _run(layout, z, data, system)
-    grad, fisher = innovation_information(J_nu, J_S, out.innovations, out.S, out.mask)
-    scores = innovation_scores(J_nu, J_S, out.innovations, out.S)
+
+@jax.jit
+def _information_of(J_nu, J_S, nu, S, mask):
+    grad, fisher = innovation_information(J_nu, J_S, nu, S, mask)
+    return grad, fisher, innovation_scores(J_nu, J_S, nu, S)
+
+
+def drop_information(layout: DropLayout, z, data, system):
+    """The filter's output, the exact gradient, the Fisher information and the per-sample
+    scores (N, L) of one drop's NLL at ``z`` (forward mode,
+    :func:`fit.kalman.innovation_information`).
+
+    The derivatives are one :func:`drop_tangent` per parameter, one compiled program called
+    ``L`` times, not one ``jax.jacfwd``: on the CPU the filter's small matrix algebra batched
+    over all the tangents at once ran ten times slower per tangent than one tangent at a
+    time (46 against 5 ms a step for 17 parameters)."""
+    z = jnp.asarray(z)
+    eye = jnp.eye(z.shape[0], dtype=z.dtype)
+    nus, Ss, out = [], [], None
+    for j in range(z.shape[0]):
+        (nu_j, S_j), o = jax.block_until_ready(drop_tangent(layout, z, eye[j], data, system))
+        nus.append(nu_j)
+        Ss.append(S_j)
+        out = o
+    J_nu, J_S = jnp.stack(nus, axis=-1), jnp.stack(Ss, axis=-1)
+    # One program at a time (blocking): with several in flight the CPU runtime was seen to
+    # stall on long records.
+    grad, fisher, scores = jax.block_until_ready(
+        _information_of(J_nu, J_S, out.innovations, out.S, out.mask))
     return out, grad, fisher, scores
 
 
