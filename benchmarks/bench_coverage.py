@@ -23,6 +23,12 @@ state, wind and biases): a miss whose fit from the truth ends lower than the est
 local minimum, one whose estimate is as low or lower has a sigma that is too small.
 ``--quick``: 6 drops of 15 s at 50 Hz; ``--t1``, ``--rate``, ``--drops``, ``--seed0``,
 ``--methods`` narrow a run.
+
+Each fit prints its wall and CPU seconds (on the shared 2-core machine the CPU seconds are
+the comparable number); a filter-error fit also its Fisher sigma beside the reported one
+(per parameter the larger of the Fisher and the sandwich sigma,
+``FilterErrorOptions(covariance="larger")``) and its iterations, and the coverage table adds
+the coverage of each of the two sigmas alone.
 """
 
 from __future__ import annotations
