@@ -128,8 +128,11 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 
 
 #: The filter's default step over samples where only the inertial unit records (s,
-#: :func:`average_imu`): 10 Hz, fifty steps of the ~5 s pendulum period.
-DEFAULT_FILTER_STEP = 0.1
+#: :func:`average_imu`): None, a step at every sample. Averaging onto a 0.1 s grid is about
+#: 1.6x cheaper, but on turbulent 100 Hz drops it leaves the innovations of a gyro channel
+#: correlated (lag-1 autocorrelation -0.31 against 0.06 without), which the whiteness
+#: check then reports as model error; it is an opt-in until the window mean is predicted.
+DEFAULT_FILTER_STEP = None
 
 
 def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float | None
@@ -241,10 +244,12 @@ class FilterErrorOptions:
             covariance's transition matrix (:func:`fit.kalman.ekf`; the Taylor form is the
             RK4 transition of the model linearised at the step's start, four times cheaper
             to differentiate).
-        filter_step: the filter's step where only ``gyro`` and ``accel`` record, s (default
-            :data:`DEFAULT_FILTER_STEP`, 0.1): the inertial unit's samples are averaged onto
-            it, their variance divided by the count (:func:`average_imu`); ``None``: a
-            step at every sample.
+        filter_step: the filter's step where only ``gyro`` and ``accel`` record, s: the
+            inertial unit's samples are averaged onto it, their variance divided by the
+            count (:func:`average_imu`); ``None`` (the default,
+            :data:`DEFAULT_FILTER_STEP`): a step at every sample. 0.1 s is about 1.6x
+            cheaper but leaves the innovations slightly correlated (see
+            :data:`DEFAULT_FILTER_STEP`).
         noise_discretization: ``"euler"`` or ``"trapezoid"`` (:mod:`fit.kalman`; default
             ``"trapezoid"``).
         noise_model: where the process noise enters. ``"force"``: a white random
