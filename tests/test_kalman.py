@@ -61,9 +61,10 @@ def rk4_matrix(A, h, n):
     return np.linalg.matrix_power(T, n)
 
 
-def numpy_kf(F, Qd, ys, mask=None):
+def numpy_kf(F, Qd, ys, mask=None, R_scale=None):
     """A textbook linear Kalman filter: update at k = 0, then predict-update; rows of the
-    channels not measured at a sample are removed."""
+    channels not measured at a sample are removed; ``R_scale`` (N, m) multiplies each
+    sample's measurement variances."""
     x, P = X0.copy(), P0.copy()
     nll, xs = 0.0, []
     for k, y in enumerate(ys):
@@ -72,7 +73,8 @@ def numpy_kf(F, Qd, ys, mask=None):
             P = F @ P @ F.T + Qd
         keep = np.isfinite(y) if mask is None else mask[k]
         if keep.any():
-            H, Rk = C[keep], np.diag(R_DIAG[keep])
+            R = R_DIAG if R_scale is None else R_DIAG * R_scale[k]
+            H, Rk = C[keep], np.diag(R[keep])
             nu = y[keep] - H @ x
             S = H @ P @ H.T + Rk
             K = P @ H.T @ np.linalg.inv(S)
@@ -319,22 +321,7 @@ def test_taylor_transition_is_the_rk4_matrix_and_its_filter_the_numpy_one():
     Qc = np.diag([0.0, 0.04])
     Qd = 0.5 * (F @ Qc @ F.T + Qc) * DT
 
-    x, P = X0.copy(), P0.copy()
-    nll_np, xs_np = 0.0, []
-    for k, y in enumerate(ys):
-        if k:
-            x, P = F @ x, F @ P @ F.T + Qd
-        keep = np.isfinite(y)
-        if keep.any():
-            H, Rk = C[keep], np.diag((R_DIAG * scale[k])[keep])
-            nu = y[keep] - H @ x
-            S = H @ P @ H.T + Rk
-            K = P @ H.T @ np.linalg.inv(S)
-            x = x + K @ nu
-            P = (np.eye(2) - K @ H) @ P @ (np.eye(2) - K @ H).T + K @ Rk @ K.T
-            nll_np += 0.5 * (nu @ np.linalg.solve(S, nu) + np.linalg.slogdet(S)[1]
-                             + keep.sum() * math.log(2 * math.pi))
-        xs_np.append(x.copy())
+    nll_np, xs_np = numpy_kf(F, Qd, ys, R_scale=scale)
     args = {"omega": jnp.asarray(1.3), "zeta": jnp.asarray(0.1)}
     out = jax.jit(lambda ys, sc: ekf(
         f_toy, h_toy, jnp.asarray(X0), jnp.asarray(P0), jnp.arange(N) * DT, ys,
@@ -342,7 +329,7 @@ def test_taylor_transition_is_the_rk4_matrix_and_its_filter_the_numpy_one():
         substeps=2, noise_discretization="trapezoid", transition_jacobian="taylor",
         R_scale=sc))(jnp.asarray(ys), jnp.asarray(scale))
     assert float(out.nll) == pytest.approx(nll_np, rel=1e-10)
-    np.testing.assert_allclose(np.asarray(out.x_filt), np.array(xs_np), rtol=1e-10,
+    np.testing.assert_allclose(np.asarray(out.x_filt), xs_np, rtol=1e-10,
                                atol=1e-12)
 
 
