@@ -46,7 +46,7 @@ from jax import Array
 from .eom import ENTERING_STATE, vector_field
 from .errors import ParadynError
 from .runge_kutta import (control_step, end_clip_floor, explicit_step, explicit_tableau,
-                          first_step)
+                          first_step, save_dense)
 
 #: Solvers this adjoint supports (their dense output is linear in the stages).
 SUPPORTED_SOLVERS = (diffrax.Tsit5, diffrax.Dopri5)
@@ -130,15 +130,7 @@ def _integrate(setup: _Setup, ts: Array, y0: Array, args, record: bool):
         interp = solver.interpolation_cls(t0=t, t1=tn, y0=y, y1=y1,
                                           k=jnp.stack([h * f for f in fs]))
 
-        def save_cond(sc):
-            i, _ = sc
-            return keep & (i < T) & (ts[jnp.minimum(i, T - 1)] <= tn)
-
-        def save_body(sc):
-            i, ys = sc
-            return i + 1, ys.at[i].set(interp.evaluate(ts[i]))
-
-        save_index, ys = jax.lax.while_loop(save_cond, save_body, (c["save_index"], c["ys"]))
+        save_index, ys = save_dense(keep, interp, ts, tn, c["save_index"], c["ys"])
         out = dict(t=t_new, tnext=tn_new, y=jnp.where(keep, y1, y),
                    f0=jnp.where(keep, fs[-1], c["f0"]), cstate=cstate, ys=ys,
                    save_index=save_index, num_steps=c["num_steps"] + 1,

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -67,12 +68,38 @@ def first_step(dt0: float | None) -> float:
 
 
 def end_clip_floor(t1):
-    """The time :data:`END_CLIP_ULP` ULP below ``t1``; a step that would end above it ends
-    at ``t1`` instead."""
-    floor = t1
-    for _ in range(END_CLIP_ULP):
-        floor = jnp.nextafter(floor, -jnp.inf)
-    return floor
+    """The time :data:`END_CLIP_ULP` ULP below ``t1`` (``END_CLIP_ULP`` ``nextafter`` steps
+    towards ``-inf``); a step that would end above it ends at ``t1`` instead.
+
+    Computed on the float's bits in one integer operation: IEEE floats are ordered as
+    sign-magnitude integers, so the step down is a subtraction from a non-negative float's
+    bits (through zero into the negative subnormals) and an addition to a negative one's.
+    A hundred chained ``nextafter`` operations cost 0.7 s of a program's compile."""
+    t1 = jnp.asarray(t1)
+    bits = jnp.int64 if t1.dtype == jnp.float64 else jnp.int32
+    sign = jnp.asarray(jnp.iinfo(bits).min, bits)              # the sign bit alone
+    i = jax.lax.bitcast_convert_type(t1, bits)
+    down = jnp.where(i >= 0,
+                     jnp.where(i >= END_CLIP_ULP, i - END_CLIP_ULP, sign | (END_CLIP_ULP - i)),
+                     i + END_CLIP_ULP)
+    return jax.lax.bitcast_convert_type(down, t1.dtype)
+
+
+def save_dense(keep, interpolation, ts, t_reached, index, saved):
+    """Write the solver's dense output ``interpolation`` at every save time ``ts[index:]``
+    that the kept step reaches (``<= t_reached``) into ``saved``. Returns the next index and
+    ``saved``."""
+    n = ts.shape[0]
+
+    def more(c):
+        i, _ = c
+        return keep & (i < n) & (ts[jnp.minimum(i, n - 1)] <= t_reached)
+
+    def write(c):
+        i, out = c
+        return i + 1, out.at[i].set(interpolation.evaluate(ts[i]))
+
+    return jax.lax.while_loop(more, write, (index, saved))
 
 
 class StepControl(NamedTuple):

@@ -62,7 +62,8 @@ from ..eom import prepare_system, vector_field
 from ..errors import ParadynError, SolveError
 from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
-from ..runge_kutta import END_CLIP_ULP, control_step, explicit_tableau, first_step
+from ..runge_kutta import (control_step, end_clip_floor, explicit_tableau, first_step,
+                           save_dense)
 from ..solver_config import TRAJECTORY, SolverConfig
 from ..system import System, value
 from .points import check_name, value_index, with_value
@@ -135,16 +136,6 @@ def _variational_rhs(Y: Array, flat: Array, unravel, idx, p: Array, aero) -> Arr
     return jnp.concatenate([f0, cols.ravel()])
 
 
-def _end_clip_floor(T: Array) -> Array:
-    """:func:`paradyn_jax.runge_kutta.end_clip_floor` of a positive ``T``: the float
-    ``END_CLIP_ULP`` ULP below it, by one integer subtraction on its bits (positive floats
-    are ordered as their bit patterns) instead of a hundred ``nextafter`` operations, which
-    took 0.7 s of the flow program's compile."""
-    bits = jnp.int64 if T.dtype == jnp.float64 else jnp.int32
-    as_int = jax.lax.bitcast_convert_type(T, bits)
-    return jax.lax.bitcast_convert_type(as_int - END_CLIP_ULP, T.dtype)
-
-
 @eqx.filter_jit
 def _flow(x0, T, pv, idx, system, config, max_steps, error_weight):
     """The reduced flow over ``[0, T]`` from ``x0`` with the flattened system entry ``idx``
@@ -185,7 +176,7 @@ def _flow(x0, T, pv, idx, system, config, max_steps, error_weight):
     error_order = solver.error_order(term)
     tnext, cstate = controller.init(term, t0, T, Y0, first_step(config.dt0), None,
                                     solver.func, error_order)
-    floor = _end_clip_floor(T)
+    floor = end_clip_floor(T)
     ts = jnp.linspace(0.0, 1.0, ORBIT_SAMPLES, dtype=dtype) * T
 
     def stages(Y, K, h, first):
@@ -209,15 +200,7 @@ def _flow(x0, T, pv, idx, system, config, max_steps, error_weight):
             controller, error_order, None, t, tn, Y, Y1, err, c["cstate"], T, floor)
         interp = solver.interpolation_cls(t0=t, t1=tn, y0=Y[:8], y1=Y1[:8], k=h * K[:, :8])
 
-        def save_cond(sc):
-            i, _ = sc
-            return keep & (i < ORBIT_SAMPLES) & (ts[jnp.minimum(i, ORBIT_SAMPLES - 1)] <= tn)
-
-        def save_body(sc):
-            i, xs = sc
-            return i + 1, xs.at[i].set(interp.evaluate(ts[i]))
-
-        i, xs = jax.lax.while_loop(save_cond, save_body, (c["i"], c["xs"]))
+        i, xs = save_dense(keep, interp, ts, tn, c["i"], c["xs"])
         # Keep K[0] as the next step's FSAL derivative: the last stage's if kept.
         K_next = jnp.where(keep, K.at[0].set(K[-1]), K)
         return {"t": t_new, "tnext": tn_new, "Y": jnp.where(keep, Y1, Y), "K": K_next,
