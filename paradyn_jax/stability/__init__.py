@@ -62,6 +62,9 @@ from .periodic import PeriodicOrbit as PeriodicOrbit
 from .periodic import continue_cycles as continue_cycles
 from .periodic import cycle_from_hopf as cycle_from_hopf
 from .periodic import periodic_orbit as periodic_orbit
+from .periodic import shoot as shoot
+from .periodic import arc_starts as arc_starts
+from .periodic import shooting_condition as shooting_condition
 from .boundaries import fold_of_cycles_curve as fold_of_cycles_curve
 from .cycle_folds import fold_sensitivities as fold_sensitivities
 from .cycle_folds import fold_sensitivity as fold_sensitivity
@@ -94,7 +97,8 @@ __all__ = [
     # equilibria, continuation, Hopf points
     "equilibria", "continue_equilibria", "locate_fold", "hopf_points", "hopf_gradient",
     # periodic orbits and two-parameter boundaries
-    "PeriodicOrbit", "periodic_orbit", "continue_cycles", "cycle_from_hopf", "hopf_curves",
+    "PeriodicOrbit", "periodic_orbit", "shoot", "arc_starts", "shooting_condition",
+    "continue_cycles", "cycle_from_hopf", "hopf_curves",
     "trace_hopf_curve", "fold_of_cycles_curve", "trim_stability_grid",
     # folds of cycles
     "locate_cycle_fold", "fold_sensitivity", "fold_sensitivities", "trace_fold_of_cycles",
