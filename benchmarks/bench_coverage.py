@@ -24,6 +24,14 @@ local minimum, one whose estimate is as low or lower has a sigma that is too sma
 ``--quick``: 6 drops of 15 s at 50 Hz; ``--t1``, ``--rate``, ``--drops``, ``--seed0``,
 ``--methods`` narrow a run.
 
+Each fit runs in a subprocess of its own, killed after ``--fit-timeout`` seconds and run
+once more if it did not finish (the second failure is counted as a failed fit): long
+turbulent runs were seen to stop for good inside one fit, every thread asleep. The
+subprocesses share one persistent compilation cache, so each compiles nothing the first
+one compiled, and run with XLA's multi-threaded Eigen off. The cause of the stops is not
+known (no stop was reproduced on short records); the subprocess bounds their cost.
+``--in-process`` fits in the benchmark's own process instead.
+
 Each fit prints its wall and CPU seconds (on the shared 2-core machine the CPU seconds are
 the comparable number); a filter-error fit also its Fisher sigma beside the reported one
 (per parameter the larger of the Fisher and the sandwich sigma,
@@ -33,7 +41,11 @@ the coverage of each of the two sigmas alone.
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
 import sys
+import tempfile
 import time
 
 from _common import enable_x64, main
@@ -164,6 +176,9 @@ def _row(res, sec, free, drops, options, diagnose: bool) -> dict:
 
 
 def _print_row(label: str, row: dict, free) -> None:
+    if row.get("failed"):
+        print(f"  {label}: failed ({row['failed']})", flush=True)
+        return
     text = f"  {label}: " + ", ".join(
         f"{k} {row['values'][k]:.4f} +- {row['std'][k]:.2g} ({row['z'][k]:+.1f})" for k in free)
     text += f"; cost {row['cost']:.1f} ({row['seconds']:.0f} s, cpu {row['cpu_seconds']:.0f} s)"
@@ -208,22 +223,131 @@ def _coverage(rows, free) -> dict:
     return out
 
 
+def _options(args):
+    """The fit options of each method: ``{"output-error": ..., "filter-error": ...}``."""
+    import fit
+    from fit.filter_error import FilterErrorOptions
+
+    base = fit.FitOptions(wind=True)
+    fe = {}
+    if args.noise_model:
+        fe["noise_model"] = args.noise_model
+    if args.score_lag is not None:
+        fe["score_lag"] = args.score_lag if args.score_lag >= 0 else "auto"
+    return {"output-error": base,
+            "filter-error": base.replace(process_noise=True,
+                                         filter_error=FilterErrorOptions(**fe) if fe
+                                         else None)}
+
+
+def _plain(obj):
+    """``obj`` with NumPy numbers and arrays as Python ones (NaN kept: JSON between this
+    script and its subprocesses)."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _fit_spec(spec: dict, args) -> dict:
+    """One fit of the coverage or the target: ``spec`` = ``{"seeds", "t1", "rate",
+    "turbulence", "aero", "method"}``; returns its row (:func:`_row`)."""
+    free = list(TRUTH)
+    opts = _options(args)[spec["method"]]
+    drops = [_drop(s, t1=spec["t1"], rate=spec["rate"], turbulence=spec["turbulence"],
+                   aero_error=spec["aero"]) for s in spec["seeds"]]
+    res, sec = _fit(drops, free, opts)
+    return _row(res, sec, free, drops, opts, args.diagnose)
+
+
+def _failed_row(spec: dict, why: str) -> dict:
+    nan = float("nan")
+    return {"values": {k: nan for k in TRUTH}, "std": {k: nan for k in TRUTH},
+            "z": {k: nan for k in TRUTH}, "seconds": nan, "cpu_seconds": nan,
+            "ok": False, "within_3sigma": False, "chi2_per_n": nan, "cost": nan,
+            "converged": False, "compile_seconds": nan, "failed": why}
+
+
+def _isolated(spec: dict, args, cache: str) -> dict:
+    """:func:`_fit_spec` in a subprocess of this script (``--fit-one``), killed after
+    ``args.fit_timeout`` seconds and tried once more; a failed row after two failures."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--fit-one", json.dumps(spec),
+           "--turbulence", str(args.turbulence)]
+    if args.diagnose:
+        cmd.append("--diagnose")
+    if args.noise_model:
+        cmd += ["--noise-model", args.noise_model]
+    if args.score_lag is not None:
+        cmd += ["--score-lag", str(args.score_lag)]
+    # Eigen's intra-op threads off: the filter's matrices (at most 24 x 24) gain nothing from
+    # them, and a wedged intra-op pool is a known cause of such all-asleep stops.
+    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache, XLA_FLAGS=flags)
+    why = ""
+    for attempt in (1, 2):
+        with tempfile.NamedTemporaryFile("r", suffix=".json") as out:
+            try:
+                proc = subprocess.run(cmd + ["--row-out", out.name], env=env,
+                                      timeout=args.fit_timeout * len(spec["seeds"]),
+                                      capture_output=True, text=True)
+                text = out.read()
+                if proc.returncode == 0 and text:
+                    row = json.loads(text)
+                    row["attempts"] = attempt
+                    return row
+                why = f"exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}"
+            except subprocess.TimeoutExpired:
+                why = f"timed out after {args.fit_timeout * len(spec['seeds']):.0f} s"
+        print(f"    seeds {spec['seeds']} attempt {attempt}: {why}", flush=True)
+    return _failed_row(spec, why)
+
+
+def _fit_one_main(argv) -> int:
+    """The subprocess of :func:`_isolated`: one fit, its row written as JSON."""
+    import argparse
+    p = argparse.ArgumentParser()
+    _arguments(p)
+    p.add_argument("--fit-one", required=True)
+    p.add_argument("--row-out", required=True)
+    args = p.parse_args(argv)
+    jax = enable_x64()
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    row = _fit_spec(json.loads(args.fit_one), args)
+    with open(args.row_out, "w") as f:
+        json.dump(_plain(row), f)
+    return 0
+
+
 def run(args) -> dict:
     enable_x64()
     import jax
     jax.config.update("jax_cpu_enable_async_dispatch", False)   # one program at a time
-    import fit
 
     n = args.drops or (6 if args.quick else 20)
     t1 = args.t1 or (15.0 if args.quick else 40.0)
     rate = args.rate or (50.0 if args.quick else 100.0)
     free = list(TRUTH)
-    base = fit.FitOptions(wind=True)
-    conditions = {"calm": (0.0, False, [("output-error", base)]),
-                  "turbulent": (args.turbulence, False,
-                                [("output-error", base),
-                                 ("filter-error", base.replace(process_noise=True))]),
-                  "aero": (0.0, True, [("output-error", base)])}
+    conditions = {"calm": (0.0, False, ["output-error"]),
+                  "turbulent": (args.turbulence, False, ["output-error", "filter-error"]),
+                  "aero": (0.0, True, ["output-error"])}
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or tempfile.mkdtemp(
+        prefix="bench-coverage-xla-")
+
+    def one(spec):
+        if args.in_process:
+            return _fit_spec(spec, args)
+        return _isolated(spec, args, cache)
     methods_wanted = args.methods.split(",") if args.methods else None
     result = {"drops": n, "t1": t1, "rate": rate, "truth": TRUTH, "conditions": {},
               "seed0": args.seed0}
@@ -231,14 +355,13 @@ def run(args) -> dict:
         if args.only and cond not in args.only.split(","):
             continue
         seeds = range(args.seed0, args.seed0 + n)
-        drops = [_drop(s, t1=t1, rate=rate, turbulence=turb, aero_error=aero) for s in seeds]
-        for name, opts in methods:
+        for name in methods:
             if methods_wanted and name not in methods_wanted:
                 continue
             rows = []
-            for s, d in zip(seeds, drops):
-                res, sec = _fit([d], free, opts)
-                row = _row(res, sec, free, [d], opts, args.diagnose)
+            for s in seeds:
+                row = one({"seeds": [s], "t1": t1, "rate": rate, "turbulence": turb,
+                           "aero": aero, "method": name})
                 row["seed"] = s
                 rows.append(row)
                 _print_row(f"{cond} {name} seed {s}", row, free)
@@ -246,17 +369,15 @@ def run(args) -> dict:
     if args.target:
         result["target"] = []
         sets = [[int(v) for v in s.split(",")] for s in args.target_seeds.split(";")]
-        for turb, name, opts in ((0.0, "calm", base),
-                                 (args.turbulence, "turbulent / filter-error",
-                                  base.replace(process_noise=True))):
+        for turb, name, method in ((0.0, "calm", "output-error"),
+                                   (args.turbulence, "turbulent / filter-error",
+                                    "filter-error")):
             if name not in args.target_conditions.split(";") and \
                     name.split(" ")[0] not in args.target_conditions.split(";"):
                 continue
             for seeds in sets:
-                drops = [_drop(s, t1=40.0, rate=100.0, turbulence=turb, aero_error=False)
-                         for s in seeds]
-                res, sec = _fit(drops, free, opts)
-                row = _row(res, sec, free, drops, opts, args.diagnose)
+                row = one({"seeds": seeds, "t1": 40.0, "rate": 100.0, "turbulence": turb,
+                           "aero": False, "method": method})
                 row.update(seeds=seeds, condition=name)
                 result["target"].append(row)
                 _print_row(f"target {name} seeds {seeds}", row, free)
@@ -312,7 +433,20 @@ def _arguments(p):
                    help="seed sets of the target fits, ';' between sets")
     p.add_argument("--target-conditions", default="calm;turbulent",
                    help="target conditions: calm;turbulent (default both)")
+    p.add_argument("--noise-model", default=None,
+                   help="the filter-error method's noise model (FilterErrorOptions "
+                        "noise_model; default the fit's)")
+    p.add_argument("--score-lag", type=float, default=None,
+                   help="the sandwich covariance's Bartlett window, s; -1: chosen from the "
+                        "scores (FilterErrorOptions score_lag 'auto'); default the fit's")
+    p.add_argument("--fit-timeout", type=float, default=1200.0,
+                   help="seconds per drop before a fit's subprocess is killed and run once "
+                        "more (default 1200)")
+    p.add_argument("--in-process", action="store_true",
+                   help="fit in this process, not one subprocess per fit")
 
 
 if __name__ == "__main__":
+    if "--fit-one" in sys.argv:
+        sys.exit(_fit_one_main(sys.argv[1:]))
     sys.exit(main("coverage", __doc__, run, report, arguments=_arguments))
