@@ -69,7 +69,8 @@ import numpy as np
 
 from .errors import FitError
 from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS,
-                     TRANSITION_JACOBIANS, channel_label, channels, innovation_information,
+                     TRANSITION_JACOBIANS, andrews_lags, channel_label, channels,
+                     innovation_information,
                      innovation_scores, parachute_filter, score_covariance, signal_matrix,
                      whiteness)
 from .result import DropFit, FitResult
@@ -89,7 +90,11 @@ STATE_NOISE_GROUPS: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("vel_lateral", (0, 1)), ("vel_axial", (2,)), ("rate_lateral", (3, 4)),
     ("rate_axial", (5,)))
 
-NOISE_MODELS = ("force", "markov", "state")
+NOISE_MODELS = ("force", "markov", "markov2", "state")
+
+#: The noise models whose random force is carried as states (a Gauss-Markov process of
+#: estimated correlation time), with the order of its shaping filter.
+MARKOV_ORDERS = {"markov": 1, "markov2": 2}
 
 #: The covariances of the estimate the result can report (``FilterErrorOptions.covariance``).
 COVARIANCES = ("larger", "robust", "fisher")
@@ -287,7 +292,9 @@ class FilterErrorOptions:
             noisy and biased low on short ones (the scores sum to zero at the optimum, which
             takes their lag products down with them): the larger of the two covers both.
         score_lag: the correlation of the scores counted in ``G`` over this many seconds
-            (Bartlett weights; default 1 s; at most a tenth of the record).
+            (Bartlett weights; default 1 s; at most a tenth of the record), or ``"auto"``:
+            the window chosen from the physical parameters' scores at the estimate
+            (:func:`fit.kalman.andrews_lags`, Andrews' AR(1) plug-in bandwidth).
         fisher_every: the Fisher information is recomputed every this many accepted steps
             (and before convergence is declared); in between, reverse-mode gradients and a
             BFGS update of it (:func:`fisher_scoring`; default 4, 1: every step).
@@ -307,7 +314,7 @@ class FilterErrorOptions:
     known_initial_std: tuple[float, float, float, float] = (0.01, 0.001, 0.001, 0.1)
     estimate_sigma: bool = False
     covariance: str = "larger"
-    score_lag: float = 1.0
+    score_lag: float | str = 1.0
     fisher_every: int = 4
     iterations: int = 40
     tol: float = 0.05
@@ -377,8 +384,9 @@ class FilterErrorOptions:
         if self.covariance not in COVARIANCES:
             raise FitError(f"covariance: must be one of {', '.join(COVARIANCES)}, got "
                            f"{self.covariance!r}")
-        if not (isinstance(self.score_lag, (int, float)) and self.score_lag >= 0):
-            raise FitError(f"score_lag: must be a number of seconds >= 0, got "
+        if self.score_lag != "auto" and not (isinstance(self.score_lag, (int, float))
+                                             and self.score_lag >= 0):
+            raise FitError(f"score_lag: must be a number of seconds >= 0 or 'auto', got "
                            f"{self.score_lag!r}")
 
     def guess_of(self, group: str) -> float:
@@ -419,7 +427,7 @@ class DropLayout:
         """name -> slice of ``z``: ``phys``, ``noise``, ``force_time``, ``wind``,
         ``<signal>_bias``, ``sigma_scale`` (empty slices for absent blocks)."""
         sizes = [("phys", self.n_phys), ("noise", len(self.groups)),
-                 ("force_time", 1 if self.noise_model == "markov" else 0),
+                 ("force_time", 1 if self.noise_model in MARKOV_ORDERS else 0),
                  ("wind", 3 if self.wind else 0)]
         sizes += [(f"{n}_bias", 3) for n in self.biased]
         sizes += [("sigma_scale", len(self.names) if self.estimate_sigma else 0)]
@@ -469,13 +477,20 @@ def _model(layout: DropLayout, z, data, system):
         Minv = jax.vmap(prepared.inverse.matvec)(jnp.eye(6, dtype=z.dtype))   # symmetric
         Q = jnp.zeros((ERROR_SIZE, ERROR_SIZE), z.dtype).at[:6, :6].set(
             Minv @ jnp.diag(q) @ Minv.T)
-    elif layout.noise_model == "markov":
+    elif layout.noise_model in MARKOV_ORDERS:
         force_time = jnp.exp(z[b["force_time"]][0])
-        n = ERROR_SIZE + 6
-        Q = jnp.zeros((n, n), z.dtype).at[ERROR_SIZE:, ERROR_SIZE:].set(jnp.diag(q))
-        x0 = jnp.concatenate([x0, jnp.zeros(6, z.dtype)])
+        order = MARKOV_ORDERS[layout.noise_model]
+        n = ERROR_SIZE + 6 * order
+        driven = n - 6                    # the white noise drives the last six force states
+        Q = jnp.zeros((n, n), z.dtype).at[driven:, driven:].set(jnp.diag(q))
+        x0 = jnp.concatenate([x0, jnp.zeros(6 * order, z.dtype)])
+        if order == 1:                    # the stationary covariance (fit.kalman)
+            stationary = jnp.diag(0.5 * q * force_time)
+        else:
+            quarter = jnp.diag(0.25 * q * force_time)
+            stationary = jnp.block([[quarter, quarter], [quarter, 2.0 * quarter]])
         P0 = jnp.zeros((n, n), z.dtype).at[:ERROR_SIZE, :ERROR_SIZE].set(P0).at[
-            ERROR_SIZE:, ERROR_SIZE:].set(jnp.diag(0.5 * q * force_time))   # stationary
+            ERROR_SIZE:, ERROR_SIZE:].set(stationary)
     else:
         Q = jnp.diag(q)
     R = data["sigma2"]
@@ -616,9 +631,9 @@ class FilterErrorProblem:
         if signals is not None:
             signals = list(signals)
             bad = sorted(set(signals) & MARKOV_ONLY_SIGNALS)
-            if bad and options.noise_model != "markov":
+            if bad and options.noise_model not in MARKOV_ORDERS:
                 raise FitError(f"signals {', '.join(bad)}: the filter-error method fits them "
-                               f"with noise_model 'markov' only (not "
+                               f"with noise_model 'markov' or 'markov2' only (not "
                                f"{options.noise_model!r})")
         prepared = []
         for k, d in enumerate(drops):
@@ -652,11 +667,11 @@ class FilterErrorProblem:
         offset = P
         for p in prepared:
             names = p.names
-            if options.noise_model != "markov":
+            if options.noise_model not in MARKOV_ORDERS:
                 names = tuple(n for n in names if n not in MARKOV_ONLY_SIGNALS)
                 for n in sorted(set(p.names) - set(names)):
                     p.notes.append(f"{n} not fitted (the filter-error method fits it with "
-                                   f"noise_model 'markov' only)")
+                                   f"noise_model 'markov' or 'markov2' only)")
             if not names:
                 raise FitError(f"{p.label}: no signal the filter-error method fits (it has "
                                f"{', '.join(p.names)})")
@@ -678,7 +693,7 @@ class FilterErrorProblem:
             z0[b["noise"]] = [math.log(options.guess_of(g)) for g, _ in layout.groups]
             lo[b["noise"]] = z0[b["noise"]] + math.log(NOISE_BOUNDS[0])
             hi[b["noise"]] = z0[b["noise"]] + math.log(NOISE_BOUNDS[1])
-            if layout.noise_model == "markov":
+            if layout.noise_model in MARKOV_ORDERS:
                 step = float(np.max(np.diff(np.asarray(data["time"])))) / options.substeps
                 t_min = 2.0 * step
                 z0[b["force_time"]] = math.log(max(FORCE_TIME_GUESS, 2 * t_min))
@@ -705,6 +720,7 @@ class FilterErrorProblem:
         self.n_x = self.x0.size
         self.n_data = int(sum(np.asarray(d.data["mask"]).sum() for d in self.drops))
         self.evaluations = 0
+        self.score_lags = [0] * len(self.drops)     # the window of each drop's G, samples
 
     def _data(self, p, names, layout) -> dict:
         """The filter's data of one prepared drop (jax arrays)."""
@@ -787,8 +803,13 @@ class FilterErrorProblem:
             c = d.columns
             g[c] += np.asarray(gk)
             F[np.ix_(c, c)] += np.asarray(Fk)
-            step = float(np.median(np.diff(d.time))) if d.time.size > 1 else 1.0
-            lags = max(0, min(int(round(self.options.score_lag / step)), d.time.size // 10))
+            if self.options.score_lag == "auto":
+                lags = andrews_lags(np.asarray(sk)[:, :self.n_phys])
+            else:
+                step = float(np.median(np.diff(d.time))) if d.time.size > 1 else 1.0
+                lags = int(round(self.options.score_lag / step))
+            lags = max(0, min(lags, d.time.size // 10))
+            self.score_lags[k] = lags
             G[np.ix_(c, c)] += score_covariance(np.asarray(sk), lags)
             outs.append(out)
         if not math.isfinite(total):
@@ -1213,7 +1234,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
                                        ("lag1", "ljung_box", "p_value", "mean", "std")}
                    | {"n": int(w["n"][i])} for i, ch in enumerate(chans)}
         white_k["lags"] = int(w["lags"])
-        if lay.noise_model == "markov":
+        if lay.noise_model in MARKOV_ORDERS:
             j = b["force_time"].start
             if z[j] <= d.lower[j]:
                 warnings.append(f"{p.label}: the random force's correlation time is at its "

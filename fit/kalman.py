@@ -53,6 +53,7 @@ The negative log-likelihood of the innovations is
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple, Sequence
 
 import jax
@@ -198,7 +199,7 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         error_state: ErrorState = VECTOR_SPACE, wrapped: Sequence[bool] | None = None,
         noise_discretization: str = "euler", transition: Callable | None = None,
         tableau=None, transition_jacobian: str = "flow",
-        R_scale: Array | None = None) -> KalmanOutput:
+        R_scale: Array | None = None, dynamics: Callable | None = None) -> KalmanOutput:
     """The extended Kalman filter of the module docstring over the samples ``ts``.
 
     Args:
@@ -234,6 +235,10 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         R_scale: optional (N, m) factors of the measurement-noise variances per sample
             (``R_k = D_k R D_k``, ``D_k = diag(sqrt(R_scale_k))``): samples that average
             several raw ones have a smaller variance.
+        dynamics: optional ``(t, x, args) -> A_e`` (n_e, n_e), the error state's linear
+            dynamics for ``transition_jacobian="taylor"`` in place of
+            :func:`error_dynamics` (``jax.jacfwd`` of ``f`` over every error), where part of
+            it is known in closed form (:func:`forced_error_dynamics`).
 
     Returns:
         :class:`KalmanOutput`.
@@ -290,8 +295,9 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
             F = G @ J
         else:
             x_pred = retract(step_map(t0, t1, x), zero)
-            F = taylor_transition(error_dynamics(f, error_state, t0, x, args), dt,
-                                  substeps)
+            A_e = (error_dynamics(f, error_state, t0, x, args) if dynamics is None
+                   else dynamics(t0, x, args))
+            F = taylor_transition(A_e, dt, substeps)
         if noise_discretization == "euler":
             Qd = Qc * dt
         else:
@@ -395,6 +401,36 @@ def score_covariance(scores: np.ndarray, lags: int) -> np.ndarray:
     return 0.5 * (G + G.T)
 
 
+def andrews_lags(scores: np.ndarray) -> int:
+    """The Bartlett window of :func:`score_covariance` chosen from the scores (N, L) (Andrews,
+    *Econometrica* 59, 1991, Eq. 6.4, the AR(1) plug-in): each column is fitted by an AR(1)
+    ``s_k = rho s_{k-1} + e_k`` (innovation variance ``sigma^2``), then
+
+        alpha = sum 4 rho^2 sigma^4 / ((1 - rho)^6 (1 + rho)^2) / sum sigma^4 / (1 - rho)^4,
+        S = 1.1447 (alpha N)^(1/3),
+
+    the bandwidth that minimises the mean squared error of the long-run variance, and the
+    window is ``ceil(S) - 1`` lags (the weights ``1 - l / S`` of ``l < S``). It grows with the
+    scores' correlation time in samples, so with the sample rate. Columns that do not vary
+    are left out; none at all: 0."""
+    s = np.asarray(scores, dtype=np.float64)
+    n = s.shape[0]
+    num = den = 0.0
+    for col in s.T:
+        c = col - col.mean()
+        var = float(c @ c)
+        if n < 3 or not var > 0:
+            continue
+        rho = float(np.clip((c[1:] @ c[:-1]) / float(c[:-1] @ c[:-1]), -0.97, 0.97))
+        sig2 = float(np.mean((c[1:] - rho * c[:-1]) ** 2))
+        num += 4.0 * rho**2 * sig2**2 / ((1.0 - rho) ** 6 * (1.0 + rho) ** 2)
+        den += sig2**2 / (1.0 - rho) ** 4
+    if not den > 0:
+        return 0
+    bandwidth = 1.1447 * (num / den * n) ** (1.0 / 3.0)
+    return max(0, int(math.ceil(bandwidth)) - 1)
+
+
 # -- the parachute ---------------------------------------------------------------------------
 #
 # State (13,): u v w | p q r | q0 q1 q2 q3 | x_N y_E z_D (docs/model.md section 1).
@@ -490,12 +526,22 @@ def parachute_vector_field(t, x: Array, args) -> Array:
 
 
 # The parachute with a coloured random force (a shaping filter): the generalised force
-# tau (6,: F_x F_y F_z M_x M_y M_z, body axes, about O) is a first-order Gauss-Markov process
+# tau (6,: F_x F_y F_z M_x M_y M_z, body axes, about O) is either a first-order Gauss-Markov
+# process (order 1)
 #
 #     d tau / dt = -tau / T + w,     E[w w^T] = Q_tau delta,   stationary Var(tau) = Q_tau T / 2,
 #
-# appended to the state (19,) and to the error state (18,, additive), and it drives the
-# equations of motion as the turbulence of fit.synth does: (M_B + A) nu_dot = ... + tau.
+# correlation exp(-|s| / T), or the critically damped second-order one (order 2), two such
+# lags in cascade through an auxiliary force eta (6,)
+#
+#     d tau / dt = (eta - tau) / T,   d eta / dt = -eta / T + w,
+#     stationary Var(tau) = Q_tau T / 4, Var(eta) = Q_tau T / 2, Cov(tau, eta) = Q_tau T / 4,
+#
+# correlation (1 + |s| / T) exp(-|s| / T): smooth at s = 0 with curvature -1 / T^2, as the
+# Gaussian correlation exp(-s^2 / (2 T^2)) of fit.synth's turbulence, where the first-order
+# process has a cusp (a force with white-noise slope). The force is appended to the state
+# (19, or 25 with eta) and to the error state (18 or 24, additive), and drives the equations
+# of motion as the turbulence of fit.synth does: (M_B + A) nu_dot = ... + tau.
 
 #: The components of the random force appended to the state and the error state.
 FORCE_STATE_NAMES = ("F_x", "F_y", "F_z", "M_x", "M_y", "M_z")
@@ -515,15 +561,53 @@ def forced_local(x: Array, x_ref: Array) -> Array:
 FORCED_ERROR_STATE = ErrorState(retract=forced_retract, local=forced_local)
 
 
+def force_order(x: Array) -> int:
+    """The order (1 or 2) of the Gauss-Markov force a forced state (19,) or (25,) carries."""
+    order, rest = divmod(x.shape[-1] - 13, 6)
+    if rest or order not in (1, 2):
+        raise ValueError(f"a forced parachute state has 19 or 25 entries, got {x.shape[-1]}")
+    return order
+
+
 def forced_vector_field(t, x: Array, args) -> Array:
-    """``d/dt (y, tau)`` of the parachute driven by the Gauss-Markov force ``tau``:
-    ``args = (prepared system, T, ...)``, ``T`` the correlation time (s), scalar or (6,)."""
+    """``d/dt (y, tau[, eta])`` of the parachute driven by the Gauss-Markov force ``tau``,
+    first order for a (19,) state, critically damped second order (through ``eta``) for a
+    (25,) one (the shaping filters above): ``args = (prepared system, T, ...)``, ``T`` the
+    correlation time (s), scalar or (6,)."""
     from paradyn_jax.eom import vector_field
     prepared, time = args[0], args[1]
     tau = x[13:19]
     dy = vector_field(t, x[:13], prepared)
     dy = dy + jnp.concatenate([prepared.inverse.matvec(tau), jnp.zeros(7, x.dtype)])
-    return jnp.concatenate([dy, -tau / time])
+    if force_order(x) == 1:
+        return jnp.concatenate([dy, -tau / time])
+    eta = x[19:25]
+    return jnp.concatenate([dy, (eta - tau) / time, -eta / time])
+
+
+def forced_error_dynamics(t, x: Array, args) -> Array:
+    """:func:`error_dynamics` of :func:`forced_vector_field` on :data:`FORCED_ERROR_STATE`,
+    (18, 18) or (24, 24), assembled: one Jacobian of the unforced field over the 12 errors of
+    the parachute, and the force's blocks in closed form. The force enters the velocity and
+    rate rates as ``(M_B + A)^-1 tau`` (a constant matrix: its errors cancel from the chart's
+    own motion) and the shaping filter is linear, so this equals the Jacobian over all the
+    errors (tested) at a third to a half of its cost."""
+    prepared, time = args[0], args[1]
+    order = force_order(x)
+    n_force = 6 * order
+    A_body = error_dynamics(parachute_vector_field, PARACHUTE_ERROR_STATE, t, x[:13], args)
+    eye6 = jnp.eye(6, dtype=x.dtype)
+    minv = jax.vmap(prepared.inverse.matvec)(eye6).T          # column j: (M_B + A)^-1 e_j
+    couple = jnp.zeros((ERROR_SIZE, n_force), x.dtype).at[:6, :6].set(minv)
+    rate = jnp.broadcast_to(1.0 / jnp.asarray(time, x.dtype), (6,))
+    if order == 1:
+        shaping = -jnp.diag(rate)
+    else:
+        d = jnp.diag(rate)
+        shaping = jnp.block([[-d, d], [jnp.zeros_like(d), -d]])
+    top = jnp.concatenate([A_body, couple], axis=1)
+    bottom = jnp.concatenate([jnp.zeros((n_force, ERROR_SIZE), x.dtype), shaping], axis=1)
+    return jnp.concatenate([top, bottom], axis=0)
 
 
 def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
@@ -536,19 +620,23 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
     multiplicative error state (12,) of :data:`PARACHUTE_ERROR_STATE`, ``f`` =
     :func:`paradyn_jax.vector_field`, ``h`` = :func:`fit.signals.model_signals` of ``names``
     (channels in :func:`channels` order, ``phi`` and ``psi`` wrapped). With
-    ``force_time``, the state carries a Gauss-Markov random force of that correlation time
-    (19 states, 18 errors, :data:`FORCED_ERROR_STATE`, :func:`forced_vector_field`).
+    ``force_time``, the state carries a Gauss-Markov random force of that correlation time,
+    first order (19 states, 18 errors) or second order (25 states, 24 errors), as ``x0``'s
+    size says (:data:`FORCED_ERROR_STATE`, :func:`forced_vector_field`; the Taylor
+    transition from :func:`forced_error_dynamics`).
 
     Args:
         system: a :class:`paradyn_jax.System` (its numbers differentiable; prepared once
             here, :func:`paradyn_jax.eom.prepare_system`).
         ts, measurements, mask: as :func:`ekf` (measurements from :func:`signal_matrix`).
         names: the signals (static).
-        x0: (13,) or, with ``force_time``, (19,) prior mean at ``ts[0]``; P0: (12, 12) or
-            (18, 18) its error covariance.
+        x0: (13,) or, with ``force_time``, (19,) or (25,) prior mean at ``ts[0]``; P0:
+            (12, 12), (18, 18) or (24, 24) its error covariance.
         Q_c: process-noise spectral density on the error state, diagonal or full
-            (:data:`ERROR_STATE_NAMES`, then :data:`FORCE_STATE_NAMES`): m^2/s^3 on
-            velocities, rad^2/s^3 on rates; N^2/s and N^2 m^2/s on the force states.
+            (:data:`ERROR_STATE_NAMES`, then :data:`FORCE_STATE_NAMES`, then for the second
+            order the auxiliary force ``eta``): m^2/s^3 on velocities, rad^2/s^3 on rates;
+            N^2/s and N^2 m^2/s on the force states (on ``eta`` alone for the second
+            order).
         R: (m,) or (m, m) measurement-noise covariance.
         force_time: the random force's correlation time, s, scalar or (6,) (default: no
             force states).
@@ -559,14 +647,18 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
     from paradyn_jax.eom import prepare_system
     prepared = prepare_system(system)
     args = (prepared, force_time, system, sensor_position)
+    dynamics = None
     if force_time is None:
         f, error_state = parachute_vector_field, PARACHUTE_ERROR_STATE
     else:
         f, error_state = forced_vector_field, FORCED_ERROR_STATE
+        force_order(jnp.asarray(x0))
+        dynamics = forced_error_dynamics
     return ekf(f, parachute_measurement(names), x0, P0, ts, measurements, mask, Q_c, R,
                args=args, substeps=substeps, error_state=error_state,
                wrapped=wrapped_channels(names), noise_discretization=noise_discretization,
-               tableau=tableau, transition_jacobian=transition_jacobian, R_scale=R_scale)
+               tableau=tableau, transition_jacobian=transition_jacobian, R_scale=R_scale,
+               dynamics=dynamics)
 
 
 def whiteness(innovations: np.ndarray, S: np.ndarray, mask: np.ndarray,

@@ -399,3 +399,66 @@ def test_taylor_transition_of_the_parachute_is_its_flow_jacobian_to_second_order
         rel.append(errs[-1] / np.abs(exact - np.eye(ERROR_SIZE)).max())
     assert rel[0] < 5e-2, rel
     assert 3.0 < errs[0] / errs[1] < 5.0, errs
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_forced_error_dynamics_is_the_jacobian_over_every_error(order):
+    """The closed-form force blocks of :func:`fit.kalman.forced_error_dynamics` equal
+    ``jax.jacfwd`` of the forced field over all 18 (first order) or 24 (second order) errors,
+    at a moving state with a nonzero random force."""
+    from paradyn_jax.eom import prepare_system
+    from fit.kalman import (FORCED_ERROR_STATE, error_dynamics, forced_error_dynamics,
+                            forced_vector_field)
+    system = pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
+    y = pj.initial_state(system, 35.0, phi0_deg=10.0, omega_B=(0.3, -0.4, 0.2))
+    force = np.random.default_rng(order).normal(0.0, 30.0, 6 * order)
+    x = jnp.concatenate([jnp.asarray(y), jnp.asarray(force)])
+    args = (prepare_system(system), 1.7, system, None)
+    closed = forced_error_dynamics(0.2, x, args)
+    full = error_dynamics(forced_vector_field, FORCED_ERROR_STATE, 0.2, x, args)
+    assert closed.shape == (ERROR_SIZE + 6 * order,) * 2
+    np.testing.assert_allclose(closed, full, rtol=1e-12, atol=1e-12)
+
+
+def test_second_order_force_has_its_stationary_covariance_and_smooth_correlation():
+    """The second-order shaping filter of :func:`fit.kalman.forced_vector_field` (its force
+    rows, the state's last 12): the Lyapunov solution of its linear dynamics is the
+    stationary covariance the filter starts from, ``Var tau = q T / 4``, ``Cov(tau, eta) =
+    q T / 4``, ``Var eta = q T / 2``; and the correlation of ``tau``, from the matrix
+    exponential, is ``(1 + s / T) exp(-s / T)``, flat at ``s = 0`` (curvature ``-1 / T^2``)
+    unlike the first order's ``exp(-s / T)``."""
+    from paradyn_jax.eom import prepare_system
+    from fit.kalman import forced_vector_field
+    system = pj.personnel("flat_circular")
+    T, q = 1.7, 3.0
+    y = jnp.asarray(pj.initial_state(system, 20.0))
+    args = (prepare_system(system), T, system, None)
+
+    def force_rate(force):
+        return forced_vector_field(0.0, jnp.concatenate([y, force]), args)[13:]
+    A = np.asarray(jax.jacfwd(force_rate)(jnp.zeros(12)))[np.ix_([0, 6], [0, 6])]
+    Q = np.diag([0.0, q])
+    P = scipy.linalg.solve_continuous_lyapunov(A, -Q)
+    np.testing.assert_allclose(P, [[q * T / 4, q * T / 4], [q * T / 4, q * T / 2]],
+                               rtol=1e-12)
+    for s in (0.3, 1.0, 2.5):
+        corr = (scipy.linalg.expm(A * s) @ P)[0, 0] / P[0, 0]
+        assert corr == pytest.approx((1 + s / T) * math.exp(-s / T), rel=1e-10)
+
+
+def test_andrews_window_of_an_ar1_series():
+    """:func:`fit.kalman.andrews_lags` on AR(1) series against Andrews' bandwidth with the
+    true ``rho`` (``1.1447 (4 rho^2 N / ((1 - rho)^2 (1 + rho)^2))^(1/3)``), and none for
+    white scores."""
+    from fit.kalman import andrews_lags
+    rng = np.random.default_rng(3)
+    n = 20_000
+    for rho in (0.5, 0.9):
+        e = rng.standard_normal(n)
+        s = np.empty(n)
+        s[0] = e[0]
+        for k in range(1, n):
+            s[k] = rho * s[k - 1] + e[k]
+        band = 1.1447 * (4 * rho**2 * n / ((1 - rho) ** 2 * (1 + rho) ** 2)) ** (1 / 3)
+        assert andrews_lags(s[:, None]) == pytest.approx(band - 1, rel=0.1, abs=2)
+    assert andrews_lags(rng.standard_normal((n, 2))) <= 2
