@@ -468,7 +468,7 @@ def run_profile(args) -> dict:
     """Where a lane step's time goes (``--profile``): the engine's pieces on one device at
     ``--lanes`` lanes, each inside one compiled loop (no dispatch, no compilation timed),
     process CPU time, the minimum of ``--repeats`` interleaved rounds: one right-hand side
-    (``lane_vector_field``), the Tsit5 step (6 right-hand sides and the stages), the step
+    (``paradyn_jax.eom.vector_field_rows`` on rows of lanes), the Tsit5 step (6 right-hand sides and the stages), the step
     and the PID controller, the engine's whole step without and with the tracker's burst
     flush; and the whole sweep (``run_lanes`` on ``--cases`` cases) per attempted lane
     step, with ``--profile-before FILE`` also that of an engine module read from FILE (an
@@ -480,6 +480,7 @@ def run_profile(args) -> dict:
 
     from paradyn_jax.aero import system_aero_pieces
     from paradyn_jax.batch import engine as E
+    from paradyn_jax.eom import vector_field_rows
     from paradyn_jax.runge_kutta import control_step_lanes, end_clip_floor, explicit_step
 
     L, N, R = args.lanes, 320, repeats(args, default=7, quick=3)
@@ -498,17 +499,17 @@ def run_profile(args) -> dict:
     lanes = lanes._replace(y=lanes.y.T, solver_state=lanes.solver_state.T)
 
     def rhs(lanes):
-        return E.lane_vector_field(lanes.y, lanes.prepared, aero)
+        return vector_field_rows(lanes.y, lanes.prepared, aero)
 
     def one_rhs(lanes):
-        return jax.lax.fori_loop(0, N, lambda i, y: y + 1e-9 * E.lane_vector_field(
+        return jax.lax.fori_loop(0, N, lambda i, y: y + 1e-9 * vector_field_rows(
             y, lanes.prepared, aero), lanes.y)
 
     def stepper(control):
         def loop(lanes):
             def body(i, c):
                 y, f0, t, tn, cs = c
-                y1, err, fs = explicit_step(eng.tableau, lambda ti, yi: E.lane_vector_field(
+                y1, err, fs = explicit_step(eng.tableau, lambda ti, yi: vector_field_rows(
                     yi, lanes.prepared, aero), t, y, f0, tn - t)
                 if not control:
                     return y + 1e-9 * y1, fs[-1], t, tn, cs

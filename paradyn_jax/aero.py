@@ -139,38 +139,54 @@ def normal_coefficient_over_sin(alpha_deg_knots: Array, CN_knots: Array, alpha: 
     return tabulated_coefficients(pieces, alpha)[1]
 
 
-def _safe_norm(v: Array) -> Array:
-    """Euclidean norm with a zero gradient (not NaN) at ``v = 0``."""
-    sq = jnp.sum(v**2)
+def _safe_sqrt(sq: Array) -> Array:
+    """``sqrt(sq)`` of a sum of squares, with a zero gradient (not NaN) at ``sq = 0``: the
+    Euclidean norm's safe form."""
     pos = sq > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
+def aerodynamic_rows(p, V_B, omega_B, aero: AeroPieces | None = None) -> tuple:
+    """The six components of the aerodynamic force and moment about O, body axes
+    ``(F_x, F_y, F_z, M_x, M_y, M_z)``, N and N m (docs/model.md section 5), each of the
+    shape of the velocity components (one state, or rows of lanes).
+
+    Args:
+        p: the :class:`paradyn_jax.eom.PreparedSystem` (``prepare_system(system)``); on rows
+            of lanes, its leaves with the lane shape.
+        V_B: air-relative velocity of O, body axes, m/s: its three components on the leading
+            axis ((3, ...) array or 3-tuple).
+        omega_B: angular velocity, body axes, rad/s, the same way.
+        aero: the coefficient pieces (default ``p.aero``; lanes share one table).
+    """
+    aero = p.aero if aero is None else aero
+    z_cp = p.z_cp
+    # v_c = V_B + omega x (0, 0, z_cp)
+    vc0, vc1, vc2 = V_B[0] + omega_B[1] * z_cp, V_B[1] - omega_B[0] * z_cp, V_B[2]
+    lat2 = vc0**2 + vc1**2
+    lateral = _safe_sqrt(lat2)
+    speed = _safe_sqrt(lat2 + vc2**2)
+    alpha = jnp.arctan2(lateral, vc2)
+    CT, CN_over_sin = tabulated_coefficients(aero, alpha)
+    # q S0 (C_N / sin a) v_cx / V_c = 1/2 rho S0 V_c (C_N / sin a) v_cx: no division by V_c.
+    F = (-p.half_rho_S0 * (CN_over_sin * speed * vc0),
+         -p.half_rho_S0 * (CN_over_sin * speed * vc1), -p.half_rho_S0 * (CT * speed**2))
+    # q S0 D0 Cmq D0 / (2 V_c) = 1/4 rho S0 D0^2 Cmq V_c; (0, 0, z_cp) x F.
+    damping = p.pitch_damping * speed
+    return F + (-z_cp * F[1] + damping * omega_B[0], z_cp * F[0] + damping * omega_B[1],
+                jnp.zeros_like(F[2]))
+
+
 def aerodynamic_force(p, V_B: Array, omega_B: Array) -> Array:
     """Aerodynamic force and moment about O, body axes: ``(F_aero_B, M_aero_B)``, shape (6,),
-    N and N m (docs/model.md section 5).
+    N and N m (docs/model.md section 5; :func:`aerodynamic_rows`).
 
     Args:
         p: the :class:`paradyn_jax.eom.PreparedSystem` (``prepare_system(system)``).
         V_B: air-relative velocity of O, body axes, m/s, shape (3,).
         omega_B: angular velocity, body axes, rad/s, shape (3,).
     """
-    z_cp = p.z_cp
-    # v_c = V_B + omega x (0, 0, z_cp)
-    v_c = jnp.stack([V_B[0] + omega_B[1] * z_cp, V_B[1] - omega_B[0] * z_cp, V_B[2]])
-    lateral = _safe_norm(v_c[:2])
-    speed = _safe_norm(v_c)
-    alpha = jnp.arctan2(lateral, v_c[2])
-    CT, CN_over_sin = tabulated_coefficients(p.aero, alpha)
-    # q S0 (C_N / sin a) v_cx / V_c = 1/2 rho S0 V_c (C_N / sin a) v_cx: no division by V_c.
-    F = -p.half_rho_S0 * jnp.stack([CN_over_sin * speed * v_c[0],
-                                    CN_over_sin * speed * v_c[1],
-                                    CT * speed**2])
-    # q S0 D0 Cmq D0 / (2 V_c) = 1/4 rho S0 D0^2 Cmq V_c; (0, 0, z_cp) x F.
-    damping = p.pitch_damping * speed
-    M = jnp.stack([-z_cp * F[1] + damping * omega_B[0], z_cp * F[0] + damping * omega_B[1],
-                   jnp.zeros_like(F[2])])
-    return jnp.concatenate([F, M])
+    return jnp.stack(aerodynamic_rows(p, V_B, omega_B))
 
 
 def descent_speed(system, aero: AeroPieces | None = None) -> Array:

@@ -3,6 +3,13 @@
 State ``y`` (13,): ``(u, v, w)`` air-relative velocity of O, body axes, m/s; ``(p, q, r)``
 body rates, rad/s; ``(q0, q1, q2, q3)`` attitude quaternion, body -> NED; ``(x_N, y_E, z_D)``
 position of O in NED, m.
+
+The model is written once, component by component: every term (``*_rows``) takes and returns
+tuples of components whose leading index is the component, each of any shape, so the same
+arithmetic serves one state (scalar components, :func:`vector_field`) and rows of lanes
+((13, L), :func:`vector_field_rows`, the sweep engine), where every operation is elementwise
+across contiguous lanes (no 3x3 product, stack or cross product per lane). The array
+functions (:func:`gravity_force`, :func:`kirchhoff_terms`, ...) stack those components.
 """
 
 from __future__ import annotations
@@ -13,8 +20,8 @@ import jax.numpy as jnp
 from jax import Array
 
 from .added_mass import added_mass_tensor
-from .aero import AeroPieces, aerodynamic_force, system_aero_pieces
-from .kinematics import quaternion_rate, rotation_matrix
+from .aero import AeroPieces, aerodynamic_rows, system_aero_pieces
+from .kinematics import quaternion_rate_rows, rotation_rows
 from .mass import AxisymmetricMass, rigid_body_mass
 
 #: The state components the vector field depends on: ``y[:ENTERING_STATE]`` (velocity,
@@ -70,60 +77,127 @@ def prepare_system(system, aero: AeroPieces | None = None) -> PreparedSystem:
         formulation=system.formulation)
 
 
-def gravity_force(system, R_EB: Array) -> Array:
-    """Weight of the solid masses, body axes, moment about O: ``(F_g, r_G x F_g)``, (6,).
+def _cross(a, b) -> tuple:
+    """``a x b`` of two component triples."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
-    The weight of the enclosed air is balanced by its buoyancy, so only solid mass counts."""
-    p = prepare_system(system)
-    F = p.weight * R_EB[2, :]  # m R^T (0, 0, g)
-    z_G = p.z_G
-    M = jnp.stack([-z_G * F[1], z_G * F[0], jnp.zeros_like(F[2])])  # (0, 0, z_G) x F
-    return jnp.concatenate([F, M])
+
+def gravity_rows(p: PreparedSystem, R_EB) -> tuple:
+    """The six components of the weight of the solid masses, body axes, moment about O,
+    ``(F_g, r_G x F_g)`` (the enclosed air's weight is balanced by its buoyancy).
+
+    Args:
+        p: the :class:`PreparedSystem` (leaves of the components' shape on rows of lanes).
+        R_EB: ``R_EB`` by rows (:func:`~paradyn_jax.kinematics.rotation_rows`, or a (3, 3)
+            array); only its third row enters.
+    """
+    F = tuple(p.weight * R_EB[2][j] for j in range(3))  # m R^T (0, 0, g)
+    return F + (-p.z_G * F[1], p.z_G * F[0], jnp.zeros_like(F[2]))  # (0, 0, z_G) x F
+
+
+def gravity_force(system, R_EB: Array) -> Array:
+    """Weight of the solid masses, body axes, moment about O: ``(F_g, r_G x F_g)``, (6,)
+    (:func:`gravity_rows`). The weight of the enclosed air is balanced by its buoyancy, so
+    only solid mass counts."""
+    return jnp.stack(gravity_rows(prepare_system(system), R_EB))
+
+
+def kirchhoff_rows(M: AxisymmetricMass, nu) -> tuple:
+    """The six velocity terms of Kirchhoff's equations, ``[omega x P_lin ; V x P_lin +
+    omega x P_ang]`` with ``P = M nu`` (Eqs. 1-4; expanded, the left sides of Eqs. 9-10
+    without the rates), from the components of ``nu = (V, omega)``."""
+    P = M.matvec_rows(nu)
+    V, omega = (nu[0], nu[1], nu[2]), (nu[3], nu[4], nu[5])
+    a = _cross(omega, P[:3])
+    b, c = _cross(V, P[:3]), _cross(omega, P[3:])
+    return a + tuple(bi + ci for bi, ci in zip(b, c))
 
 
 def kirchhoff_terms(M: AxisymmetricMass, nu: Array) -> Array:
     """Velocity terms of Kirchhoff's equations, ``[omega x P_lin ; V x P_lin + omega x P_ang]``
-    with ``P = M nu`` (Eqs. 1-4; expanded, the left sides of Eqs. 9-10 without the rates)."""
-    P = M.matvec(nu)
-    V, omega = nu[:3], nu[3:]
-    return jnp.concatenate([jnp.cross(omega, P[:3]),
-                            jnp.cross(V, P[:3]) + jnp.cross(omega, P[3:])])
+    with ``P = M nu`` (Eqs. 1-4; expanded, the left sides of Eqs. 9-10 without the rates),
+    shape (6,) (:func:`kirchhoff_rows`)."""
+    return jnp.stack(kirchhoff_rows(M, nu))
+
+
+def tory_ayres_fluid_rows(A: AxisymmetricMass, nu) -> tuple:
+    """The six velocity terms of the Tory-Ayres fluid force and moment, Eqs. (11)-(12), from
+    the components of ``nu``."""
+    u, v, w, p, q, r = (nu[i] for i in range(6))
+    A11, A33, A55, A66 = A.lateral, A.axial, A.inertia_lateral, A.inertia_axial
+    return (A11 * (-v * r + w * q), A11 * (-w * p + u * r), A33 * (-u * q + v * p),
+            -A55 * q * r + A66 * q * r, A55 * p * r - A66 * p * r, jnp.zeros_like(u))
 
 
 def tory_ayres_fluid_terms(A: AxisymmetricMass, nu: Array) -> Array:
-    """Velocity terms of the Tory-Ayres fluid force and moment, Eqs. (11)-(12)."""
-    u, v, w, p, q, r = nu
-    A11, A33, A55, A66 = A.lateral, A.axial, A.inertia_lateral, A.inertia_axial
-    return jnp.stack([
-        A11 * (-v * r + w * q),
-        A11 * (-w * p + u * r),
-        A33 * (-u * q + v * p),
-        -A55 * q * r + A66 * q * r,
-        A55 * p * r - A66 * p * r,
-        jnp.zeros_like(u),
-    ])
+    """Velocity terms of the Tory-Ayres fluid force and moment, Eqs. (11)-(12), shape (6,)
+    (:func:`tory_ayres_fluid_rows`)."""
+    return jnp.stack(tory_ayres_fluid_rows(A, nu))
+
+
+def generalized_acceleration_rows(p: PreparedSystem, nu, tau) -> tuple:
+    """The six components of ``nu_dot = (M_B + A)^-1 (tau - velocity terms)`` from those of
+    ``nu`` and of the generalised force ``tau = (F, M)`` (body axes, about O): Eqs. 9-10 for
+    ``kirchhoff`` (and ``none``, A = 0), Eqs. 11-12 for ``tory_ayres``."""
+    if p.formulation == "tory_ayres":
+        rhs = tuple(ti - ki - fi for ti, ki, fi in zip(
+            tau, kirchhoff_rows(p.rigid, nu), tory_ayres_fluid_rows(p.added, nu)))
+    else:  # kirchhoff, or none (A = 0)
+        rhs = tuple(ti - ki for ti, ki in zip(tau, kirchhoff_rows(p.rigid + p.added, nu)))
+    return p.inverse.matvec_rows(rhs)
 
 
 def generalized_acceleration(system, nu: Array, tau: Array) -> Array:
-    """``nu_dot`` from the generalised force ``tau = (F, M)`` (body axes, about O)."""
-    p = prepare_system(system)
-    if p.formulation == "tory_ayres":
-        rhs = tau - kirchhoff_terms(p.rigid, nu) - tory_ayres_fluid_terms(p.added, nu)
-    else:  # kirchhoff, or none (A = 0)
-        rhs = tau - kirchhoff_terms(p.rigid + p.added, nu)
-    return p.inverse.matvec(rhs)
+    """``nu_dot`` (6,) from the generalised force ``tau = (F, M)`` (body axes, about O)
+    (:func:`generalized_acceleration_rows`)."""
+    return jnp.stack(generalized_acceleration_rows(prepare_system(system), nu, tau))
+
+
+def generalized_force_rows(p: PreparedSystem, y, R_EB, aero: AeroPieces | None = None) -> tuple:
+    """The six components of the total external force and moment about O, body axes:
+    gravity (:func:`gravity_rows`) plus aerodynamics
+    (:func:`~paradyn_jax.aero.aerodynamic_rows`), from the state's components ``y`` and
+    ``R_EB`` by rows."""
+    g = gravity_rows(p, R_EB)
+    a = aerodynamic_rows(p, (y[0], y[1], y[2]), (y[3], y[4], y[5]), aero)
+    return tuple(gi + ai for gi, ai in zip(g, a))
 
 
 def generalized_force(system, y: Array) -> Array:
-    """Total external force and moment about O, body axes, (6,): gravity plus aerodynamics."""
+    """Total external force and moment about O, body axes, (6,): gravity plus aerodynamics
+    (:func:`generalized_force_rows`)."""
     p = prepare_system(system)
-    R_EB = rotation_matrix(y[6:10])
-    return gravity_force(p, R_EB) + aerodynamic_force(p, y[0:3], y[3:6])
+    return jnp.stack(generalized_force_rows(p, y, rotation_rows(y[6:10])))
+
+
+def vector_field_rows(y, p: PreparedSystem, aero: AeroPieces | None = None) -> Array:
+    """The state derivative of docs/model.md section 4 (Eqs. 1-12) on the components of the
+    state: ``y`` (13, ...) -> ``dy/dt`` (13, ...), any trailing shape (``()`` for one state,
+    ``(L,)`` for rows of lanes).
+
+    Args:
+        y: the state's 13 components on the leading axis (docs/model.md section 1); the
+            quaternion need not be normalised.
+        p: the :class:`PreparedSystem`; on rows of lanes every leaf with the lanes' shape
+            (``wind_ned`` (L, 3)).
+        aero: the :class:`~paradyn_jax.aero.AeroPieces` (default ``p.aero``; lanes share one
+            table and pass it here, their ``p.aero`` being None).
+    """
+    q_wxyz = (y[6], y[7], y[8], y[9])
+    V, omega = (y[0], y[1], y[2]), (y[3], y[4], y[5])
+    R = rotation_rows(q_wxyz)
+    tau = generalized_force_rows(p, y, R, aero)
+    nu_dot = generalized_acceleration_rows(p, V + omega, tau)
+    q_dot = quaternion_rate_rows(q_wxyz, omega)
+    x_dot = tuple(R[i][0] * V[0] + R[i][1] * V[1] + R[i][2] * V[2] + p.wind_ned[..., i]
+                  for i in range(3))
+    return jnp.stack(nu_dot + q_dot + x_dot)
 
 
 @jax.jit
 def vector_field(t, y: Array, system) -> Array:
-    """The state derivative ``dy/dt`` of docs/model.md, shape (13,).
+    """The state derivative ``dy/dt`` of docs/model.md, shape (13,) (:func:`vector_field_rows`
+    of one state).
 
     Args:
         t: time, s (the model is autonomous; present for diffrax's signature).
@@ -137,12 +211,4 @@ def vector_field(t, y: Array, system) -> Array:
     shape instead of once per stage; XLA inlines the calls, so run time is unchanged.
     """
     del t
-    p = prepare_system(system)
-    nu = y[0:6]
-    q_wxyz = y[6:10]
-    R_EB = rotation_matrix(q_wxyz)
-    tau = gravity_force(p, R_EB) + aerodynamic_force(p, y[0:3], y[3:6])
-    nu_dot = generalized_acceleration(p, nu, tau)
-    q_dot = quaternion_rate(q_wxyz, y[3:6])
-    x_dot = R_EB @ y[0:3] + p.wind_ned
-    return jnp.concatenate([nu_dot, q_dot, x_dot])
+    return vector_field_rows(y, prepare_system(system))

@@ -12,29 +12,48 @@ def normalize(q_wxyz: Array) -> Array:
     return q_wxyz / jnp.sqrt(jnp.sum(q_wxyz**2, axis=-1, keepdims=True))
 
 
+def rotation_rows(q_wxyz) -> tuple:
+    """``R_EB`` of the normalised quaternion as three rows of three components, each of the
+    quaternion components' shape (the products over ``|q|^2``, so that no component is
+    divided before it is squared).
+
+    Args:
+        q_wxyz: the quaternion components ``(q0, q1, q2, q3)`` on the leading axis: a
+            (4, ...) array or a 4-tuple of arrays (one state, or rows of lanes).
+
+    Returns:
+        ``((R11, R12, R13), (R21, R22, R23), (R31, R32, R33))`` with ``v_E = R_EB v_B``.
+    """
+    q0, q1, q2, q3 = q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]
+    inv_n2 = 1.0 / (q0**2 + q1**2 + q2**2 + q3**2)
+    R = ((q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)),
+         (2 * (q1 * q2 + q0 * q3), q0**2 - q1**2 + q2**2 - q3**2, 2 * (q2 * q3 - q0 * q1)),
+         (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0**2 - q1**2 - q2**2 + q3**2))
+    return tuple(tuple(e * inv_n2 for e in row) for row in R)
+
+
 def rotation_matrix(q_wxyz: Array) -> Array:
-    """``R_EB`` with ``v_E = R_EB v_B``, built from the normalised quaternion; shape (3, 3)."""
-    q0, q1, q2, q3 = jnp.moveaxis(normalize(q_wxyz), -1, 0)
-    return jnp.stack([
-        jnp.stack([q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3),
-                   2 * (q1 * q3 + q0 * q2)], axis=-1),
-        jnp.stack([2 * (q1 * q2 + q0 * q3), q0**2 - q1**2 + q2**2 - q3**2,
-                   2 * (q2 * q3 - q0 * q1)], axis=-1),
-        jnp.stack([2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1),
-                   q0**2 - q1**2 - q2**2 + q3**2], axis=-1),
-    ], axis=-2)
+    """``R_EB`` with ``v_E = R_EB v_B``, built from the normalised quaternion
+    (:func:`rotation_rows`); ``q_wxyz`` (..., 4) -> (..., 3, 3)."""
+    R = rotation_rows(jnp.moveaxis(jnp.asarray(q_wxyz), -1, 0))
+    return jnp.stack([jnp.stack(row, axis=-1) for row in R], axis=-2)
+
+
+def quaternion_rate_rows(q_wxyz, omega_B) -> tuple:
+    """The components of ``q_dot = 1/2 Omega(omega) q`` (four rows), from the components of
+    ``q_wxyz`` and of the body rates ``omega_B = (p, q, r)`` (rad/s) on their leading axis."""
+    p, q, r = omega_B[0], omega_B[1], omega_B[2]
+    q0, q1, q2, q3 = q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]
+    return (0.5 * (-p * q1 - q * q2 - r * q3),
+            0.5 * (p * q0 + r * q2 - q * q3),
+            0.5 * (q * q0 - r * q1 + p * q3),
+            0.5 * (r * q0 + q * q1 - p * q2))
 
 
 def quaternion_rate(q_wxyz: Array, omega_B: Array) -> Array:
-    """``q_dot = 1/2 Omega(omega) q`` for body rates ``omega_B = (p, q, r)`` in rad/s."""
-    p, q, r = omega_B[0], omega_B[1], omega_B[2]
-    q0, q1, q2, q3 = q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]
-    return 0.5 * jnp.stack([
-        -p * q1 - q * q2 - r * q3,
-        p * q0 + r * q2 - q * q3,
-        q * q0 - r * q1 + p * q3,
-        r * q0 + q * q1 - p * q2,
-    ])
+    """``q_dot = 1/2 Omega(omega) q`` for body rates ``omega_B = (p, q, r)`` in rad/s, shape
+    (4,) (:func:`quaternion_rate_rows`)."""
+    return jnp.stack(quaternion_rate_rows(q_wxyz, omega_B))
 
 
 def quaternion_from_euler(psi: Array, theta: Array, phi: Array) -> Array:

@@ -30,12 +30,17 @@ class AxisymmetricMass(NamedTuple):
     def __add__(self, other: "AxisymmetricMass") -> "AxisymmetricMass":  # type: ignore[override]
         return AxisymmetricMass(*(a + b for a, b in zip(self, other)))
 
-    def matvec(self, nu: Array) -> Array:
-        """``M nu``, shape (6,)."""
-        u, v, w, p, q, r = nu
+    def matvec_rows(self, nu) -> tuple:
+        """The six components of ``M nu`` from those of ``nu`` on its leading axis (a (6, ...)
+        array or a 6-tuple: one state, or rows of lanes with leaves of the lane shape)."""
+        u, v, w, p, q, r = (nu[i] for i in range(6))
         m, K, I = self.lateral, self.coupling, self.inertia_lateral
-        return jnp.stack([m * u + K * q, m * v - K * p, self.axial * w,
-                          -K * v + I * p, K * u + I * q, self.inertia_axial * r])
+        return (m * u + K * q, m * v - K * p, self.axial * w,
+                -K * v + I * p, K * u + I * q, self.inertia_axial * r)
+
+    def matvec(self, nu: Array) -> Array:
+        """``M nu``, shape (6,) (:meth:`matvec_rows`)."""
+        return jnp.stack(self.matvec_rows(nu))
 
     def inverse(self) -> "AxisymmetricMass":
         """``M^-1``, which has the same pattern: each 2x2 block ``[[m, K], [K, I]]`` inverts

@@ -150,30 +150,62 @@ def test_bad_case_names_are_refused(system):
         sweep(system, {"mu11": [0.1], "mu33": [0.1, 0.2]})
 
 
-def test_lane_vector_field_equals_vector_field(system):
-    # The engine's vector field on rows of lanes is docs/model.md's vector_field, for both
-    # formulations with added-mass terms, at states far from the release (large rates,
-    # unnormalised quaternions).
+def test_vector_field_rows_on_lanes_equals_one_state(system):
+    # The model's one writing on rows of lanes (13, L), as the sweep engine calls it, is the
+    # one-state vector field, for every formulation, at states far from the release (large
+    # rates, unnormalised quaternions, one lane at alpha = 0 exactly); and the one-state form
+    # matches the expanded equations of the paper (test_equations) and the reference vectors
+    # (test_reference).
     import dataclasses
 
     import jax.numpy as jnp
 
-    from paradyn_jax.batch.engine import lane_vector_field
-    from paradyn_jax.eom import prepare_system, vector_field
+    from paradyn_jax.eom import prepare_system, vector_field, vector_field_rows
 
     rng = np.random.default_rng(5)
-    for formulation in ("kirchhoff", "tory_ayres"):
+    for formulation in ("kirchhoff", "tory_ayres", "none"):
         s = pj.replace(system, mu11=0.3, mu33=0.6, mu15=0.0 if formulation == "tory_ayres"
-                       else 0.05, z_cp=0.4, Cmq=-0.1)
+                       else 0.05, z_cp=0.4, Cmq=-0.1, wind_ned=jnp.array([1.0, -2.0, 0.5]))
         s = dataclasses.replace(s, formulation=formulation)
         p = prepare_system(s)
-        Y = np.asarray(pj.initial_state(s, 30.0)) + rng.normal(size=(32, 13)) * 0.5
-        want = jax.vmap(lambda y: vector_field(0.0, y, p))(jnp.asarray(Y))
-        lanes = jax.tree.map(lambda x: jnp.broadcast_to(x, (32,) + jnp.shape(x)),
+        Y = np.asarray(pj.initial_state(s, 30.0)) + rng.normal(size=(16, 13)) * 0.5
+        Y[0, [0, 1, 3, 4]] = 0.0
+        want = np.stack([np.asarray(vector_field(0.0, jnp.asarray(y), p)) for y in Y])
+        lanes = jax.tree.map(lambda x: jnp.broadcast_to(x, (16,) + jnp.shape(x)),
                              dataclasses.replace(p, aero=None))
-        got = lane_vector_field(jnp.asarray(Y.T), lanes, p.aero).T
-        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12,
-                                   atol=1e-12 * float(jnp.max(jnp.abs(want))))
+        got = vector_field_rows(jnp.asarray(Y.T), lanes, p.aero).T  # eager: no compile
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12,
+                                   atol=1e-12 * float(np.max(np.abs(want))))
+
+
+def test_vector_field_rows_on_lanes_matches_reference_cases(reference_vector_field):
+    # Every reference case of the independent NumPy model (tests/data) on rows of lanes
+    # (13, L), as the sweep engine evaluates them: the cases that share a formulation and a
+    # coefficient table are one call, each lane its own state and system (run eagerly: no
+    # program to compile).
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from paradyn_jax.eom import prepare_system, vector_field_rows
+
+    groups: dict = {}
+    for case in reference_vector_field:
+        c = case["config"]
+        groups.setdefault((c["formulation"], str(c["canopy"]["aero"])), []).append(case)
+    assert sum(len(g) for g in groups.values()) == 35
+    for key, cases in groups.items():
+        cases = [cases[i % len(cases)] for i in range(16)]  # one lane shape for every call
+        ps = [prepare_system(pj.load_system(c["config"])) for c in cases]
+        aero = ps[0].aero
+        lanes = jax.tree.map(lambda *x: jnp.stack(x),
+                             *(dataclasses.replace(p, aero=None) for p in ps))
+        y = jnp.asarray(np.stack([c["y"] for c in cases], axis=1))
+        dy = np.asarray(vector_field_rows(y, lanes, aero))
+        ref = np.stack([c["dy"] for c in cases], axis=1)
+        tol = 1e-10 * np.maximum(np.abs(ref), 1e-4 * np.abs(ref).max(axis=0))
+        bad = np.abs(dy - ref) > tol
+        assert not bad.any(), (key, np.argwhere(bad))
 
 
 def test_lane_controller_equals_control_step():

@@ -9,7 +9,7 @@ uses too), feeds its accepted steps to the online tracker of :mod:`paradyn_jax.a
 finishes.
 
 Inside a burst of steps the state is held as rows of lanes, (13, L): the vector field
-(:func:`lane_vector_field`) and the controller
+(:func:`paradyn_jax.eom.vector_field_rows`, the model's one writing) and the controller
 (:func:`paradyn_jax.runge_kutta.control_step_lanes`) are elementwise across contiguous
 lanes, and each case's vector-field constants are prepared once, at its refill. Per step
 the tracker costs a few selects: the pitch signal (:func:`paradyn_jax.assessment.
@@ -37,11 +37,11 @@ import numpy as np
 from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ..aero import descent_speed, system_aero_pieces, tabulated_coefficients
+from ..aero import descent_speed, system_aero_pieces
 from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_signal,
                           rate_changes_sign, tracker_finalize, tracker_init,
                           tracker_turning_point)
-from ..eom import PreparedSystem, prepare_system, vector_field
+from ..eom import PreparedSystem, prepare_system, vector_field, vector_field_rows
 from ..runge_kutta import (control_step, control_step_lanes, end_clip_floor, explicit_step,
                            explicit_tableau, first_step, lanes_controller_supported)
 from ..release import initial_state
@@ -64,78 +64,6 @@ def default_lanes(cases_per_device: float) -> int:
     :data:`MAX_LANES`, about :data:`CASES_PER_LANE` cases per lane."""
     want = max(1.0, cases_per_device / CASES_PER_LANE)
     return int(min(MAX_LANES, max(MIN_LANES, 2 ** math.ceil(math.log2(want)))))
-
-
-# -- the vector field across lanes ---------------------------------------------------------
-
-
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def lane_vector_field(y: Array, p: PreparedSystem, aero) -> Array:
-    """:func:`paradyn_jax.eom.vector_field` of many lanes at once, the components on the
-    leading axis: ``y`` (13, L) -> ``dy/dt`` (13, L) (docs/model.md section 4, Eqs. 1-12).
-
-    The same arithmetic written on rows of lanes, so that every operation is elementwise
-    across contiguous lanes (no 3x3 matrix product, stack or cross product per lane, which
-    XLA runs as a separate small kernel each).
-
-    Args:
-        y: states, (13, L), the components of docs/model.md section 1 by row.
-        p: the lanes' :class:`~paradyn_jax.eom.PreparedSystem`, every leaf with a trailing
-            lane axis (``wind_ned`` (L, 3)); its ``aero`` is not used.
-        aero: the :class:`~paradyn_jax.aero.AeroPieces` all lanes share (one table).
-    """
-    u, v, w, pr, qr, rr = (y[i] for i in range(6))
-    q0, q1, q2, q3 = y[6], y[7], y[8], y[9]
-    # R_EB of the normalised quaternion: the products over |q|^2.
-    inv_n2 = 1.0 / (q0**2 + q1**2 + q2**2 + q3**2)
-    R = ((q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)),
-         (2 * (q1 * q2 + q0 * q3), q0**2 - q1**2 + q2**2 - q3**2, 2 * (q2 * q3 - q0 * q1)),
-         (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0**2 - q1**2 - q2**2 + q3**2))
-    R = tuple(tuple(e * inv_n2 for e in row) for row in R)
-    # Gravity (eom.gravity_force): m R^T (0, 0, g), moment (0, 0, z_G) x F.
-    Fg = tuple(p.weight * e for e in R[2])
-    # Aerodynamics (aero.aerodynamic_force), at the centre of pressure.
-    z_cp = p.z_cp
-    vc0, vc1, vc2 = u + qr * z_cp, v - pr * z_cp, w
-    lat2 = vc0**2 + vc1**2
-    sp2 = lat2 + vc2**2
-    lateral = jnp.where(lat2 > 0, jnp.sqrt(jnp.where(lat2 > 0, lat2, 1.0)), 0.0)
-    speed = jnp.where(sp2 > 0, jnp.sqrt(jnp.where(sp2 > 0, sp2, 1.0)), 0.0)
-    alpha = jnp.arctan2(lateral, vc2)
-    CT, CN_over_sin = tabulated_coefficients(aero, alpha)
-    Fa0 = -p.half_rho_S0 * (CN_over_sin * speed * vc0)
-    Fa1 = -p.half_rho_S0 * (CN_over_sin * speed * vc1)
-    Fa2 = -p.half_rho_S0 * (CT * speed**2)
-    damping = p.pitch_damping * speed
-    tau = (Fg[0] + Fa0, Fg[1] + Fa1, Fg[2] + Fa2,
-           -p.z_G * Fg[1] + (-z_cp * Fa1 + damping * pr),
-           p.z_G * Fg[0] + (z_cp * Fa0 + damping * qr), jnp.zeros_like(u))
-    nu = (u, v, w, pr, qr, rr)
-    V, omega = nu[:3], nu[3:]
-
-    def kirchhoff(M):  # eom.kirchhoff_terms
-        P = M.matvec(nu)
-        a = _cross(omega, P[:3])
-        b, c = _cross(V, P[:3]), _cross(omega, P[3:])
-        return a + tuple(bi + ci for bi, ci in zip(b, c))
-
-    if p.formulation == "tory_ayres":  # eom.tory_ayres_fluid_terms
-        A11, A33, A55, A66 = (p.added.lateral, p.added.axial, p.added.inertia_lateral,
-                              p.added.inertia_axial)
-        fluid = (A11 * (-v * rr + w * qr), A11 * (-w * pr + u * rr), A33 * (-u * qr + v * pr),
-                 -A55 * qr * rr + A66 * qr * rr, A55 * pr * rr - A66 * pr * rr, 0.0)
-        rhs = tuple(ti - ki - fi for ti, ki, fi in zip(tau, kirchhoff(p.rigid), fluid))
-    else:  # kirchhoff, or none (A = 0)
-        rhs = tuple(ti - ki for ti, ki in zip(tau, kirchhoff(p.rigid + p.added)))
-    nu_dot = p.inverse.matvec(rhs)
-    q_dot = 0.5 * jnp.stack([-pr * q1 - qr * q2 - rr * q3, pr * q0 + rr * q2 - qr * q3,
-                             qr * q0 - rr * q1 + pr * q3, rr * q0 + qr * q1 - pr * q2])
-    x_dot = jnp.stack([R[i][0] * u + R[i][1] * v + R[i][2] * w + p.wind_ned[..., i]
-                       for i in range(3)])
-    return jnp.concatenate([nu_dot, q_dot, x_dot])
 
 
 # -- the lane engine ---------------------------------------------------------------------
@@ -242,7 +170,7 @@ class _Engine:
         error_order = self.solver.error_order(self.term)
         if self.tableau is not None:
             y1, y_err, fs = explicit_step(self.tableau,
-                                          lambda ti, yi: lane_vector_field(yi, p, aero),
+                                          lambda ti, yi: vector_field_rows(yi, p, aero),
                                           t, y, lane.solver_state, tnext - t)
             sstate = fs[-1]
         else:
