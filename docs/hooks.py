@@ -165,8 +165,22 @@ def resolve(module: str, name: str, _depth: int = 0) -> Definition:
                     target = resolve(base, alias.name, _depth + 1)
                     found = dataclasses.replace(target, name=name)
     if found is None:
+        home = lazy_homes(module).get(name)
+        if home is not None:  # imported on first use (PEP 562): its home module's definition
+            return dataclasses.replace(resolve(f"{module}.{home}", name, _depth + 1), name=name)
         raise LookupError(f"{module}.{name}: not defined at the top level of {path}")
     return found
+
+
+def lazy_homes(module: str) -> dict[str, str]:
+    """The names a module imports on first use: its top-level ``_HOMES`` dict literal
+    (public name -> submodule, the table its ``__getattr__`` reads)."""
+    for stmt in _tree(module).body:
+        if (isinstance(stmt, ast.Assign) and isinstance(stmt.value, ast.Dict)
+                and any(isinstance(t, ast.Name) and t.id == "_HOMES" for t in stmt.targets)):
+            return {k.value: v.value for k, v in zip(stmt.value.keys, stmt.value.values)
+                    if isinstance(k, ast.Constant) and isinstance(v, ast.Constant)}
+    return {}
 
 
 def public_definitions(package: str) -> list[Definition]:

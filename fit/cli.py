@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from paradyn_jax.cli.common import enable_x64, parse_assignments, run_command
+from paradyn_jax.cli.common import VersionAction, enable_x64, parse_assignments, run_command
 from paradyn_jax.errors import CommandError, one_line as _one_line
 
 PROG = "paradyn-fit"
@@ -293,8 +293,7 @@ def _fit_parser(module) -> argparse.ArgumentParser:
                        f"'{PROG} synth CONFIG --out DROP.h5' (synthetic drop); "
                        f"each takes --help.")
     module.register_fit_arguments(p)
-    from paradyn_jax import __version__
-    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    p.add_argument("--version", action=VersionAction)
     p.set_defaults(run=module.run_fit, command="fit")
     return p
 

@@ -13,43 +13,35 @@ from . import devices as devices
 
 devices.use_all_cores()
 
-from .adjoint import StageJacobianAdjoint as StageJacobianAdjoint
-from .aero import descent_speed as descent_speed
-from .assessment import CLASSES as CLASSES
-from .assessment import assess as assess
-from .cache import enable_compilation_cache as enable_compilation_cache
-from .config import load_system as load_system
-from .config import personnel as personnel
-from .config import to_config as to_config
-from .eom import vector_field as vector_field
-from .errors import ConfigError as ConfigError
-from .errors import ParadynError as ParadynError
-from .errors import SolveError as SolveError
-from .solver_config import SolverConfig as SolverConfig
-from .simulate import Solution as Solution
-from .release import initial_state as initial_state
-from .simulate import simulate as simulate
-from .batch import sweep as sweep
-from .system import System as System
-from .system import replace as replace
-from .system import value as value
-from .stability import trim as trim
-from .stability import linearize as linearize
-from .stability import modes as modes
-from .stability import pendulum_mode as pendulum_mode
-from .stability import sensitivities as sensitivities
-from .stability import large_disturbance_sensitivities as large_disturbance_sensitivities
-from .stability import equilibria as equilibria
-from .stability import hopf_points as hopf_points
-from .stability import periodic_orbit as periodic_orbit
+# The public names are imported on first use (PEP 562), so that ``import paradyn_jax`` costs
+# JAX and little else: a command line that reads a stored program back never imports diffrax.
+_HOMES = {
+    "StageJacobianAdjoint": "adjoint",
+    "descent_speed": "aero",
+    "CLASSES": "assessment", "assess": "assessment",
+    "enable_compilation_cache": "cache",
+    "load_system": "config", "personnel": "config", "to_config": "config",
+    "vector_field": "eom",
+    "ConfigError": "errors", "ParadynError": "errors", "SolveError": "errors",
+    "SolverConfig": "solver_config",
+    "Solution": "simulate", "simulate": "simulate",
+    "initial_state": "release",
+    "sweep": "batch",
+    "System": "system", "replace": "system", "value": "system",
+    "trim": "stability", "linearize": "stability", "modes": "stability",
+    "pendulum_mode": "stability", "sensitivities": "stability",
+    "large_disturbance_sensitivities": "stability", "equilibria": "stability",
+    "hopf_points": "stability", "periodic_orbit": "stability",
+}
 
 __all__ = ["sweep", "assess", "CLASSES", "System", "load_system", "personnel", "to_config",
            "replace", "value", "vector_field", "initial_state", "simulate", "Solution",
-           "SolverConfig", "StageJacobianAdjoint", "enable_compilation_cache", "ParadynError", "ConfigError", "SolveError",
-           "descent_speed",
-           "trim", "linearize", "modes", "pendulum_mode", "sensitivities",
-           "large_disturbance_sensitivities"]
-__all__ += ["equilibria", "hopf_points", "periodic_orbit"]
+           "SolverConfig", "StageJacobianAdjoint", "enable_compilation_cache", "ParadynError",
+           "ConfigError", "SolveError", "descent_speed", "trim", "linearize", "modes",
+           "pendulum_mode", "sensitivities", "large_disturbance_sensitivities", "equilibria",
+           "hopf_points", "periodic_orbit"]
+
+
 def _version() -> str:
     from importlib import metadata
 
@@ -59,4 +51,41 @@ def _version() -> str:
         return "0+unknown"
 
 
-__version__ = _version()
+def __getattr__(name: str):
+    """A public name (:data:`__all__`), ``__version__`` or a submodule, imported on first
+    use."""
+    import importlib
+
+    if name == "__version__":
+        value = _version()
+    elif name in _HOMES:
+        value = getattr(importlib.import_module(f".{_HOMES[name]}", __name__), name)
+    else:
+        try:
+            value = importlib.import_module(f".{name}", __name__)
+        except ModuleNotFoundError as e:
+            if e.name != f"{__name__}.{name}":
+                raise
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__) | {"__version__"})
+
+
+class _Package(type(devices)):
+    """The package's module type: the function ``simulate`` keeps its name when its module,
+    ``paradyn_jax.simulate``, is imported (the import system would set the package's
+    attribute to the module)."""
+
+    def __setattr__(self, name, value):
+        if name == "simulate" and value is _sys.modules.get(f"{__name__}.simulate"):
+            value = value.simulate
+        super().__setattr__(name, value)
+
+
+import sys as _sys  # noqa: E402
+
+_sys.modules[__name__].__class__ = _Package

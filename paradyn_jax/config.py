@@ -562,9 +562,11 @@ def to_config(system: System, name: str = "") -> dict:
     def f(x):
         return float(np.asarray(x))
 
-    bodies = [{"name": n, "mass": f(system.body_mass[i]), "z": f(system.body_z[i]),
-               "Ixx": f(system.body_Ixx[i]), "Izz": f(system.body_Izz[i])}
-              for i, n in enumerate(system.body_names)]
+    # The body arrays on the host first: indexing a JAX array is one dispatched program each.
+    mass, z, Ixx, Izz = (np.asarray(a, float) for a in (system.body_mass, system.body_z,
+                                                         system.body_Ixx, system.body_Izz))
+    bodies = [{"name": n, "mass": float(mass[i]), "z": float(z[i]), "Ixx": float(Ixx[i]),
+               "Izz": float(Izz[i])} for i, n in enumerate(system.body_names)]
     aero: Any = preset_name(system)
     if aero is None:
         aero = {"alpha_deg": np.asarray(system.aero_alpha_deg, float).tolist(),

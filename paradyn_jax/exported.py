@@ -1,20 +1,26 @@
-"""Stored programs: a one-off command's traced and lowered program kept on disk, so that a
-later process neither traces nor compiles it.
+"""Stored programs: a one-off command's program kept on disk, traced, lowered and compiled,
+so that a later process does none of that.
 
 JAX's persistent compilation cache (:mod:`paradyn_jax.cache`) saves the XLA compile of a
-program, but every new process still traces it first: for ``paradyn simulate`` the trace of
-the release, the diffrax solve and the angles costs about 2 s, more than the integration.
-:func:`call_stored` keeps each such program as a serialised :mod:`jax.export` artefact beside
-the compilation cache. The first process traces, exports and stores it; a later one reads it
-back and calls it (the compile then comes from the persistent cache), with no Python trace of
-the model at all.
+program, but every new process still traces and lowers it first: for ``paradyn simulate``
+the trace of the release, the diffrax solve and the angles costs about 2 s, more than the
+integration. :func:`call_stored` keeps each such program in one file beside the compilation
+cache: its :mod:`jax.export` artefact (the traced, lowered program, which any later process
+of the same JAX can compile) and, where the backend can serialise it, the compiled
+executable of that artefact. A later process loads the executable and runs it: no trace, no
+lowering, no compile, and none of the imports a trace needs (diffrax, the model's modules).
+If the executable cannot be loaded (another device set, a JAX that refuses it), the artefact
+is compiled instead (from the persistent cache when it is there).
 
 A stored program is found again only for exactly the same program: its name, the tree
 structure and non-array parts of its arguments, every array's shape and dtype, the static
-arguments, the versions of JAX, jaxlib and this package, the source of this package (any
-edit makes a new program) and the backend. Anything unreadable is traced anew and
-overwritten; nothing fails because of the store. It is used only where the compilation cache
-is on (the command lines, by default; ``PARADYN_COMPILATION_CACHE=0`` turns both off).
+arguments, the versions of JAX and jaxlib, the source of this package (any edit makes a new
+program), the backend and its devices, and the host's processor (a compiled CPU program
+uses the instructions of the processor it was compiled on). Anything unreadable is traced
+anew and overwritten; nothing fails because of the store. Like the compilation cache, the
+folder is trusted: a stored executable is machine code this user's processes wrote. It is
+used only where the compilation cache is on (the command lines, by default;
+``PARADYN_COMPILATION_CACHE=0`` turns both off).
 """
 
 from __future__ import annotations
@@ -22,11 +28,15 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import pickle
+import platform
 from collections.abc import Callable
 from typing import Any
 
 #: Sub-folder of the compilation-cache folder that holds the stored programs.
 SUBFOLDER = "paradyn-exported"
+#: A stored program's file name ends with this.
+SUFFIX = ".jaxprog"
 
 #: The programs this process has stored or read back, by key: each is read once.
 _LOADED: dict[str, Callable] = {}
@@ -57,16 +67,34 @@ def store_folder() -> str | None:
     return os.path.join(base, SUBFOLDER) if base else None
 
 
+@functools.lru_cache(maxsize=1)
+def host_processor() -> str:
+    """The host's processor as a compiled CPU program depends on it: the machine and, on
+    Linux, the model name and instruction-set flags of ``/proc/cpuinfo``."""
+    parts = [platform.machine(), platform.system()]
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("model name", "flags", "Features")):
+                    parts.append(line.strip())
+                elif not line.strip():
+                    break  # the first processor's entry is enough
+    except OSError:
+        pass
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+
 def _key(name: str, treedef, others, leaves, static) -> str:
     import jax
     import jaxlib
 
-    from . import __version__
-
+    # The package's source stands for its version (reading the installed version costs
+    # 0.1 s of metadata parsing per process).
     parts = [name, str(treedef), repr(others), repr(static),
              repr([(tuple(x.shape), str(x.dtype)) for x in leaves]),
-             jax.__version__, jaxlib.__version__, __version__, source_fingerprint(),
-             jax.default_backend(), str(jax.config.jax_enable_x64)]
+             jax.__version__, jaxlib.__version__, source_fingerprint(),
+             jax.default_backend(), repr(jax.devices()), host_processor(),
+             str(jax.config.jax_enable_x64)]
     return hashlib.sha256("\x00".join(parts).encode()).hexdigest()
 
 
@@ -104,37 +132,117 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
         return _LOADED[key](*leaves)
     # The source fingerprint leads the file name so that programs of older code can go.
     prefix = f"{name}-{source_fingerprint()[:12]}-"
-    path = os.path.join(folder, f"{prefix}{key[:40]}.jaxexport")
-    exported = None
-    if os.path.exists(path):
+    path = os.path.join(folder, f"{prefix}{key[:40]}{SUFFIX}")
+    stored = _read(path)
+    call = _load_executable(stored, len(leaves)) if stored else None
+    if call is not None:
         try:
-            with open(path, "rb") as f:
-                exported = jax.export.deserialize(bytearray(f.read()))
+            out = jax.block_until_ready(call(*leaves))
+            _LOADED[key] = call
+            return out
+        except Exception:  # noqa: BLE001 - an executable that does not run here: rebuild
+            call = None
+    exported = None
+    if stored:
+        try:
+            exported = jax.export.deserialize(bytearray(stored["export"]))
         except Exception:  # noqa: BLE001 - a damaged or foreign file: trace anew
-            exported = None
+            exported = stored = None
     if exported is None:
         try:
             exported = jax.export.export(jax.jit(flat))(*leaves)
         except NotImplementedError:  # e.g. a host callback: cannot be stored, only run
             _LOADED[key] = call = jax.jit(flat)
             return call(*leaves)
-        _store(exported, folder, path)
-        _remove_stale(folder, name, prefix)
-    _LOADED[key] = call = jax.jit(exported.call)
-    return call(*leaves)
+    if stored:  # a readable export whose executable was not stored or does not load here:
+        # compile it (from the persistent cache when there), keep the file as it is
+        _LOADED[key] = call = jax.jit(exported.call)
+        return call(*leaves)
+    compiled = _compile_uncached(jax.jit(exported.call).lower(*leaves))
+    out = compiled(*leaves)
+    _write(path, exported, compiled, leaves, out)
+    _remove_stale(folder, name, prefix)
+    _LOADED[key] = compiled
+    return out
 
 
-def _store(exported, folder: str, path: str) -> None:
-    """Write ``exported`` to ``path`` atomically; a disk that refuses it (read-only, full) or
-    a JAX without serialisation only means nothing is stored."""
+def _compile_uncached(lowered):
+    """``lowered.compile()`` past the persistent compilation cache: an executable that the
+    cache gave back serialises without some of its compiled functions (it then fails when
+    run), so the stored one is always compiled here."""
+    import jax
+
+    was = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        return lowered.compile()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was)
+
+
+def _read(path: str) -> dict | None:
+    """The stored program at ``path`` (a dict: ``export`` bytes, ``executable`` bytes or
+    None, ``inputs`` count, ``outputs`` skeleton), or None if there is none or it is
+    unreadable."""
+    try:
+        with open(path, "rb") as f:
+            stored = pickle.load(f)
+        return stored if isinstance(stored, dict) and "export" in stored else None
+    except Exception:  # noqa: BLE001 - missing, damaged or foreign: trace anew
+        return None
+
+
+def _load_executable(stored: dict, n_inputs: int):
+    """The compiled program of ``stored``, loaded onto the default device, or None where it
+    has none or it cannot be loaded here."""
+    import jax
+
+    if stored.get("executable") is None or stored.get("inputs") != n_inputs:
+        return None
+    try:
+        from jax.experimental.serialize_executable import deserialize_and_load
+
+        in_tree = jax.tree.structure((tuple(range(n_inputs)), {}))
+        out_tree = jax.tree.structure(stored["outputs"])
+        return deserialize_and_load(stored["executable"], in_tree, out_tree,
+                                    execution_devices=jax.devices()[:1])
+    except Exception:  # noqa: BLE001 - another device set or JAX: compile the export
+        return None
+
+
+def _write(path: str, exported, compiled, leaves, out) -> None:
+    """Store ``exported`` and, where it serialises and its copy reproduces ``out`` from
+    ``leaves`` (a serialised CPU executable can lack some of its compiled functions), the
+    ``compiled`` executable at ``path`` atomically. A disk that refuses it (read-only, full)
+    or a JAX without serialisation only means less is stored."""
+    import jax
+    import numpy as np
+
+    try:
+        stored = {"export": bytes(exported.serialize()), "executable": None, "inputs": None,
+                  "outputs": None}
+    except Exception:  # noqa: BLE001 - storing is an optimisation, never a failure
+        return
+    try:
+        from jax.experimental.serialize_executable import serialize
+
+        data, in_tree, out_tree = serialize(compiled)
+        candidate = dict(stored, executable=data, inputs=in_tree.num_leaves,
+                         outputs=jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves))
+        copy = _load_executable(candidate, len(leaves))
+        again = jax.tree.leaves(copy(*leaves))
+        if all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+               for a, b in zip(again, jax.tree.leaves(out), strict=True)):
+            stored = candidate
+    except Exception:  # noqa: BLE001 - the export alone still saves the trace
+        pass
     tmp = f"{path}.{os.getpid()}.tmp"
     try:
-        data = exported.serialize()
-        os.makedirs(folder, exist_ok=True)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
         with open(tmp, "wb") as f:
-            f.write(data)
+            pickle.dump(stored, f, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)
-    except Exception:  # noqa: BLE001 - storing is an optimisation, never a failure
+    except Exception:  # noqa: BLE001
         try:
             os.remove(tmp)
         except OSError:
@@ -145,7 +253,7 @@ def _remove_stale(folder: str, name: str, prefix: str) -> None:
     """Remove the stored programs called ``name`` that older code traced."""
     try:
         for entry in os.listdir(folder):
-            if (entry.startswith(f"{name}-") and entry.endswith(".jaxexport")
+            if (entry.startswith(f"{name}-") and entry.endswith(SUFFIX)
                     and not entry.startswith(prefix) and entry.count("-") == name.count("-") + 2):
                 os.remove(os.path.join(folder, entry))
     except OSError:

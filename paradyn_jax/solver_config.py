@@ -25,41 +25,118 @@ All use Tsit5, ``dt0=None`` (diffeqsolve's first step: 0.01 s for this model, se
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+import math
+from typing import TYPE_CHECKING, Any, Mapping
 
-import diffrax
 import equinox as eqx
 
 from .errors import ParadynError, positive_number
 
-#: Explicit Runge-Kutta solvers by name (``SolverConfig(solver="dopri5")``).
-SOLVERS = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
-           "heun": diffrax.Heun, "bosh3": diffrax.Bosh3}
+if TYPE_CHECKING:  # the annotations only
+    import diffrax
+
+# diffrax is imported where a solver or controller is built, not on import: a command line
+# that reads a stored program back (paradyn_jax.exported) never needs it.
+
+#: The names of the explicit Runge-Kutta solvers (``SolverConfig(solver="dopri5")``);
+#: :data:`SOLVERS` maps them to diffrax's classes.
+SOLVER_NAMES = ("tsit5", "dopri5", "dopri8", "heun", "bosh3")
 
 #: The names :meth:`SolverConfig.replace` (and the legacy keywords) accept.
 SETTINGS = ("solver", "rtol", "atol", "pcoeff", "icoeff", "max_steps", "dt0", "adjoint")
 
+#: The settings of each use's default configuration (docs/interface.md), as plain values;
+#: :data:`TRAJECTORY`, :data:`SWEEP`, :data:`FIT` and :data:`REFERENCE` are built from them.
+DEFAULT_SETTINGS = {
+    # Trajectories, the Table 1 assessment and the stability studies.
+    "TRAJECTORY": dict(solver="tsit5", rtol=1e-8, atol=1e-10, pcoeff=0.0, icoeff=1.0,
+                       max_steps=200_000, dt0=None),
+    # Sweeps: looser tolerances and a PI controller for throughput.
+    "SWEEP": dict(solver="tsit5", rtol=1e-6, atol=1e-8, pcoeff=0.4, icoeff=0.3,
+                  max_steps=100_000, dt0=None),
+    # The fit's simulations (every evaluation of the residuals).
+    "FIT": dict(solver="tsit5", rtol=1e-6, atol=1e-8, pcoeff=0.0, icoeff=1.0,
+                max_steps=20_000, dt0=None),
+    # Reference solves: synthetic drop tests, convergence references.
+    "REFERENCE": dict(solver="tsit5", rtol=1e-10, atol=1e-12, pcoeff=0.0, icoeff=1.0,
+                      max_steps=1_000_000, dt0=None),
+    # The shooting of periodic orbits (paradyn_jax.stability.periodic.SHOOTING).
+    "SHOOTING": dict(solver="tsit5", rtol=1e-10, atol=1e-12, pcoeff=0.0, icoeff=1.0,
+                     max_steps=100_000, dt0=None),
+}
+
+
+def _solver_classes() -> dict:
+    import diffrax
+
+    return {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5, "dopri8": diffrax.Dopri8,
+            "heun": diffrax.Heun, "bosh3": diffrax.Bosh3}
+
 
 def make_solver(solver) -> diffrax.AbstractSolver:
-    """A diffrax solver from a name in :data:`SOLVERS` or an instance (returned as is)."""
+    """A diffrax solver from a name in :data:`SOLVER_NAMES` or an instance (returned as is)."""
+    import diffrax
+
     if isinstance(solver, str):
         try:
-            return SOLVERS[solver.lower()]()
+            return _solver_classes()[solver.lower()]()
         except KeyError:
-            raise ParadynError(f"solver: must be one of {', '.join(SOLVERS)}, "
+            raise ParadynError(f"solver: must be one of {', '.join(SOLVER_NAMES)}, "
                                f"got {solver!r}") from None
     if not isinstance(solver, diffrax.AbstractSolver):
-        raise ParadynError(f"solver: must be a name ({', '.join(SOLVERS)}) or a diffrax "
+        raise ParadynError(f"solver: must be a name ({', '.join(SOLVER_NAMES)}) or a diffrax "
                            f"solver, got {type(solver).__name__}")
     return solver
 
 
 def solver_name(solver: diffrax.AbstractSolver) -> str:
-    """The :data:`SOLVERS` name of a solver instance (its class name if it has none)."""
-    for name, cls in SOLVERS.items():
+    """The :data:`SOLVER_NAMES` name of a solver instance (its class name if it has none)."""
+    for name, cls in _solver_classes().items():
         if type(solver) is cls:
             return name
     return type(solver).__name__
+
+
+def _checked_numbers(values: Mapping, flag: str = "") -> dict:
+    """The numeric settings among ``values`` checked (the one rule of every front end):
+    ``rtol``, ``atol``, ``dt0`` finite and > 0, ``pcoeff``, ``icoeff`` finite, ``max_steps``
+    a whole number >= 1. Refusals name ``flag + setting``."""
+    out = dict(values)
+    for name in ("rtol", "atol"):
+        if name in out:
+            out[name] = positive_number(f"{flag}{name}", out[name])
+    for name in ("pcoeff", "icoeff"):
+        if name in out:
+            v = float(out[name])
+            if not math.isfinite(v):
+                raise ParadynError(f"{flag}{name}: must be finite, got {out[name]!r}")
+            out[name] = v
+    if "max_steps" in out:
+        m = out["max_steps"]
+        if isinstance(m, bool) or int(m) != m or int(m) < 1:
+            raise ParadynError(f"{flag}max_steps: must be a whole number >= 1, got {m!r}")
+        out["max_steps"] = int(m)
+    if out.get("dt0") is not None:
+        out["dt0"] = positive_number(f"{flag}dt0", out["dt0"])
+    return out
+
+
+def check_record(record: Mapping, flag: str = "") -> dict:
+    """A plain settings ``record`` (the form of :meth:`SolverConfig.to_record`) checked without
+    building any diffrax object, with the refusals of :class:`SolverConfig`, each naming
+    ``flag + setting`` (``flag="--"`` for a command line). Returns the checked copy:
+    :meth:`SolverConfig.from_record` of it is the configuration."""
+    unknown = sorted(set(record) - set(SETTINGS))
+    if unknown:
+        raise ParadynError(f"{flag}{unknown[0]}: not a solver setting (known: "
+                           f"{', '.join(SETTINGS)})")
+    rec = _checked_numbers(record, flag)
+    solver = rec.get("solver", "tsit5")
+    if not isinstance(solver, str) or solver.lower() not in SOLVER_NAMES:
+        raise ParadynError(f"{flag}solver: must be one of {', '.join(SOLVER_NAMES)}, "
+                           f"got {solver!r}")
+    rec["solver"] = solver.lower()
+    return rec
 
 
 class SolverConfig(eqx.Module):
@@ -95,19 +172,20 @@ class SolverConfig(eqx.Module):
                  pcoeff: float = 0.0, icoeff: float = 1.0, max_steps: int = 200_000,
                  dt0: float | None = None, adjoint=None,
                  stepsize_controller: diffrax.PIDController | None = None):
+        import diffrax
+
         self.solver = make_solver(solver)
         if stepsize_controller is None:
+            n = _checked_numbers(dict(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff))
             stepsize_controller = diffrax.PIDController(
-                rtol=positive_number("rtol", rtol), atol=positive_number("atol", atol),
-                pcoeff=float(pcoeff), icoeff=float(icoeff))
+                rtol=n["rtol"], atol=n["atol"], pcoeff=n["pcoeff"], icoeff=n["icoeff"])
         elif not isinstance(stepsize_controller, diffrax.PIDController):
             raise ParadynError("stepsize_controller: must be a diffrax.PIDController, got "
                                f"{type(stepsize_controller).__name__}")
         self.stepsize_controller = stepsize_controller
-        if isinstance(max_steps, bool) or int(max_steps) != max_steps or int(max_steps) < 1:
-            raise ParadynError(f"max_steps: must be a whole number >= 1, got {max_steps!r}")
-        self.max_steps = int(max_steps)
-        self.dt0 = None if dt0 is None else positive_number("dt0", dt0)
+        n = _checked_numbers(dict(max_steps=max_steps, dt0=dt0))
+        self.max_steps = n["max_steps"]
+        self.dt0 = n["dt0"]
         self.adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
 
     # -- the controller's settings, by name ----------------------------------------------
@@ -154,9 +232,9 @@ class SolverConfig(eqx.Module):
         carries). The adjoint is not recorded: it does not change a forward solve."""
         rec = self.settings()
         del rec["adjoint"]
-        if rec["solver"] not in SOLVERS:
+        if rec["solver"] not in SOLVER_NAMES:
             raise ParadynError(f"solver: {rec['solver']} cannot be recorded by name; use one "
-                               f"of {', '.join(SOLVERS)}")
+                               f"of {', '.join(SOLVER_NAMES)}")
         return rec
 
     @classmethod
@@ -172,14 +250,21 @@ class SolverConfig(eqx.Module):
                 f"dt0={s['dt0']!r}, adjoint={adj})")
 
 
-#: Trajectories, the Table 1 assessment and the stability studies.
-TRAJECTORY = SolverConfig()
-#: Sweeps: looser tolerances and a PI controller for throughput.
-SWEEP = SolverConfig(rtol=1e-6, atol=1e-8, pcoeff=0.4, icoeff=0.3, max_steps=100_000)
-#: The fit's simulations (every evaluation of the residuals).
-FIT = SolverConfig(rtol=1e-6, atol=1e-8, max_steps=20_000)
-#: Reference solves: synthetic drop tests, convergence references.
-REFERENCE = SolverConfig(rtol=1e-10, atol=1e-12, max_steps=1_000_000)
+#: The names built on first use (``SHOOTING``'s configuration lives in
+#: :mod:`paradyn_jax.stability.periodic`; its settings are here for the command lines).
+_LAZY = ("SOLVERS", "TRAJECTORY", "SWEEP", "FIT", "REFERENCE")
+
+
+def __getattr__(name: str):
+    """:data:`SOLVERS` (name -> diffrax class) and the default configurations
+    :data:`TRAJECTORY`, :data:`SWEEP`, :data:`FIT`, :data:`REFERENCE`, built on first use
+    (so that importing this module does not import diffrax)."""
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = (_solver_classes() if name == "SOLVERS"
+             else SolverConfig(**DEFAULT_SETTINGS[name]))
+    globals()[name] = value
+    return value
 
 
 def resolve(config: SolverConfig | None, default: SolverConfig, where: str,
@@ -208,5 +293,6 @@ def resolve(config: SolverConfig | None, default: SolverConfig, where: str,
     return base.replace(**given)
 
 
-__all__ = ["SolverConfig", "SOLVERS", "SETTINGS", "TRAJECTORY", "SWEEP", "FIT", "REFERENCE",
-           "make_solver", "solver_name", "resolve"]
+__all__ = ["SolverConfig", "SOLVERS", "SOLVER_NAMES", "SETTINGS", "DEFAULT_SETTINGS",  # noqa: F822
+           "TRAJECTORY", "SWEEP", "FIT", "REFERENCE", "make_solver", "solver_name",
+           "check_record", "resolve"]

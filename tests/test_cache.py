@@ -27,13 +27,19 @@ def first_run(flat_circular_config, tmp_path_factory):
 
 
 def test_the_trajectory_program_is_cached(first_run):
-    names = os.listdir(first_run)
-    # The compiled program of the stored trajectory program, and the stored program itself
-    # (with the release check of the configuration's loading).
-    assert any(n.startswith("jit_call-") for n in names), names
+    import pickle
+
+    from paradyn_jax.exported import SUFFIX
+
+    # The stored trajectory program (with the release check of the configuration's
+    # loading), each with its compiled executable, or else its compile in the cache.
     stored = os.listdir(first_run / "paradyn-exported")
     for name in ("simulate-", "release-check-"):
-        assert sum(n.startswith(name) and n.endswith(".jaxexport") for n in stored) == 1, stored
+        (file,) = [n for n in stored if n.startswith(name) and n.endswith(SUFFIX)]
+        with open(first_run / "paradyn-exported" / file, "rb") as f:
+            executable = pickle.load(f)["executable"]
+        assert executable is not None or any(n.startswith("jit_call-")
+                                             for n in os.listdir(first_run)), file
 
 
 def test_a_second_run_gives_the_same_file(first_run, flat_circular_config, tmp_path):

@@ -1,10 +1,13 @@
 """Stored programs (paradyn_jax.exported): a program traced once is read back from disk by a
-later call with no trace, gives the same numbers as the jitted function, and anything wrong
-with the store (a damaged file, programs of older code, no folder) costs a trace, never a
-failure."""
+later call with no trace (its compiled executable, or else its exported form), gives the same
+numbers as the jitted function, and anything wrong with the store (a damaged file, an
+executable that cannot be loaded, programs of older code, no folder) costs a trace or a
+compile, never a failure."""
 
 import os
+import pickle
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -42,7 +45,7 @@ def test_a_stored_program_runs_without_a_trace_and_agrees(fresh, case, tmp_path,
     first = call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
     assert len(TRACES) == 1
     files = os.listdir(tmp_path)
-    assert len(files) == 1 and files[0].startswith("rates-") and files[0].endswith(".jaxexport")
+    assert len(files) == 1 and files[0].startswith("rates-") and files[0].endswith(exported.SUFFIX)
     # A new process in effect: nothing loaded, the program comes from the file.
     monkeypatch.setattr(exported, "_LOADED", {})
     again = call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
@@ -86,9 +89,9 @@ def test_a_damaged_file_is_traced_anew_and_replaced(fresh, case, tmp_path, monke
 
 def test_programs_of_older_code_are_removed(fresh, case, tmp_path):
     system, y = case
-    stale = tmp_path / ("rates-" + "0" * 12 + "-" + "1" * 40 + ".jaxexport")
+    stale = tmp_path / ("rates-" + "0" * 12 + "-" + "1" * 40 + exported.SUFFIX)
     stale.write_bytes(b"old")
-    keep = tmp_path / ("rates-fold-" + "0" * 12 + "-" + "1" * 40 + ".jaxexport")
+    keep = tmp_path / ("rates-fold-" + "0" * 12 + "-" + "1" * 40 + exported.SUFFIX)
     keep.write_bytes(b"another program's name")
     call_stored("rates", rates, (system, y), (2.0,), folder=str(tmp_path))
     names = os.listdir(tmp_path)
@@ -100,3 +103,50 @@ def test_without_a_folder_the_function_is_only_jitted(fresh, case, monkeypatch):
     monkeypatch.setattr(exported, "store_folder", lambda: None)
     out = call_stored("rates", rates, (system, y), (2.0,))
     np.testing.assert_allclose(out["dy"], rates(system, y, 2.0)["dy"], rtol=1e-14, atol=1e-14)
+
+
+def test_the_compiled_executable_is_loaded_without_lowering(fresh, case, tmp_path, monkeypatch):
+    """A later process runs the stored executable: neither the exported form is read nor
+    anything lowered or compiled. (A program of its own: an executable compiled again in the
+    process that compiled it first can serialise incomplete, and is then not stored.)"""
+    system, y = case
+    call_stored("rates", rates, (system, y), (5.0,), folder=str(tmp_path))
+    (path,) = [tmp_path / n for n in os.listdir(tmp_path)]
+    with open(path, "rb") as f:
+        assert pickle.load(f)["executable"] is not None
+    monkeypatch.setattr(exported, "_LOADED", {})
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the exported form was read or a program lowered")
+
+    monkeypatch.setattr(jax.export, "deserialize", refuse)
+    monkeypatch.setattr(exported, "_compile_uncached", refuse)
+    out = call_stored("rates", rates, (system, y), (5.0,), folder=str(tmp_path))
+    assert len(TRACES) == 1
+    np.testing.assert_allclose(out["dy"], rates(system, y, 5.0)["dy"], rtol=1e-14, atol=1e-14)
+
+
+def test_an_executable_that_cannot_be_loaded_falls_back_to_the_export(fresh, case, tmp_path,
+                                                                        monkeypatch):
+    system, y = case
+    call_stored("rates", rates, (system, y), (7.0,), folder=str(tmp_path))
+    (path,) = [tmp_path / n for n in os.listdir(tmp_path)]
+    with open(path, "rb") as f:
+        stored = pickle.load(f)
+    stored["executable"] = b"not an executable"
+    with open(path, "wb") as f:
+        pickle.dump(stored, f)
+    monkeypatch.setattr(exported, "_LOADED", {})
+    out = call_stored("rates", rates, (system, y), (7.0,), folder=str(tmp_path))
+    assert len(TRACES) == 1  # compiled from the stored export: no trace
+    np.testing.assert_allclose(out["dy"], rates(system, y, 7.0)["dy"], rtol=1e-14, atol=1e-14)
+    TRACES.clear()
+    monkeypatch.setattr(exported, "_LOADED", {})
+    again = call_stored("rates", rates, (system, y), (7.0,), folder=str(tmp_path))
+    assert not TRACES  # still no trace: the stored export serves every later call
+    np.testing.assert_array_equal(again["dy"], out["dy"])
+
+
+def test_the_host_processor_is_part_of_the_key():
+    key = exported.host_processor()
+    assert len(key) == 64 and key == exported.host_processor()

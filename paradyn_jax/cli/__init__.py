@@ -10,7 +10,7 @@ import importlib
 import sys
 
 from ..errors import CommandError as CommandError  # noqa: F401  (kept for the subcommands)
-from .common import run_command
+from .common import VersionAction, run_command
 
 #: Subcommand modules of this package, in the order ``--help`` lists them.
 COMMAND_MODULES = ("simulate", "stability", "sweep", "bifurcation", "demo")
@@ -20,8 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="paradyn",
         description="Six-degree-of-freedom parachute dynamics with added mass (Eaton 1982).")
-    from .. import __version__
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--version", action=VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(f"{__name__}.{name}").register(sub)

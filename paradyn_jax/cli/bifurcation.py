@@ -16,8 +16,6 @@ from .common import add_solver_args, enable_x64, finite_float, solver_config
 
 
 def register(sub) -> None:
-    from ..stability.periodic import SHOOTING
-
     p = sub.add_parser(
         "bifurcation", help="bifurcation diagram and stability map (Hopf points, folds, cycles)",
         description="Continue the steady descent of CONFIG in --param (pseudo-arclength), "
@@ -51,7 +49,7 @@ def register(sub) -> None:
     p.add_argument("--fold-slices", type=int, default=None, metavar="N",
                    help="former flag of the slice-by-slice fold tracking: 0 leaves the "
                         "fold-of-cycles curve out, any other N traces it (--fold-points)")
-    add_solver_args(p, SHOOTING)
+    add_solver_args(p, "SHOOTING")
     p.set_defaults(run=run_bifurcation)
 
 

@@ -7,6 +7,7 @@ and raises with its traceback.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from typing import Callable
 
@@ -18,6 +19,20 @@ def enable_x64() -> None:
     """The command lines compute in float64 (the library itself never flips this)."""
     import jax
     jax.config.update("jax_enable_x64", True)
+
+
+class VersionAction(argparse.Action):
+    """``--version``: print ``PROG VERSION`` and exit, the version read only when asked (it
+    costs a parse of the installed metadata)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show the version and exit"):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .. import __version__
+
+        parser.exit(message=f"{parser.prog} {__version__}\n")
 
 
 def run_command(label: str, fn: Callable[[], int | None]) -> int:
@@ -43,9 +58,14 @@ def run_command(label: str, fn: Callable[[], int | None]) -> int:
 
 
 def add_solver_args(parser, default) -> None:
-    """``--rtol --atol --solver --max-steps --pcoeff --icoeff`` with the defaults of the
-    :class:`paradyn_jax.SolverConfig` ``default``; :func:`solver_config` reads them back."""
-    s = default.settings()
+    """``--rtol --atol --solver --max-steps --pcoeff --icoeff`` with the defaults of
+    ``default``: the name of a default configuration (``"TRAJECTORY"``, ``"SWEEP"``:
+    :data:`paradyn_jax.solver_config.DEFAULT_SETTINGS`, read without importing diffrax) or a
+    :class:`paradyn_jax.SolverConfig`. :func:`solver_record` and :func:`solver_config` read
+    them back."""
+    from ..solver_config import DEFAULT_SETTINGS
+
+    s = DEFAULT_SETTINGS[default] if isinstance(default, str) else default.settings()
     parser.add_argument("--rtol", type=float, default=s["rtol"],
                         help=f"relative tolerance (default {s['rtol']:g})")
     parser.add_argument("--atol", type=float, default=s["atol"],
@@ -62,27 +82,25 @@ def add_solver_args(parser, default) -> None:
                              "pcoeff 0, icoeff 1 is the I controller)")
 
 
-def solver_config(args):
-    """The :class:`paradyn_jax.SolverConfig` of the flags of :func:`add_solver_args`, with
-    a refusal that names the flag."""
-    import math
+def solver_record(args) -> dict:
+    """The flags of :func:`add_solver_args` as a checked plain record
+    (:meth:`paradyn_jax.SolverConfig.to_record`'s form), with a refusal that names the flag;
+    no diffrax object is built (a stored program needs none)."""
+    from ..solver_config import check_record
 
+    record = dict(solver=args.solver, rtol=args.rtol, atol=args.atol, pcoeff=args.pcoeff,
+                  icoeff=args.icoeff, max_steps=args.max_steps, dt0=None)
+    try:
+        return check_record(record, flag="--")
+    except ParadynError as e:
+        raise CommandError(one_line(e).replace("--max_steps", "--max-steps")) from None
+
+
+def solver_config(args):
+    """The :class:`paradyn_jax.SolverConfig` of the flags of :func:`add_solver_args`."""
     from ..solver_config import SolverConfig
 
-    for flag in ("rtol", "atol", "pcoeff", "icoeff"):
-        v = getattr(args, flag)
-        if not math.isfinite(v):
-            raise CommandError(f"--{flag}: must be finite, got {v}")
-    for flag in ("rtol", "atol"):
-        if not getattr(args, flag) > 0:
-            raise CommandError(f"--{flag}: must be > 0, got {getattr(args, flag)}")
-    if args.max_steps < 1:
-        raise CommandError(f"--max-steps: must be >= 1, got {args.max_steps}")
-    try:
-        return SolverConfig(args.solver, rtol=args.rtol, atol=args.atol, pcoeff=args.pcoeff,
-                            icoeff=args.icoeff, max_steps=args.max_steps)
-    except ParadynError as e:
-        raise CommandError(f"--{one_line(e)}") from None
+    return SolverConfig.from_record(solver_record(args))
 
 
 def finite_float(text: str, where: str) -> float:

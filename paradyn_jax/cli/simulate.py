@@ -9,8 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import CommandError, SolveError
-from ..solver_config import TRAJECTORY
-from .common import add_solver_args, enable_x64, solver_config
+from .common import add_solver_args, enable_x64, solver_record
 
 STATE_NAMES = ("u", "v", "w", "p", "q", "r", "q0", "q1", "q2", "q3", "x_N", "y_E", "z_D")
 
@@ -25,7 +24,7 @@ def register(sub) -> None:
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
     p.add_argument("--dt", type=float, default=0.01, help="output interval, s (default 0.01)")
     p.add_argument("--out", required=True, help="output file: .h5 or .csv")
-    add_solver_args(p, TRAJECTORY)
+    add_solver_args(p, "TRAJECTORY")
     p.set_defaults(run=run)
 
 
@@ -34,12 +33,17 @@ _RESULTS = ("successful", "max_steps_reached", "singular", "breakdown", "dt_min_
             "event_occurred")
 
 
-def _trajectory(system, ts, theta0_deg, phi0_deg, config):
+def _trajectory(system, ts, theta0_deg, phi0_deg, solver_items):
     """The release, the solve and the angles as one program (one trace and one compile, or
-    one stored program: :mod:`paradyn_jax.exported`), as a dict of arrays."""
+    one stored program: :mod:`paradyn_jax.exported`), as a dict of arrays. The solver is
+    the items of its plain record (:func:`.common.solver_record`), so that finding the
+    stored program needs no diffrax object."""
     import diffrax
 
     import paradyn_jax as pj
+    from ..solver_config import SolverConfig
+
+    config = SolverConfig.from_record(dict(solver_items))
 
     y0 = pj.initial_state(system, theta0_deg, phi0_deg=phi0_deg)
     sol = pj.simulate(system, y0, ts, config=config, throw=False)
@@ -65,7 +69,7 @@ def run(args) -> int:
             raise CommandError(f"--{name}: must be finite")
     if not args.t1 > 0 or not args.dt > 0:
         raise CommandError("--t1 and --dt must be > 0")
-    solve = solver_config(args)
+    solve = solver_record(args)  # plain values: SolverConfig.to_record()'s form
     system = pj.load_system(args.config)
     n = int(round(args.t1 / args.dt)) + 1
     ts = np.linspace(0.0, args.t1, n)
@@ -77,7 +81,7 @@ def run(args) -> int:
     with cacheable_errors():  # solved with throw=False and checked below
         res = call_stored("simulate", _trajectory,
                           (system, ts.astype(dtype), np.asarray(args.theta0, dtype),
-                           np.asarray(args.phi0, dtype)), (solve,))
+                           np.asarray(args.phi0, dtype)), (tuple(solve.items()),))
     code = int(res["result"])
     if code != 0:
         status = _RESULTS[code] if code < len(_RESULTS) else "failed"
@@ -94,9 +98,9 @@ def run(args) -> int:
                 f.attrs["theta0_deg"] = args.theta0
                 f.attrs["phi0_deg"] = args.phi0
                 f.attrs["state_names"] = json.dumps(STATE_NAMES)
-                f.attrs["solver_config"] = json.dumps(solve.to_record())
-                f.attrs["solver"] = solve.solver_name
-                f.attrs["rtol"], f.attrs["atol"] = solve.rtol, solve.atol
+                f.attrs["solver_config"] = json.dumps(solve)
+                f.attrs["solver"] = solve["solver"]
+                f.attrs["rtol"], f.attrs["atol"] = solve["rtol"], solve["atol"]
                 f.create_dataset("time", data=ts).attrs["units"] = "s"
                 f.create_dataset("state", data=ys).attrs["units"] = "docs/model.md section 1 layout (SI)"
                 for i, name in enumerate(("psi", "theta", "phi")):

@@ -17,8 +17,7 @@ import os
 from ..cache import cacheable_errors
 from ..errors import CommandError, ParadynError
 from ..io import json_safe, write_json
-from ..solver_config import TRAJECTORY
-from .common import add_solver_args, enable_x64, solver_config
+from .common import add_solver_args, enable_x64, solver_config, solver_record
 
 
 # ------------------------------------------------------------------------ helpers ----
@@ -60,7 +59,7 @@ def _add_release_args(p) -> None:
     p.add_argument("--theta0", type=float, default=30.0,
                    help="release pitch, deg (default 30; docs/model.md section 9)")
     p.add_argument("--t1", type=float, default=60.0, help="end time, s (default 60)")
-    add_solver_args(p, TRAJECTORY)
+    add_solver_args(p, "TRAJECTORY")
 
 
 # ------------------------------------------------------------------------ register ----
@@ -299,10 +298,14 @@ def _assess_line(r: dict) -> str:
 ASSESS_DT = 0.01
 
 
-def _assess_program(system, theta0_deg, t1, dt, config):
-    """:func:`paradyn_jax.assess` as arrays (the program ``paradyn assess`` runs)."""
+def _assess_program(system, theta0_deg, t1, dt, solver_items):
+    """:func:`paradyn_jax.assess` as arrays (the program ``paradyn assess`` runs), with the
+    solver given as the items of its plain record (:func:`.common.solver_record`: a stored
+    program's key needs no diffrax object)."""
     from ..assessment import assess_arrays
+    from ..solver_config import SolverConfig
 
+    config = SolverConfig.from_record(dict(solver_items))
     return assess_arrays(system, theta0_deg, t1, dt=dt, config=config)
 
 
@@ -322,7 +325,8 @@ def run_assess(args) -> int:
     with cacheable_errors():  # the result is checked: a failed solve is "divergent"
         # pj.assess as a stored program (paradyn_jax.exported): no trace on a second run.
         result = to_python(call_stored("assess", _assess_program, (system, theta0),
-                                       (float(args.t1), ASSESS_DT, solver_config(args))))
+                                       (float(args.t1), ASSESS_DT,
+                                        tuple(solver_record(args).items()))))
     print(f"{args.config}: {_assess_line(result)}")
     if args.json:
         write_json(args.json, result)
@@ -351,7 +355,7 @@ def table1_system(case: dict, table: dict | None = None):
 
 
 def run_table1_cases(theta0_deg: float = 30.0, t1: float = 60.0,
-                     config=TRAJECTORY) -> list[dict]:
+                     config=None) -> list[dict]:
     """Every Table 1 case through :func:`paradyn_jax.assess` with the solver ``config``: a
     list of the assess dictionaries with ``case``, ``canopy``, ``model``, ``formulation``,
     ``mu11``, ``mu33``, ``l_p`` and the printed values under ``paper`` added."""
@@ -389,7 +393,7 @@ def _table1_text(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _trajectories(rows, theta0_deg, t1, config=TRAJECTORY):
+def _trajectories(rows, theta0_deg, t1, config=None):
     """theta(t) of every case, deg, sampled like the assessment (0.01 s)."""
     import numpy as np
 
@@ -409,7 +413,7 @@ def _trajectories(rows, theta0_deg, t1, config=TRAJECTORY):
     return out
 
 
-def _plot_table1(rows, directory, theta0_deg, t1, config=TRAJECTORY) -> list[str]:
+def _plot_table1(rows, directory, theta0_deg, t1, config=None) -> list[str]:
     """The ``--plots`` figures: the demo report's (:func:`paradyn_jax.report.plot_table1_figures`)."""
     from ..report import plot_table1_figures
 

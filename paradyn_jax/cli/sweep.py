@@ -9,7 +9,6 @@ import numpy as np
 
 from ..cache import cacheable_errors
 from ..errors import CommandError
-from ..solver_config import SWEEP
 from .common import add_solver_args, enable_x64, finite_float, solver_config
 
 
@@ -32,7 +31,7 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--theta0", type=float, default=30.0, help="release pitch, deg (default 30)")
     p.add_argument("--t1", type=float, default=60.0, help="record length, s (default 60)")
-    add_solver_args(p, SWEEP)
+    add_solver_args(p, "SWEEP")
     p.add_argument("--lanes", type=int, default=None, help="lanes per device (default auto)")
     p.add_argument("--chunk", type=int, default=None,
                    help="cases per engine call and file write (default auto; with "

@@ -64,7 +64,7 @@ from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
 from ..runge_kutta import (control_step, end_clip_floor, explicit_tableau, first_step,
                            save_dense)
-from ..solver_config import TRAJECTORY, SolverConfig
+from ..solver_config import DEFAULT_SETTINGS, TRAJECTORY, SolverConfig
 from ..system import System, value
 from .points import check_name, value_index, with_value
 
@@ -77,7 +77,7 @@ LATERAL_REDUCED = (1, 3, 5, 7)
 #: Samples of the orbit saved over one period (the amplitude is read from them).
 ORBIT_SAMPLES = 401
 #: Default integration of the shooting: Tsit5 at rtol 1e-10, atol 1e-12.
-SHOOTING = SolverConfig(rtol=1e-10, atol=1e-12, max_steps=100_000)
+SHOOTING = SolverConfig(**DEFAULT_SETTINGS["SHOOTING"])
 
 
 def reduced_field(t, x: Array, system) -> Array:
