@@ -8,7 +8,10 @@ in a fresh process (``scipy.integrate.solve_ivp`` RK45 with the NumPy right-hand
 The commands run with the persistent compilation cache (``paradyn_jax.cache``) in a folder of
 their own: the first run fills it (reported apart), the timed runs are second runs. All
 three run round-robin, ``--repeats`` times; the report gives the median wall time of each and
-the ratios to the SciPy script (target: <= 2x for simulate and assess).
+the ratios to the SciPy script (target: <= 2x for simulate and assess), and beside them the
+median CPU time (user + system) of each process, steadier than wall time on a shared machine.
+The processes run with Python's default of reading and writing compiled bytecode
+(``PYTHONDONTWRITEBYTECODE`` is taken out of their environment where a machine sets it).
 
 The first ``pj.sweep`` call from Python (512 cases, the README's call), in fresh processes
 that opt in to the cache with ``pj.enable_compilation_cache()``: its compile is the first
@@ -55,11 +58,12 @@ pj.enable_compilation_cache(sys.argv[1])
 system = pj.load_system(sys.argv[2])
 rng = np.random.default_rng(0)
 cases = {"mu11": rng.uniform(0, 0.5, 512), "mu33": rng.uniform(0, 1, 512)}
+sweep = pj.sweep  # its modules imported here (paradyn_jax imports them on first use)
 t = time.perf_counter()
-pj.sweep(system, cases, theta0_deg=30.0, t1=60.0)
+sweep(system, cases, theta0_deg=30.0, t1=60.0)
 first = time.perf_counter() - t
 t = time.perf_counter()
-pj.sweep(system, cases, theta0_deg=30.0, t1=60.0)
+sweep(system, cases, theta0_deg=30.0, t1=60.0)
 warm = time.perf_counter() - t
 print(json.dumps({"first_s": first, "warm_s": warm, "compile_s": first - warm}))
 """
@@ -71,11 +75,19 @@ def _sweep_first_call(script, folder, config, env) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _timed(cmd, env) -> float:
+def _timed(cmd, env, cpu: list | None = None) -> float:
+    """Wall seconds of ``cmd``; its CPU seconds (user + system) appended to ``cpu``."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL,
                    stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if cpu is not None:
+        cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return wall
 
 
 def run(args) -> dict:
@@ -100,6 +112,8 @@ def run(args) -> dict:
         f.write(SCIPY_SCRIPT)
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": os.path.join(work, "xla"),
            "PARADYN_COMPILATION_CACHE": "1"}
+    # Python's default: a second run reads compiled bytecode (some machines turn it off).
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     tol = ["--rtol", str(RTOL), "--atol", str(ATOL)]
     commands = {
         "scipy script (solve_ivp RK45, NumPy rhs)": [sys.executable, script,
@@ -113,9 +127,10 @@ def run(args) -> dict:
     }
     first = {name: _timed(cmd, env) for name, cmd in commands.items()}
     times = {name: [] for name in commands}
+    cpu = {name: [] for name in commands}
     for _ in range(repeats):
         for name, cmd in commands.items():
-            times[name].append(_timed(cmd, env))
+            times[name].append(_timed(cmd, env, cpu[name]))
     # The answers agree: the SciPy trajectory against the command's (pitch angle, end state).
     import h5py
 
@@ -132,15 +147,24 @@ def run(args) -> dict:
              "warm_cache": _sweep_first_call(sweep_script, sweep_folder, config, env)}
     return {"repeats": repeats, "first_s": first, "first_sweep": sweep,
             "median_s": {k: statistics.median(v) for k, v in times.items()},
-            "runs_s": times, "end_state_max_abs_diff": err, "import_paradyn_jax_s": import_s}
+            "median_cpu_s": {k: statistics.median(v) for k, v in cpu.items()},
+            "runs_s": times, "runs_cpu_s": cpu, "load_average": os.getloadavg(), "end_state_max_abs_diff": err, "import_paradyn_jax_s": import_s}
 
 
 def report(r: dict) -> str:
     base = r["median_s"]["scipy script (solve_ivp RK45, NumPy rhs)"]
-    lines = [f"one-off runs, fresh processes, median of {r['repeats']} (round-robin)",
-             f"{'command':42s} {'first run':>10s} {'median':>9s} {'/ scipy':>8s}"]
+    cpu = r.get("median_cpu_s") or {}
+    cbase = cpu.get("scipy script (solve_ivp RK45, NumPy rhs)")
+    load = r.get("load_average")
+    lines = [f"one-off runs, fresh processes, median of {r['repeats']} (round-robin)"
+             + (f", load average {load[0]:.1f}" if load else ""),
+             f"{'command':42s} {'first run':>10s} {'median':>9s} {'/ scipy':>8s} "
+             f"{'CPU s':>7s} {'/ scipy':>8s}"]
     for name, med in r["median_s"].items():
-        lines.append(f"{name:42s} {r['first_s'][name]:9.2f}s {med:8.2f}s {med / base:8.2f}")
+        c = cpu.get(name)
+        tail = f" {c:6.2f}s {c / cbase:8.2f}" if c is not None and cbase else ""
+        lines.append(f"{name:42s} {r['first_s'][name]:9.2f}s {med:8.2f}s {med / base:8.2f}"
+                     + tail)
     lines.append(f"import paradyn_jax alone: {r['import_paradyn_jax_s']:.2f} s; end state, "
                  f"paradyn simulate vs the SciPy script: max |diff| "
                  f"{r['end_state_max_abs_diff']:.1e} (both rtol {RTOL:g})")
