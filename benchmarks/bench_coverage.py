@@ -148,7 +148,63 @@ def _truth_start(drops, free, options) -> dict:
             "std": dict(zip(free, (float(s) for s in st["std"])))}
 
 
-def _row(res, sec, free, drops, options, diagnose: bool) -> dict:
+def _whiteness_summary(res) -> dict:
+    """The normalised innovations of a filter-error fit over its drops and channels: the
+    median and largest absolute lag-1 autocorrelation, the median Ljung-Box(10) statistic
+    (10 when white) and the range of their standard deviations (1 when the filter's
+    covariances are right)."""
+    import numpy as np
+
+    ch = [v for w in res.whiteness for k, v in w.items() if k != "lags"]
+    lag1 = np.array([abs(v["lag1"]) for v in ch])
+    return {"lag1_median": float(np.median(lag1)), "lag1_max": float(np.max(lag1)),
+            "ljung_box_median": float(np.median([v["ljung_box"] for v in ch])),
+            "std_min": float(min(v["std"] for v in ch)),
+            "std_max": float(max(v["std"] for v in ch))}
+
+
+def _std_windows(res, free, drops, options, windows) -> dict:
+    """The reported sigma (the larger of the Fisher and the sandwich one, as
+    ``covariance="larger"``) with the sandwich's Bartlett window at each of ``windows``
+    (seconds, or ``"auto"``: :func:`fit.kalman.andrews_lags`), from one more information
+    pass at the estimate: window -> name -> sigma."""
+    import numpy as np
+    import jax.numpy as jnp
+
+    from fit.filter_error import (FilterErrorOptions, FilterErrorProblem, _covariance,
+                                  drop_information)
+    from fit.kalman import andrews_lags, score_covariance
+    fe = options.filter_error or FilterErrorOptions()
+    pr = FilterErrorProblem(drops, free, wind=options.wind, options=fe)
+    x = np.asarray(res.x)
+    g = np.zeros(pr.n_x)
+    F = np.zeros((pr.n_x, pr.n_x))
+    scores = []
+    for k, d in enumerate(pr.drops):
+        _, gk, Fk, sk = drop_information(d.layout, jnp.asarray(pr.local(x, k)), d.data,
+                                         d.prepared.system)
+        c = d.columns
+        g[c] += np.asarray(gk)
+        F[np.ix_(c, c)] += np.asarray(Fk)
+        scores.append((c, np.asarray(sk), float(np.median(np.diff(d.time)))))
+    D = pr.physical_jacobian(x)
+    P = pr.n_phys
+    out = {}
+    for w in windows:
+        G = np.zeros_like(F)
+        for c, sk, step in scores:
+            lags = andrews_lags(sk[:, :P]) if w == "auto" else int(round(float(w) / step))
+            G[np.ix_(c, c)] += score_covariance(sk, max(0, min(lags, sk.shape[0] // 10)))
+        C_f, _, C_r = _covariance(pr, x, g, F, G)
+        var = np.maximum(np.diag(C_f), np.diag(C_r))[:P]
+        C = C_f[:P, :P] * np.outer(np.sqrt(var / np.diag(C_f)[:P]),
+                                    np.sqrt(var / np.diag(C_f)[:P]))
+        std = np.sqrt(np.abs(np.diag(D @ C @ D.T)))
+        out[str(w)] = dict(zip(free, std.tolist()))
+    return out
+
+
+def _row(res, sec, free, drops, options, diagnose: bool, windows=()) -> dict:
     cost = float(res.nll) if options.process_noise else float(res.cost)
     row = {"values": dict(res.values), "std": dict(res.std), "seconds": sec,
            "ok": all(res.std[k] == res.std[k] for k in free), "chi2_per_n": res.chi2_per_n,
@@ -163,6 +219,9 @@ def _row(res, sec, free, drops, options, diagnose: bool) -> dict:
         row["covariance_method"] = res.covariance_method
         row["iterations"] = res.stages[0]["iterations"]
         row["evaluations"] = res.evaluations
+        row["whiteness"] = _whiteness_summary(res)
+        if windows:
+            row["std_windows"] = _std_windows(res, free, drops, options, windows)
     if diagnose:
         t = _truth_start(drops, free, options)
         row["from_truth"] = t
@@ -214,6 +273,17 @@ def _coverage(rows, free) -> dict:
             out[f"within_2sigma_{key[4:]}"] = float(np.mean(
                 [r["ok"] and all(abs(r["values"][n] - TRUTH[n]) <= 2 * r[key][n] for n in free)
                  for r in rows]))
+    windows = sorted({w for r in rows for w in r.get("std_windows", {})})
+    for w in windows:
+        if all(w in r.get("std_windows", {}) for r in rows):
+            for k in (2, 3):
+                out.setdefault("within_sigma_window", {}).setdefault(w, {})[k] = float(
+                    np.mean([r["ok"] and all(abs(r["values"][n] - TRUTH[n])
+                                             <= k * r["std_windows"][w][n] for n in free)
+                             for r in rows]))
+    if rows and all("whiteness" in r for r in rows):
+        out["whiteness"] = {key: float(np.median([r["whiteness"][key] for r in rows]))
+                            for key in rows[0]["whiteness"]}
     out["fits"] = len(rows)
     out["failed"] = sum(not r["ok"] for r in rows)
     out["median_seconds"] = float(np.median([r["seconds"] for r in rows])) if rows else None
@@ -234,6 +304,8 @@ def _options(args):
         fe["noise_model"] = args.noise_model
     if args.score_lag is not None:
         fe["score_lag"] = args.score_lag if args.score_lag >= 0 else "auto"
+    if args.filter_step is not None:
+        fe["filter_step"] = args.filter_step if args.filter_step > 0 else None
     return {"output-error": base,
             "filter-error": base.replace(process_noise=True,
                                          filter_error=FilterErrorOptions(**fe) if fe
@@ -264,7 +336,8 @@ def _fit_spec(spec: dict, args) -> dict:
     drops = [_drop(s, t1=spec["t1"], rate=spec["rate"], turbulence=spec["turbulence"],
                    aero_error=spec["aero"]) for s in spec["seeds"]]
     res, sec = _fit(drops, free, opts)
-    return _row(res, sec, free, drops, opts, args.diagnose)
+    windows = [w.strip() for w in (args.windows or "").split(",") if w.strip()]
+    return _row(res, sec, free, drops, opts, args.diagnose, windows)
 
 
 def _failed_row(spec: dict, why: str) -> dict:
@@ -286,6 +359,10 @@ def _isolated(spec: dict, args, cache: str) -> dict:
         cmd += ["--noise-model", args.noise_model]
     if args.score_lag is not None:
         cmd += ["--score-lag", str(args.score_lag)]
+    if args.windows:
+        cmd += ["--windows", args.windows]
+    if args.filter_step is not None:
+        cmd += ["--filter-step", str(args.filter_step)]
     # Eigen's intra-op threads off: the filter's matrices (at most 24 x 24) gain nothing from
     # them, and a wedged intra-op pool is a known cause of such all-asleep stops.
     flags = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
@@ -396,6 +473,15 @@ def report(r: dict) -> str:
                      f"{c['within_3sigma']['all']:8.2f} {c['failed']:7d} "
                      f"{c['median_seconds']:9.1f}  local minimum {diag['local minimum']}, "
                      f"sigma too small {diag['sigma too small']}")
+        for w, cov in c.get("within_sigma_window", {}).items():
+            lines.append(f"{'  sandwich window ' + w + (' s' if w != 'auto' else ''):32s} "
+                         f"{cov[2]:8.2f} {cov[3]:8.2f}")
+        if "whiteness" in c:
+            wh = c["whiteness"]
+            lines.append(f"  innovations (median over drops): |lag-1| median "
+                         f"{wh['lag1_median']:.3f}, max {wh['lag1_max']:.3f}; Ljung-Box(10) "
+                         f"median {wh['ljung_box_median']:.1f}; std {wh['std_min']:.2f}-"
+                         f"{wh['std_max']:.2f}")
         for key in ("fisher", "robust"):
             if f"within_3sigma_{key}" in c:
                 lines.append(f"{'  with the ' + key + ' sigma':32s} "
@@ -439,6 +525,14 @@ def _arguments(p):
     p.add_argument("--score-lag", type=float, default=None,
                    help="the sandwich covariance's Bartlett window, s; -1: chosen from the "
                         "scores (FilterErrorOptions score_lag 'auto'); default the fit's")
+    p.add_argument("--filter-step", type=float, default=None,
+                   help="the filter-error method's step where only the inertial unit records, "
+                        "s (FilterErrorOptions filter_step; 0: every sample; default the "
+                        "fit's)")
+    p.add_argument("--windows", default=None,
+                   help="also the filter-error sigma with the sandwich's Bartlett window at "
+                        "each of these (seconds or 'auto', comma-separated), from one more "
+                        "information pass per fit")
     p.add_argument("--fit-timeout", type=float, default=1200.0,
                    help="seconds per drop before a fit's subprocess is killed and run once "
                         "more (default 1200)")

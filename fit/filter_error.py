@@ -20,8 +20,10 @@ over
   (:class:`FilterErrorOptions` ``noise_model="markov"``) the force is coloured, a first-order
   Gauss-Markov process carried as six more states, and its correlation time is estimated
   too: gusts are correlated over seconds, the pendulum's own time scale, and a white-noise
-  model of them biases the added mass (on the test drop by 3-5 sigma). ``"force"`` takes the
-  force white, ``"state"`` puts independent densities on error-state components;
+  model of them biases the added mass (on the test drop by 3-5 sigma). ``"markov2"`` makes
+  the force the critically damped second-order Gauss-Markov process (twelve more states),
+  smooth as gusts are; ``"force"`` takes the force white, ``"state"`` puts independent
+  densities on error-state components;
 - per drop, optionally the steady wind (``FitOptions(wind=True)``), the biases of ``gyro``
   and ``accel`` when they are fitted, and the log-scales of the signals' sigmas
   (``FilterErrorOptions(estimate_sigma=True)``).
@@ -268,6 +270,11 @@ class FilterErrorOptions:
             drop) carried as six more states (:func:`fit.kalman.forced_vector_field`), its
             driving noise of the densities of the groups (turbulence correlated over the
             pendulum's time scale, as :func:`fit.synth.synthesize` makes it).
+            ``"markov2"``: the critically damped second-order Gauss-Markov force, two such
+            lags in cascade through an auxiliary force (twelve more states), correlation
+            ``(1 + |s| / T) exp(-|s| / T)``: smooth at ``s = 0`` as gusts are (the first
+            order's ``exp(-|s| / T)`` has a cusp there), with the curvature ``-1 / T^2`` of
+            a Gaussian correlation ``exp(-s^2 / (2 T^2))``.
         noise_groups: ``((name, indices), ...)`` sharing one density each: indices of
             ``F_x F_y F_z M_x M_y M_z`` (0-5) for ``"force"``, of the error state
             (:data:`fit.kalman.ERROR_STATE_NAMES`, 0-11) for ``"state"`` (default
@@ -1001,7 +1008,8 @@ class FilterErrorResult(FitResult):
             "n"}`` of the normalised innovations (:func:`fit.kalman.whiteness`), and
             ``"lags"``.
         filtered: per drop, the (N, 13) filtered states ((N, 19) with the Markov force: the
-            force, N and N m, body axes, in the last six columns), N the filter's grid
+            force, N and N m, body axes, in columns 13-18; (N, 25) with ``"markov2"``, the
+            auxiliary force in the last six), N the filter's grid
             (``DropFit.time``; the inertial unit averaged onto it, :func:`average_imu`).
         covariance_method: ``"larger"``, ``"robust"`` or ``"fisher"``: what the ``std``,
             ``covariance`` and the nuisance's ``std`` are (``FilterErrorOptions.covariance``).
