@@ -167,17 +167,19 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
 
 
 def _compile_uncached(lowered):
-    """``lowered.compile()`` past the persistent compilation cache: an executable that the
-    cache gave back serialises without some of its compiled functions (it then fails when
-    run), so the stored one is always compiled here."""
+    """``lowered.compile()`` for a stored executable, kept out of the persistent compilation
+    cache: an executable that the cache gives back serialises without some of its compiled
+    functions (it then fails when run), so the program to be stored must never be found
+    there. (Only its write can be refused per compile: JAX decides once per process whether
+    the cache is read.)"""
     import jax
 
-    was = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
+    was = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float("inf"))
     try:
         return lowered.compile()
     finally:
-        jax.config.update("jax_enable_compilation_cache", was)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", was)
 
 
 def _read(path: str) -> dict | None:
