@@ -245,6 +245,13 @@ def _print_row(label: str, row: dict, free) -> None:
         text += "; Fisher sigma " + ", ".join(
             f"{k} {row['std_fisher'][k]:.2g} ({(row['values'][k] - TRUTH[k]) / row['std_fisher'][k]:+.1f})"
             for k in free) + f"; {row['iterations']} iterations"
+    if "whiteness" in row:
+        w = row["whiteness"]
+        text += (f"; innovations |lag-1| median {w['lag1_median']:.3f} max {w['lag1_max']:.3f},"
+                 f" std {w['std_min']:.2f}-{w['std_max']:.2f}")
+    for win, std in row.get("std_windows", {}).items():
+        text += f"; window {win}: " + ", ".join(
+            f"{(row['values'][k] - TRUTH[k]) / std[k]:+.1f}" for k in free)
     if "from_truth" in row:
         t = row["from_truth"]
         text += (f"; from the truth: cost {t['cost']:.1f} (at the truth {t['cost_at_truth']:.1f})"
@@ -441,6 +448,10 @@ def run(args) -> dict:
                            "aero": aero, "method": name})
                 row["seed"] = s
                 rows.append(row)
+                if args.rows_log:
+                    with open(args.rows_log, "a") as f:
+                        f.write(json.dumps(_plain({"condition": cond, "method": name, **row}))
+                                + "\n")
                 _print_row(f"{cond} {name} seed {s}", row, free)
             result["conditions"][f"{cond} / {name}"] = _coverage(rows, free)
     if args.target:
@@ -536,6 +547,8 @@ def _arguments(p):
     p.add_argument("--fit-timeout", type=float, default=1200.0,
                    help="seconds per drop before a fit's subprocess is killed and run once "
                         "more (default 1200)")
+    p.add_argument("--rows-log", default=None,
+                   help="append each coverage fit's row to this file as it ends (JSON lines)")
     p.add_argument("--in-process", action="store_true",
                    help="fit in this process, not one subprocess per fit")
 
