@@ -1,6 +1,8 @@
 """Tests compute in float64 (the library never enables it on import)."""
 
 import atexit
+import ctypes
+import gc
 import json
 import os
 import pathlib
@@ -23,6 +25,60 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 DATA = pathlib.Path(__file__).parent / "data"
+
+#: The modules that take longest (mostly compilation), slowest first. pytest-xdist's
+#: ``--dist loadfile`` hands whole modules to the workers in collection order, so these start
+#: first and the short ones fill in at the end: neither worker idles while the other still
+#: runs a long module. Every other module keeps its place after them.
+SLOWEST_MODULES = ("test_examples.py", "test_adjoint.py", "test_sweep.py", "test_stability.py",
+                   "test_identify_imu.py", "test_forward_mode.py", "test_demo.py",
+                   "test_gradients.py", "test_example_logged_drop.py", "test_table1.py",
+                   "test_identify.py", "test_droptest.py", "test_synth.py")
+
+#: A worker whose resident memory is above this after a module drops JAX's compiled programs
+#: (the next module that needs one compiles it again, or loads it from the persistent cache).
+CLEAR_CACHES_ABOVE_BYTES = 1.2e9
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Run the slowest modules first (:data:`SLOWEST_MODULES`); the order of the tests within
+    a module and of the other modules is kept (the sort is stable)."""
+    rank = {name: i for i, name in enumerate(SLOWEST_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+def _resident_bytes() -> float | None:
+    """This process's resident memory in bytes, or None where it cannot be read."""
+    try:
+        import psutil
+    except ImportError:  # pragma: no cover - psutil comes with the test extra's distributed
+        return None
+    return float(psutil.Process().memory_info().rss)
+
+
+def _return_freed_memory() -> None:
+    """Hand the heap's free pages back to the system (glibc keeps them otherwise, so a
+    process that once held many compiled programs stays that large)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to do
+        pass
+
+
+@pytest.fixture(scope="module", autouse=True)
+def bounded_memory():
+    """After each module (its own module fixtures are torn down first), collect its garbage
+    and return the freed memory; if the worker is still above
+    :data:`CLEAR_CACHES_ABOVE_BYTES`, drop JAX's compiled programs too. This bounds a
+    worker's memory over the whole run."""
+    yield
+    gc.collect()
+    _return_freed_memory()
+    rss = _resident_bytes()
+    if rss is None or rss > CLEAR_CACHES_ABOVE_BYTES:
+        jax.clear_caches()
+        gc.collect()
+        _return_freed_memory()
 
 
 @pytest.fixture(scope="session")
