@@ -32,7 +32,8 @@ class VersionAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         from .. import __version__
 
-        parser.exit(message=f"{parser.prog} {__version__}\n")
+        print(f"{parser.prog} {__version__}")  # on stdout, as argparse's "version" action
+        parser.exit()
 
 
 def run_command(label: str, fn: Callable[[], int | None]) -> int:
