@@ -30,10 +30,12 @@ DATA = pathlib.Path(__file__).parent / "data"
 #: ``--dist loadfile`` hands whole modules to the workers in collection order, so these start
 #: first and the short ones fill in at the end: neither worker idles while the other still
 #: runs a long module. Every other module keeps its place after them.
-SLOWEST_MODULES = ("test_examples.py", "test_adjoint.py", "test_sweep.py", "test_stability.py",
-                   "test_identify_imu.py", "test_forward_mode.py", "test_demo.py",
-                   "test_gradients.py", "test_example_logged_drop.py", "test_table1.py",
-                   "test_identify.py", "test_droptest.py", "test_synth.py")
+SLOWEST_MODULES = ("test_filter_error.py", "test_adjoint.py", "test_examples.py",
+                   "test_kalman.py", "test_sweep.py", "test_forward_mode.py",
+                   "test_identify_imu.py", "test_stability.py", "test_identify.py",
+                   "test_identifiability.py", "test_distributed.py", "test_gradients.py",
+                   "test_demo.py", "test_table1.py", "test_imu_signals.py",
+                   "test_logger_import.py", "test_example_logged_drop.py", "test_design.py")
 
 #: A worker whose resident memory is above this after a module drops JAX's compiled programs
 #: (the next module that needs one compiles it again, or loads it from the persistent cache).
