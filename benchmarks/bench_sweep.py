@@ -464,6 +464,27 @@ def run_memory(args) -> dict:
             "status": counts(res["status"]), "class_counts": counts(res["class"], CLASSES)}
 
 
+def lane_utilisation(steps, lanes: int, burst: int, narrow: int | None) -> float:
+    """The share of the lane steps a pool computes that belong to a running case, from each
+    case's attempted steps in queue order and the engine's schedule: idle lanes take the
+    next cases at the start of each burst, a case holds its lane for whole bursts, and (with
+    ``narrow``) a burst that starts with at most ``narrow`` running lanes computes only
+    ``narrow`` lanes."""
+    queue = list(np.asarray(steps))
+    left = np.zeros(lanes, np.int64)
+    busy = np.zeros(lanes, bool)
+    computed, nxt = 0, 0
+    while nxt < len(queue) or busy.any():
+        for lane in np.flatnonzero(~busy):
+            if nxt < len(queue):
+                left[lane], busy[lane], nxt = queue[nxt], True, nxt + 1
+        running = int(busy.sum())
+        computed += burst * (narrow if narrow is not None and running <= narrow else lanes)
+        left[busy] -= burst
+        busy &= left > 0
+    return float(np.sum(steps)) / computed
+
+
 def run_profile(args) -> dict:
     """Where a lane step's time goes (``--profile``): the engine's pieces on one device at
     ``--lanes`` lanes, each inside one compiled loop (no dispatch, no compilation timed),
@@ -471,7 +492,8 @@ def run_profile(args) -> dict:
     (``paradyn_jax.eom.vector_field_rows`` on rows of lanes), the Tsit5 step (6 right-hand sides and the stages), the step
     and the PID controller, the engine's whole step without and with the tracker's burst
     flush; and the whole sweep (``run_lanes`` on ``--cases`` cases) per attempted lane
-    step, with ``--profile-before FILE`` also that of an engine module read from FILE (an
+    step and its lane utilisation (:func:`lane_utilisation`, with and without the narrow tail
+    bursts), with ``--profile-before FILE`` also that of an engine module read from FILE (an
     earlier ``paradyn_jax/batch/engine.py``, e.g. ``git show REV:paradyn_jax/batch/engine.py
     > FILE``), round-robin with the current one."""
     import importlib.util
@@ -546,11 +568,14 @@ def run_profile(args) -> dict:
         counted = {}
 
         def go():
-            steps = []
-            mod.run_lanes(system, {"mu11": c["mu11"], "mu33": c["mu33"]}, n,
-                          lambda i, ch: steps.append(int(np.sum(ch["steps"]))), t1=T1,
+            per_case = np.zeros(n, np.int64)
+
+            def deliver(i, ch):
+                per_case[i] = ch["steps"]
+            mod.run_lanes(system, {"mu11": c["mu11"], "mu33": c["mu33"]}, n, deliver, t1=T1,
                           config=SWEEP, theta0_deg=THETA0, lanes=L, devices=[jax.devices()[0]])
-            counted["steps"] = sum(steps)
+            counted["steps"] = int(per_case.sum())
+            counted["per_case"] = per_case
         return go, counted
 
     sweeps = {"current engine": sweep_runner(E, args.cases)}
@@ -572,6 +597,11 @@ def run_profile(args) -> dict:
             t0 = time.process_time()
             go()
             sweep_best[k] = min(sweep_best[k], time.process_time() - t0)
+    per_case = sweeps["current engine"][1]["per_case"]
+    width = E.narrow_width(L)
+    utilisation = {"full-width bursts only": lane_utilisation(per_case, L, E.BURST, None),
+                   f"tail bursts {width} lanes wide": lane_utilisation(per_case, L, E.BURST,
+                                                                     width)}
     import re
     text = compiled["engine step, no tracker flush"].as_text()
     comps = re.split(r"\n(?=\S)", text)
@@ -584,7 +614,8 @@ def run_profile(args) -> dict:
             "sweep_ns_per_attempted_lane_step": {
                 k: sweep_best[k] / c["steps"] * 1e9 for k, (_, c) in sweeps.items()},
             "sweep_steps_per_case": {k: c["steps"] / args.cases for k, (_, c) in
-                                     sweeps.items()}}
+                                     sweeps.items()},
+            "lane_utilisation": utilisation}
 
 
 def report(r: dict) -> str:
@@ -597,6 +628,8 @@ def report(r: dict) -> str:
                   f"{r['sweep_steps_per_case'][k]:.0f} attempted steps a case): {v:7.0f} ns "
                   "per attempted lane step" for k, v in
                   r["sweep_ns_per_attempted_lane_step"].items()]
+        lines += [f"  lane utilisation of that sweep (running / computed lane steps), {k}: "
+                  f"{v:.3f}" for k, v in r.get("lane_utilisation", {}).items()]
         return "\n".join(lines)
     if r["benchmark"] == "sweep_memory":
         return (f"{r['cases']} cases on {r['devices']} devices: {r['run_s']:.0f} s, "

@@ -118,6 +118,18 @@ def test_results_do_not_depend_on_lane_or_chunk(system, cases, fast):
         np.testing.assert_array_equal(other[key], fast[key][order])
 
 
+def test_tail_bursts_on_a_narrower_pool_change_nothing(system, cases, fast):
+    # 32 lanes per device: once at most 8 still run, the pool steps only those (moved to the
+    # front); each case's solve is the same as on 8 lanes, bit for bit.
+    from paradyn_jax.batch.engine import narrow_width
+
+    assert narrow_width(32) == 8 and narrow_width(8) is None
+    wide = sweep(system, cases, **{**SETTINGS, "executor": LanesExecutor(lanes=32)})
+    for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
+        np.testing.assert_array_equal(wide[key], fast[key])
+    assert list(wide["class"]) == list(fast["class"])
+
+
 def test_failing_cases_are_recorded_and_the_sweep_goes_on(system):
     # Every sweep of this module sets the same names, so one compiled engine serves them all
     # (the base system, t1 and max_steps are arguments of the program, not constants).
@@ -195,8 +207,10 @@ def test_vector_field_rows_on_lanes_matches_reference_cases(reference_vector_fie
         groups.setdefault((c["formulation"], str(c["canopy"]["aero"])), []).append(case)
     assert sum(len(g) for g in groups.values()) == 35
     for key, cases in groups.items():
-        cases = [cases[i % len(cases)] for i in range(16)]  # one lane shape for every call
-        ps = [prepare_system(pj.load_system(c["config"])) for c in cases]
+        prepared = [prepare_system(pj.load_system(c["config"])) for c in cases]
+        # One lane shape for every call (16 lanes, the group's cases repeated).
+        cases = [cases[i % len(cases)] for i in range(16)]
+        ps = [prepared[i % len(prepared)] for i in range(16)]
         aero = ps[0].aero
         lanes = jax.tree.map(lambda *x: jnp.stack(x),
                              *(dataclasses.replace(p, aero=None) for p in ps))

@@ -18,7 +18,10 @@ burst only the pieces that hold a turning point of theta go through the hysteres
 cycle arithmetic, each lane's in their order (the same observations as step by step). Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest
 finishes (the slowest case of a random (mu11, mu33) batch takes about 4x the mean number of
 steps); lanes keep the hardware busy instead. Lanes carry over from one chunk of cases to the
-next, so the pool drains once per sweep, not per chunk. The batch is sharded over the given
+next, so the pool drains once per sweep, not per chunk. In the drain, once at most a quarter
+of the lanes still run, each burst steps only those (moved to the front of the pool, a
+second copy of the burst a quarter as wide, :func:`narrow_width`): the slowest cases no
+longer cost a full-width step each. The batch is sharded over the given
 devices (``jax.shard_map``): each device runs its own pool on its share of every chunk.
 
 :func:`run_lanes` is the entry point of every executor that runs cases on this process's
@@ -57,6 +60,17 @@ MIN_LANES = 8
 CASES_PER_LANE = 8
 #: Attempted steps between refills of the idle lanes.
 BURST = 16
+#: The tail of a pool (queue empty, few lanes left) is stepped on a pool this many times
+#: narrower (:func:`narrow_width`): the slowest cases take ~4x the mean number of steps.
+NARROW = 4
+
+
+def narrow_width(lanes: int) -> int | None:
+    """The width of the pool's tail bursts: once at most this many of ``lanes`` lanes still
+    run (the queue is empty), a burst steps only that many (:data:`NARROW` times fewer), the
+    running lanes moved to the front; None where that would be under :data:`MIN_LANES`."""
+    width = lanes // NARROW
+    return width if width >= MIN_LANES else None
 
 
 def default_lanes(cases_per_device: float) -> int:
@@ -317,8 +331,9 @@ class _Engine:
             return lanes._replace(y=lanes.y.T, solver_state=sstate)
 
         def burst(lanes):
-            zeros = jnp.zeros((self.burst, L), self.dtype)
-            turns = _Turns(jnp.zeros((self.burst, L), bool), *([zeros] * 6))
+            width = lanes.case_id.shape[0]
+            zeros = jnp.zeros((self.burst, width), self.dtype)
+            turns = _Turns(jnp.zeros((self.burst, width), bool), *([zeros] * 6))
 
             def step(i, c):
                 return self._step_lanes(i, *c, t1, t1_floor, max_steps, aero)
@@ -326,6 +341,23 @@ class _Engine:
             lanes, turns = jax.lax.fori_loop(0, self.burst, step, (transposed(lanes), turns))
             lanes = transposed(lanes)
             return lanes._replace(tracker=self._flush_turns(lanes.tracker, turns))
+
+        W = narrow_width(L)
+
+        def narrow_burst(lanes):
+            # The queue's tail: at most W lanes still run. Move them to the front (lanes are
+            # independent, results go out by case id) and step only the first W lanes, at
+            # about a quarter of the full width's cost.
+            order = jnp.argsort(lanes.case_id < 0, stable=True)
+            lanes = jax.tree.map(lambda x: x[order], lanes)
+            head = burst(jax.tree.map(lambda x: x[:W], lanes))
+            return jax.tree.map(lambda x, h: x.at[:W].set(h), lanes, head)
+
+        def any_burst(lanes):
+            if W is None:
+                return burst(lanes)
+            n_running = jnp.sum(lanes.case_id >= 0)
+            return jax.lax.cond(n_running <= W, narrow_burst, burst, lanes)
 
         def body(carry):
             # Refill the idle lanes, a burst of plain steps (no conditional in the hot loop),
@@ -335,7 +367,7 @@ class _Engine:
             # refill and one of the collection.
             lanes, ptr, out, n_out = carry
             lanes, ptr = refill(lanes, ptr)
-            lanes = burst(lanes)
+            lanes = any_burst(lanes)
             lanes, out, n_out = collect(lanes, out, n_out)
             return lanes, ptr, out, n_out
 
@@ -385,8 +417,11 @@ class _Engine:
 
 #: XLA CPU options for the pool program: the classic loop emitters compile this program of
 #: many small elementwise kernels about a quarter faster than the fusion emitters, with the
-#: same run time. Options this XLA does not know are dropped (see _jit_with_options).
-_POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+#: same run time; 512-bit vectors (where the CPU has them; LLVM splits them elsewhere) step
+#: the rows of lanes about 10 % faster than the default 256. Where this XLA rejects an
+#: option the program is compiled with the defaults (see _jit_with_options).
+_POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
+                          "xla_cpu_prefer_vector_width": 512}
 
 
 class _jit_with_options:
