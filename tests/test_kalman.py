@@ -414,8 +414,12 @@ def test_forced_error_dynamics_is_the_jacobian_over_every_error(order):
     force = np.random.default_rng(order).normal(0.0, 30.0, 6 * order)
     x = jnp.concatenate([jnp.asarray(y), jnp.asarray(force)])
     args = (prepare_system(system), 1.7, system, None)
-    closed = forced_error_dynamics(0.2, x, args)
-    full = error_dynamics(forced_vector_field, FORCED_ERROR_STATE, 0.2, x, args)
+
+    @jax.jit
+    def both(x):      # compiled: op by op, the Jacobians take minutes
+        return (forced_error_dynamics(0.2, x, args),
+                error_dynamics(forced_vector_field, FORCED_ERROR_STATE, 0.2, x, args))
+    closed, full = both(x)
     assert closed.shape == (ERROR_SIZE + 6 * order,) * 2
     np.testing.assert_allclose(closed, full, rtol=1e-12, atol=1e-12)
 
@@ -436,7 +440,7 @@ def test_second_order_force_has_its_stationary_covariance_and_smooth_correlation
 
     def force_rate(force):
         return forced_vector_field(0.0, jnp.concatenate([y, force]), args)[13:]
-    A = np.asarray(jax.jacfwd(force_rate)(jnp.zeros(12)))[np.ix_([0, 6], [0, 6])]
+    A = np.asarray(jax.jit(jax.jacfwd(force_rate))(jnp.zeros(12)))[np.ix_([0, 6], [0, 6])]
     Q = np.diag([0.0, q])
     P = scipy.linalg.solve_continuous_lyapunov(A, -Q)
     np.testing.assert_allclose(P, [[q * T / 4, q * T / 4], [q * T / 4, q * T / 2]],
