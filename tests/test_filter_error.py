@@ -16,7 +16,8 @@ import pytest
 import paradyn_jax as pj
 from fit.droptest import write_droptest
 from fit.errors import FitError
-from fit.filter_error import FilterErrorOptions, FilterErrorProblem, FilterErrorResult
+from fit.filter_error import (MARKOV_ORDERS, FilterErrorOptions, FilterErrorProblem,
+                              FilterErrorResult)
 from fit.identify import identify
 from fit.options import FitOptions
 from fit.result import FitResult
@@ -38,7 +39,10 @@ def turbulent_drop():
 
 @pytest.fixture(scope="module")
 def fe_fit(turbulent_drop):
-    return identify([turbulent_drop], FREE, options=FitOptions(process_noise=True))
+    # The Fisher information at every step (fisher_every=1): on a record this short it is
+    # as cheap as the reverse-mode gradient, which then is never compiled here.
+    return identify([turbulent_drop], FREE, options=FitOptions(
+        process_noise=True, filter_error=FilterErrorOptions(fisher_every=1)))
 
 
 def test_recovers_the_truth_in_turbulence(fe_fit):
@@ -97,7 +101,8 @@ def test_result_reports_and_serialises(fe_fit):
     d = fe_fit.drops[0]
     assert d.residuals["theta"].shape == d.measured["theta"].shape
     assert np.isnan(d.residuals["theta"][np.isnan(d.measured["theta"])]).all()
-    assert fe_fit.filtered[0].shape == (d.time.size, 19)
+    force_states = 6 * MARKOV_ORDERS[FilterErrorOptions().noise_model]
+    assert fe_fit.filtered[0].shape == (d.time.size, 13 + force_states)
 
 
 def test_paradyn_fit_process_noise_flag(turbulent_drop, fe_fit, tmp_path, monkeypatch, capsys):
