@@ -591,7 +591,10 @@ def forced_error_dynamics(t, x: Array, args) -> Array:
     the parachute, and the force's blocks in closed form. The force enters the velocity and
     rate rates as ``(M_B + A)^-1 tau`` (a constant matrix: its errors cancel from the chart's
     own motion) and the shaping filter is linear, so this equals the Jacobian over all the
-    errors (tested) at a third to a half of its cost."""
+    errors (tested): the block structure the filter's covariance propagates. It is no
+    cheaper on the CPU (10 us a state either way for the first order, 21 against 18 us for
+    the second: the batched Jacobian's cost hardly depends on its width), so
+    :func:`parachute_filter` keeps the Jacobian."""
     prepared, time = args[0], args[1]
     order = force_order(x)
     n_force = 6 * order
@@ -622,8 +625,7 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
     (channels in :func:`channels` order, ``phi`` and ``psi`` wrapped). With
     ``force_time``, the state carries a Gauss-Markov random force of that correlation time,
     first order (19 states, 18 errors) or second order (25 states, 24 errors), as ``x0``'s
-    size says (:data:`FORCED_ERROR_STATE`, :func:`forced_vector_field`; the Taylor
-    transition from :func:`forced_error_dynamics`).
+    size says (:data:`FORCED_ERROR_STATE`, :func:`forced_vector_field`).
 
     Args:
         system: a :class:`paradyn_jax.System` (its numbers differentiable; prepared once
@@ -647,18 +649,15 @@ def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,
     from paradyn_jax.eom import prepare_system
     prepared = prepare_system(system)
     args = (prepared, force_time, system, sensor_position)
-    dynamics = None
     if force_time is None:
         f, error_state = parachute_vector_field, PARACHUTE_ERROR_STATE
     else:
         f, error_state = forced_vector_field, FORCED_ERROR_STATE
         force_order(jnp.asarray(x0))
-        dynamics = forced_error_dynamics
     return ekf(f, parachute_measurement(names), x0, P0, ts, measurements, mask, Q_c, R,
                args=args, substeps=substeps, error_state=error_state,
                wrapped=wrapped_channels(names), noise_discretization=noise_discretization,
-               tableau=tableau, transition_jacobian=transition_jacobian, R_scale=R_scale,
-               dynamics=dynamics)
+               tableau=tableau, transition_jacobian=transition_jacobian, R_scale=R_scale)
 
 
 def whiteness(innovations: np.ndarray, S: np.ndarray, mask: np.ndarray,
