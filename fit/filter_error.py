@@ -142,6 +142,16 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 DEFAULT_FILTER_STEP = None
 
 
+#: The sandwich covariance's Bartlett window, s (``FilterErrorOptions.score_lag``): two
+#: correlation times of the benchmark's gusts. The scores stay correlated over the gusts'
+#: time scale where the filter's force misses their spectrum, and a shorter window truncates
+#: that: on turbulent 40 s / 100 Hz drops (second-order force, 0.1 s grid) the sigma covered
+#: the truth within 3 sigma on 4 of 6 drops and missed the three-drop fit (+3.2) with 1 s,
+#: on 6 of 6 and the three-drop fit (+2.7) with 4 s; Andrews' automatic window (``"auto"``,
+#: from an AR(1) of the scores) chose shorter ones and covered 4 of 6.
+DEFAULT_SCORE_LAG = 4.0
+
+
 def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float | None
                 ) -> tuple[np.ndarray, dict, dict]:
     """The inertial unit's samples averaged onto the filter's grid (``FilterErrorOptions
@@ -299,7 +309,8 @@ class FilterErrorOptions:
             noisy and biased low on short ones (the scores sum to zero at the optimum, which
             takes their lag products down with them): the larger of the two covers both.
         score_lag: the correlation of the scores counted in ``G`` over this many seconds
-            (Bartlett weights; default 1 s; at most a tenth of the record), or ``"auto"``:
+            (Bartlett weights; default :data:`DEFAULT_SCORE_LAG`, 4 s; at most a tenth of
+            the record), or ``"auto"``:
             the window chosen from the physical parameters' scores at the estimate
             (:func:`fit.kalman.andrews_lags`, Andrews' AR(1) plug-in bandwidth).
         fisher_every: the Fisher information is recomputed every this many accepted steps
@@ -321,7 +332,7 @@ class FilterErrorOptions:
     known_initial_std: tuple[float, float, float, float] = (0.01, 0.001, 0.001, 0.1)
     estimate_sigma: bool = False
     covariance: str = "larger"
-    score_lag: float | str = 1.0
+    score_lag: float | str = DEFAULT_SCORE_LAG
     fisher_every: int = 4
     iterations: int = 40
     tol: float = 0.05
