@@ -14,8 +14,7 @@ def normalize(q_wxyz: Array) -> Array:
 
 def rotation_rows(q_wxyz) -> tuple:
     """``R_EB`` of the normalised quaternion as three rows of three components, each of the
-    quaternion components' shape (the products over ``|q|^2``, so that no component is
-    divided before it is squared).
+    quaternion components' shape.
 
     Args:
         q_wxyz: the quaternion components ``(q0, q1, q2, q3)`` on the leading axis: a
@@ -24,12 +23,11 @@ def rotation_rows(q_wxyz) -> tuple:
     Returns:
         ``((R11, R12, R13), (R21, R22, R23), (R31, R32, R33))`` with ``v_E = R_EB v_B``.
     """
-    q0, q1, q2, q3 = q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]
-    inv_n2 = 1.0 / (q0**2 + q1**2 + q2**2 + q3**2)
-    R = ((q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)),
-         (2 * (q1 * q2 + q0 * q3), q0**2 - q1**2 + q2**2 - q3**2, 2 * (q2 * q3 - q0 * q1)),
-         (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0**2 - q1**2 - q2**2 + q3**2))
-    return tuple(tuple(e * inv_n2 for e in row) for row in R)
+    norm = jnp.sqrt(q_wxyz[0]**2 + q_wxyz[1]**2 + q_wxyz[2]**2 + q_wxyz[3]**2)
+    q0, q1, q2, q3 = (q_wxyz[i] / norm for i in range(4))  # as normalize()
+    return ((q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)),
+            (2 * (q1 * q2 + q0 * q3), q0**2 - q1**2 + q2**2 - q3**2, 2 * (q2 * q3 - q0 * q1)),
+            (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0**2 - q1**2 - q2**2 + q3**2))
 
 
 def rotation_matrix(q_wxyz: Array) -> Array:
