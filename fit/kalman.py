@@ -664,7 +664,10 @@ def whiteness(innovations: np.ndarray, S: np.ndarray, mask: np.ndarray,
               lags: int = 10) -> dict:
     """Whiteness of the normalised innovations ``z_ki = nu_ki / sqrt(S_k,ii)`` per channel.
 
-    Returns a dict of (m,) arrays: ``lag1`` (the lag-1 autocorrelation over pairs of
+    The lags count each channel's own measured samples (a 5 Hz GPS channel among 100 Hz rows
+    has lag 1 at 0.2 s): consecutive rows of a slower channel are never both measured.
+
+    Returns a dict of (m,) arrays: ``lag1`` (the lag-1 autocorrelation of consecutive
     measured samples; for white innovations about ``N(0, 1/n)``), ``ljung_box`` (the
     portmanteau statistic ``n (n + 2) sum_{l=1}^{lags} rho_l^2 / (n - l)``, ~ chi2 with
     ``lags`` degrees of freedom when white), ``p_value`` (its chi2 tail probability),
@@ -683,9 +686,9 @@ def whiteness(innovations: np.ndarray, S: np.ndarray, mask: np.ndarray,
         n = int(ok[:, i].sum())
         if n < lags + 2:
             continue
-        zi = z[:, i]
-        mean = zi[ok[:, i]].mean()
-        c = np.where(ok[:, i], zi - mean, 0.0)
+        zi = z[ok[:, i], i]  # the channel's measured samples, in order
+        mean = zi.mean()
+        c = zi - mean
         var = np.sum(c**2) / n
         out["mean"][i], out["std"][i] = mean, np.sqrt(var)
         if var <= 0:

@@ -207,6 +207,28 @@ def test_whiteness_of_white_noise():
     assert np.all(whiteness(colored, S, np.ones((2000, 2), bool))["lag1"] > 0.9)
 
 
+def test_whiteness_of_a_slower_channel_counts_its_own_samples():
+    """A channel measured every 20th row (5 Hz among 100 Hz): its lag 1 is its next sample,
+    so AR(1) innovations of its own samples show their coefficient, white ones none."""
+    rng = np.random.default_rng(7)
+    n, every, phi = 8000, 20, 0.6
+    e = rng.standard_normal(n // every)
+    ar = np.empty_like(e)
+    ar[0] = e[0]
+    for k in range(1, e.size):
+        ar[k] = phi * ar[k - 1] + math.sqrt(1 - phi**2) * e[k]
+    nu = np.zeros((n, 2))
+    mask = np.zeros((n, 2), bool)
+    mask[::every] = True
+    nu[::every, 0] = ar
+    nu[::every, 1] = rng.standard_normal(n // every)
+    w = whiteness(nu, np.broadcast_to(np.eye(2), (n, 2, 2)), mask)
+    assert w["n"][0] == n // every
+    assert abs(w["lag1"][0] - phi) < 4 / math.sqrt(n // every)
+    assert abs(w["lag1"][1]) < 4 / math.sqrt(n // every)
+    assert w["p_value"][0] < 1e-6 < w["p_value"][1]
+
+
 # -- the parachute -----------------------------------------------------------------------------
 
 NAMES = ("theta", "phi", "psi", "p", "q", "r", "vel_ned")
