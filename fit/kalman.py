@@ -199,7 +199,7 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         error_state: ErrorState = VECTOR_SPACE, wrapped: Sequence[bool] | None = None,
         noise_discretization: str = "euler", transition: Callable | None = None,
         tableau=None, transition_jacobian: str = "flow",
-        R_scale: Array | None = None, dynamics: Callable | None = None) -> KalmanOutput:
+        R_scale: Array | None = None) -> KalmanOutput:
     """The extended Kalman filter of the module docstring over the samples ``ts``.
 
     Args:
@@ -235,10 +235,6 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         R_scale: optional (N, m) factors of the measurement-noise variances per sample
             (``R_k = D_k R D_k``, ``D_k = diag(sqrt(R_scale_k))``): samples that average
             several raw ones have a smaller variance.
-        dynamics: optional ``(t, x, args) -> A_e`` (n_e, n_e), the error state's linear
-            dynamics for ``transition_jacobian="taylor"`` in place of
-            :func:`error_dynamics` (``jax.jacfwd`` of ``f`` over every error), where part of
-            it is known in closed form (:func:`forced_error_dynamics`).
 
     Returns:
         :class:`KalmanOutput`.
@@ -295,9 +291,8 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
             F = G @ J
         else:
             x_pred = retract(step_map(t0, t1, x), zero)
-            A_e = (error_dynamics(f, error_state, t0, x, args) if dynamics is None
-                   else dynamics(t0, x, args))
-            F = taylor_transition(A_e, dt, substeps)
+            F = taylor_transition(error_dynamics(f, error_state, t0, x, args), dt,
+                                  substeps)
         if noise_discretization == "euler":
             Qd = Qc * dt
         else:
@@ -583,34 +578,6 @@ def forced_vector_field(t, x: Array, args) -> Array:
         return jnp.concatenate([dy, -tau / time])
     eta = x[19:25]
     return jnp.concatenate([dy, (eta - tau) / time, -eta / time])
-
-
-def forced_error_dynamics(t, x: Array, args) -> Array:
-    """:func:`error_dynamics` of :func:`forced_vector_field` on :data:`FORCED_ERROR_STATE`,
-    (18, 18) or (24, 24), assembled: one Jacobian of the unforced field over the 12 errors of
-    the parachute, and the force's blocks in closed form. The force enters the velocity and
-    rate rates as ``(M_B + A)^-1 tau`` (a constant matrix: its errors cancel from the chart's
-    own motion) and the shaping filter is linear, so this equals the Jacobian over all the
-    errors (tested): the block structure the filter's covariance propagates. It is no
-    cheaper on the CPU (10 us a state either way for the first order, 21 against 18 us for
-    the second: the batched Jacobian's cost hardly depends on its width), so
-    :func:`parachute_filter` keeps the Jacobian."""
-    prepared, time = args[0], args[1]
-    order = force_order(x)
-    n_force = 6 * order
-    A_body = error_dynamics(parachute_vector_field, PARACHUTE_ERROR_STATE, t, x[:13], args)
-    eye6 = jnp.eye(6, dtype=x.dtype)
-    minv = jax.vmap(prepared.inverse.matvec)(eye6).T          # column j: (M_B + A)^-1 e_j
-    couple = jnp.zeros((ERROR_SIZE, n_force), x.dtype).at[:6, :6].set(minv)
-    rate = jnp.broadcast_to(1.0 / jnp.asarray(time, x.dtype), (6,))
-    if order == 1:
-        shaping = -jnp.diag(rate)
-    else:
-        d = jnp.diag(rate)
-        shaping = jnp.block([[-d, d], [jnp.zeros_like(d), -d]])
-    top = jnp.concatenate([A_body, couple], axis=1)
-    bottom = jnp.concatenate([jnp.zeros((n_force, ERROR_SIZE), x.dtype), shaping], axis=1)
-    return jnp.concatenate([top, bottom], axis=0)
 
 
 def parachute_filter(system, ts: Array, measurements: Array, mask: Array | None,

@@ -423,29 +423,6 @@ def test_taylor_transition_of_the_parachute_is_its_flow_jacobian_to_second_order
     assert 3.0 < errs[0] / errs[1] < 5.0, errs
 
 
-@pytest.mark.parametrize("order", [1, 2])
-def test_forced_error_dynamics_is_the_jacobian_over_every_error(order):
-    """The closed-form force blocks of :func:`fit.kalman.forced_error_dynamics` equal
-    ``jax.jacfwd`` of the forced field over all 18 (first order) or 24 (second order) errors,
-    at a moving state with a nonzero random force."""
-    from paradyn_jax.eom import prepare_system
-    from fit.kalman import (FORCED_ERROR_STATE, error_dynamics, forced_error_dynamics,
-                            forced_vector_field)
-    system = pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
-    y = pj.initial_state(system, 35.0, phi0_deg=10.0, omega_B=(0.3, -0.4, 0.2))
-    force = np.random.default_rng(order).normal(0.0, 30.0, 6 * order)
-    x = jnp.concatenate([jnp.asarray(y), jnp.asarray(force)])
-    args = (prepare_system(system), 1.7, system, None)
-
-    @jax.jit
-    def both(x):      # compiled: op by op, the Jacobians take minutes
-        return (forced_error_dynamics(0.2, x, args),
-                error_dynamics(forced_vector_field, FORCED_ERROR_STATE, 0.2, x, args))
-    closed, full = both(x)
-    assert closed.shape == (ERROR_SIZE + 6 * order,) * 2
-    np.testing.assert_allclose(closed, full, rtol=1e-12, atol=1e-12)
-
-
 def test_second_order_force_has_its_stationary_covariance_and_smooth_correlation():
     """The second-order shaping filter of :func:`fit.kalman.forced_vector_field` (its force
     rows, the state's last 12): the Lyapunov solution of its linear dynamics is the
