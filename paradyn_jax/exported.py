@@ -158,7 +158,7 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
         # compile it (from the persistent cache when there), keep the file as it is
         _LOADED[key] = call = jax.jit(exported.call)
         return call(*leaves)
-    compiled = _compile_uncached(jax.jit(exported.call).lower(*leaves))
+    compiled = _compile_for_storing(jax.jit(exported.call).lower(*leaves))
     out = compiled(*leaves)
     _write(path, exported, compiled, leaves, out)
     _remove_stale(folder, name, prefix)
@@ -166,7 +166,7 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
     return out
 
 
-def _compile_uncached(lowered):
+def _compile_for_storing(lowered):
     """``lowered.compile()`` for a stored executable, kept out of the persistent compilation
     cache: an executable that the cache gives back serialises without some of its compiled
     functions (it then fails when run), so the program to be stored must never be found

@@ -26,7 +26,7 @@ All use Tsit5, ``dt0=None`` (diffeqsolve's first step: 0.01 s for this model, se
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import equinox as eqx
 
@@ -97,43 +97,43 @@ def solver_name(solver: diffrax.AbstractSolver) -> str:
     return type(solver).__name__
 
 
-def _checked_numbers(values: Mapping, flag: str = "") -> dict:
+def _checked_numbers(values: Mapping, label: Callable[[str], str] = str) -> dict:
     """The numeric settings among ``values`` checked (the one rule of every front end):
     ``rtol``, ``atol``, ``dt0`` finite and > 0, ``pcoeff``, ``icoeff`` finite, ``max_steps``
-    a whole number >= 1. Refusals name ``flag + setting``."""
+    a whole number >= 1. Refusals name ``label(setting)``."""
     out = dict(values)
     for name in ("rtol", "atol"):
         if name in out:
-            out[name] = positive_number(f"{flag}{name}", out[name])
+            out[name] = positive_number(label(name), out[name])
     for name in ("pcoeff", "icoeff"):
         if name in out:
             v = float(out[name])
             if not math.isfinite(v):
-                raise ParadynError(f"{flag}{name}: must be finite, got {out[name]!r}")
+                raise ParadynError(f"{label(name)}: must be finite, got {out[name]!r}")
             out[name] = v
     if "max_steps" in out:
         m = out["max_steps"]
         if isinstance(m, bool) or int(m) != m or int(m) < 1:
-            raise ParadynError(f"{flag}max_steps: must be a whole number >= 1, got {m!r}")
+            raise ParadynError(f"{label('max_steps')}: must be a whole number >= 1, got {m!r}")
         out["max_steps"] = int(m)
     if out.get("dt0") is not None:
-        out["dt0"] = positive_number(f"{flag}dt0", out["dt0"])
+        out["dt0"] = positive_number(label("dt0"), out["dt0"])
     return out
 
 
-def check_record(record: Mapping, flag: str = "") -> dict:
+def check_record(record: Mapping, label: Callable[[str], str] = str) -> dict:
     """A plain settings ``record`` (the form of :meth:`SolverConfig.to_record`) checked without
     building any diffrax object, with the refusals of :class:`SolverConfig`, each naming
-    ``flag + setting`` (``flag="--"`` for a command line). Returns the checked copy:
+    ``label(setting)`` (a command line passes its flags' spelling). Returns the checked copy:
     :meth:`SolverConfig.from_record` of it is the configuration."""
     unknown = sorted(set(record) - set(SETTINGS))
     if unknown:
-        raise ParadynError(f"{flag}{unknown[0]}: not a solver setting (known: "
+        raise ParadynError(f"{label(unknown[0])}: not a solver setting (known: "
                            f"{', '.join(SETTINGS)})")
-    rec = _checked_numbers(record, flag)
+    rec = _checked_numbers(record, label)
     solver = rec.get("solver", "tsit5")
     if not isinstance(solver, str) or solver.lower() not in SOLVER_NAMES:
-        raise ParadynError(f"{flag}solver: must be one of {', '.join(SOLVER_NAMES)}, "
+        raise ParadynError(f"{label('solver')}: must be one of {', '.join(SOLVER_NAMES)}, "
                            f"got {solver!r}")
     rec["solver"] = solver.lower()
     return rec

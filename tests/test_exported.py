@@ -120,7 +120,7 @@ def test_the_compiled_executable_is_loaded_without_lowering(fresh, case, tmp_pat
         raise AssertionError("the exported form was read or a program lowered")
 
     monkeypatch.setattr(jax.export, "deserialize", refuse)
-    monkeypatch.setattr(exported, "_compile_uncached", refuse)
+    monkeypatch.setattr(exported, "_compile_for_storing", refuse)
     out = call_stored("rates", rates, (system, y), (5.0,), folder=str(tmp_path))
     assert len(TRACES) == 1
     np.testing.assert_allclose(out["dy"], rates(system, y, 5.0)["dy"], rtol=1e-14, atol=1e-14)

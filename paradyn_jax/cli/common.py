@@ -92,9 +92,9 @@ def solver_record(args) -> dict:
     record = dict(solver=args.solver, rtol=args.rtol, atol=args.atol, pcoeff=args.pcoeff,
                   icoeff=args.icoeff, max_steps=args.max_steps, dt0=None)
     try:
-        return check_record(record, flag="--")
+        return check_record(record, label=lambda name: f"--{name.replace('_', '-')}")
     except ParadynError as e:
-        raise CommandError(one_line(e).replace("--max_steps", "--max-steps")) from None
+        raise CommandError(one_line(e)) from None
 
 
 def solver_config(args):
