@@ -172,8 +172,8 @@ def _std_windows(res, free, drops, options, windows) -> dict:
     import jax.numpy as jnp
 
     from fit.filter_error import (FilterErrorOptions, FilterErrorProblem, _covariance,
-                                  drop_information)
-    from fit.kalman import andrews_lags, score_covariance
+                                  drop_information, reported_covariance, score_window)
+    from fit.kalman import score_covariance
     fe = options.filter_error or FilterErrorOptions()
     pr = FilterErrorProblem(drops, free, wind=options.wind, options=fe)
     x = np.asarray(res.x)
@@ -186,19 +186,17 @@ def _std_windows(res, free, drops, options, windows) -> dict:
         c = d.columns
         g[c] += np.asarray(gk)
         F[np.ix_(c, c)] += np.asarray(Fk)
-        scores.append((c, np.asarray(sk), float(np.median(np.diff(d.time)))))
+        scores.append((c, np.asarray(sk), d.time))
     D = pr.physical_jacobian(x)
     P = pr.n_phys
     out = {}
     for w in windows:
         G = np.zeros_like(F)
-        for c, sk, step in scores:
-            lags = andrews_lags(sk[:, :P]) if w == "auto" else int(round(float(w) / step))
-            G[np.ix_(c, c)] += score_covariance(sk, max(0, min(lags, sk.shape[0] // 10)))
+        for c, sk, times in scores:
+            lag = w if w == "auto" else float(w)
+            G[np.ix_(c, c)] += score_covariance(sk, score_window(lag, sk, times, P))
         C_f, _, C_r = _covariance(pr, x, g, F, G)
-        var = np.maximum(np.diag(C_f), np.diag(C_r))[:P]
-        C = C_f[:P, :P] * np.outer(np.sqrt(var / np.diag(C_f)[:P]),
-                                    np.sqrt(var / np.diag(C_f)[:P]))
+        C = reported_covariance("larger", C_f, C_r)[:P, :P]
         std = np.sqrt(np.abs(np.diag(D @ C @ D.T)))
         out[str(w)] = dict(zip(free, std.tolist()))
     return out

@@ -821,12 +821,7 @@ class FilterErrorProblem:
             c = d.columns
             g[c] += np.asarray(gk)
             F[np.ix_(c, c)] += np.asarray(Fk)
-            if self.options.score_lag == "auto":
-                lags = andrews_lags(np.asarray(sk)[:, :self.n_phys])
-            else:
-                step = float(np.median(np.diff(d.time))) if d.time.size > 1 else 1.0
-                lags = int(round(self.options.score_lag / step))
-            lags = max(0, min(lags, d.time.size // 10))
+            lags = score_window(self.options.score_lag, np.asarray(sk), d.time, self.n_phys)
             self.score_lags[k] = lags
             G[np.ix_(c, c)] += score_covariance(np.asarray(sk), lags)
             outs.append(out)
@@ -1131,6 +1126,36 @@ def identify_filter_error(drops: Iterable, free: Sequence[str] | str = ("mu11", 
                    seconds=_time.perf_counter() - t_start, compile_seconds=compile_seconds)
 
 
+def score_window(score_lag: float | str, scores: np.ndarray, time: np.ndarray,
+                 n_phys: int) -> int:
+    """The Bartlett window, in samples, of one drop's score covariance
+    (:func:`fit.kalman.score_covariance`): ``score_lag`` seconds over the drop's median
+    sample step, or with ``"auto"`` :func:`fit.kalman.andrews_lags` of the physical
+    parameters' scores (the first ``n_phys`` columns of ``scores``); at most a tenth of the
+    record."""
+    if score_lag == "auto":
+        lags = andrews_lags(scores[:, :n_phys])
+    else:
+        step = float(np.median(np.diff(time))) if time.size > 1 else 1.0
+        lags = int(round(float(score_lag) / step))
+    return max(0, min(lags, time.size // 10))
+
+
+def reported_covariance(method: str, C_fisher: np.ndarray,
+                        C_robust: np.ndarray) -> np.ndarray:
+    """The covariance a result reports (``FilterErrorOptions.covariance``): ``"fisher"``
+    ``F^-1``, ``"robust"`` the sandwich, or ``"larger"``: per entry the larger of the two
+    standard deviations, with the correlations of ``F^-1``."""
+    if method == "fisher":
+        return C_fisher
+    if method == "robust":
+        return C_robust
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.sqrt(np.diag(C_robust) / np.diag(C_fisher))
+    factor = np.where(np.isfinite(factor), np.maximum(factor, 1.0), 1.0)
+    return C_fisher * np.outer(factor, factor)
+
+
 def _covariance(problem: FilterErrorProblem, x, g, F, G=None):
     """``(C, held)``, or with the score covariance ``G`` ``(C, held, C_robust)``: the
     covariance ``F^-1`` and the sandwich ``F^-1 G F^-1`` over the entries not at a bound (NaN
@@ -1163,12 +1188,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
     nll, g, F, outs, G = state
     P = problem.n_phys
     C_fisher, _, C_robust = _covariance(problem, x, g, F, G)
-    C = {"fisher": C_fisher, "robust": C_robust}.get(problem.options.covariance)
-    if C is None:        # "larger": per entry the larger sigma, the correlations of F^-1
-        with np.errstate(invalid="ignore", divide="ignore"):
-            factor = np.sqrt(np.diag(C_robust) / np.diag(C_fisher))
-        factor = np.where(np.isfinite(factor), np.maximum(factor, 1.0), 1.0)
-        C = C_fisher * np.outer(factor, factor)
+    C = reported_covariance(problem.options.covariance, C_fisher, C_robust)
     values = problem.physical(x)
     D = problem.physical_jacobian(x)
     C_int = C_fisher[:P, :P]
