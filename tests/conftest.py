@@ -14,6 +14,17 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
+#: XLA's CPU compiler with its loop emitters instead of the newer fusion emitters, for this
+#: process and the command lines and examples it starts (they inherit the environment). The
+#: suite's time is mostly compilation, and these compile the filter's reverse-mode gradient
+#: in 35 instead of 60 CPU-s (it then runs 1.15x slower); every claim of the suite, the
+#: bit-for-bit ones included, holds with either. (LLVM without optimisation, a further 2x
+#: on that compile, is not used: the narrow tail pool then rounds unlike the wide one.)
+#: Set before the backend starts; a caller's own XLA_FLAGS are kept.
+FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_XLA_FLAGS}".strip()
+
 # One persistent compilation cache for the whole run, kept out of the user's ~/.cache: the
 # command lines started as subprocesses, the examples and both pytest-xdist workers compile
 # many of the same programs, and each is compiled once. The first process (the xdist
