@@ -317,6 +317,11 @@ class FilterErrorOptions:
             (and before convergence is declared); in between, reverse-mode gradients and a
             BFGS update of it (:func:`fisher_scoring`; default 4, 1: every step).
         iterations: most Fisher-scoring iterations (default 40).
+        threads: the drops' filters run at once on this many threads (default ``None``: one
+            per core the process may use, :func:`paradyn_jax.devices.available_cores`, at
+            most one per drop; 1: one drop after another). The filter is a sequential loop
+            that runs on one core, so on a three-drop fit two cores take about half the
+            time of one; the estimate is the same either way.
         tol: converged when the undamped step would lower the NLL by less than this, or two
             accepted steps in a row lower it by less (default 0.05).
     """
@@ -336,6 +341,7 @@ class FilterErrorOptions:
     fisher_every: int = 4
     iterations: int = 40
     tol: float = 0.05
+    threads: int | None = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -353,6 +359,10 @@ class FilterErrorOptions:
             raise FitError(f"noise_discretization: must be one of "
                            f"{', '.join(NOISE_DISCRETIZATIONS)}, got "
                            f"{self.noise_discretization!r}")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(
+                self.threads, (int, np.integer)) or self.threads < 1):
+            raise FitError(f"threads: must be a whole number >= 1 or None, got "
+                           f"{self.threads!r}")
         for name in ("substeps", "iterations", "fisher_every"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -739,6 +749,26 @@ class FilterErrorProblem:
         self.n_data = int(sum(np.asarray(d.data["mask"]).sum() for d in self.drops))
         self.evaluations = 0
         self.score_lags = [0] * len(self.drops)     # the window of each drop's G, samples
+        from paradyn_jax.devices import available_cores
+        self.threads = min(options.threads or available_cores(), len(self.drops))
+        self._compiled: set[str] = set()             # the kinds of pass run once already
+
+    def _each_drop(self, kind: str, fn: Callable) -> list:
+        """``[fn(k, drop) for each drop]``, the drops at once on :attr:`threads` threads
+        (the CPU runs the programs of several threads side by side). The first pass of each
+        ``kind`` runs the first drop alone, so that its programs are compiled once, not once
+        per thread; ``fn`` returns host values (it waits for its own results)."""
+        items = list(enumerate(self.drops))
+        if self.threads <= 1:
+            return [fn(k, d) for k, d in items]
+        first = []
+        if kind not in self._compiled:
+            first = [fn(*items[0])]
+            items = items[1:]
+            self._compiled.add(kind)
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(min(self.threads, len(items)) or 1) as pool:
+            return first + list(pool.map(lambda kd: fn(*kd), items))
 
     def _data(self, p, names, layout) -> dict:
         """The filter's data of one prepared drop (jax arrays)."""
@@ -782,22 +812,22 @@ class FilterErrorProblem:
     def value(self, x: np.ndarray) -> float:
         """The total NLL at ``x``."""
         self.evaluations += 1
-        total = 0.0
-        for k, d in enumerate(self.drops):
-            total += float(drop_nll(d.layout, jnp.asarray(self.local(x, k)), d.data,
-                                    d.prepared.system))
-        return total
+        return sum(self._each_drop("value", lambda k, d: float(drop_nll(
+            d.layout, jnp.asarray(self.local(x, k)), d.data, d.prepared.system))))
 
     def gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``(NLL, gradient (n_x,))`` at ``x`` by reverse mode (:func:`drop_gradient`)."""
         self.evaluations += 1
         g = np.zeros(self.n_x)
         total = 0.0
-        for k, d in enumerate(self.drops):
+
+        def one(k, d):
             v, gk = drop_gradient(d.layout, jnp.asarray(self.local(x, k)), d.data,
                                   d.prepared.system)
-            total += float(v)
-            g[d.columns] += np.asarray(gk)
+            return float(v), np.asarray(gk)
+        for d, (v, gk) in zip(self.drops, self._each_drop("gradient", one)):
+            total += v
+            g[d.columns] += gk
         if not (math.isfinite(total) and np.all(np.isfinite(g))):
             return math.inf, g
         return total, g
@@ -813,17 +843,22 @@ class FilterErrorProblem:
         F = np.zeros((self.n_x, self.n_x))
         G = np.zeros((self.n_x, self.n_x))
         outs, total = [], 0.0
-        for k, d in enumerate(self.drops):
+
+        def one(k, d):
             out, gk, Fk, sk = drop_information(d.layout, jnp.asarray(self.local(x, k)),
                                                d.data, d.prepared.system)
-            out = jax.tree.map(np.asarray, out)
+            sk = np.asarray(sk)
+            lags = score_window(self.options.score_lag, sk, d.time, self.n_phys)
+            return (jax.tree.map(np.asarray, out), np.asarray(gk), np.asarray(Fk), lags,
+                    score_covariance(sk, lags))
+        for k, (d, (out, gk, Fk, lags, Gk)) in enumerate(
+                zip(self.drops, self._each_drop("information", one))):
             total += float(out.nll)
             c = d.columns
-            g[c] += np.asarray(gk)
-            F[np.ix_(c, c)] += np.asarray(Fk)
-            lags = score_window(self.options.score_lag, np.asarray(sk), d.time, self.n_phys)
+            g[c] += gk
+            F[np.ix_(c, c)] += Fk
             self.score_lags[k] = lags
-            G[np.ix_(c, c)] += score_covariance(np.asarray(sk), lags)
+            G[np.ix_(c, c)] += Gk
             outs.append(out)
         if not math.isfinite(total):
             total = math.inf

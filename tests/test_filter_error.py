@@ -90,6 +90,26 @@ def test_information_gradient_matches_finite_differences(turbulent_drop, fe_fit)
     assert np.all(np.linalg.eigvalsh(G) > -1e-9 * np.abs(G).max())     # a covariance
 
 
+def test_drops_on_threads_give_what_one_thread_gives(turbulent_drop):
+    """Two drops' filters at once on two threads (FilterErrorOptions.threads): the
+    likelihood, the gradient, the Fisher information and the score covariance are those of
+    one drop after the other, to the bit; the first pass (the first drop alone, for its
+    compile) and a later one (both at once) alike."""
+    drops = [turbulent_drop, turbulent_drop]
+    serial = FilterErrorProblem(drops, FREE, options=FilterErrorOptions(threads=1))
+    threaded = FilterErrorProblem(drops, FREE, options=FilterErrorOptions(threads=2))
+    assert (serial.threads, threaded.threads) == (1, 2)
+    # Each drop's own nuisances moved differently, so the two filters compute different things.
+    x = serial.x0 + 0.02 * np.arange(serial.n_x) / serial.n_x
+    a, b = serial.information(x), threaded.information(x)
+    assert a[0] == b[0]
+    for i in (1, 2, 4):
+        np.testing.assert_array_equal(a[i], b[i])
+    assert threaded.score_lags == serial.score_lags
+    v = serial.value(x)
+    assert threaded.value(x) == v and threaded.value(x) == v      # first pass, then both at once
+
+
 def test_result_reports_and_serialises(fe_fit):
     text = fe_fit.summary()
     assert "filter-error method" in text and "process noise" in text
@@ -137,6 +157,8 @@ def test_bad_options_and_signals(turbulent_drop):
         FilterErrorOptions(noise_guess={"nope": 1.0})
     with pytest.raises(FitError, match="substeps"):
         FilterErrorOptions(substeps=0)
+    with pytest.raises(FitError, match="threads"):
+        FilterErrorOptions(threads=0)
     with pytest.raises(FitError, match="accel"):
         FilterErrorProblem([turbulent_drop], ["mu11"], signals=["theta", "accel"],
                            options=FilterErrorOptions(noise_model="force"))
