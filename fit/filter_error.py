@@ -145,10 +145,10 @@ DEFAULT_FILTER_STEP = None
 #: The sandwich covariance's Bartlett window, s (``FilterErrorOptions.score_lag``): two
 #: correlation times of the benchmark's gusts. The scores stay correlated over the gusts'
 #: time scale where the filter's force misses their spectrum, and a shorter window truncates
-#: that: on turbulent 40 s / 100 Hz drops (second-order force, 0.1 s grid) the sigma covered
-#: the truth within 3 sigma on 4 of 6 drops and missed the three-drop fit (+3.2) with 1 s,
-#: on 6 of 6 and the three-drop fit (+2.7) with 4 s; Andrews' automatic window (``"auto"``,
-#: from an AR(1) of the scores) chose shorter ones and covered 4 of 6.
+#: that: on 20 turbulent 40 s / 100 Hz drops (second-order force, 0.1 s grid) the sigma
+#: covered the truth within 3 sigma on 16 with 1 s and missed the three-drop fit (+3.2), on
+#: 18 and the three-drop fit (+2.7) with 4 s; Andrews' automatic window (``"auto"``, from an
+#: AR(1) of the scores) chose shorter ones and covered 15 (benchmarks/README.md).
 DEFAULT_SCORE_LAG = 4.0
 
 
