@@ -88,6 +88,37 @@ def make(name: str):
                       **DROPS[name])
 
 
+#: A regenerated signal's values may differ from the file's by this fraction of the signal's
+#: noise sigma: the same noise on a solve at rtol 1e-10, so only the compiler's rounding
+#: (1e-8 to 3e-7 seen, against sigmas of 0.005 to 0.5) differs.
+VALUE_TOLERANCE = 1e-4
+
+
+def difference(made, shipped) -> str | None:
+    """Why the regenerated drop ``made`` is not the file's ``shipped`` (None: it is):
+    everything but the signals' values must be equal, the values within
+    :data:`VALUE_TOLERANCE` of each signal's sigma, with NaN at the same samples."""
+    import dataclasses
+
+    import numpy as np
+    if list(made.signals) != list(shipped.signals):
+        return f"signals {list(made.signals)} against {list(shipped.signals)}"
+    for name, sig in made.signals.items():
+        other = shipped.signals[name]
+        a, b = np.asarray(sig.values), np.asarray(other.values)
+        if a.shape != b.shape or not np.array_equal(np.isnan(a), np.isnan(b)):
+            return f"/signals/{name}: shape or missing samples differ"
+        atol = 0.0 if sig.sigma is None else VALUE_TOLERANCE * float(np.min(sig.sigma))
+        worst = float(np.nanmax(np.abs(a - b), initial=0.0))
+        if worst > atol:
+            return f"/signals/{name}: values differ by up to {worst:.3g} (tolerance {atol:.3g})"
+    same_values = {n: dataclasses.replace(made.signals[n], values=shipped.signals[n].values)
+                   for n in made.signals}
+    if dataclasses.replace(made, signals=same_values) != shipped:
+        return "units, sigma, metadata or truth differ"
+    return None
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true",
@@ -103,9 +134,9 @@ def main(argv=None) -> int:
         drop = make(name)
         path = HERE / name
         if args.check:
-            same = path.exists() and read_droptest(path) == drop
-            print(f"{path}: {'matches' if same else 'DIFFERS'}")
-            bad += not same
+            why = difference(drop, read_droptest(path)) if path.exists() else "missing"
+            print(f"{path}: {'matches' if why is None else 'DIFFERS: ' + why}")
+            bad += why is not None
         else:
             write_droptest(path, drop)
             print(f"wrote {path} ({path.stat().st_size} bytes)")

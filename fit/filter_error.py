@@ -767,7 +767,7 @@ class FilterErrorProblem:
             items = items[1:]
             self._compiled.add(kind)
         from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(min(self.threads, len(items)) or 1) as pool:
+        with ThreadPoolExecutor(min(self.threads, len(items))) as pool:
             return first + list(pool.map(lambda kd: fn(*kd), items))
 
     def _data(self, p, names, layout) -> dict:

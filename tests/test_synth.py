@@ -436,20 +436,19 @@ def _make_drops():
 
 
 def test_shipped_drop_regenerates(tmp_path):
-    """data/make_drops.py reproduces the shipped planar drop: everything but the signals'
-    values exactly, the values (the same noise on a solve at rtol 1e-10) to a ten-thousandth
-    of each signal's noise sigma, so that the compiler's rounding is all that may differ."""
+    """data/make_drops.py reproduces the shipped planar drop (its ``difference`` rule: all
+    but the signals' values exactly, the values to a ten-thousandth of their noise sigma),
+    and the rule sees a value moved by a thousandth of sigma."""
     import dataclasses
     module = _make_drops()
     made, shipped = module.make("planar_theta30.h5"), read_droptest(DROPS / "planar_theta30.h5")
-    assert list(made.signals) == list(shipped.signals)
-    for name, sig in made.signals.items():
-        other = shipped.signals[name]
-        assert (sig.units, sig.sigma) == (other.units, other.sigma), name
-        np.testing.assert_array_equal(np.isnan(sig.values), np.isnan(other.values))
-        np.testing.assert_allclose(sig.values, other.values, rtol=0,
-                                   atol=1e-4 * np.min(sig.sigma), err_msg=name)
-    assert dataclasses.replace(made, signals=shipped.signals) == shipped
+    assert module.difference(made, shipped) is None
+    theta = made.signals["theta"]
+    moved = theta.values.copy()
+    moved[100] += 1e-3 * theta.sigma
+    off = dataclasses.replace(made, signals={**made.signals, "theta": dataclasses.replace(
+        theta, values=moved)})
+    assert "/signals/theta" in module.difference(off, shipped)
 
 
 SHIPPED_IMU = {"imu_gps_calm.h5": False, "imu_gps_turbulent.h5": True}
