@@ -752,6 +752,32 @@ class FilterErrorProblem:
         from paradyn_jax.devices import available_cores
         self.threads = min(options.threads or available_cores(), len(self.drops))
         self._compiled: set[str] = set()             # the kinds of pass run once already
+        self._gradient_compile = None                # None, the compile thread, False once joined
+
+    def compile_gradient_in_background(self) -> None:
+        """Start compiling the reverse-mode gradient (:func:`drop_gradient`, the fit's
+        costliest program to compile) on a thread of its own, by one call at :attr:`x0`.
+
+        The fit needs it only after its first Fisher information and first step, and those
+        run the filter on one core: on a machine with two or more cores the compile then
+        costs no wall time of its own. :meth:`gradient` waits for it. Nothing happens on one
+        core, or when it has been started already."""
+        from paradyn_jax.devices import available_cores
+        if self._gradient_compile is not None or available_cores() < 2:
+            return
+        import threading
+        d = self.drops[0]
+        z = jnp.asarray(self.local(self.x0, 0))
+
+        def compile_once():
+            try:
+                jax.block_until_ready(drop_gradient(d.layout, z, d.data, d.prepared.system))
+            except Exception:   # the first call in the fit's own thread reports it
+                pass
+        # A daemon: a fit that fails before it needs the gradient exits without waiting.
+        self._gradient_compile = threading.Thread(target=compile_once, daemon=True,
+                                                  name="compile-gradient")
+        self._gradient_compile.start()
 
     def _each_drop(self, kind: str, fn: Callable) -> list:
         """``[fn(k, drop) for each drop]``, the drops at once on :attr:`threads` threads
@@ -818,6 +844,10 @@ class FilterErrorProblem:
     def gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``(NLL, gradient (n_x,))`` at ``x`` by reverse mode (:func:`drop_gradient`)."""
         self.evaluations += 1
+        if self._gradient_compile:
+            self._gradient_compile.join()
+            self._gradient_compile = False
+            self._compiled.add("gradient")           # drop 0's program exists: no solo pass
         g = np.zeros(self.n_x)
         total = 0.0
 
@@ -886,15 +916,27 @@ def _active(x, g, lower, upper) -> np.ndarray:
     return ((x <= lower) & (g > 0)) | ((x >= upper) & (g < 0))
 
 
+def _stepped(x, g, F, lower, upper) -> np.ndarray:
+    """The entries a Fisher step moves: not :func:`_active`, and informed, ``F_jj (upper -
+    lower)^2 >= 1`` where the box is finite. An uninformed entry is a process-noise density
+    near zero, where the likelihood is flat in its logarithm: the step ``-g_j / F_jj`` would
+    throw it across its box (seen on a turbulent drop: 1.3e4 in the log, the NLL up by
+    1557), and it stays where it is until the information comes back."""
+    width = np.where(np.isfinite(upper - lower), upper - lower, np.inf)
+    informed = ~(np.diag(F) * width**2 < 1.0)
+    return ~_active(x, g, lower, upper) & informed
+
+
 def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: int, tol: float,
                    progress=None, lam0: float = 1e-3, fisher_every: int = 4):
     """Levenberg-Marquardt-damped Fisher scoring on the NLL within the parameter bounds.
 
-    The step solves ``(F + lam diag F) dx = -g`` over the entries not held at a bound
-    (Jacobi-scaled, :func:`fit.optimizers.jacobi_scale`), the trial point clipped into the
-    box; ``lam`` follows Nielsen's rule on the gain ratio. Converged when the undamped step
-    would lower the NLL by less than ``tol`` (``g^T F^-1 g / 2``), or two accepted steps in a
-    row lower it by less than ``tol``.
+    The step solves ``(F + lam diag F) dx = -g`` over the entries not held at a bound and
+    informed (:func:`_stepped`; Jacobi-scaled, :func:`fit.optimizers.jacobi_scale`), the
+    trial point clipped into the box; ``lam`` follows Nielsen's rule on the gain ratio.
+    Converged when the undamped step would lower the NLL by less than ``tol`` (``g^T F^-1 g
+    / 2``), or two accepted steps in a row lower it by less than ``tol`` and the fresh
+    Fisher information predicts less than ``10 tol``.
 
     The Fisher information (one forward-mode pass per parameter, :meth:`FilterErrorProblem.
     information`) is computed at the start, every ``fisher_every`` accepted steps, after a
@@ -926,14 +968,11 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
         fresh, since = True, 0
 
     while it < iterations:
-        free = ~_active(x, g, problem.lower, problem.upper)
+        free = _stepped(x, g, F, problem.lower, problem.upper)
         Ff, gf = F[np.ix_(free, free)], g[free]
         d = jacobi_scale(Ff)
         As, gs = Ff * np.outer(d, d), d * gf
-        try:
-            gain = 0.5 * float(gs @ np.linalg.lstsq(As, gs, rcond=1e-13)[0])
-        except np.linalg.LinAlgError:
-            gain = math.inf
+        gain = _fisher_gain(F, g, x, problem)
         if gain < tol:
             if fresh:
                 converged = True
@@ -991,13 +1030,31 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
                              "iteration": it, "chi2_per_n": _chi2(state[3]) / problem.n_data,
                              "params": problem.physical(x)})
         if small >= 2:
+            # Tiny gains from damped steps are not convergence where the fresh Fisher
+            # model still predicts a large one: the damping is what made them tiny.
             if not fresh:
                 refresh()
-            converged = True
-            break
+            if _fisher_gain(F, g, x, problem) < 10 * tol:
+                converged = True
+                break
+            small = 0
     if not fresh:
         refresh()
     return x, state, it, converged
+
+
+def _fisher_gain(F: np.ndarray, g: np.ndarray, x: np.ndarray, problem) -> float:
+    """``g^T F^-1 g / 2`` over the entries not held at a bound: the NLL decrease the
+    undamped Fisher step predicts (:func:`fisher_scoring`)."""
+    from .optimizers import jacobi_scale
+    free = _stepped(x, g, F, problem.lower, problem.upper)
+    Ff, gf = F[np.ix_(free, free)], g[free]
+    d = jacobi_scale(Ff)
+    As, gs = Ff * np.outer(d, d), d * gf
+    try:
+        return 0.5 * float(gs @ np.linalg.lstsq(As, gs, rcond=1e-13)[0])
+    except np.linalg.LinAlgError:
+        return math.inf
 
 
 def _probe_lower_bounds(problem: FilterErrorProblem, x, x_new, v_new):
@@ -1148,6 +1205,8 @@ def identify_filter_error(drops: Iterable, free: Sequence[str] | str = ("mu11", 
     problem = FilterErrorProblem(list(drops), free, guess=guess, signals=signals, sigma=sigma,
                                  labels=labels, wind=wind, biases=biases, options=fe)
     prog = FitProgress(progress)
+    if fe.fisher_every > 1:          # otherwise the reverse-mode gradient is never called
+        problem.compile_gradient_in_background()
     t0 = _time.perf_counter()
     problem.value(problem.x0)
     compile_seconds = _time.perf_counter() - t0

@@ -210,3 +210,50 @@ def test_imu_averaged_onto_the_filter_grid():
     np.testing.assert_array_equal(values["pos_ned"][index % 20 == 0], 1.0)
     same, _, ones = average_imu(t, {"gyro": gyro}, None)
     assert same.size == t.size and np.all(ones["gyro"] == 1.0)
+
+
+class _ToyLikelihood:
+    """A stand-in for :class:`FilterErrorProblem` with what :func:`fisher_scoring` reads: a
+    physical parameter of information 100 and optimum 1, and a process-noise log-density
+    near its lower bound whose information is about zero (the likelihood flat in it) but
+    which ruins the likelihood when it rises far (a density the data do not want)."""
+
+    lower = np.array([-np.inf, -23.0])
+    upper = np.array([np.inf, 14.0])
+    noise_columns = (1,)
+    n_data = 100
+
+    def value(self, x):
+        return float(50.0 * (x[0] - 1.0) ** 2 - 1e-6 * x[1] + 1e3 * np.logaddexp(0, x[1]))
+
+    def gradient(self, x):
+        g = np.array([100.0 * (x[0] - 1.0), -1e-6 + 1e3 / (1.0 + np.exp(-x[1]))])
+        return self.value(x), g
+
+    def information(self, x):
+        v, g = self.gradient(x)
+        # The Fisher information of a flat direction: its curvature at the point, ~0.
+        return v, g, np.diag([100.0, 1e-9]), [{}], np.zeros((2, 2))
+
+    def clip(self, x):
+        return np.clip(x, self.lower, self.upper)
+
+    def physical(self, x):
+        return {"p": float(x[0])}
+
+
+def test_fisher_scoring_holds_an_uninformed_density_and_converges():
+    """:func:`fisher_scoring` on :class:`_ToyLikelihood` from ``(0, -22.9)``: the uninformed
+    density stays where it is (the Fisher step would throw it across its box), the physical
+    parameter reaches its optimum, and convergence is declared by the Fisher gain, not by
+    small damped steps."""
+    from fit.filter_error import _stepped, fisher_scoring
+    toy = _ToyLikelihood()
+    x0 = np.array([0.0, -22.9])
+    _, g, F, _, _ = toy.information(x0)
+    np.testing.assert_array_equal(_stepped(x0, g, F, toy.lower, toy.upper), [True, False])
+    x, state, _, converged = fisher_scoring(toy, x0, iterations=20, tol=1e-6)
+    assert converged
+    assert x[0] == pytest.approx(1.0, abs=1e-6)
+    assert x[1] == x0[1]
+    assert state[0] == pytest.approx(toy.value(np.array([1.0, -22.9])), abs=1e-9)
