@@ -17,13 +17,13 @@ over
   within :data:`NOISE_BOUNDS` of their first guess: those of a random force and moment on
   the body (:data:`DEFAULT_NOISE_GROUPS`: lateral and axial force, lateral and axial moment),
   which drive the velocity and the rates through ``(M_B + A)^-1``. By default
-  (:class:`FilterErrorOptions` ``noise_model="markov"``) the force is coloured, a first-order
-  Gauss-Markov process carried as six more states, and its correlation time is estimated
-  too: gusts are correlated over seconds, the pendulum's own time scale, and a white-noise
-  model of them biases the added mass (on the test drop by 3-5 sigma). ``"markov2"`` makes
-  the force the critically damped second-order Gauss-Markov process (twelve more states),
-  smooth as gusts are; ``"force"`` takes the force white, ``"state"`` puts independent
-  densities on error-state components;
+  (:class:`FilterErrorOptions` ``noise_model="markov2"``) the force is coloured, the
+  critically damped second-order Gauss-Markov process (twelve more states), smooth as gusts
+  are, and its correlation time is estimated too: gusts are correlated over seconds, the
+  pendulum's own time scale, and a white-noise model of them biases the added mass (on the
+  test drop by 3-5 sigma). ``"markov"`` makes it a first-order process (six more states),
+  ``"force"`` takes the force white, ``"state"`` puts independent densities on error-state
+  components;
 - per drop, optionally the steady wind (``FitOptions(wind=True)``), the biases of ``gyro``
   and ``accel`` when they are fitted, and the log-scales of the signals' sigmas
   (``FilterErrorOptions(estimate_sigma=True)``).
@@ -135,11 +135,12 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 
 
 #: The filter's default step over samples where only the inertial unit records (s,
-#: :func:`average_imu`): None, a step at every sample. Averaging onto a 0.1 s grid is about
-#: 1.6x cheaper, but on turbulent 100 Hz drops it leaves the innovations of a gyro channel
-#: correlated (lag-1 autocorrelation -0.31 against 0.06 without), which the whiteness
-#: check then reports as model error; it is an opt-in until the window mean is predicted.
-DEFAULT_FILTER_STEP = None
+#: :func:`average_imu`): the inertial unit averaged onto a 0.1 s grid (9 samples at 100 Hz;
+#: at 20 Hz and below a step at every sample), 2 % of the pendulum period and about 1.6x
+#: cheaper than a step at every sample. With the curvature correction taken from the means
+#: three windows away (:data:`CURVATURE_REACH`) white sensor noise stays white on the grid;
+#: ``None`` steps at every sample.
+DEFAULT_FILTER_STEP = 0.1
 
 
 #: The sandwich covariance's Bartlett window, s (``FilterErrorOptions.score_lag``): two
@@ -152,21 +153,32 @@ DEFAULT_FILTER_STEP = None
 DEFAULT_SCORE_LAG = 4.0
 
 
+#: How many grid windows away :func:`average_imu` takes the means whose second difference
+#: estimates the signal's curvature: over +-3 windows (+-0.27 s at 100 Hz and 0.1 s) the
+#: difference is within 1 % of the curvature of a 5 s oscillation.
+CURVATURE_REACH = 3
+
+
 def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float | None
                 ) -> tuple[np.ndarray, dict, dict]:
     """The inertial unit's samples averaged onto the filter's grid (``FilterErrorOptions
     filter_step``).
 
-    The grid is every ``n``-th sample, ``n = round(step / dt)`` (``dt`` the median sample
-    interval), plus every sample where another signal (the GPS) has a value. At a grid
-    sample ``k`` each channel of ``gyro`` and ``accel`` is the mean of the samples at the
-    offsets ``-h..h`` around it, ``h = (n - 1) // 2`` (fewer at the ends), offset pairs
+    The grid is every ``n``-th sample, ``n`` the largest odd count of samples within
+    ``step`` (``n dt <= step``, ``dt`` the median sample interval: 9 at 100 Hz and 0.1 s, 5
+    at 50 Hz, 1 at 20 Hz), plus every sample where another signal (the GPS) has a value. At
+    a grid sample ``k`` each channel of ``gyro`` and ``accel`` is the mean of the samples at
+    the offsets ``-h..h`` around it, ``h = (n - 1) / 2`` (fewer at the ends): the windows
+    tile the record, so every sample is used once, and offset pairs
     ``+-o`` kept only where both are measured so that the mean stays centred on ``t_k``; its
     variance is the raw one over the count (white sensor noise). A centred mean differs from
     the value at ``t_k`` by ``s'' dt^2 mean(o^2) / 2`` (0.03 % of a period-5-s oscillation's
-    amplitude at 100 Hz, ``n = 10``: a third of the averaged gyro sigma); that term is taken
-    off with ``s''`` from the second difference of the neighbouring grid means (which adds
-    ~3 % of the averaged noise). The filter then steps ``n`` times less often: its work
+    amplitude at 100 Hz, ``n = 9``: a third of the averaged gyro sigma); that term is taken
+    off with ``s''`` from the second difference of the grid means :data:`CURVATURE_REACH`
+    windows away (``c = mean(o^2) / (2 n^2 L^2)``, 0.005 of each neighbour's noise: with the
+    next windows, ``L = 1``, their noise correlated consecutive innovations by about -0.07,
+    as seen on converged turbulent fits). The first and last ``L`` windows are not
+    corrected. The filter then steps ``n`` times less often: its work
     scales with the steps, and at 10 Hz a step is still 2 % of the pendulum period.
 
     Args:
@@ -182,7 +194,9 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     N = time.size
     imu = [k for k in values if k in BIASED_SIGNALS]
     dt = float(np.median(np.diff(time))) if N > 1 else 0.0
-    n = 1 if (step is None or dt <= 0) else max(1, int(round(step / dt)))
+    # The largest odd count within the step (a tolerance for a step that is a multiple).
+    n = 1 if (step is None or dt <= 0) else max(1, 2 * int((step / dt * (1 + 1e-9) - 1)
+                                                        // 2) + 1)
     if n == 1 or not imu:
         return (np.arange(N), {k: np.asarray(v, np.float64) for k, v in values.items()},
                 {k: np.ones_like(np.asarray(v, np.float64)) for k, v in values.items()})
@@ -194,7 +208,7 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
             others |= np.isfinite(v if v.ndim == 1 else v).reshape(N, -1).any(axis=1)
     index = np.union1d(centres, np.flatnonzero(others))
     on_centre = np.isin(index, centres)
-    half = (n - 1) // 2
+    half = (n - 1) // 2                              # n is odd
     out_v, out_s = {}, {}
     for k, v in values.items():
         v = np.asarray(v, np.float64)
@@ -219,10 +233,14 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
             good = cnt > 0
             mean[i] = np.where(good, total / np.where(good, cnt, 1.0), np.nan)
             count[i], moment[i] = cnt, mom
-        # The curvature term, from the second difference of the neighbouring means.
-        spacing = n * dt
+        # The curvature term, from the second difference of the means CURVATURE_REACH
+        # windows away: the neighbours' noise enters with weight c / L^2, so the
+        # correction's noise correlates the grid means that much (at lag L, not lag 1).
+        L = CURVATURE_REACH
+        spacing = L * n * dt
         curv = np.zeros_like(mean)
-        curv[1:-1] = (mean[2:] - 2.0 * mean[1:-1] + mean[:-2]) / spacing**2
+        if mean.shape[0] > 2 * L:
+            curv[L:-L] = (mean[2 * L:] - 2.0 * mean[L:-L] + mean[:-2 * L]) / spacing**2
         curv = np.where(np.isfinite(curv), curv, 0.0)
         mean = mean - curv * dt**2 * moment / (2.0 * np.maximum(count, 1.0))
         grid = np.full((index.size, flat.shape[1]), np.nan)
@@ -263,10 +281,8 @@ class FilterErrorOptions:
             to differentiate).
         filter_step: the filter's step where only ``gyro`` and ``accel`` record, s: the
             inertial unit's samples are averaged onto it, their variance divided by the
-            count (:func:`average_imu`); ``None`` (the default,
-            :data:`DEFAULT_FILTER_STEP`): a step at every sample. 0.1 s is about 1.6x
-            cheaper but leaves the innovations slightly correlated (see
-            :data:`DEFAULT_FILTER_STEP`).
+            count (:func:`average_imu`; default 0.1, :data:`DEFAULT_FILTER_STEP`); ``None``:
+            a step at every sample.
         noise_discretization: ``"euler"`` or ``"trapezoid"`` (:mod:`fit.kalman`; default
             ``"trapezoid"``).
         noise_model: where the process noise enters. ``"force"``: a white random
@@ -275,13 +291,14 @@ class FilterErrorOptions:
             on the velocity and rate errors: a force at O also turns the body (the rigid
             body's coupling ``K1`` and the added mass ``A15``), and the noise of the
             velocity and the rates is correlated accordingly. ``"state"``: independent
-            densities on error-state components. ``"markov"`` (default): the random force is coloured,
+            densities on error-state components. ``"markov"``: the random force is coloured,
             a first-order Gauss-Markov process of correlation time ``T`` (estimated, one per
             drop) carried as six more states (:func:`fit.kalman.forced_vector_field`), its
             driving noise of the densities of the groups (turbulence correlated over the
             pendulum's time scale, as :func:`fit.synth.synthesize` makes it).
-            ``"markov2"``: the critically damped second-order Gauss-Markov force, two such
-            lags in cascade through an auxiliary force (twelve more states), correlation
+            ``"markov2"`` (default): the critically damped second-order Gauss-Markov
+            force, two such lags in cascade through an auxiliary force (twelve more states),
+            correlation
             ``(1 + |s| / T) exp(-|s| / T)``: smooth at ``s = 0`` as gusts are (the first
             order's ``exp(-|s| / T)`` has a cusp there), with the curvature ``-1 / T^2`` of
             a Gaussian correlation ``exp(-s^2 / (2 T^2))``.
@@ -330,7 +347,7 @@ class FilterErrorOptions:
     noise_discretization: str = "trapezoid"
     transition_jacobian: str = "taylor"
     filter_step: float | None = DEFAULT_FILTER_STEP
-    noise_model: str = "markov"
+    noise_model: str = "markov2"
     noise_groups: tuple | None = None
     noise_guess: Mapping[str, float] | None = None
     initial_std: tuple[float, float, float, float] = (1.0, 0.1, 0.1, 2.0)
