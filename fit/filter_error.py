@@ -135,11 +135,11 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 
 
 #: The filter's default step over samples where only the inertial unit records (s,
-#: :func:`average_imu`): the inertial unit averaged onto a 0.1 s grid (9 samples at 100 Hz;
-#: at 20 Hz and below a step at every sample), 2 % of the pendulum period and about 1.6x
-#: cheaper than a step at every sample. With the curvature correction taken from the means
-#: three windows away (:data:`CURVATURE_REACH`) white sensor noise stays white on the grid;
-#: ``None`` steps at every sample.
+#: :func:`average_imu`): the inertial unit averaged onto a 0.1 s grid (10 samples at 100 Hz,
+#: 2 at 20 Hz), 2 % of the pendulum period and far cheaper than a step at every sample. With
+#: the slope and curvature corrections taken from the means three windows away
+#: (:data:`CURVATURE_REACH`) white sensor noise stays white on the grid; ``None`` steps at
+#: every sample.
 DEFAULT_FILTER_STEP = 0.1
 
 
@@ -153,9 +153,11 @@ DEFAULT_FILTER_STEP = 0.1
 DEFAULT_SCORE_LAG = 4.0
 
 
-#: How many grid windows away :func:`average_imu` takes the means whose second difference
-#: estimates the signal's curvature: over +-3 windows (+-0.27 s at 100 Hz and 0.1 s) the
-#: difference is within 1 % of the curvature of a 5 s oscillation.
+#: How many grid windows away :func:`average_imu` takes the means whose differences estimate
+#: the signal's slope and curvature: over +-3 windows (+-0.3 s at 100 Hz and 0.1 s) they are
+#: within 1 % of those of a 5 s oscillation, and each neighbour's noise enters a corrected
+#: mean with a weight of 0.01 or less (0.04 with the next windows, ``L = 1``: consecutive
+#: means of white noise then correlated by -0.07 and their variance rose 17 %).
 CURVATURE_REACH = 3
 
 
@@ -164,22 +166,22 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     """The inertial unit's samples averaged onto the filter's grid (``FilterErrorOptions
     filter_step``).
 
-    The grid is every ``n``-th sample, ``n`` the largest odd count of samples within
-    ``step`` (``n dt <= step``, ``dt`` the median sample interval: 9 at 100 Hz and 0.1 s, 5
-    at 50 Hz, 1 at 20 Hz), plus every sample where another signal (the GPS) has a value. At
-    a grid sample ``k`` each channel of ``gyro`` and ``accel`` is the mean of the samples at
-    the offsets ``-h..h`` around it, ``h = (n - 1) / 2`` (fewer at the ends): the windows
-    tile the record, so every sample is used once, and offset pairs
-    ``+-o`` kept only where both are measured so that the mean stays centred on ``t_k``; its
-    variance is the raw one over the count (white sensor noise). A centred mean differs from
-    the value at ``t_k`` by ``s'' dt^2 mean(o^2) / 2`` (0.03 % of a period-5-s oscillation's
-    amplitude at 100 Hz, ``n = 9``: a third of the averaged gyro sigma); that term is taken
-    off with ``s''`` from the second difference of the grid means :data:`CURVATURE_REACH`
-    windows away (``c = mean(o^2) / (2 n^2 L^2)``, 0.005 of each neighbour's noise: with the
-    next windows, ``L = 1``, their noise correlated consecutive innovations by about -0.07,
-    as seen on converged turbulent fits). The first and last ``L`` windows are not
-    corrected. The filter then steps ``n`` times less often: its work
-    scales with the steps, and at 10 Hz a step is still 2 % of the pendulum period.
+    The grid is every ``n``-th sample, ``n = round(step / dt)`` (``dt`` the median sample
+    interval: 10 at 100 Hz and 0.1 s, 2 at 20 Hz), plus every sample where another signal
+    (the GPS) has a value. At a grid sample ``k`` each channel of ``gyro`` and ``accel`` is
+    the mean of the ``n`` samples at the offsets ``-(n // 2) .. (n - 1) // 2``: the windows
+    tile the record, so every sample counts once (but the first window's, which starts at
+    the record's first sample). Samples are kept in pairs mirrored about the window's own
+    centre, only where both are measured, so that a gap does not move the centre; the
+    mean's variance is the raw one over the count (white sensor noise). The mean differs
+    from the value at ``t_k`` by ``s' dt mean(o) + s'' dt^2 mean(o^2) / 2`` (``mean(o) =
+    -1/2`` for an even ``n``, 0 for an odd one; the second term 0.07 % of a period-5-s
+    oscillation's amplitude at 100 Hz and 0.1 s). Both terms are
+    taken off, with ``s'`` and ``s''`` from the first and second differences of the means
+    :data:`CURVATURE_REACH` windows away, so that the correction's noise is small and does
+    not correlate consecutive means; the first and last ``L`` windows are not corrected.
+    The filter then steps ``n`` times less often: its work scales with the steps, and at
+    10 Hz a step is still 2 % of the pendulum period.
 
     Args:
         time: (N,) sample times, s.
@@ -194,9 +196,7 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     N = time.size
     imu = [k for k in values if k in BIASED_SIGNALS]
     dt = float(np.median(np.diff(time))) if N > 1 else 0.0
-    # The largest odd count within the step (a tolerance for a step that is a multiple).
-    n = 1 if (step is None or dt <= 0) else max(1, 2 * int((step / dt * (1 + 1e-9) - 1)
-                                                        // 2) + 1)
+    n = 1 if (step is None or dt <= 0) else max(1, round(step / dt))
     if n == 1 or not imu:
         return (np.arange(N), {k: np.asarray(v, np.float64) for k, v in values.items()},
                 {k: np.ones_like(np.asarray(v, np.float64)) for k, v in values.items()})
@@ -205,10 +205,13 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     for k, v in values.items():
         if k not in imu:
             v = np.asarray(v, np.float64)
-            others |= np.isfinite(v if v.ndim == 1 else v).reshape(N, -1).any(axis=1)
+            others |= np.isfinite(v).reshape(N, -1).any(axis=1)
     index = np.union1d(centres, np.flatnonzero(others))
     on_centre = np.isin(index, centres)
-    half = (n - 1) // 2                              # n is odd
+    # The window's offsets a..b (n of them; half a sample early for an even n), in pairs
+    # mirrored about its own centre (a middle sample alone for an odd n).
+    a, b = -(n // 2), (n - 1) // 2
+    pairs = [(a + j, b - j) for j in range((n + 1) // 2)]
     out_v, out_s = {}, {}
     for k, v in values.items():
         v = np.asarray(v, np.float64)
@@ -216,37 +219,42 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
             out_v[k], out_s[k] = v[index], np.ones_like(v[index])
             continue
         flat = v.reshape(N, -1)
-        mean = np.full((centres.size, flat.shape[1]), np.nan)
-        count = np.zeros_like(mean)
-        moment = np.zeros_like(mean)                 # sum of o^2 over the samples kept
-        for i, c in enumerate(centres):
-            h = min(half, c, N - 1 - c)
-            ok0 = np.isfinite(flat[c])
-            total = np.where(ok0, flat[c], 0.0)
-            cnt = ok0.astype(float)
-            mom = np.zeros(flat.shape[1])
-            for o in range(1, h + 1):
-                pair = np.isfinite(flat[c - o]) & np.isfinite(flat[c + o])
-                total = total + np.where(pair, flat[c - o] + flat[c + o], 0.0)
-                cnt = cnt + 2.0 * pair
-                mom = mom + 2.0 * o * o * pair
-            good = cnt > 0
-            mean[i] = np.where(good, total / np.where(good, cnt, 1.0), np.nan)
-            count[i], moment[i] = cnt, mom
-        # The curvature term, from the second difference of the means CURVATURE_REACH
-        # windows away: the neighbours' noise enters with weight c / L^2, so the
-        # correction's noise correlates the grid means that much (at lag L, not lag 1).
+        C, m = centres.size, flat.shape[1]
+        total, count = np.zeros((C, m)), np.zeros((C, m))
+        first, second = np.zeros((C, m)), np.zeros((C, m))    # sums of o and o^2 kept
+        for lo, hi in pairs:
+            i_lo, i_hi = centres + lo, centres + hi
+            inside = (i_lo >= 0) & (i_hi < N)
+            x_lo = flat[np.clip(i_lo, 0, N - 1)]
+            x_hi = flat[np.clip(i_hi, 0, N - 1)]
+            kept = inside[:, None] & np.isfinite(x_lo) & np.isfinite(x_hi)
+            both = 1.0 if lo != hi else 0.0                    # the middle sample once
+            total += np.where(kept, x_hi + both * x_lo, 0.0)
+            count += kept * (1.0 + both)
+            first += kept * (hi + both * lo)
+            second += kept * (hi * hi + both * lo * lo)
+        good = count > 0
+        safe = np.where(good, count, 1.0)
+        mean = np.where(good, total / safe, np.nan)
+        # The slope and curvature terms, from the first and second differences of the
+        # means CURVATURE_REACH windows away: their noise enters with weights of order
+        # 1 / (L n) and 1 / L^2 (lag L, not lag 1).
         L = CURVATURE_REACH
-        spacing = L * n * dt
-        curv = np.zeros_like(mean)
-        if mean.shape[0] > 2 * L:
-            curv[L:-L] = (mean[2 * L:] - 2.0 * mean[L:-L] + mean[:-2 * L]) / spacing**2
+        span = L * n * dt
+        slope, curv = np.zeros_like(mean), np.zeros_like(mean)
+        if C > 2 * L:
+            slope[L:-L] = (mean[2 * L:] - mean[:-2 * L]) / (2.0 * span)
+            curv[L:-L] = (mean[2 * L:] - 2.0 * mean[L:-L] + mean[:-2 * L]) / span**2
+        slope = np.where(np.isfinite(slope), slope, 0.0)
         curv = np.where(np.isfinite(curv), curv, 0.0)
-        mean = mean - curv * dt**2 * moment / (2.0 * np.maximum(count, 1.0))
+        # The means' own slope term moves the slope estimate by s'' dt mean(o): hence the
+        # curvature's -mean(o)^2.
+        o1, o2 = first / safe, second / safe
+        mean = mean - slope * dt * o1 - curv * dt**2 * (0.5 * o2 - o1**2)
         grid = np.full((index.size, flat.shape[1]), np.nan)
         scale = np.ones_like(grid)
         grid[on_centre] = mean
-        scale[on_centre] = 1.0 / np.maximum(count, 1.0)
+        scale[on_centre] = 1.0 / safe
         shape = (index.size,) + v.shape[1:]
         out_v[k], out_s[k] = grid.reshape(shape), scale.reshape(shape)
     return index, out_v, out_s

@@ -180,44 +180,67 @@ def test_sigmas_fisher_and_robust(fe_fit):
 
 
 def test_imu_averaged_onto_the_filter_grid():
-    """:func:`average_imu` at 100 Hz onto a 0.1 s grid: every 9th sample (the largest odd
-    count within 0.1 s, so the windows tile the record); a cubic's centred,
-    curvature-corrected window mean is its value at the grid sample; the variance factor is
-    one over the samples kept; a missing sample drops its mirror too; the GPS samples stay,
-    on the grid or not; at 20 Hz no window fits and every sample stays."""
+    """:func:`average_imu` at 100 Hz onto a 0.1 s grid: every 10th sample, the mean of the
+    10 samples -5..4 around it, slope- and curvature-corrected: a quadratic's corrected mean
+    is its value at the grid sample, a cubic's to the third-order term; the variance factor
+    is one over the samples kept; a missing sample drops its mirror about the window's centre
+    too; every sample counts once; the GPS samples stay, on the grid or not; at 20 Hz the
+    windows are pairs."""
     from fit.filter_error import average_imu
     t = np.arange(401) / 100.0
-    cubic = 0.3 + 0.5 * t - 0.2 * t**2 + 0.04 * t**3
-    gyro = np.stack([cubic, 2 * cubic, -cubic], axis=1)
-    gyro[103, 1] = np.nan                   # the window of sample 99 loses 103 and 95
+    quadratic = 0.3 + 0.5 * t - 0.2 * t**2
+    cubic = quadratic + 0.04 * t**3
+    gyro = np.stack([quadratic, cubic, -cubic], axis=1)
+    gyro[103, 1] = np.nan                   # the window of sample 100 loses 103 and 96
     gps = np.full(401, np.nan)
     gps[::20] = 1.0
     gps[35] = 2.0                            # off the grid
     index, values, factors = average_imu(t, {"gyro": gyro, "pos_ned": gps}, 0.1)
-    expected = np.union1d(np.arange(0, 401, 9), np.r_[np.arange(0, 401, 20), 35])
-    np.testing.assert_array_equal(index, expected)
+    np.testing.assert_array_equal(index, np.union1d(np.arange(0, 401, 10), [35]))
     g = values["gyro"]
-    interior = (index > 27) & (index < 373) & np.isin(index, np.arange(0, 401, 9))
-    truth = np.stack([cubic, 2 * cubic, -cubic], axis=1)[index]
+    interior = (index > 30) & (index < 370) & np.isin(index, np.arange(0, 401, 10))
+    truth = np.stack([quadratic, cubic, -cubic], axis=1)[index]
     np.testing.assert_allclose(g[interior, 0], truth[interior, 0], rtol=0, atol=1e-12)
-    # Beside the shortened window the correction is exact to the next order only.
-    np.testing.assert_allclose(g[interior], truth[interior], rtol=0, atol=5e-6)
-    raw = np.array([gyro[max(i - 4, 0):i + 5, 0].mean() for i in index[interior]])
-    assert np.max(np.abs(raw - truth[interior, 0])) > 1e-5      # the uncorrected mean is not
-    k99 = int(np.flatnonzero(index == 99)[0])
-    assert factors["gyro"][k99, 0] == pytest.approx(1 / 9)       # offsets -4..4
-    assert factors["gyro"][k99, 1] == pytest.approx(1 / 7)       # the pair +-4 dropped
-    on_grid = np.isin(index, np.arange(0, 401, 9))
-    # Each sample once, but 1..4: the first window is sample 0 alone (the record's start).
-    assert np.sum(1 / factors["gyro"][on_grid, 0]) == 401 - 4
-    assert np.isnan(g[index == 40]).all()                        # a GPS row between windows
+    # The slope from the means +-0.3 s away misses the third derivative's (0.3 s)^2 / 6
+    # share: 2e-5 here.
+    np.testing.assert_allclose(g[interior], truth[interior], rtol=0, atol=3e-5)
+    raw = np.array([gyro[i - 5:i + 5, 2].mean() for i in index[interior]])
+    assert np.min(np.abs(raw - truth[interior, 2])) > 5e-4      # the uncorrected mean is not
+    k100 = int(np.flatnonzero(index == 100)[0])
+    assert factors["gyro"][k100, 0] == pytest.approx(1 / 10)     # offsets -5..4
+    assert factors["gyro"][k100, 1] == pytest.approx(1 / 8)      # the pair (-4, 3) dropped
+    on_grid = np.isin(index, np.arange(0, 401, 10))
+    # Each sample once, but 0..4 and 395..398: the first window would start before the
+    # record, the last end after it (its middle pair, 399 and 400, is kept).
+    assert np.sum(1 / factors["gyro"][on_grid & np.isfinite(g[:, 0]), 0]) == 401 - 5 - 4
+    assert np.isnan(g[index == 0]).all()
     assert np.isnan(g[index == 35]).all()                        # no IMU mean off the grid
     assert values["pos_ned"][index == 35] == 2.0
     np.testing.assert_array_equal(values["pos_ned"][index % 20 == 0], 1.0)
     same, _, ones = average_imu(t, {"gyro": gyro}, None)
     assert same.size == t.size and np.all(ones["gyro"] == 1.0)
-    slow, _, ones = average_imu(t[::5], {"gyro": gyro[::5]}, 0.1)     # 20 Hz
-    assert slow.size == t[::5].size and np.all(ones["gyro"] == 1.0)
+    pairs, slow, half = average_imu(t[::5], {"gyro": gyro[::5]}, 0.1)     # 20 Hz
+    assert pairs.size == 41 and np.all(half["gyro"][1:] == 0.5)
+    inner = slice(4, -4)
+    np.testing.assert_allclose(slow["gyro"][inner, 0], quadratic[::5][pairs][inner],
+                               rtol=0, atol=1e-12)
+
+
+def test_imu_grid_means_of_white_noise_stay_white():
+    """White sensor noise at 100 Hz averaged onto the 0.1 s grid (:func:`average_imu`, with
+    its slope and curvature corrections): consecutive grid means are uncorrelated (the
+    corrections from the next windows made lag 1 about -0.07; sigma of the estimate here
+    0.01) and their variance is the raw one times the variance factor."""
+    from fit.filter_error import average_imu
+    rng = np.random.default_rng(5)
+    t = np.arange(100_001) / 100.0
+    noise = rng.normal(0.0, 1.0, (t.size, 3))
+    index, values, factors = average_imu(t, {"gyro": noise}, 0.1)
+    z = values["gyro"][30:-30] / np.sqrt(factors["gyro"][30:-30])
+    z = z - z.mean(axis=0)
+    lag1 = np.sum(z[1:] * z[:-1], axis=0) / np.sum(z * z, axis=0)
+    assert np.all(np.abs(lag1) < 0.03), lag1
+    np.testing.assert_allclose(np.var(z, axis=0), 1.0, rtol=0.05)
 
 
 class _ToyLikelihood:
@@ -265,20 +288,3 @@ def test_fisher_scoring_holds_an_uninformed_density_and_converges():
     assert x[0] == pytest.approx(1.0, abs=1e-6)
     assert x[1] == x0[1]
     assert state[0] == pytest.approx(toy.value(np.array([1.0, -22.9])), abs=1e-9)
-
-
-def test_imu_grid_means_of_white_noise_stay_white():
-    """White sensor noise at 100 Hz averaged onto the 0.1 s grid (:func:`average_imu`, with
-    its curvature correction): consecutive grid means are uncorrelated (the correction from
-    the next windows made lag 1 about -0.07; sigma of the estimate here 0.01) and their
-    variance is the raw one times the variance factor."""
-    from fit.filter_error import average_imu
-    rng = np.random.default_rng(5)
-    t = np.arange(90_001) / 100.0
-    noise = rng.normal(0.0, 1.0, (t.size, 3))
-    index, values, factors = average_imu(t, {"gyro": noise}, 0.1)
-    z = values["gyro"][30:-30] / np.sqrt(factors["gyro"][30:-30])
-    z = z - z.mean(axis=0)
-    lag1 = np.sum(z[1:] * z[:-1], axis=0) / np.sum(z * z, axis=0)
-    assert np.all(np.abs(lag1) < 0.03), lag1
-    np.testing.assert_allclose(np.var(z, axis=0), 1.0, rtol=0.05)
