@@ -149,7 +149,9 @@ DEFAULT_FILTER_STEP = 0.1
 #: that: on 20 turbulent 40 s / 100 Hz drops (second-order force, 0.1 s grid) the sigma
 #: covered the truth within 3 sigma on 16 with 1 s and missed the three-drop fit (+3.2), on
 #: 18 and the three-drop fit (+2.7) with 4 s; Andrews' automatic window (``"auto"``, from an
-#: AR(1) of the scores) chose shorter ones and covered 15 (benchmarks/README.md).
+#: AR(1) of the scores) chose shorter ones and covered 15 (benchmarks/README.md). Those
+#: counts predate the optimiser's mend (eight of those fits had stopped early, with sigmas
+#: ten times too large); the windows have not been compared on converged fits since.
 DEFAULT_SCORE_LAG = 4.0
 
 
