@@ -67,7 +67,8 @@ def _truth_config(aero_error: bool):
     return cfg
 
 
-def _drop(seed: int, *, t1: float, rate: float, turbulence: float, aero_error: bool):
+def _drop(seed: int, *, t1: float, rate: float, turbulence: float, aero_error: bool,
+          turbulence_modes: int = 8):
     import numpy as np
 
     import fit
@@ -77,6 +78,7 @@ def _drop(seed: int, *, t1: float, rate: float, turbulence: float, aero_error: b
         _truth_config(aero_error), t1=t1, rate=rate, gps_rate=5.0, signals=SIGNALS,
         theta0_deg=float(rng.uniform(20.0, 40.0)), phi0_deg=float(rng.uniform(-15.0, 15.0)),
         wind_ned=tuple(rng.uniform(-3.0, 3.0, 2)) + (0.0,), turbulence=turbulence,
+        turbulence_modes=turbulence_modes,
         include_initial_state=False, nominal=NOMINAL, seed=seed)
 
 
@@ -339,7 +341,8 @@ def _fit_spec(spec: dict, args) -> dict:
     free = list(TRUTH)
     opts = _options(args)[spec["method"]]
     drops = [_drop(s, t1=spec["t1"], rate=spec["rate"], turbulence=spec["turbulence"],
-                   aero_error=spec["aero"]) for s in spec["seeds"]]
+                   aero_error=spec["aero"], turbulence_modes=args.turbulence_modes)
+             for s in spec["seeds"]]
     res, sec = _fit(drops, free, opts)
     windows = [w.strip() for w in (args.windows or "").split(",") if w.strip()]
     return _row(res, sec, free, drops, opts, args.diagnose, windows)
@@ -357,7 +360,8 @@ def _isolated(spec: dict, args, cache: str) -> dict:
     """:func:`_fit_spec` in a subprocess of this script (``--fit-one``), killed after
     ``args.fit_timeout`` seconds and tried once more; a failed row after two failures."""
     cmd = [sys.executable, os.path.abspath(__file__), "--fit-one", json.dumps(spec),
-           "--turbulence", str(args.turbulence)]
+           "--turbulence", str(args.turbulence),
+           "--turbulence-modes", str(args.turbulence_modes)]
     if args.diagnose:
         cmd.append("--diagnose")
     if args.noise_model:
@@ -517,6 +521,9 @@ def _arguments(p):
                    help="IMU rate, Hz (default 100, 50 with --quick)")
     p.add_argument("--turbulence", type=float, default=0.02,
                    help="turbulence level of the turbulent condition (default 0.02)")
+    p.add_argument("--turbulence-modes", type=int, default=8,
+                   help="sinusoids per gust component (fit.synthesize turbulence_modes, "
+                        "default 8)")
     p.add_argument("--only", default=None, help="conditions to run: calm,turbulent,aero")
     p.add_argument("--methods", default=None,
                    help="methods to run: output-error,filter-error (default both)")
