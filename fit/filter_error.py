@@ -172,8 +172,9 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     interval: 10 at 100 Hz and 0.1 s, 2 at 20 Hz), plus every sample where another signal
     (the GPS) has a value. At a grid sample ``k`` each channel of ``gyro`` and ``accel`` is
     the mean of the ``n`` samples at the offsets ``-(n // 2) .. (n - 1) // 2``: the windows
-    tile the record, so every sample counts once (but the first window's, which starts at
-    the record's first sample). Samples are kept in pairs mirrored about the window's own
+    tile the record, so every sample counts once (but for the outer samples of the first
+    and last windows, whose mirrors lie outside the record). Samples are kept in pairs
+    mirrored about the window's own
     centre, only where both are measured, so that a gap does not move the centre; the
     mean's variance is the raw one over the count (white sensor noise). The mean differs
     from the value at ``t_k`` by ``s' dt mean(o) + s'' dt^2 mean(o^2) / 2`` (``mean(o) =
