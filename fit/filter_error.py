@@ -174,17 +174,16 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     the mean of the ``n`` samples at the offsets ``-(n // 2) .. (n - 1) // 2``: the windows
     tile the record, so every sample counts once (but for the outer samples of the first
     and last windows, whose mirrors lie outside the record). Samples are kept in pairs
-    mirrored about the window's own
-    centre, only where both are measured, so that a gap does not move the centre; the
-    mean's variance is the raw one over the count (white sensor noise). The mean differs
-    from the value at ``t_k`` by ``s' dt mean(o) + s'' dt^2 mean(o^2) / 2`` (``mean(o) =
-    -1/2`` for an even ``n``, 0 for an odd one; the second term 0.07 % of a period-5-s
-    oscillation's amplitude at 100 Hz and 0.1 s). Both terms are
-    taken off, with ``s'`` and ``s''`` from the first and second differences of the means
-    :data:`CURVATURE_REACH` windows away, so that the correction's noise is small and does
-    not correlate consecutive means; the first and last ``L`` windows are not corrected.
-    The filter then steps ``n`` times less often: its work scales with the steps, and at
-    10 Hz a step is still 2 % of the pendulum period.
+    mirrored about the window's own centre, only where both are measured, so that a gap
+    does not move the centre; the mean's variance is the raw one over the count (white
+    sensor noise). The mean differs from the value at ``t_k`` by ``s' dt mean(o) + s''
+    dt^2 mean(o^2) / 2`` (``mean(o) = -1/2`` for an even ``n``, 0 for an odd one; the
+    second term 0.07 % of a period-5-s oscillation's amplitude at 100 Hz and 0.1 s). Both
+    terms are taken off, with ``s'`` and ``s''`` from the first and second differences of
+    the means :data:`CURVATURE_REACH` windows away, so that the correction's noise is small
+    and does not correlate consecutive means; the first and last ``L`` windows are not
+    corrected. The filter then steps ``n`` times less often: its work scales with the
+    steps, and at 10 Hz a step is still 2 % of the pendulum period.
 
     Args:
         time: (N,) sample times, s.
