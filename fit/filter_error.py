@@ -139,7 +139,9 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 #: 2 at 20 Hz), 2 % of the pendulum period and far cheaper than a step at every sample. With
 #: the slope and curvature corrections taken from the means three windows away
 #: (:data:`CURVATURE_REACH`) white sensor noise stays white on the grid; ``None`` steps at
-#: every sample.
+#: every sample. Open question: on three turbulent 40 s / 100 Hz drops mu11 came out 0.01-0.02
+#: higher on this grid than at every sample, most of the fit's bias there
+#: (benchmarks/README.md).
 DEFAULT_FILTER_STEP = 0.1
 
 
