@@ -138,7 +138,7 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 #: :func:`average_imu`): the inertial unit averaged onto a 0.1 s grid (10 samples at 100 Hz,
 #: 2 at 20 Hz), 2 % of the pendulum period and far cheaper than a step at every sample. With
 #: the slope and curvature corrections taken from the means three windows away
-#: (:data:`CURVATURE_REACH`) white sensor noise stays white on the grid; ``None`` steps at
+#: (:data:`CORRECTION_REACH`) white sensor noise stays white on the grid; ``None`` steps at
 #: every sample. Open question: on three turbulent 40 s / 100 Hz drops mu11 came out 0.01-0.02
 #: higher on this grid than at every sample, most of the fit's bias there
 #: (benchmarks/README.md).
@@ -162,7 +162,7 @@ DEFAULT_SCORE_LAG = 4.0
 #: within 1 % of those of a 5 s oscillation, and each neighbour's noise enters a corrected
 #: mean with a weight of 0.01 or less (0.04 with the next windows, ``L = 1``: consecutive
 #: means of white noise then correlated by -0.07 and their variance rose 17 %).
-CURVATURE_REACH = 3
+CORRECTION_REACH = 3
 
 
 def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float | None
@@ -182,7 +182,7 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     dt^2 mean(o^2) / 2`` (``mean(o) = -1/2`` for an even ``n``, 0 for an odd one; the
     second term 0.07 % of a period-5-s oscillation's amplitude at 100 Hz and 0.1 s). Both
     terms are taken off, with ``s'`` and ``s''`` from the first and second differences of
-    the means :data:`CURVATURE_REACH` windows away, so that the correction's noise is small
+    the means :data:`CORRECTION_REACH` windows away, so that the correction's noise is small
     and does not correlate consecutive means; the first and last ``L`` windows are not
     corrected. The filter then steps ``n`` times less often: its work scales with the
     steps, and at 10 Hz a step is still 2 % of the pendulum period.
@@ -241,9 +241,9 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
         safe = np.where(good, count, 1.0)
         mean = np.where(good, total / safe, np.nan)
         # The slope and curvature terms, from the first and second differences of the
-        # means CURVATURE_REACH windows away: their noise enters with weights of order
+        # means CORRECTION_REACH windows away: their noise enters with weights of order
         # 1 / (L n) and 1 / L^2 (lag L, not lag 1).
-        L = CURVATURE_REACH
+        L = CORRECTION_REACH
         span = L * n * dt
         slope, curv = np.zeros_like(mean), np.zeros_like(mean)
         if C > 2 * L:
@@ -310,10 +310,9 @@ class FilterErrorOptions:
             pendulum's time scale, as :func:`fit.synth.synthesize` makes it).
             ``"markov2"`` (default): the critically damped second-order Gauss-Markov
             force, two such lags in cascade through an auxiliary force (twelve more states),
-            correlation
-            ``(1 + |s| / T) exp(-|s| / T)``: smooth at ``s = 0`` as gusts are (the first
-            order's ``exp(-|s| / T)`` has a cusp there), with the curvature ``-1 / T^2`` of
-            a Gaussian correlation ``exp(-s^2 / (2 T^2))``.
+            correlation ``(1 + |s| / T) exp(-|s| / T)``: smooth at ``s = 0`` as gusts are
+            (the first order's ``exp(-|s| / T)`` has a cusp there), with the curvature
+            ``-1 / T^2`` of a Gaussian correlation ``exp(-s^2 / (2 T^2))``.
         noise_groups: ``((name, indices), ...)`` sharing one density each: indices of
             ``F_x F_y F_z M_x M_y M_z`` (0-5) for ``"force"``, of the error state
             (:data:`fit.kalman.ERROR_STATE_NAMES`, 0-11) for ``"state"`` (default
@@ -789,8 +788,9 @@ class FilterErrorProblem:
 
         The fit needs it only after its first Fisher information and first step, and those
         run the filter on one core: on a machine with two or more cores the compile then
-        costs no wall time of its own. :meth:`gradient` waits for it. Nothing happens on one
-        core, or when it has been started already."""
+        costs no wall time of its own. :meth:`gradient` waits for it; a fit that ends
+        before it needs the gradient leaves the compile to finish on its daemon thread.
+        Nothing happens on one core, or when it has been started already."""
         from paradyn_jax.devices import available_cores
         if self._gradient_compile is not None or available_cores() < 2:
             return
@@ -951,8 +951,7 @@ def _stepped(x, g, F, lower, upper) -> np.ndarray:
     near zero, where the likelihood is flat in its logarithm: the step ``-g_j / F_jj`` would
     throw it across its box (seen on a turbulent drop: 1.3e4 in the log, the NLL up by
     1557), and it stays where it is until the information comes back."""
-    width = np.where(np.isfinite(upper - lower), upper - lower, np.inf)
-    informed = ~(np.diag(F) * width**2 < 1.0)
+    informed = ~(np.diag(F) * (upper - lower) ** 2 < 1.0)     # an infinite box: informed
     return ~_active(x, g, lower, upper) & informed
 
 
@@ -982,7 +981,6 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
 
     Returns ``(x, (nll, grad, fisher, outs, G), iterations, converged)``, the state
     from the Fisher information at ``x``."""
-    from .optimizers import jacobi_scale
     x = problem.clip(np.asarray(x, dtype=np.float64))
     state = problem.information(x)
     value, g, F = state[0], state[1], state[2]
@@ -997,11 +995,8 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
         fresh, since = True, 0
 
     while it < iterations:
-        free = _stepped(x, g, F, problem.lower, problem.upper)
-        Ff, gf = F[np.ix_(free, free)], g[free]
-        d = jacobi_scale(Ff)
-        As, gs = Ff * np.outer(d, d), d * gf
-        gain = _fisher_gain(F, g, x, problem)
+        free, d, As, gs = _scaled_step_system(x, g, F, problem)
+        gain = _gain(As, gs)
         if gain < tol:
             if fresh:
                 converged = True
@@ -1063,7 +1058,7 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
             # model still predicts a large one: the damping is what made them tiny.
             if not fresh:
                 refresh()
-            if _fisher_gain(F, g, x, problem) < 10 * tol:
+            if _gain(*_scaled_step_system(x, g, F, problem)[2:]) < 10 * tol:
                 converged = True
                 break
             small = 0
@@ -1072,14 +1067,19 @@ def fisher_scoring(problem: FilterErrorProblem, x: np.ndarray, *, iterations: in
     return x, state, it, converged
 
 
-def _fisher_gain(F: np.ndarray, g: np.ndarray, x: np.ndarray, problem) -> float:
-    """``g^T F^-1 g / 2`` over the entries not held at a bound: the NLL decrease the
-    undamped Fisher step predicts (:func:`fisher_scoring`)."""
+def _scaled_step_system(x, g, F, problem):
+    """``(free, d, As, gs)``: the entries a Fisher step moves (:func:`_stepped`), their
+    Jacobi scaling ``d`` (:func:`fit.optimizers.jacobi_scale`), the scaled information
+    ``As = D F D`` and gradient ``gs = D g`` over them (:func:`fisher_scoring`)."""
     from .optimizers import jacobi_scale
     free = _stepped(x, g, F, problem.lower, problem.upper)
-    Ff, gf = F[np.ix_(free, free)], g[free]
+    Ff = F[np.ix_(free, free)]
     d = jacobi_scale(Ff)
-    As, gs = Ff * np.outer(d, d), d * gf
+    return free, d, Ff * np.outer(d, d), d * g[free]
+
+
+def _gain(As: np.ndarray, gs: np.ndarray) -> float:
+    """``gs^T As^-1 gs / 2``: the NLL decrease the undamped Fisher step predicts."""
     try:
         return 0.5 * float(gs @ np.linalg.lstsq(As, gs, rcond=1e-13)[0])
     except np.linalg.LinAlgError:

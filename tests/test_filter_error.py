@@ -288,3 +288,44 @@ def test_fisher_scoring_holds_an_uninformed_density_and_converges():
     assert x[0] == pytest.approx(1.0, abs=1e-6)
     assert x[1] == x0[1]
     assert state[0] == pytest.approx(toy.value(np.array([1.0, -22.9])), abs=1e-9)
+
+
+def test_gradient_waits_for_its_background_compile(turbulent_drop, monkeypatch):
+    """:meth:`FilterErrorProblem.compile_gradient_in_background` calls the reverse-mode
+    gradient once, on its own thread, for the first drop; :meth:`gradient` joins it, then
+    runs every drop (none alone: the program exists) and sums them. The gradient program is
+    replaced by a recorder, so nothing is compiled here."""
+    import threading
+
+    import jax.numpy as jnp
+
+    import fit.filter_error as fe
+    import paradyn_jax.devices as devices
+    calls = []
+    release = threading.Event()
+
+    def recorder(layout, z, data, system):
+        name = threading.current_thread().name
+        if name == "compile-gradient":
+            assert release.wait(30)                  # held back: the main thread must wait
+            name += " done"
+        calls.append(name)
+        return jnp.asarray(1.5), jnp.ones_like(z)
+    monkeypatch.setattr(fe, "drop_gradient", recorder)
+    monkeypatch.setattr(devices, "available_cores", lambda: 2)
+    problem = FilterErrorProblem([turbulent_drop, turbulent_drop], FREE,
+                                 options=FilterErrorOptions(threads=2))
+    problem.compile_gradient_in_background()
+    problem.compile_gradient_in_background()         # started once only
+    timer = threading.Timer(0.2, release.set)
+    timer.start()
+    value, g = problem.gradient(problem.x0)
+    timer.join()
+    assert calls[0] == "compile-gradient done" and len(calls) == 3, calls
+    assert not any(c.startswith("compile-gradient") for c in calls[1:])
+    assert value == 3.0
+    np.testing.assert_array_equal(g[:problem.n_phys], 2.0)        # shared: both drops
+    monkeypatch.setattr(devices, "available_cores", lambda: 1)
+    single = FilterErrorProblem([turbulent_drop], FREE)
+    single.compile_gradient_in_background()
+    assert single._gradient_compile is None                        # one core: nothing
