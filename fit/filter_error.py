@@ -181,11 +181,14 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
     sensor noise). The mean differs from the value at ``t_k`` by ``s' dt mean(o) + s''
     dt^2 mean(o^2) / 2`` (``mean(o) = -1/2`` for an even ``n``, 0 for an odd one; the
     second term 0.07 % of a period-5-s oscillation's amplitude at 100 Hz and 0.1 s). Both
-    terms are taken off, with ``s'`` and ``s''`` from the first and second differences of
-    the means :data:`CORRECTION_REACH` windows away, so that the correction's noise is small
-    and does not correlate consecutive means; the first and last ``L`` windows are not
-    corrected. The filter then steps ``n`` times less often: its work scales with the
-    steps, and at 10 Hz a step is still 2 % of the pendulum period.
+    terms are taken off: the value at ``t_k`` is that of the quadratic whose averages over
+    the kept samples of three windows :data:`CORRECTION_REACH` (``L``) apart are their
+    means, so that the correction's noise is small and does not correlate consecutive
+    means. The three are centred on ``k`` where both neighbours are measured, else
+    one-sided over the next (previous) ``2 L`` windows: the record's ends, where the
+    release's transient is fastest, and gaps. The filter then steps ``n`` times less
+    often: its work scales with the steps, and at 10 Hz a step is still 2 % of the pendulum
+    period.
 
     Args:
         time: (N,) sample times, s.
@@ -240,21 +243,37 @@ def average_imu(time: np.ndarray, values: Mapping[str, np.ndarray], step: float 
         good = count > 0
         safe = np.where(good, count, 1.0)
         mean = np.where(good, total / safe, np.nan)
-        # The slope and curvature terms, from the first and second differences of the
-        # means CORRECTION_REACH windows away: their noise enters with weights of order
-        # 1 / (L n) and 1 / L^2 (lag L, not lag 1).
+        # The value at the grid time from the quadratic through three means
+        # CORRECTION_REACH (L) windows apart, each mean that quadratic's average over its own
+        # kept samples (its offsets' moments o1, o2): centred where both neighbours are
+        # measured, else one-sided over the next (previous) 2 L windows (the record's ends,
+        # gaps; the release's transient is fastest at the start, where an uncorrected slope
+        # term alone was five times the mean's noise in the pitch rate). Their noise enters
+        # a corrected mean with weights of order 1 / (L n) and 1 / L^2 (lag L, not lag 1).
         L = CORRECTION_REACH
-        span = L * n * dt
-        slope, curv = np.zeros_like(mean), np.zeros_like(mean)
-        if C > 2 * L:
-            slope[L:-L] = (mean[2 * L:] - mean[:-2 * L]) / (2.0 * span)
-            curv[L:-L] = (mean[2 * L:] - 2.0 * mean[L:-L] + mean[:-2 * L]) / span**2
-        slope = np.where(np.isfinite(slope), slope, 0.0)
-        curv = np.where(np.isfinite(curv), curv, 0.0)
-        # The means' own slope term moves the slope estimate by s'' dt mean(o): hence the
-        # curvature's -mean(o)^2.
         o1, o2 = first / safe, second / safe
-        mean = mean - slope * dt * o1 - curv * dt**2 * (0.5 * o2 - o1**2)
+        t_c = time[centres][:, None]
+        value = np.full_like(mean, np.nan)
+        c = np.arange(C)
+        for stencil in ((-L, 0, L), (0, L, 2 * L), (0, -L, -2 * L)):
+            ok = (c + min(stencil) >= 0) & (c + max(stencil) < C)
+            cc = c[ok]
+            rows, rhs = [], []
+            for s_j in stencil:
+                lag = t_c[cc + s_j] - t_c[cc]                           # (K, 1) s
+                shift = lag + dt * o1[cc + s_j]                         # (K, m)
+                rows.append(np.stack([np.ones_like(shift), shift, 0.5 * (
+                    lag**2 + 2.0 * lag * dt * o1[cc + s_j] + dt**2 * o2[cc + s_j])], -1))
+                rhs.append(mean[cc + s_j])
+            A = np.stack(rows, axis=-2)                                  # (K, m, 3, 3)
+            b = np.stack(rhs, axis=-1)                                   # (K, m, 3)
+            fine = np.isfinite(b).all(-1) & ~np.isfinite(value[cc])
+            A = np.where(fine[..., None, None], A, np.eye(3))
+            b = np.where(fine[..., None], b, 0.0)
+            a = np.linalg.solve(A, b[..., None])[..., 0, 0]
+            value[cc] = np.where(fine, a, value[cc])
+        # A window with no stencil (a short record, gaps all round) keeps its plain mean.
+        mean = np.where(np.isfinite(value), value, mean)
         grid = np.full((index.size, flat.shape[1]), np.nan)
         scale = np.ones_like(grid)
         grid[on_centre] = mean
@@ -289,8 +308,8 @@ class FilterErrorOptions:
             small fraction of the ~5 s pendulum period).
         transition_jacobian: ``"taylor"`` (default) or ``"flow"``: how the filter gets the
             covariance's transition matrix (:func:`fit.kalman.ekf`; the Taylor form is the
-            RK4 transition of the model linearised at the step's start, four times cheaper
-            to differentiate).
+            RK4 transition of the model linearised halfway along the step,
+            :func:`fit.kalman.midpoint_transition`, four times cheaper to differentiate).
         filter_step: the filter's step where only ``gyro`` and ``accel`` record, s: the
             inertial unit's samples are averaged onto it, their variance divided by the
             count (:func:`average_imu`; default 0.1, :data:`DEFAULT_FILTER_STEP`); ``None``:

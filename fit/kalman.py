@@ -21,8 +21,9 @@ One sample ``k`` (``t_{-1} = t_0``, so the first sample has no prediction):
    tableau given, :func:`paradyn_jax.runge_kutta.explicit_step`; or a ``transition`` of the
    caller's, e.g. an exact matrix exponential); ``F = d local(Phi(retract(x^+, d)),
    x^-) / dd`` at ``d = 0`` (``jax.jacfwd``; or, ``transition_jacobian="taylor"``, the RK4
-   transition ``taylor_transition(A_e, dt)`` of the error dynamics ``A_e`` linearised at
-   ``x_{k-1}^+``, four times cheaper); ``P^- = F P^+ F^T + Q_d`` with, for
+   transition ``taylor_transition(A_e, dt)`` of the error dynamics ``A_e`` linearised
+   halfway between ``x_{k-1}^+`` and ``Phi(x_{k-1}^+)``, :func:`midpoint_transition`, four
+   times cheaper); ``P^- = F P^+ F^T + Q_d`` with, for
    ``dt = t_k - t_{k-1}``,
 
    - ``"euler"``: ``Q_d = Q_c dt`` (rectangle rule of ``int_0^dt e^{A s} Q_c e^{A^T s} ds``),
@@ -173,7 +174,7 @@ def error_dynamics(f: Callable, error_state: ErrorState, t, x: Array, args) -> A
     moving with ``f``: the linear dynamics (n_e, n_e) of the error state at ``x``, the chart's
     own motion included (``- omega x a`` on a body-axis attitude error). One ``jax.jacfwd``
     of ``f``; ``taylor_transition(A_e, dt)`` is then the RK4 transition of the model
-    linearised at ``x`` (``ekf(..., transition_jacobian="taylor")``)."""
+    linearised at ``x`` (:func:`midpoint_transition`)."""
     retract, local = error_state.retract, error_state.local
     fx = f(t, x, args)
 
@@ -182,6 +183,20 @@ def error_dynamics(f: Callable, error_state: ErrorState, t, x: Array, args) -> A
         return jax.jvp(local, (z, x), (f(t, z, args), fx))[1]
     n_e = local(x, x).shape[0]
     return jax.jacfwd(rate)(jnp.zeros(n_e, x.dtype))
+
+
+def midpoint_transition(f: Callable, error_state: ErrorState, t0, t1, x: Array, x1: Array,
+                        args, substeps: int = 1) -> Array:
+    """The error state's transition from ``t0`` to ``t1`` (``ekf(...,
+    transition_jacobian="taylor")``): ``taylor_transition(A_e, t1 - t0)`` with ``A_e``
+    (:func:`error_dynamics`) at the interval's midpoint, time ``(t0 + t1) / 2`` and state
+    ``retract(x, local(x1, x) / 2)`` between the step's start ``x`` and end ``x1``. The
+    midpoint rule makes it ``O(dt^3)`` from the Jacobian of the step, against ``O(dt^2)``
+    linearised at the start (on a turbulent parachute at 0.1 s: 1.5 % of ``F - I``'s largest
+    entry, against 6 %)."""
+    x_mid = error_state.retract(x, 0.5 * error_state.local(x1, x))
+    A = error_dynamics(f, error_state, 0.5 * (t0 + t1), x_mid, args)
+    return taylor_transition(A, t1 - t0, substeps)
 
 
 def _as_matrix(a: Array, size: int) -> Array:
@@ -228,10 +243,10 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         transition_jacobian: ``"flow"`` (default): ``F`` is the exact Jacobian of the step
             (``jax.jacfwd`` of the RK4 flow, ``4 substeps`` evaluations of ``f`` per error
             direction); ``"taylor"``: ``F = taylor_transition(A_e, dt)``, ``A_e`` the error
-            state's linear dynamics at ``x_{k-1}^+`` (one Jacobian of ``f``), the RK4
-            transition of the model linearised at the start of the interval: the same
-            matrix for a linear model, ``O(dt^2)`` apart otherwise, about four times cheaper
-            (and its parameter derivatives as much). The mean is the full step either way.
+            state's linear dynamics halfway along the step (one Jacobian of ``f``,
+            :func:`midpoint_transition`), the RK4 transition of the model linearised
+            there: the same matrix for a linear time-invariant model, ``O(dt^3)`` apart
+            otherwise, about four times cheaper (and its parameter derivatives as much). The mean is the full step either way.
         R_scale: optional (N, m) factors of the measurement-noise variances per sample
             (``R_k = D_k R D_k``, ``D_k = diag(sqrt(R_scale_k))``): samples that average
             several raw ones have a smaller variance.
@@ -290,9 +305,9 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
             G = jax.jacfwd(lambda z: local(z, x_pred))(x1)    # (n_e, n)
             F = G @ J
         else:
-            x_pred = retract(step_map(t0, t1, x), zero)
-            F = taylor_transition(error_dynamics(f, error_state, t0, x, args), dt,
-                                  substeps)
+            x1 = step_map(t0, t1, x)
+            x_pred = retract(x1, zero)
+            F = midpoint_transition(f, error_state, t0, t1, x, x1, args, substeps)
         if noise_discretization == "euler":
             Qd = Qc * dt
         else:

@@ -182,9 +182,9 @@ def test_sigmas_fisher_and_robust(fe_fit):
 def test_imu_averaged_onto_the_filter_grid():
     """:func:`average_imu` at 100 Hz onto a 0.1 s grid: every 10th sample, the mean of the
     10 samples -5..4 around it, slope- and curvature-corrected: a quadratic's corrected mean
-    is its value at the grid sample, a cubic's to the third-order term; the variance factor
-    is one over the samples kept; a missing sample drops its mirror about the window's centre
-    too; every sample counts once; the GPS samples stay, on the grid or not; at 20 Hz the
+    is its value at the grid sample (the first and last windows too, from one-sided
+    differences), a cubic's to the third-order term; the variance factor is one over the
+    samples kept; a missing sample drops its mirror about the window's centre too; every sample counts once; the GPS samples stay, on the grid or not; at 20 Hz the
     windows are pairs."""
     from fit.filter_error import average_imu
     t = np.arange(401) / 100.0
@@ -201,6 +201,11 @@ def test_imu_averaged_onto_the_filter_grid():
     interior = (index > 30) & (index < 370) & np.isin(index, np.arange(0, 401, 10))
     truth = np.stack([quadratic, cubic, -cubic], axis=1)[index]
     np.testing.assert_allclose(g[interior, 0], truth[interior, 0], rtol=0, atol=1e-12)
+    # The first and last windows too, from one-sided differences (the first has no samples
+    # before it; the last keeps only its middle pair).
+    measured = np.isin(index, np.arange(0, 401, 10)) & np.isfinite(g[:, 0])
+    assert measured.sum() == 40
+    np.testing.assert_allclose(g[measured, 0], truth[measured, 0], rtol=0, atol=1e-12)
     # The slope from the means +-0.3 s away misses the third derivative's (0.3 s)^2 / 6
     # share: 2e-5 here.
     np.testing.assert_allclose(g[interior], truth[interior], rtol=0, atol=3e-5)

@@ -395,32 +395,38 @@ def test_score_covariance_is_the_long_run_variance():
         1.0 / (1.0 - rho**2), rel=0.03)
 
 
-def test_taylor_transition_of_the_parachute_is_its_flow_jacobian_to_second_order():
+def test_midpoint_transition_of_the_parachute_is_its_flow_jacobian_to_third_order():
     """On the parachute's multiplicative error state the Taylor transition of
-    :func:`fit.kalman.error_dynamics` differs from the exact Jacobian of the RK4 step (taken
-    here through the flow and the chart) by O(dt^2): a quarter as much at half the step,
-    and within 5 % of the step's own change ``F - I`` at 0.04 s."""
-    from fit.kalman import error_dynamics, taylor_transition
+    :func:`fit.kalman.error_dynamics` linearised halfway along the step
+    (:func:`fit.kalman.midpoint_transition`) differs from the exact Jacobian of the RK4 step
+    (taken here through the flow and the chart) by O(dt^3): an eighth as much at half the
+    step. Linearised at the step's start it is O(dt^2) apart (a quarter), and at 0.1 s, the
+    filter's grid, several times further than the midpoint's."""
+    from fit.kalman import error_dynamics, midpoint_transition, taylor_transition
     system = pj.personnel("flat_circular", Cmq=-0.08, mu11=0.2, mu33=0.4)
     x = pj.initial_state(system, 35.0, phi0_deg=10.0, psi0_deg=40.0, omega_B=(0.3, -0.4, 0.2))
     x = flow(parachute_vector_field, 0.0, 1.0, x, system, 20)        # a moving state
 
     @jax.jit
-    def both(dt):
+    def three(dt):
         def moved(d):
             return flow(parachute_vector_field, 0.0, dt,
                         parachute_retract(x, d), system, 1)
         x1 = moved(jnp.zeros(ERROR_SIZE))
         exact = jax.jacfwd(lambda d: parachute_local(moved(d), x1))(jnp.zeros(ERROR_SIZE))
-        A = error_dynamics(parachute_vector_field, PARACHUTE_ERROR_STATE, 0.0, x, system)
-        return exact, taylor_transition(A, dt)
-    errs, rel = [], []
-    for dt in (0.04, 0.02):
-        exact, taylor = (np.asarray(a) for a in both(dt))
-        errs.append(np.abs(taylor - exact).max())
-        rel.append(errs[-1] / np.abs(exact - np.eye(ERROR_SIZE)).max())
-    assert rel[0] < 5e-2, rel
-    assert 3.0 < errs[0] / errs[1] < 5.0, errs
+        start = taylor_transition(error_dynamics(parachute_vector_field,
+                                                 PARACHUTE_ERROR_STATE, 0.0, x, system), dt)
+        mid = midpoint_transition(parachute_vector_field, PARACHUTE_ERROR_STATE, 0.0, dt, x,
+                                  x1, system)
+        return exact, start, mid
+    err_start, err_mid = [], []
+    for dt in (0.1, 0.04, 0.02):
+        exact, start, mid = (np.asarray(a) for a in three(dt))
+        err_start.append(np.abs(start - exact).max())
+        err_mid.append(np.abs(mid - exact).max())
+    assert 3.0 < err_start[1] / err_start[2] < 5.0, err_start
+    assert 6.0 < err_mid[1] / err_mid[2] < 10.0, err_mid
+    assert err_mid[0] < err_start[0] / 3.0, (err_mid, err_start)
 
 
 def test_second_order_force_has_its_stationary_covariance_and_smooth_correlation():
