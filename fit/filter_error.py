@@ -786,15 +786,18 @@ class FilterErrorProblem:
             self.drops.append(_Drop(prepared=p, layout=layout, data=data, columns=cols,
                                     lower=lo, upper=hi, labels=layout.labels(),
                                     time=self._grids[-1][0], values=self._grids[-1][1]))
-        self.noise_columns = [int(d.columns[j]) for d in self.drops
-                              for j in range(d.layout.blocks()["noise"].start,
-                                             d.layout.blocks()["noise"].stop)]
+        #: per drop, the global columns of its process-noise densities (its own alone)
+        self.drop_noise_columns = [[int(d.columns[j]) for j in range(
+            d.layout.blocks()["noise"].start, d.layout.blocks()["noise"].stop)]
+            for d in self.drops]
+        self.noise_columns = [j for cols in self.drop_noise_columns for j in cols]
         self.x0 = np.concatenate(x0)
         self.lower = np.concatenate(lower)
         self.upper = np.concatenate(upper)
         self.n_x = self.x0.size
         self.n_data = int(sum(np.asarray(d.data["mask"]).sum() for d in self.drops))
         self.evaluations = 0
+        self._last_values: dict[int, tuple] = {}    # per drop, its last (z, NLL)
         self.score_lags = [0] * len(self.drops)     # the window of each drop's G, samples
         from paradyn_jax.devices import available_cores
         self.threads = min(options.threads or available_cores(), len(self.drops))
@@ -827,12 +830,14 @@ class FilterErrorProblem:
                                                   name="compile-gradient")
         self._gradient_compile.start()
 
-    def _each_drop(self, kind: str, fn: Callable) -> list:
-        """``[fn(k, drop) for each drop]``, the drops at once on :attr:`threads` threads
-        (the CPU runs the programs of several threads side by side). The first pass of each
-        ``kind`` runs the first drop alone, so that its programs are compiled once, not once
-        per thread; ``fn`` returns host values (it waits for its own results)."""
-        items = list(enumerate(self.drops))
+    def _each_drop(self, kind: str, fn: Callable, ks: Sequence[int] | None = None) -> list:
+        """``[fn(k, drop) for each drop]`` (or each ``k`` of ``ks``), the drops at once on
+        :attr:`threads` threads (the CPU runs the programs of several threads side by side).
+        The first pass of each ``kind`` runs the first drop alone, so that its programs are
+        compiled once, not once per thread; ``fn`` returns host values (it waits for its own
+        results)."""
+        items = ([(k, self.drops[k]) for k in ks] if ks is not None
+                 else list(enumerate(self.drops)))
         if self.threads <= 1:
             return [fn(k, d) for k, d in items]
         first = []
@@ -885,9 +890,21 @@ class FilterErrorProblem:
 
     def value(self, x: np.ndarray) -> float:
         """The total NLL at ``x``."""
+        return sum(self.drop_values({k: x for k in range(len(self.drops))}).values())
+
+    def drop_values(self, points: Mapping[int, np.ndarray]) -> dict[int, float]:
+        """``{k: drop k's NLL at points[k]}`` (the drops at once): each drop's NLL depends
+        on its own columns of ``x`` alone (the shared physical ones and its nuisances)."""
         self.evaluations += 1
-        return sum(self._each_drop("value", lambda k, d: float(drop_nll(
-            d.layout, jnp.asarray(self.local(x, k)), d.data, d.prepared.system))))
+        local = {k: self.local(x, k) for k, x in points.items()}
+        known = {k: v for k, (z, v) in self._last_values.items()
+                 if k in local and np.array_equal(z, local[k])}
+        ks = sorted(set(local) - set(known))
+        values = self._each_drop("value", lambda k, d: float(drop_nll(
+            d.layout, jnp.asarray(local[k]), d.data, d.prepared.system)), ks) if ks else []
+        for k, v in zip(ks, values):
+            self._last_values[k] = (local[k], v)
+        return {k: known[k] if k in known else dict(zip(ks, values))[k] for k in sorted(local)}
 
     def gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``(NLL, gradient (n_x,))`` at ``x`` by reverse mode (:func:`drop_gradient`)."""
@@ -1107,22 +1124,44 @@ def _gain(As: np.ndarray, gs: np.ndarray) -> float:
 
 def _probe_lower_bounds(problem: FilterErrorProblem, x, x_new, v_new):
     """``(x, NLL)``: ``x_new`` with the noise densities its step lowered put at their lower
-    bound where that lowers the NLL (:func:`fisher_scoring`)."""
-    cols = [j for j in problem.noise_columns
-            if x_new[j] < x[j] and x_new[j] > problem.lower[j]]
-    tries = [cols] + ([[j] for j in cols] if len(cols) > 1 else [])
-    for group in tries:
-        group = [j for j in group if x_new[j] > problem.lower[j]]
-        if not group:
-            continue
-        trial = x_new.copy()
-        trial[group] = problem.lower[group]
-        v = problem.value(trial)
-        if math.isfinite(v) and v < v_new:
-            x_new, v_new = trial, v
-            if group is cols:
-                break
-    return x_new, v_new
+    bound where that lowers the NLL (:func:`fisher_scoring`): per drop (the densities are
+    each drop's own, so a trial runs that drop's filter alone, the drops at once), all its
+    lowered densities together, else one at a time."""
+    lowered = {k: [j for j in cols if x[j] > x_new[j] > problem.lower[j]]
+               for k, cols in enumerate(problem.drop_noise_columns)}
+    lowered = {k: cols for k, cols in lowered.items() if cols}
+    if not lowered:
+        return x_new, v_new
+    base = problem.drop_values({k: x_new for k in lowered})
+    best = {k: (x_new, base[k]) for k in lowered}
+    tries = {k: [cols] + ([[j] for j in cols] if len(cols) > 1 else [])
+             for k, cols in lowered.items()}
+    while tries:
+        trials = {}
+        for k in list(tries):
+            xk = best[k][0]
+            group = []
+            while tries[k] and not group:
+                group = [j for j in tries[k].pop(0) if xk[j] > problem.lower[j]]
+            if not group:
+                del tries[k]
+                continue
+            trial = xk.copy()
+            trial[group] = problem.lower[group]
+            trials[k] = (trial, group)
+        if not trials:
+            break
+        for k, v in problem.drop_values({k: t for k, (t, _) in trials.items()}).items():
+            trial, group = trials[k]
+            if math.isfinite(v) and v < best[k][1]:
+                best[k] = (trial, v)
+                if group == lowered[k]:            # all of them at once: done
+                    tries.pop(k, None)
+    out = x_new.copy()
+    for k, (xk, vk) in best.items():
+        out[lowered[k]] = xk[lowered[k]]
+        v_new = v_new + (vk - base[k])
+    return out, v_new
 
 
 def _chi2(outs) -> float:

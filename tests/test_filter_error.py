@@ -257,10 +257,14 @@ class _ToyLikelihood:
     lower = np.array([-np.inf, -23.0])
     upper = np.array([np.inf, 14.0])
     noise_columns = (1,)
+    drop_noise_columns = [[1]]
     n_data = 100
 
     def value(self, x):
         return float(50.0 * (x[0] - 1.0) ** 2 - 1e-6 * x[1] + 1e3 * np.logaddexp(0, x[1]))
+
+    def drop_values(self, points):
+        return {k: self.value(x) for k, x in points.items()}
 
     def gradient(self, x):
         g = np.array([100.0 * (x[0] - 1.0), -1e-6 + 1e3 / (1.0 + np.exp(-x[1]))])
@@ -293,6 +297,49 @@ def test_fisher_scoring_holds_an_uninformed_density_and_converges():
     assert x[0] == pytest.approx(1.0, abs=1e-6)
     assert x[1] == x0[1]
     assert state[0] == pytest.approx(toy.value(np.array([1.0, -22.9])), abs=1e-9)
+
+
+class _TwoDrops:
+    """Two drops' NLLs for :func:`fit.filter_error._probe_lower_bounds`: a shared parameter
+    (column 0) and two densities each (columns 1-2, 3-4). Drop 0 wants its first density at
+    the lower bound and its second where it is; drop 1 wants both where they are. Records
+    which drops each call evaluates."""
+
+    lower = np.array([-np.inf, -20.0, -20.0, -20.0, -20.0])
+    drop_noise_columns = [[1, 2], [3, 4]]
+
+    def __init__(self):
+        self.calls = []
+
+    def part(self, k, x):
+        a, b = x[1 + 2 * k], x[2 + 2 * k]
+        if k == 0:
+            return float(x[0] ** 2 + 0.1 * (a + 20.0) + (b + 5.0) ** 2)
+        return float(x[0] ** 2 + (a + 5.0) ** 2 + (b + 5.0) ** 2)
+
+    def drop_values(self, points):
+        self.calls.append(sorted(points))
+        return {k: self.part(k, x) for k, x in points.items()}
+
+
+def test_lower_bound_probes_run_each_drop_alone():
+    """:func:`fit.filter_error._probe_lower_bounds`: a density the step lowered goes to its
+    bound where that lowers its drop's NLL (drop 0's first) and stays otherwise (its second:
+    together they rise, so one at a time); drop 1's stay. The returned NLL is the sum of the
+    drops' at the returned point; each call evaluates only the drops still trying, one
+    trial each, at once."""
+    from fit.filter_error import _probe_lower_bounds
+    toy = _TwoDrops()
+    x = np.array([0.5, -4.0, -4.0, -4.0, -4.0])
+    x_new = np.array([0.4, -6.0, -5.0, -5.5, -5.0])       # every density lowered
+    v_new = toy.part(0, x_new) + toy.part(1, x_new)
+    out, v = _probe_lower_bounds(toy, x, x_new, v_new)
+    np.testing.assert_array_equal(out, [0.4, -20.0, -5.0, -5.5, -5.0])
+    assert v == pytest.approx(toy.part(0, out) + toy.part(1, out), abs=1e-12)
+    assert v < v_new
+    # base, both together (both drops), drop 0's first and drop 1's first alone, then the
+    # seconds alone (both drops).
+    assert toy.calls == [[0, 1], [0, 1], [0, 1], [0, 1]], toy.calls
 
 
 def test_gradient_waits_for_its_background_compile(turbulent_drop, monkeypatch):
