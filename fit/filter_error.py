@@ -135,14 +135,16 @@ MARKOV_ONLY_SIGNALS = frozenset({"accel"})
 
 
 #: The filter's default step over samples where only the inertial unit records (s,
-#: :func:`average_imu`): the inertial unit averaged onto a 0.1 s grid (10 samples at 100 Hz,
-#: 2 at 20 Hz), 2 % of the pendulum period and far cheaper than a step at every sample. With
-#: the slope and curvature corrections taken from the means three windows away
-#: (:data:`CORRECTION_REACH`) white sensor noise stays white on the grid; ``None`` steps at
-#: every sample. Open question: on three turbulent 40 s / 100 Hz drops mu11 came out 0.01-0.02
-#: higher on this grid than at every sample, most of the fit's bias there
-#: (benchmarks/README.md).
-DEFAULT_FILTER_STEP = 0.1
+#: :func:`average_imu`): the inertial unit averaged onto a 0.05 s grid (5 samples at 100 Hz;
+#: every sample at 20 Hz), 1 % of the pendulum period and five times cheaper than a step at
+#: every sample at 100 Hz. On 0.1 s, half the steps again, mu11 came out 0.02 higher than at
+#: every sample on turbulent 40 s / 100 Hz drops (seed 16: 0.334 against 0.312 at every
+#: sample and 0.312 at 0.05 s), whether the window means were corrected exactly, the
+#: transition was the exact one or the process noise was discretised by either rule; at
+#: 0.05 s most of it is gone on the 20 benchmark drops (mu11 above the truth on 15, median
+#: +0.003; on 0.1 s on 20, mean +0.010; benchmarks/README.md).
+#: ``None`` steps at every sample.
+DEFAULT_FILTER_STEP = 0.05
 
 
 #: The sandwich covariance's Bartlett window, s (``FilterErrorOptions.score_lag``): two
@@ -158,7 +160,7 @@ DEFAULT_SCORE_LAG = 4.0
 
 
 #: How many grid windows away :func:`average_imu` takes the means whose differences estimate
-#: the signal's slope and curvature: over +-3 windows (+-0.3 s at 100 Hz and 0.1 s) they are
+#: the signal's slope and curvature: over +-3 windows (+-0.15 s at 100 Hz and 0.05 s) they are
 #: within 1 % of those of a 5 s oscillation, and each neighbour's noise enters a corrected
 #: mean with a weight of 0.01 or less (0.04 with the next windows, ``L = 1``: consecutive
 #: means of white noise then correlated by -0.07 and their variance rose 17 %).
@@ -306,13 +308,15 @@ class FilterErrorOptions:
     Attributes:
         substeps: fixed RK4 steps per sample interval (default 1: at 10-100 Hz a step is a
             small fraction of the ~5 s pendulum period).
-        transition_jacobian: ``"taylor"`` (default) or ``"flow"``: how the filter gets the
-            covariance's transition matrix (:func:`fit.kalman.ekf`; the Taylor form is the
-            RK4 transition of the model linearised halfway along the step,
-            :func:`fit.kalman.midpoint_transition`, four times cheaper to differentiate).
+        transition_jacobian: ``"flow"`` (default) or ``"taylor"``: how the filter gets the
+            covariance's transition matrix (:func:`fit.kalman.ekf`): the exact Jacobian of
+            the RK4 step, or the RK4 transition of the model linearised halfway along the
+            step (:func:`fit.kalman.midpoint_transition`, ``O(dt^3)`` apart). Warm, the two
+            cost the same per pass within 15 % on a turbulent drop; the flow's Fisher
+            information compiles in a third of the time.
         filter_step: the filter's step where only ``gyro`` and ``accel`` record, s: the
             inertial unit's samples are averaged onto it, their variance divided by the
-            count (:func:`average_imu`; default 0.1, :data:`DEFAULT_FILTER_STEP`); ``None``:
+            count (:func:`average_imu`; default 0.05, :data:`DEFAULT_FILTER_STEP`); ``None``:
             a step at every sample.
         noise_discretization: ``"euler"`` or ``"trapezoid"`` (:mod:`fit.kalman`; default
             ``"trapezoid"``).
@@ -375,7 +379,7 @@ class FilterErrorOptions:
 
     substeps: int = 1
     noise_discretization: str = "trapezoid"
-    transition_jacobian: str = "taylor"
+    transition_jacobian: str = "flow"
     filter_step: float | None = DEFAULT_FILTER_STEP
     noise_model: str = "markov2"
     noise_groups: tuple | None = None
@@ -492,7 +496,7 @@ class DropLayout:
     estimate_sigma: bool
     substeps: int
     noise_discretization: str
-    transition_jacobian: str = "taylor"
+    transition_jacobian: str = "flow"
 
     @property
     def n_phys(self) -> int:

@@ -22,8 +22,8 @@ One sample ``k`` (``t_{-1} = t_0``, so the first sample has no prediction):
    caller's, e.g. an exact matrix exponential); ``F = d local(Phi(retract(x^+, d)),
    x^-) / dd`` at ``d = 0`` (``jax.jacfwd``; or, ``transition_jacobian="taylor"``, the RK4
    transition ``taylor_transition(A_e, dt)`` of the error dynamics ``A_e`` linearised
-   halfway between ``x_{k-1}^+`` and ``Phi(x_{k-1}^+)``, :func:`midpoint_transition`, four
-   times cheaper); ``P^- = F P^+ F^T + Q_d`` with, for
+   halfway between ``x_{k-1}^+`` and ``Phi(x_{k-1}^+)``, :func:`midpoint_transition`, one
+   Jacobian of ``f`` instead of one per RK4 stage); ``P^- = F P^+ F^T + Q_d`` with, for
    ``dt = t_k - t_{k-1}``,
 
    - ``"euler"``: ``Q_d = Q_c dt`` (rectangle rule of ``int_0^dt e^{A s} Q_c e^{A^T s} ds``),
@@ -246,7 +246,8 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
             state's linear dynamics halfway along the step (one Jacobian of ``f``,
             :func:`midpoint_transition`), the RK4 transition of the model linearised
             there: the same matrix for a linear time-invariant model, ``O(dt^3)`` apart
-            otherwise, about four times cheaper (and its parameter derivatives as much). The mean is the full step either way.
+            otherwise (on the parachute no cheaper per pass: XLA evaluates the flow's
+            directions together). The mean is the full step either way.
         R_scale: optional (N, m) factors of the measurement-noise variances per sample
             (``R_k = D_k R D_k``, ``D_k = diag(sqrt(R_scale_k))``): samples that average
             several raw ones have a smaller variance.
