@@ -1367,7 +1367,7 @@ def _covariance(problem: FilterErrorProblem, x, g, F, G=None):
 def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, seconds,
             compile_seconds) -> FilterErrorResult:
     from .parameters import parameter_scale
-    from .statistics import COND_LIMIT, REL_STD_LIMIT, nrmse_fit
+    from .statistics import COND_LIMIT, REL_STD_LIMIT, WEAK_REL_STD, combination_text, nrmse_fit
     from .statistics import std_and_correlation
     from .statistics import whiteness as residual_whiteness
     nll, g, F, outs, G = state
@@ -1387,14 +1387,16 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         std, corr = std_and_correlation(Cp)
         scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
         Sn = np.linalg.inv(C_int) * np.outer(scale, scale)
-        eig = np.linalg.eigvalsh(0.5 * (Sn + Sn.T))
+        eig, vecs = np.linalg.eigh(0.5 * (Sn + Sn.T))
         cond = math.inf if eig[0] <= 0 else float(eig[-1] / eig[0])
         worst = math.inf if eig[0] <= 0 else float(math.sqrt(1.0 / eig[0]))
+        weak = vecs[:, 0] * (1.0 if vecs[np.argmax(np.abs(vecs[:, 0])), 0] >= 0 else -1.0)
     else:
         Cp = np.full((P, P), np.nan)
         std = np.full(P, np.nan)
         corr = np.full((P, P), np.nan)
         cond = worst = math.inf
+        eig, weak = np.full(P, np.nan), np.full(P, np.nan)
     identifiable = cond <= COND_LIMIT and worst <= REL_STD_LIMIT
     chi2 = _chi2(outs)
     n = problem.n_data
@@ -1488,10 +1490,17 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         filtered.append(np.asarray(o.x_filt))
     if not ok_all:
         warnings.insert(0, "the filter fails on some drop at the estimate")
+    weak_text = combination_text(problem.names, weak)
     if not identifiable:
         warnings.append(f"not identifiable: the free set {', '.join(problem.names)} "
                         f"(Fisher-information condition number {cond:.3g}, worst relative "
-                        f"standard deviation {worst:.3g})")
+                        f"standard deviation {worst:.3g}"
+                        + (f", along {weak_text}" if weak_text and P > 1 else "") + ")")
+    elif worst > WEAK_REL_STD and P > 1:
+        # On turbulent drops mu11 and mu33 can rise together (the inertia trading against
+        # the random force's density): an estimate on that ridge is no estimate.
+        warnings.append(f"poorly determined: the data hardly separate {weak_text} (relative "
+                        f"standard deviation {worst:.3g}); fix one of them or add drops")
     if not converged:
         warnings.append("the Fisher-scoring iteration did not converge")
     names = problem.names
@@ -1501,6 +1510,9 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         guess=dict(problem.guess), cost=chi2, n=n, n_parameters=problem.n_x,
         chi2_per_n=chi2 / max(n, 1), reduced_chi2=chi2 / max(n - problem.n_x, 1),
         condition_number=cond, identifiable=identifiable,
+        eigenvalues=[float(e) for e in eig],
+        weak_direction={k: float(c) for k, c in zip(names, weak)},
+        weak_combination=weak_text, weak_rel_std=worst,
         converged=bool(converged and ok_all), warnings=warnings, drops=fits,
         model_error=bool(any(d.not_white() for d in fits)
                          or not 0.5 < chi2 / max(n, 1) < 2.0),

@@ -63,6 +63,26 @@ def test_recovers_the_truth_in_turbulence(fe_fit):
             assert 0.7 < w["std"] < 1.3, (ch, w)
 
 
+def test_result_names_its_least_determined_combination(fe_fit):
+    """The filter-error result reports, as the output-error one does, the combination of the
+    free parameters the data determine least (the unit eigenvector of the normalised Fisher
+    information's smallest eigenvalue) and its relative standard deviation, one over the
+    root of that eigenvalue; it warns "poorly determined" exactly when that exceeds
+    :data:`fit.statistics.WEAK_REL_STD` (a fit on the mu11 = mu33 ridge of a turbulent drop
+    says so)."""
+    from fit.statistics import WEAK_REL_STD
+    res = fe_fit
+    w = np.array([res.weak_direction[k] for k in FREE])
+    assert np.sum(w**2) == pytest.approx(1.0, rel=1e-12)
+    assert res.weak_combination and all(k in res.weak_combination
+                                        for k, c in zip(FREE, w) if abs(c) >= 0.005)
+    assert res.eigenvalues == sorted(res.eigenvalues) and res.eigenvalues[0] > 0
+    assert res.weak_rel_std == pytest.approx(1.0 / math.sqrt(res.eigenvalues[0]), rel=1e-12)
+    warned = any(m.startswith("poorly determined") for m in res.warnings)
+    assert warned == (res.weak_rel_std > WEAK_REL_STD), (res.weak_rel_std, res.warnings)
+    assert res.to_json()["identifiability"]["weak_combination"] == res.weak_combination
+
+
 def test_output_error_fit_is_worse_on_the_same_data(turbulent_drop, fe_fit):
     oe = identify([turbulent_drop], FREE,
                   options=FitOptions(scan=False, starts=1, horizons=()))
