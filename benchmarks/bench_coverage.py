@@ -212,6 +212,10 @@ def _row(res, sec, free, drops, options, diagnose: bool, windows=()) -> dict:
            "z": {k: (res.values[k] - TRUTH[k]) / res.std[k] if res.std[k] > 0 else float("nan")
                  for k in free}}
     row["within_3sigma"] = bool(row["ok"] and all(abs(row["z"][k]) <= 3 for k in free))
+    # The fit's own "poorly determined" warning (a combination with a relative sigma above
+    # 0.1, such as mu11 and mu33 climbing together): inside its sigma, but no estimate.
+    row["determined"] = not any(str(w).startswith(("poorly determined", "not identifiable"))
+                                for w in res.warnings)
     row["cpu_seconds"] = getattr(res, "cpu_seconds", float("nan"))
     row["compile_seconds"] = float(getattr(res, "compile_seconds", float("nan")) or 0.0)
     if getattr(res, "std_fisher", None):    # the filter-error method: both covariances
@@ -272,6 +276,13 @@ def _coverage(rows, free) -> dict:
         # Failed fits (NaN sigma) count as misses of the coverage.
         out[f"within_{k}sigma"] = {"all": float(np.sum(inside) / len(rows)) if rows
                                    else float("nan"), **per}
+    if rows and all("determined" in r for r in rows):
+        # Coverage that counts an estimate the fit itself calls undetermined as a miss.
+        out["within_3sigma_determined"] = float(np.mean(
+            [r["ok"] and r["determined"] and all(abs(r["values"][n] - TRUTH[n])
+                                                 <= 3 * r["std"][n] for n in free)
+             for r in rows]))
+        out["undetermined"] = sum(not r["determined"] for r in rows)
     for key in ("std_fisher", "std_robust"):
         if rows and all(key in r for r in rows):
             out[f"within_3sigma_{key[4:]}"] = float(np.mean(
@@ -495,6 +506,10 @@ def report(r: dict) -> str:
                          f"{wh['lag1_median']:.3f}, max {wh['lag1_max']:.3f}; Ljung-Box(10) "
                          f"median {wh['ljung_box_median']:.1f}; std {wh['std_min']:.2f}-"
                          f"{wh['std_max']:.2f}")
+        if "within_3sigma_determined" in c:
+            lines.append(f"{'  determined estimates only':32s} {'':8s} "
+                         f"{c['within_3sigma_determined']:8.2f}  ({c['undetermined']} fits "
+                         f"warn 'poorly determined', counted as misses)")
         for key in ("fisher", "robust"):
             if f"within_3sigma_{key}" in c:
                 lines.append(f"{'  with the ' + key + ' sigma':32s} "
