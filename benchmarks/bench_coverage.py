@@ -212,10 +212,10 @@ def _row(res, sec, free, drops, options, diagnose: bool, windows=()) -> dict:
            "z": {k: (res.values[k] - TRUTH[k]) / res.std[k] if res.std[k] > 0 else float("nan")
                  for k in free}}
     row["within_3sigma"] = bool(row["ok"] and all(abs(row["z"][k]) <= 3 for k in free))
-    # The fit's own "poorly determined" warning (a combination with a relative sigma above
-    # 0.1, such as mu11 and mu33 climbing together): inside its sigma, but no estimate.
-    row["determined"] = not any(str(w).startswith(("poorly determined", "not identifiable"))
-                                for w in res.warnings)
+    # What the fit itself calls poorly determined (a combination with a relative sigma above
+    # WEAK_REL_STD, such as mu11 and mu33 climbing together): inside its sigma, no estimate.
+    from fit.statistics import WEAK_REL_STD
+    row["determined"] = bool(res.identifiable and res.weak_rel_std <= WEAK_REL_STD)
     row["cpu_seconds"] = getattr(res, "cpu_seconds", float("nan"))
     row["compile_seconds"] = float(getattr(res, "compile_seconds", float("nan")) or 0.0)
     if getattr(res, "std_fisher", None):    # the filter-error method: both covariances

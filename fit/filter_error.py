@@ -794,7 +794,6 @@ class FilterErrorProblem:
         self.drop_noise_columns = [[int(d.columns[j]) for j in range(
             d.layout.blocks()["noise"].start, d.layout.blocks()["noise"].stop)]
             for d in self.drops]
-        self.noise_columns = [j for cols in self.drop_noise_columns for j in cols]
         self.x0 = np.concatenate(x0)
         self.lower = np.concatenate(lower)
         self.upper = np.concatenate(upper)
@@ -906,9 +905,10 @@ class FilterErrorProblem:
         ks = sorted(set(local) - set(known))
         values = self._each_drop("value", lambda k, d: float(drop_nll(
             d.layout, jnp.asarray(local[k]), d.data, d.prepared.system)), ks) if ks else []
-        for k, v in zip(ks, values):
+        fresh = dict(zip(ks, values))
+        for k, v in fresh.items():
             self._last_values[k] = (local[k], v)
-        return {k: known[k] if k in known else dict(zip(ks, values))[k] for k in sorted(local)}
+        return {k: known[k] if k in known else fresh[k] for k in sorted(local)}
 
     def gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``(NLL, gradient (n_x,))`` at ``x`` by reverse mode (:func:`drop_gradient`)."""
@@ -1367,8 +1367,9 @@ def _covariance(problem: FilterErrorProblem, x, g, F, G=None):
 def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, seconds,
             compile_seconds) -> FilterErrorResult:
     from .parameters import parameter_scale
-    from .statistics import COND_LIMIT, REL_STD_LIMIT, WEAK_REL_STD, combination_text, nrmse_fit
-    from .statistics import std_and_correlation
+    from .statistics import (COND_LIMIT, REL_STD_LIMIT, WEAK_REL_STD, combination_text,
+                             least_determined, nrmse_fit, poorly_determined_warning,
+                             std_and_correlation)
     from .statistics import whiteness as residual_whiteness
     nll, g, F, outs, G = state
     P = problem.n_phys
@@ -1387,10 +1388,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         std, corr = std_and_correlation(Cp)
         scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
         Sn = np.linalg.inv(C_int) * np.outer(scale, scale)
-        eig, vecs = np.linalg.eigh(0.5 * (Sn + Sn.T))
-        cond = math.inf if eig[0] <= 0 else float(eig[-1] / eig[0])
-        worst = math.inf if eig[0] <= 0 else float(math.sqrt(1.0 / eig[0]))
-        weak = vecs[:, 0] * (1.0 if vecs[np.argmax(np.abs(vecs[:, 0])), 0] >= 0 else -1.0)
+        eig, cond, worst, weak = least_determined(Sn)
     else:
         Cp = np.full((P, P), np.nan)
         std = np.full(P, np.nan)
@@ -1499,8 +1497,7 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
     elif worst > WEAK_REL_STD and P > 1:
         # On turbulent drops mu11 and mu33 can rise together (the inertia trading against
         # the random force's density): an estimate on that ridge is no estimate.
-        warnings.append(f"poorly determined: the data hardly separate {weak_text} (relative "
-                        f"standard deviation {worst:.3g}); fix one of them or add drops")
+        warnings.append(poorly_determined_warning(weak_text, worst))
     if not converged:
         warnings.append("the Fisher-scoring iteration did not converge")
     names = problem.names

@@ -63,7 +63,7 @@ from .prepare import restart_values
 from .problem import Problem
 from .progress import FitProgress
 from .result import FitResult
-from .statistics import drop_fits, parameter_statistics
+from .statistics import drop_fits, parameter_statistics, poorly_determined_warning
 
 
 def _scan_points(problem: Problem, search: Mapping | None, per_dim: int | None) -> list[dict]:
@@ -449,8 +449,7 @@ def _warnings(problem: Problem, st: Mapping, conv: bool, ok_all: bool,
             f"{st['cond']:.3g}, worst relative standard deviation {rel_text}"
             + (f", along {weak}" if weak and len(problem.names) > 1 else "") + ")")
     elif st.get("weakly_determined") and len(problem.names) > 1:
-        warnings.append(f"poorly determined: the data hardly separate {weak} (relative "
-                        f"standard deviation {rel_text}); fix one of them or add drops")
+        warnings.append(poorly_determined_warning(weak, rel))
     if not conv:
         warnings.append("the final Levenberg-Marquardt polish did not converge")
     bad = [(f"{d.label} {name}", a) for d in fits for name, a in d.not_white()]

@@ -56,6 +56,30 @@ WEAK_REL_STD = 0.1
 WHITENESS_LIMIT = 0.2
 
 
+def least_determined(Sn: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """``(eigenvalues (ascending), condition number, 1 / sqrt(lambda_min), unit eigenvector
+    of lambda_min)`` of a normalised Fisher information ``Sn`` (P, P): the eigenvector's
+    largest component positive; ``inf`` where ``lambda_min <= 0``."""
+    eig, vecs = np.linalg.eigh(0.5 * (Sn + Sn.T))
+    lam_min, lam_max = float(eig[0]), float(eig[-1])
+    if lam_max <= 0 or not math.isfinite(lam_max) or lam_min <= lam_max * 1e-300:
+        cond = math.inf
+    else:
+        cond = lam_max / lam_min
+    worst = math.inf if lam_min <= 0 else 1.0 / math.sqrt(lam_min)
+    weak = vecs[:, 0].copy()
+    if weak[np.argmax(np.abs(weak))] < 0:
+        weak = -weak
+    return eig, cond, worst, weak
+
+
+def poorly_determined_warning(weak_text: str, rel_std: float) -> str:
+    """The warning of a free set whose least-determined combination ``weak_text`` has the
+    relative standard deviation ``rel_std`` above :data:`WEAK_REL_STD`."""
+    return (f"poorly determined: the data hardly separate {weak_text} (relative standard "
+            f"deviation {rel_std:.3g}); fix one of them or add drops")
+
+
 def std_and_correlation(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Standard deviations and the correlation matrix of a covariance ``C`` (P, P); a
     correlation with a zero standard deviation is 0, the diagonal 1."""
@@ -101,19 +125,9 @@ def parameter_statistics(problem: Problem, x: np.ndarray, out: Mapping) -> dict:
     values = problem.physical(x)
     scale = np.array([parameter_scale(s, values[s.name]) for s in problem.specs])
     Sn = S * np.outer(scale, scale)
-    eig, vecs = np.linalg.eigh(Sn)
-    lam_min, lam_max = float(eig[0]), float(eig[-1])
-    if lam_max <= 0 or not math.isfinite(lam_max):
-        cond = math.inf
-    elif lam_min <= lam_max * 1e-300:
-        cond = math.inf
-    else:
-        cond = lam_max / lam_min
-    worst_rel_std = math.inf if lam_min <= 0 else math.sqrt(s2 / lam_min)
+    eig, cond, worst, weak = least_determined(Sn)
+    worst_rel_std = math.inf if math.isinf(worst) else worst * math.sqrt(s2)
     identifiable = cond <= COND_LIMIT and worst_rel_std <= REL_STD_LIMIT
-    weak = vecs[:, 0].copy()
-    if weak[np.argmax(np.abs(weak))] < 0:
-        weak = -weak
     D = problem.physical_jacobian(x)
     try:
         Rinv = np.linalg.inv(R22) if cond < 1e15 else None

@@ -276,7 +276,6 @@ class _ToyLikelihood:
 
     lower = np.array([-np.inf, -23.0])
     upper = np.array([np.inf, 14.0])
-    noise_columns = (1,)
     drop_noise_columns = [[1]]
     n_data = 100
 
