@@ -3,6 +3,7 @@ and ``fit`` (imports inside functions included), the simulator never imports the
 layer, and every ``.md`` file that code or docs name exists in the repository."""
 
 import ast
+import os
 import pathlib
 import re
 
@@ -91,18 +92,31 @@ def test_simulator_never_imports_the_fitting_layer(graph):
 def _named_md_files():
     """``(file, name)`` for every markdown file name in a .py, .md or .toml file."""
     pattern = re.compile(r"(?<![\w/:.])([\w./-]*[A-Za-z_]\.md)\b")
-    for path in ROOT.rglob("*"):
-        rel = path.relative_to(ROOT)
-        if rel.parts[0].startswith(".") or "node_modules" in rel.parts or not path.is_file():
-            continue
+    for path in _repository_files():
         if path.suffix not in (".py", ".md", ".toml"):
             continue
-        for ref in pattern.findall(path.read_text(errors="ignore")):
-            yield rel, ref
+        try:
+            text = path.read_text(errors="ignore")
+        except FileNotFoundError:  # removed while walking (another test's temporary file)
+            continue
+        for ref in pattern.findall(text):
+            yield path.relative_to(ROOT), ref
+
+
+def _repository_files():
+    """The files of the checkout, outside hidden folders, build products and
+    ``node_modules``; a folder that vanishes while it is walked is passed over."""
+    for folder, dirs, files in os.walk(ROOT, onerror=lambda error: None):
+        rel = pathlib.Path(folder).relative_to(ROOT)
+        dirs[:] = [d for d in dirs if not d.startswith(".") and d != "node_modules"
+                   and not d.endswith(".egg-info") and (rel.parts or d not in ("build", "dist"))]
+        for name in files:
+            yield pathlib.Path(folder) / name
 
 
 def test_every_named_md_file_exists():
     missing = []
+    names = {path.name for path in _repository_files()}
     for rel, ref in _named_md_files():
         if pathlib.PurePath(ref).name in GENERATED:
             continue
@@ -111,7 +125,7 @@ def test_every_named_md_file_exists():
         # root, or (a bare file name) anywhere in the repository.
         beside = (here / ref).resolve()
         found = ((beside.exists() and beside.is_relative_to(ROOT)) or (ROOT / ref).exists()
-                 or ("/" not in ref and any(ROOT.rglob(ref))))
+                 or ("/" not in ref and ref in names))
         if not found:
             missing.append(f"{rel}: {ref}")
     assert not missing, "named .md files missing from the repository: " + ", ".join(missing)

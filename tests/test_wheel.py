@@ -11,6 +11,7 @@ wheel's (checked by its ``__file__``).
 
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -33,12 +34,33 @@ def project_version() -> str:
     return tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
 
 
+def source_copy(dest: pathlib.Path) -> pathlib.Path:
+    """The checkout's files (tracked, and untracked ones git does not ignore) copied to
+    ``dest``. The build runs there: setuptools writes its ``*.egg-info`` and the sdist's
+    staging folder beside ``pyproject.toml``, and those must not appear inside the checkout
+    while other tests walk it."""
+    proc = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z", "--cached", "--others",
+                           "--exclude-standard"], capture_output=True)
+    if proc.returncode == 0:
+        for name in filter(None, proc.stdout.decode().split("\0")):
+            src = ROOT / name
+            if src.is_file():
+                (dest / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src, dest / name)
+    else:  # not a git checkout (an unpacked sdist): everything but environments and caches
+        shutil.copytree(ROOT, dest, dirs_exist_ok=True, ignore=shutil.ignore_patterns(
+            ".*", "__pycache__", "*.egg-info", "build", "dist"))
+    return dest
+
+
 @pytest.fixture(scope="module")
 def dist(tmp_path_factory):
-    """The sdist and the wheel built from it, by ``python -m build --no-isolation``."""
+    """The sdist and the wheel built from it, by ``python -m build --no-isolation``, from a
+    copy of the checkout."""
     out = tmp_path_factory.mktemp("dist")
+    src = source_copy(tmp_path_factory.mktemp("source"))
     proc = subprocess.run([sys.executable, "-m", "build", "--no-isolation", "--outdir",
-                           str(out), str(ROOT)], capture_output=True, text=True)
+                           str(out), str(src)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     (sdist,) = out.glob("paradyn_jax-*.tar.gz")
     (wheel,) = out.glob("paradyn_jax-*.whl")
