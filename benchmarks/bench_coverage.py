@@ -25,12 +25,13 @@ local minimum, one whose estimate is as low or lower has a sigma that is too sma
 ``--methods`` narrow a run.
 
 Each fit runs in a subprocess of its own, killed after ``--fit-timeout`` seconds and run
-once more if it did not finish (the second failure is counted as a failed fit): long
-turbulent runs were seen to stop for good inside one fit, every thread asleep. The
-subprocesses share one persistent compilation cache, so each compiles nothing the first
-one compiled, and run with XLA's multi-threaded Eigen off. The cause of the stops is not
-known (no stop was reproduced on short records); the subprocess bounds their cost.
-``--in-process`` fits in the benchmark's own process instead.
+once more if it did not finish (the second failure is counted as a failed fit). Long
+turbulent runs used to stop for good inside one fit, every thread asleep: jaxlib's batched
+LAPACK solves waiting for their pieces inside XLA's intra-op thread pool, which the fit's
+information pass no longer calls (:func:`fit.kalman.small_spd_inverse`); the subprocess
+stays as a bound on any stop left. The subprocesses share one persistent compilation cache,
+so each compiles nothing the first one compiled, and run with XLA's multi-threaded Eigen
+off. ``--in-process`` fits in the benchmark's own process instead.
 
 Each fit prints its wall and CPU seconds (on the shared 2-core machine the CPU seconds are
 the comparable number); a filter-error fit also its Fisher sigma beside the reported one
@@ -383,8 +384,9 @@ def _isolated(spec: dict, args, cache: str) -> dict:
         cmd += ["--windows", args.windows]
     if args.filter_step is not None:
         cmd += ["--filter-step", str(args.filter_step)]
-    # Eigen's intra-op threads off: the filter's matrices (at most 24 x 24) gain nothing from
-    # them, and a wedged intra-op pool is a known cause of such all-asleep stops.
+    # Eigen's intra-op threads off: the filter's matrices (at most 25 x 25) gain nothing from
+    # them (it did not prevent the all-asleep stops, whose cause was the batched LAPACK
+    # solves, fit.kalman.small_spd_inverse).
     flags = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=cache, XLA_FLAGS=flags)
     why = ""

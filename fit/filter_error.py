@@ -642,8 +642,9 @@ def drop_information(layout: DropLayout, z, data, system):
         Ss.append(S_j)
         out = o
     J_nu, J_S = jnp.stack(nus, axis=-1), jnp.stack(Ss, axis=-1)
-    # One program at a time (blocking): with several in flight the CPU runtime was seen to
-    # stall on long records.
+    # Blocking, one program at a time per thread. (The stops once seen here, every thread
+    # asleep, were batched LAPACK solves waiting inside XLA's intra-op pool; the information
+    # no longer calls them: fit.kalman.small_spd_inverse.)
     grad, fisher, scores = jax.block_until_ready(
         _information_of(J_nu, J_S, out.innovations, out.S, out.mask))
     return out, grad, fisher, scores

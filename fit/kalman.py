@@ -347,6 +347,34 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
                         P_filt=P_filt)
 
 
+def small_spd_inverse(S: Array) -> Array:
+    """``S^-1`` of a stack of small symmetric positive-definite matrices ``S`` (..., m, m),
+    by the sweep operator (Gauss-Jordan elimination in place, pivots in order: for a
+    positive-definite matrix each pivot is a positive Schur complement, so no pivoting), in
+    array arithmetic across the stack: ``m`` rank-one updates in a ``fori_loop``, no LAPACK
+    call.
+
+    Why not ``jnp.linalg.cholesky`` and ``cho_solve`` under ``vmap``: jaxlib's batched
+    LAPACK kernels (0.10.2) split a long stack over XLA's intra-op thread pool and wait for
+    the pieces from inside a pool thread. Two of them at once (two independent solves of one
+    program, or two threads' programs) fill a two-thread pool with waiters and the process
+    stops for good, every thread asleep: seen on a 2-core machine in the filter-error fit's
+    information pass (800 samples of 9 x 9 triangular solves).
+    """
+    m = S.shape[-1]
+    index = jnp.arange(m)
+
+    def sweep(k, A):
+        e = (index == k).astype(A.dtype)
+        row = jnp.einsum("...ij,i->...j", A, e)                 # A[k, :]
+        col = jnp.einsum("...ij,j->...i", A, e)                 # A[:, k]
+        d = jnp.einsum("...i,i->...", row, e)[..., None, None]  # A[k, k]
+        B = A - col[..., :, None] * row[..., None, :] / d       # zero in row and column k
+        B = B + (e[:, None] * row[..., None, :] + col[..., :, None] * e[None, :]) / d
+        return B - (2.0 + 1.0 / d) * (e[:, None] * e[None, :])  # B[k, k] = -1 / d
+    return -jax.lax.fori_loop(0, m, sweep, S)
+
+
 def innovation_information(nu_dot: Array, S_dot: Array, nu: Array, S: Array, mask: Array):
     """The gradient and the Fisher information of the NLL from the derivatives of the
     innovations and their covariances with respect to ``L`` parameters (forward mode:
@@ -367,12 +395,10 @@ def innovation_information(nu_dot: Array, S_dot: Array, nu: Array, S: Array, mas
         ``(grad (L,), fisher (L, L))``.
     """
     del mask   # the zeros and unit diagonals of ekf's output already mask
-    L = jax.vmap(jnp.linalg.cholesky)(S)
-    solve = jax.vmap(lambda Lk, b: jax.scipy.linalg.cho_solve((Lk, True), b))
-    Sinv_nu = solve(L, nu)                                     # (N, m)
-    Sinv_nud = solve(L, nu_dot)                                # (N, m, L)
-    Sinv_Sd = jax.vmap(lambda Lk, Sd: jax.scipy.linalg.cho_solve(
-        (Lk, True), Sd.reshape(Sd.shape[0], -1)).reshape(Sd.shape))(L, S_dot)  # S^-1 S_i
+    Sinv = small_spd_inverse(S)                                # (N, m, m)
+    Sinv_nu = jnp.einsum("kmn,kn->km", Sinv, nu)                # (N, m)
+    Sinv_nud = jnp.einsum("kmn,knl->kml", Sinv, nu_dot)         # (N, m, L)
+    Sinv_Sd = jnp.einsum("kmn,knjl->kmjl", Sinv, S_dot)         # S^-1 S_i
     grad = (jnp.einsum("km,kml->l", Sinv_nu, nu_dot)
             - 0.5 * jnp.einsum("km,kmnl,kn->l", Sinv_nu, S_dot, Sinv_nu)
             + 0.5 * jnp.einsum("kmml->l", Sinv_Sd))
@@ -386,11 +412,9 @@ def innovation_scores(nu_dot: Array, S_dot: Array, nu: Array, S: Array) -> Array
     ``1/2 (nu^T S^-1 nu + log det S)`` with respect to the ``L`` parameters,
     ``nu^T S^-1 nu_i - 1/2 nu^T S^-1 S_i S^-1 nu + 1/2 tr(S^-1 S_i)`` (their sum is the
     gradient of :func:`innovation_information`). Arguments as there."""
-    L = jax.vmap(jnp.linalg.cholesky)(S)
-    solve = jax.vmap(lambda Lk, b: jax.scipy.linalg.cho_solve((Lk, True), b))
-    Sinv_nu = solve(L, nu)
-    Sinv_Sd = jax.vmap(lambda Lk, Sd: jax.scipy.linalg.cho_solve(
-        (Lk, True), Sd.reshape(Sd.shape[0], -1)).reshape(Sd.shape))(L, S_dot)
+    Sinv = small_spd_inverse(S)
+    Sinv_nu = jnp.einsum("kmn,kn->km", Sinv, nu)
+    Sinv_Sd = jnp.einsum("kmn,knjl->kmjl", Sinv, S_dot)
     return (jnp.einsum("km,kml->kl", Sinv_nu, nu_dot)
             - 0.5 * jnp.einsum("km,kmnl,kn->kl", Sinv_nu, S_dot, Sinv_nu)
             + 0.5 * jnp.einsum("kmml->kl", Sinv_Sd))

@@ -13,7 +13,7 @@ import scipy.linalg
 import paradyn_jax as pj
 from fit.kalman import (ERROR_SIZE, PARACHUTE_ERROR_STATE, channels, ekf, flow,
                         parachute_filter, parachute_local, parachute_retract,
-                        parachute_vector_field, signal_matrix, whiteness)
+                        parachute_vector_field, signal_matrix, small_spd_inverse, whiteness)
 from fit.signals import DEFAULT_SIGMA, model_signals
 
 # -- the linear toy: a damped oscillator x' = A x + w, y = C x + v --------------------------
@@ -471,3 +471,62 @@ def test_andrews_window_of_an_ar1_series():
         band = 1.1447 * (4 * rho**2 * n / ((1 - rho) ** 2 * (1 + rho) ** 2)) ** (1 / 3)
         assert andrews_lags(s[:, None]) == pytest.approx(band - 1, rel=0.1, abs=2)
     assert andrews_lags(rng.standard_normal((n, 2))) <= 2
+
+
+@pytest.mark.parametrize("m", [1, 2, 5, 12])
+def test_small_spd_inverse_is_the_inverse(m):
+    """The sweep-operator inverse of a stack of SPD matrices (fit.kalman.small_spd_inverse)
+    equals LAPACK's, conditioning up to 1e6 included (the innovation covariances of a
+    filter: unit diagonals where a channel is missing, sigma^2 of 1e-6 beside 10)."""
+    rng = np.random.default_rng(m)
+    A = rng.standard_normal((40, m, m))
+    scales = np.logspace(-3, 0, m)[rng.permutation(m)]
+    S = (A @ A.transpose(0, 2, 1) + 1e-3 * np.eye(m)) * np.outer(scales, scales)
+    S[0] = np.eye(m)
+    want = np.linalg.inv(S)
+    got = np.asarray(jax.jit(small_spd_inverse)(S))
+    for k in range(len(S)):
+        tol = 1e-15 * np.linalg.cond(S[k]) * 50
+        np.testing.assert_allclose(got[k], want[k], rtol=0, atol=tol * np.abs(want[k]).max())
+    np.testing.assert_allclose(np.einsum("kij,kjl->kil", got, S)[:, range(m), range(m)], 1.0,
+                               atol=1e-8)
+
+
+#: Two threads computing the information of a long record at once, 100 times each (the
+#: filter-error fit's drops on threads); prints OK when every result is one thread's.
+TWO_THREADS_INFORMATION = """
+import jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+from concurrent.futures import ThreadPoolExecutor
+from fit.kalman import innovation_information
+rng = np.random.default_rng(0)
+N, m, L = 800, 9, 6
+A = rng.standard_normal((N, m, m))
+S = np.eye(m) + 0.1 * A @ A.transpose(0, 2, 1)
+J_S = 0.01 * rng.standard_normal((N, m, m, L))
+args = (rng.standard_normal((N, m, L)), 0.5 * (J_S + J_S.transpose(0, 2, 1, 3)),
+        rng.standard_normal((N, m)), S, np.ones((N, m)))
+f = jax.jit(innovation_information)
+want = [np.asarray(w) for w in f(*args)]
+with ThreadPoolExecutor(2) as pool:
+    for _ in range(100):
+        for got in pool.map(lambda _: jax.block_until_ready(f(*args)), range(2)):
+            assert all(np.array_equal(g, w) for g, w in zip(got, want))
+print("OK")
+"""
+
+
+def test_information_of_long_records_from_two_threads_finishes():
+    """The information of 800 samples, from two threads at once, finishes with one thread's
+    answer. With batched LAPACK solves in its place (jaxlib 0.10.2 splits them over XLA's
+    intra-op pool and waits inside it) the same script stopped for good, every thread
+    asleep, in 5 of 5 runs on a 2-core machine (small_spd_inverse). A subprocess, so that a
+    stall fails this test instead of stopping the suite."""
+    import subprocess
+    import sys
+    try:
+        proc = subprocess.run([sys.executable, "-c", TWO_THREADS_INFORMATION],
+                              capture_output=True, text=True, timeout=180)
+    except subprocess.TimeoutExpired:
+        pytest.fail("two threads computing the information stalled (180 s)")
+    assert proc.returncode == 0 and proc.stdout.strip() == "OK", proc.stderr[-2000:]
