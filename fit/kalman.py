@@ -327,6 +327,8 @@ def ekf(f: Callable, h: Callable, x0: Array, P0: Array, ts: Array, measurements:
         rd = jnp.sqrt(rs) * mf
         Rk = Rm * (rd[:, None] * rd[None, :])
         S = _symmetric(Hm @ P @ Hm.T + Rk) + jnp.diag(1.0 - mf)
+        # One sample's S, not a stack: LAPACK runs inline here (the batched case stalls,
+        # small_spd_inverse); the factor also gives log det S.
         L = jnp.linalg.cholesky(S)
         Sinv_nu = jax.scipy.linalg.cho_solve((L, True), nu)
         K = jax.scipy.linalg.cho_solve((L, True), Hm @ P).T       # P H^T S^-1
