@@ -14,16 +14,23 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
-#: XLA's CPU compiler with its loop emitters instead of the newer fusion emitters, for this
-#: process and the command lines and examples it starts (they inherit the environment). The
-#: suite's time is mostly compilation, and these compile the filter's reverse-mode gradient
-#: in 35 instead of 60 CPU-s (it then runs 1.15x slower); every claim of the suite, the
-#: bit-for-bit ones included, holds with either. (LLVM without optimisation, a further 2x
-#: on that compile, is not used: the narrow tail pool then rounds unlike the wide one.)
-#: Set before the backend starts; a caller's own XLA_FLAGS are kept.
-FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_XLA_FLAGS}".strip()
+#: XLA's CPU compiler set for compilation speed, for this process and the command lines and
+#: examples it starts (they inherit the environment). The suite's time is mostly
+#: compilation:
+#: - the loop emitters instead of the newer fusion emitters compile the filter's
+#:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower);
+#: - LLVM at level 0 instead of 3 takes another third off the compile-heavy modules
+#:   (test_adjoint, test_forward_mode and test_kalman on one worker: 231 -> 155 s).
+#: Every claim of the suite, the bit-for-bit ones included, holds with either. The sweep's
+#: pool program keeps its own options (paradyn_jax.batch.engine._POOL_COMPILER_OPTIONS,
+#: LLVM level 3), so sweeps are tested with the code users run (and the narrow tail pool
+#: rounds like the wide one, which it does only when both are optimised alike). Set before
+#: the backend starts; a caller's own XLA_FLAGS are kept.
+FAST_COMPILE_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false",
+                          "--xla_backend_optimization_level=0")
+for _flag in FAST_COMPILE_XLA_FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 # One persistent compilation cache for the whole run, kept out of the user's ~/.cache: the
 # command lines started as subprocesses, the examples and both pytest-xdist workers compile
