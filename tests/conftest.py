@@ -19,15 +19,18 @@ jax.config.update("jax_enable_x64", True)
 #: compilation:
 #: - the loop emitters instead of the newer fusion emitters compile the filter's
 #:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower);
-#: - LLVM at level 0 instead of 3 takes another third off the compile-heavy modules
-#:   (test_adjoint, test_forward_mode and test_kalman on one worker: 231 -> 155 s).
-#: Every claim of the suite, the bit-for-bit ones included, holds with either. The sweep's
+#: - LLVM at level 1 instead of 3 takes about another third off the compile-heavy modules
+#:   (test_adjoint, test_forward_mode and test_kalman on one worker: 231 s at level 3 with
+#:   another process running, 130 s at level 1 alone). Level 0 is not used: without LLVM's
+#:   multiply-add contraction the stability sensitivities' solve and the assessment's, two
+#:   programs, part by 3e-7, where tests/test_stability.py holds them to 1e-9.
+#: Every claim of the suite, the bit-for-bit ones included, holds with these. The sweep's
 #: pool program keeps its own options (paradyn_jax.batch.engine._POOL_COMPILER_OPTIONS,
 #: LLVM level 3), so sweeps are tested with the code users run (and the narrow tail pool
 #: rounds like the wide one, which it does only when both are optimised alike). Set before
 #: the backend starts; a caller's own XLA_FLAGS are kept.
 FAST_COMPILE_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false",
-                          "--xla_backend_optimization_level=0")
+                          "--xla_backend_optimization_level=1")
 for _flag in FAST_COMPILE_XLA_FLAGS:
     if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
