@@ -19,11 +19,11 @@ jax.config.update("jax_enable_x64", True)
 #: compilation:
 #: - the loop emitters instead of the newer fusion emitters compile the filter's
 #:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower);
-#: - LLVM at level 1 instead of 3 takes about another third off the compile-heavy modules
-#:   (test_adjoint, test_forward_mode and test_kalman on one worker: 231 s at level 3 with
-#:   another process running, 130 s at level 1 alone). Level 0 is not used: without LLVM's
-#:   multiply-add contraction the stability sensitivities' solve and the assessment's, two
-#:   programs, part by 3e-7, where tests/test_stability.py holds them to 1e-9.
+#: - LLVM at level 1 instead of 3. Measured with ci-rehearsal: 421 s of pytest against 438 s
+#:   at level 3, within this machine's noise. Level 0 took the suite to 268 s, but without
+#:   LLVM's multiply-add contraction the stability sensitivities' solve and the
+#:   assessment's (two programs) part by 3e-7, where tests/test_stability.py holds them to
+#:   1e-9, so it is not used.
 #: Every claim of the suite, the bit-for-bit ones included, holds with these. The sweep's
 #: pool program keeps its own options (paradyn_jax.batch.engine._POOL_COMPILER_OPTIONS,
 #: LLVM level 3), so sweeps are tested with the code users run (and the narrow tail pool
