@@ -14,26 +14,21 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
-#: XLA's CPU compiler set for compilation speed, for this process and the command lines and
-#: examples it starts (they inherit the environment). The suite's time is mostly
-#: compilation:
-#: - the loop emitters instead of the newer fusion emitters compile the filter's
-#:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower);
-#: - LLVM at level 1 instead of 3. Measured with ci-rehearsal: 421 s of pytest against 438 s
-#:   at level 3, within this machine's noise. Level 0 took the suite to 268 s, but without
-#:   LLVM's multiply-add contraction the stability sensitivities' solve and the
-#:   assessment's (two programs) part by 3e-7, where tests/test_stability.py holds them to
-#:   1e-9, so it is not used.
-#: Every claim of the suite, the bit-for-bit ones included, holds with these. The sweep's
-#: pool program keeps its own options (paradyn_jax.batch.engine._POOL_COMPILER_OPTIONS,
-#: LLVM level 3), so sweeps are tested with the code users run (and the narrow tail pool
-#: rounds like the wide one, which it does only when both are optimised alike). Set before
-#: the backend starts; a caller's own XLA_FLAGS are kept.
-FAST_COMPILE_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false",
-                          "--xla_backend_optimization_level=1")
-for _flag in FAST_COMPILE_XLA_FLAGS:
-    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
+#: XLA's CPU compiler with its loop emitters instead of the newer fusion emitters, for this
+#: process and the command lines and examples it starts (they inherit the environment). The
+#: suite's time is mostly compilation, and these compile the filter's reverse-mode gradient
+#: in 35 instead of 60 CPU-s (it then runs 1.15x slower); every claim of the suite, the
+#: bit-for-bit ones included, holds with either. LLVM stays at its level 3: level 1
+#: compiles no faster here (test_adjoint, test_forward_mode and test_kalman on one worker:
+#: 140 against 141 s), and level 0, which took the suite from 438 to 268 s (ci-rehearsal,
+#: the sweep's pool program held at 3), drops the multiply-add contraction: the narrow tail
+#: pool then rounds unlike the wide one, and the stability sensitivities' solve and the
+#: assessment's, which tests/test_stability.py holds to 1e-9, part by 3e-7, as far as a
+#: tenfold change of the solver's tolerance moves them (5e-7 to 8e-7).
+#: Set before the backend starts; a caller's own XLA_FLAGS are kept.
+FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_XLA_FLAGS}".strip()
 
 # One persistent compilation cache for the whole run, kept out of the user's ~/.cache: the
 # command lines started as subprocesses, the examples and both pytest-xdist workers compile
