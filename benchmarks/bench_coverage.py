@@ -167,40 +167,57 @@ def _whiteness_summary(res) -> dict:
 
 
 def _std_windows(res, free, drops, options, windows) -> dict:
-    """The reported sigma (the larger of the Fisher and the sandwich one, as
-    ``covariance="larger"``) with the sandwich's Bartlett window at each of ``windows``
-    (seconds, or ``"auto"``: :func:`fit.kalman.andrews_lags`), from one more information
-    pass at the estimate: window -> name -> sigma."""
+    """Other sigmas of a filter-error fit, from one more information pass at the estimate:
+    window -> name -> sigma. A window in seconds (or ``"auto"``: :func:`fit.kalman.andrews_lags`)
+    is the reported sigma (the larger of the Fisher and the sandwich one, as
+    ``covariance="larger"``) with the sandwich's Bartlett window there; ``"innovations:W"``
+    is the larger of the fit's own sigma and that of the sandwich whose middle comes from the
+    innovations' autocorrelation over the record, window ``W`` s
+    (:func:`fit.kalman.innovation_correlation_covariance`)."""
     import numpy as np
     import jax.numpy as jnp
 
     from fit.filter_error import (FilterErrorOptions, FilterErrorProblem, _covariance,
-                                  drop_information, reported_covariance, score_window)
-    from fit.kalman import score_covariance
+                                  _information_of, drop_jacobians, reported_covariance,
+                                  score_window)
+    from fit.kalman import innovation_correlation_covariance, score_covariance
     fe = options.filter_error or FilterErrorOptions()
     pr = FilterErrorProblem(drops, free, wind=options.wind, options=fe)
     x = np.asarray(res.x)
     g = np.zeros(pr.n_x)
     F = np.zeros((pr.n_x, pr.n_x))
-    scores = []
+    per_drop = []
     for k, d in enumerate(pr.drops):
-        _, gk, Fk, sk = drop_information(d.layout, jnp.asarray(pr.local(x, k)), d.data,
-                                         d.prepared.system)
+        out, J_nu, J_S = drop_jacobians(d.layout, jnp.asarray(pr.local(x, k)), d.data,
+                                        d.prepared.system)
+        gk, Fk, sk = _information_of(J_nu, J_S, out.innovations, out.S, out.mask)
         c = d.columns
         g[c] += np.asarray(gk)
         F[np.ix_(c, c)] += np.asarray(Fk)
-        scores.append((c, np.asarray(sk), d.time))
+        per_drop.append((c, np.asarray(sk), d.time, np.asarray(Fk),
+                         [np.asarray(a) for a in (J_nu, out.innovations, out.S, out.mask)]))
     D = pr.physical_jacobian(x)
     P = pr.n_phys
     out = {}
     for w in windows:
         G = np.zeros_like(F)
-        for c, sk, times in scores:
-            lag = w if w == "auto" else float(w)
-            G[np.ix_(c, c)] += score_covariance(sk, score_window(lag, sk, times, P))
+        innovations = str(w).startswith("innovations:")
+        for c, sk, times, Fk, (J_nu, nu, S, mask) in per_drop:
+            if innovations:
+                step = float(np.median(np.diff(times)))
+                lags = int(round(float(str(w).split(":", 1)[1]) / step))
+                G_nu, F_nu = innovation_correlation_covariance(J_nu, nu, S, mask, lags)
+                G[np.ix_(c, c)] += Fk - F_nu + G_nu
+            else:
+                lag = w if w == "auto" else float(w)
+                G[np.ix_(c, c)] += score_covariance(sk, score_window(lag, sk, times, P))
         C_f, _, C_r = _covariance(pr, x, g, F, G)
-        C = reported_covariance("larger", C_f, C_r)[:P, :P]
-        std = np.sqrt(np.abs(np.diag(D @ C @ D.T)))
+        if innovations:
+            std = np.sqrt(np.abs(np.diag(D @ C_r[:P, :P] @ D.T)))
+            std = np.maximum(std, [res.std[n] for n in free])
+        else:
+            C = reported_covariance("larger", C_f, C_r)[:P, :P]
+            std = np.sqrt(np.abs(np.diag(D @ C @ D.T)))
         out[str(w)] = dict(zip(free, std.tolist()))
     return out
 
@@ -500,7 +517,9 @@ def report(r: dict) -> str:
                      f"{c['median_seconds']:9.1f}  local minimum {diag['local minimum']}, "
                      f"sigma too small {diag['sigma too small']}")
         for w, cov in c.get("within_sigma_window", {}).items():
-            lines.append(f"{'  sandwich window ' + w + (' s' if w != 'auto' else ''):32s} "
+            label = (f"  innovation sandwich {w.split(':', 1)[1]} s" if w.startswith("innovations:")
+                     else "  sandwich window " + w + (" s" if w != "auto" else ""))
+            lines.append(f"{label:32s} "
                          f"{cov[2]:8.2f} {cov[3]:8.2f}")
         if "whiteness" in c:
             wh = c["whiteness"]
@@ -565,7 +584,9 @@ def _arguments(p):
     p.add_argument("--windows", default=None,
                    help="also the filter-error sigma with the sandwich's Bartlett window at "
                         "each of these (seconds or 'auto', comma-separated), from one more "
-                        "information pass per fit")
+                        "information pass per fit; 'innovations:W': the larger of the fit's "
+                        "sigma and the sandwich from the innovations' autocorrelation over "
+                        "W seconds")
     p.add_argument("--fit-timeout", type=float, default=1200.0,
                    help="seconds per drop before a fit's subprocess is killed and run once "
                         "more (default 1200)")

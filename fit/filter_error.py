@@ -624,15 +624,15 @@ def _information_of(J_nu, J_S, nu, S, mask):
     return grad, fisher, innovation_scores(J_nu, J_S, nu, S)
 
 
-def drop_information(layout: DropLayout, z, data, system):
-    """The filter's output, the exact gradient, the Fisher information and the per-sample
-    scores (N, L) of one drop's NLL at ``z`` (forward mode,
-    :func:`fit.kalman.innovation_information`).
+def drop_jacobians(layout: DropLayout, z, data, system):
+    """``(out, J_nu (N, m, L), J_S (N, m, m, L))``: the filter's output at ``z`` and the
+    derivatives of one drop's innovations and their covariances with respect to its ``L``
+    local parameters.
 
-    The derivatives are one :func:`drop_tangent` per parameter, one compiled program called
-    ``L`` times, not one ``jax.jacfwd``: on the CPU the filter's small matrix algebra batched
-    over all the tangents at once ran ten times slower per tangent than one tangent at a
-    time (46 against 5 ms a step for 17 parameters)."""
+    One :func:`drop_tangent` per parameter, one compiled program called ``L`` times, not one
+    ``jax.jacfwd``: on the CPU the filter's small matrix algebra batched over all the
+    tangents at once ran ten times slower per tangent than one tangent at a time (46 against
+    5 ms a step for 17 parameters)."""
     z = jnp.asarray(z)
     eye = jnp.eye(z.shape[0], dtype=z.dtype)
     nus, Ss, out = [], [], None
@@ -641,7 +641,14 @@ def drop_information(layout: DropLayout, z, data, system):
         nus.append(nu_j)
         Ss.append(S_j)
         out = o
-    J_nu, J_S = jnp.stack(nus, axis=-1), jnp.stack(Ss, axis=-1)
+    return out, jnp.stack(nus, axis=-1), jnp.stack(Ss, axis=-1)
+
+
+def drop_information(layout: DropLayout, z, data, system):
+    """The filter's output, the exact gradient, the Fisher information and the per-sample
+    scores (N, L) of one drop's NLL at ``z`` (forward mode, :func:`drop_jacobians` and
+    :func:`fit.kalman.innovation_information`)."""
+    out, J_nu, J_S = drop_jacobians(layout, z, data, system)
     # Blocking, one program at a time per thread. (The stops once seen here, every thread
     # asleep, were batched LAPACK solves waiting inside XLA's intra-op pool; the information
     # no longer calls them: fit.kalman.small_spd_inverse.)

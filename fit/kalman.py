@@ -438,6 +438,52 @@ def score_covariance(scores: np.ndarray, lags: int) -> np.ndarray:
     return 0.5 * (G + G.T)
 
 
+def innovation_correlation_covariance(nu_dot: np.ndarray, nu: np.ndarray, S: np.ndarray,
+                                      mask: np.ndarray, lags: int
+                                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The covariance of the innovations' part of the gradient (``sum_k nu_k^T S_k^-1
+    nu_k,i``) when the innovations are correlated over time, from the record's own
+    autocorrelation of the normalised innovations, after Morelli and Klein's covariance for
+    coloured residuals (*Aircraft System Identification*, output error)::
+
+        G = sum_{|tau| <= lags} w_tau sum_k W_k^T R(tau) W_(k+tau),   W_k = L_k^-1 nu_k,i,
+        R(tau) = mean over k of e_k e_(k+tau)^T,   e_k = L_k^-1 nu_k,   S_k = L_k L_k^T,
+
+    with Bartlett weights ``w_tau = 1 - |tau| / (lags + 1)`` as :func:`score_covariance`.
+    Where that one multiplies the scores of each pair of samples, one noisy product per pair,
+    here the sensitivities ``W`` are known and only ``R(tau)``, one average over the whole
+    record per lag, is estimated, so the window can span the slow correlation that gusts leave
+    in the innovations. Each entry of ``R(tau)`` is averaged over the sample pairs where both
+    channels are measured. For white innovations of covariance ``S``, ``R(tau)`` tends to
+    ``I`` at lag 0 and to 0 elsewhere, and ``G`` to the information's first term.
+
+    Args:
+        nu_dot: (N, m, L) derivatives of the innovations; nu: (N, m); S: (N, m, m);
+            mask: (N, m), True where a channel is measured.
+        lags: the window, in samples.
+
+    Returns:
+        ``(G, F_nu)``, both (L, L): ``G`` above and ``F_nu = sum_k W_k^T W_k``, the
+        information's innovation term (``G`` in place of ``F_nu`` in the information makes
+        the sandwich's middle).
+    """
+    m = np.asarray(mask, bool)
+    chol = np.linalg.cholesky(np.asarray(S, np.float64))
+    e = np.linalg.solve(chol, np.asarray(nu, np.float64)[..., None])[..., 0] * m
+    W = np.linalg.solve(chol, np.asarray(nu_dot, np.float64)) * m[..., None]
+    N = e.shape[0]
+    measured = m.astype(np.float64)
+    F_nu = np.tensordot(W, W, axes=([0, 1], [0, 1]))
+    G = np.zeros_like(F_nu)
+    for lag in range(0, min(int(lags), N - 1) + 1):
+        pairs = measured[:N - lag].T @ measured[lag:]
+        R = np.where(pairs > 0, (e[:N - lag].T @ e[lag:]) / np.maximum(pairs, 1.0), 0.0)
+        C = np.tensordot(W[:N - lag], np.einsum("mn,knj->kmj", R, W[lag:]),
+                         axes=([0, 1], [0, 1]))
+        G += C if lag == 0 else (1.0 - lag / (lags + 1.0)) * (C + C.T)
+    return 0.5 * (G + G.T), F_nu
+
+
 def andrews_lags(scores: np.ndarray) -> int:
     """The Bartlett window of :func:`score_covariance` chosen from the scores (N, L) (Andrews,
     *Econometrica* 59, 1991, Eq. 6.4, the AR(1) plug-in): each column is fitted by an AR(1)

@@ -530,3 +530,65 @@ def test_information_of_long_records_from_two_threads_finishes():
     except subprocess.TimeoutExpired:
         pytest.fail("two threads computing the information stalled (180 s)")
     assert proc.returncode == 0 and proc.stdout.strip() == "OK", proc.stderr[-2000:]
+
+
+def _brute_innovation_correlation(nu_dot, nu, S, mask, lags):
+    """innovation_correlation_covariance by the double sum over sample pairs (no lag loop),
+    each normalisation written out: the independent answer."""
+    N, m, L = nu_dot.shape
+    Linv = [np.linalg.inv(np.linalg.cholesky(S[k])) for k in range(N)]
+    e = np.array([Linv[k] @ nu[k] for k in range(N)]) * mask
+    W = np.array([Linv[k] @ nu_dot[k] for k in range(N)]) * mask[..., None]
+    R = {}
+    for tau in range(lags + 1):
+        num = sum(np.outer(e[j], e[j + tau]) for j in range(N - tau))
+        cnt = sum(np.outer(mask[j], mask[j + tau]).astype(float) for j in range(N - tau))
+        R[tau] = np.where(cnt > 0, num / np.maximum(cnt, 1), 0.0)
+    G = np.zeros((L, L))
+    for i in range(N):
+        for j in range(max(0, i - lags), min(N, i + lags + 1)):
+            tau = j - i
+            w = 1.0 - abs(tau) / (lags + 1.0)
+            Rt = R[tau] if tau >= 0 else R[-tau].T
+            G += w * W[i].T @ Rt @ W[j]
+    return G, sum(W[k].T @ W[k] for k in range(N))
+
+
+def test_innovation_correlation_covariance_is_its_double_sum():
+    from fit.kalman import innovation_correlation_covariance
+    rng = np.random.default_rng(3)
+    N, m, L = 60, 3, 4
+    A = rng.standard_normal((N, m, m))
+    S = 0.5 * np.eye(m) + A @ A.transpose(0, 2, 1)
+    nu, nu_dot = rng.standard_normal((N, m)), rng.standard_normal((N, m, L))
+    mask = rng.uniform(size=(N, m)) > 0.3          # channels missing at random samples
+    nu, nu_dot = nu * mask, nu_dot * mask[..., None]
+    for lags in (0, 1, 7):
+        G, F_nu = innovation_correlation_covariance(nu_dot, nu, S, mask, lags)
+        G_ref, F_ref = _brute_innovation_correlation(nu_dot, nu, S, mask, lags)
+        np.testing.assert_allclose(G, G_ref, rtol=1e-12, atol=1e-12 * np.abs(G_ref).max())
+        np.testing.assert_allclose(F_nu, F_ref, rtol=1e-12)
+
+
+def test_innovation_correlation_covariance_finds_the_long_run_variance_of_ar1_innovations():
+    """Innovations that are AR(1) with correlation rho at lag 1 and unit variance: the
+    variance of their sum over N samples is N (1 + rho) / (1 - rho) (less O(1)); with unit
+    sensitivities G estimates it, and with white ones it stays at N."""
+    from fit.kalman import innovation_correlation_covariance
+    rng = np.random.default_rng(5)
+    N, rho = 200_000, 0.5
+    white = rng.standard_normal(N)
+    ar = np.empty(N)
+    ar[0] = white[0]
+    for k in range(1, N):
+        ar[k] = rho * ar[k - 1] + np.sqrt(1 - rho**2) * white[k]
+    ones = np.ones((N, 1, 1))
+    S, mask = np.ones((N, 1, 1)), np.ones((N, 1), bool)
+    G, F_nu = innovation_correlation_covariance(ones, ar[:, None], S, mask, 60)
+    assert F_nu[0, 0] == N
+    # Bartlett weights lose sum_tau tau/(lags+1) rho^tau of the sum: 2 rho/(1-rho)^2/61.
+    want = N * ((1 + rho) / (1 - rho) - 2 * rho / (1 - rho) ** 2 / 61)
+    # The estimate's own relative spread is sqrt(4/3 lags / N) ~ 2 %: held to three of it.
+    assert G[0, 0] == pytest.approx(want, rel=0.06)
+    G_white, _ = innovation_correlation_covariance(ones, white[:, None], S, mask, 60)
+    assert G_white[0, 0] == pytest.approx(N, rel=0.06)
