@@ -169,55 +169,47 @@ def _whiteness_summary(res) -> dict:
 def _std_windows(res, free, drops, options, windows) -> dict:
     """Other sigmas of a filter-error fit, from one more information pass at the estimate:
     window -> name -> sigma. A window in seconds (or ``"auto"``: :func:`fit.kalman.andrews_lags`)
-    is the reported sigma (the larger of the Fisher and the sandwich one, as
-    ``covariance="larger"``) with the sandwich's Bartlett window there; ``"innovations:W"``
-    is the larger of the fit's own sigma and that of the sandwich whose middle comes from the
-    innovations' autocorrelation over the record, window ``W`` s
-    (:func:`fit.kalman.innovation_correlation_covariance`)."""
+    is the reported sigma (``covariance="larger"``) with the sandwich's Bartlett window
+    there and no innovation sandwich; ``"innovations:W"`` the reported sigma with the
+    fit's own sandwich window and the innovation sandwich's over ``W`` s
+    (``FilterErrorOptions.innovation_lag``, :meth:`fit.filter_error.FilterErrorProblem.
+    innovation_covariance`)."""
     import numpy as np
     import jax.numpy as jnp
 
     from fit.filter_error import (FilterErrorOptions, FilterErrorProblem, _covariance,
                                   _information_of, drop_jacobians, reported_covariance,
                                   score_window)
-    from fit.kalman import innovation_correlation_covariance, score_covariance
+    from fit.kalman import score_covariance
     fe = options.filter_error or FilterErrorOptions()
     pr = FilterErrorProblem(drops, free, wind=options.wind, options=fe)
     x = np.asarray(res.x)
-    g = np.zeros(pr.n_x)
-    F = np.zeros((pr.n_x, pr.n_x))
-    per_drop = []
-    for k, d in enumerate(pr.drops):
-        out, J_nu, J_S = drop_jacobians(d.layout, jnp.asarray(pr.local(x, k)), d.data,
-                                        d.prepared.system)
-        gk, Fk, sk = _information_of(J_nu, J_S, out.innovations, out.S, out.mask)
-        c = d.columns
-        g[c] += np.asarray(gk)
-        F[np.ix_(c, c)] += np.asarray(Fk)
-        per_drop.append((c, np.asarray(sk), d.time, np.asarray(Fk),
-                         [np.asarray(a) for a in (J_nu, out.innovations, out.S, out.mask)]))
+    _, g, F, _, G_fit = pr.information(x)
     D = pr.physical_jacobian(x)
     P = pr.n_phys
+    scores = None
     out = {}
     for w in windows:
-        G = np.zeros_like(F)
-        innovations = str(w).startswith("innovations:")
-        for c, sk, times, Fk, (J_nu, nu, S, mask) in per_drop:
-            if innovations:
-                step = float(np.median(np.diff(times)))
-                lags = int(round(float(str(w).split(":", 1)[1]) / step))
-                G_nu, F_nu = innovation_correlation_covariance(J_nu, nu, S, mask, lags)
-                G[np.ix_(c, c)] += Fk - F_nu + G_nu
-            else:
+        if str(w).startswith("innovations:"):
+            G_inn = pr.innovation_covariance(x, F, float(str(w).split(":", 1)[1]))
+            C_f, _, C_r = _covariance(pr, x, g, F, G_fit)
+            C = reported_covariance("larger", C_f, C_r, _covariance(pr, x, g, F, G_inn)[2])
+        else:
+            if scores is None:      # each drop's per-sample scores, once
+                scores = []
+                for k, d in enumerate(pr.drops):
+                    o, J_nu, J_S = drop_jacobians(d.layout, jnp.asarray(pr.local(x, k)),
+                                                  d.data, d.prepared.system)
+                    sk = np.asarray(_information_of(J_nu, J_S, o.innovations, o.S,
+                                                    o.mask)[2])
+                    scores.append((d.columns, sk, d.time))
+            G = np.zeros_like(F)
+            for c, sk, times in scores:
                 lag = w if w == "auto" else float(w)
                 G[np.ix_(c, c)] += score_covariance(sk, score_window(lag, sk, times, P))
-        C_f, _, C_r = _covariance(pr, x, g, F, G)
-        if innovations:
-            std = np.sqrt(np.abs(np.diag(D @ C_r[:P, :P] @ D.T)))
-            std = np.maximum(std, [res.std[n] for n in free])
-        else:
-            C = reported_covariance("larger", C_f, C_r)[:P, :P]
-            std = np.sqrt(np.abs(np.diag(D @ C @ D.T)))
+            C_f, _, C_r = _covariance(pr, x, g, F, G)
+            C = reported_covariance("larger", C_f, C_r)
+        std = np.sqrt(np.abs(np.diag(D @ C[:P, :P] @ D.T)))
         out[str(w)] = dict(zip(free, std.tolist()))
     return out
 
@@ -238,6 +230,8 @@ def _row(res, sec, free, drops, options, diagnose: bool, windows=()) -> dict:
     row["compile_seconds"] = float(getattr(res, "compile_seconds", float("nan")) or 0.0)
     if getattr(res, "std_fisher", None):    # the filter-error method: both covariances
         row["std_fisher"], row["std_robust"] = dict(res.std_fisher), dict(res.std_robust)
+        if getattr(res, "std_innovation", None):
+            row["std_innovation"] = dict(res.std_innovation)
         row["covariance_method"] = res.covariance_method
         row["iterations"] = res.stages[0]["iterations"]
         row["evaluations"] = res.evaluations
@@ -301,7 +295,7 @@ def _coverage(rows, free) -> dict:
                                                  <= 3 * r["std"][n] for n in free)
              for r in rows]))
         out["undetermined"] = sum(not r["determined"] for r in rows)
-    for key in ("std_fisher", "std_robust"):
+    for key in ("std_fisher", "std_robust", "std_innovation"):
         if rows and all(key in r for r in rows):
             out[f"within_3sigma_{key[4:]}"] = float(np.mean(
                 [r["ok"] and all(abs(r["values"][n] - TRUTH[n]) <= 3 * r[key][n] for n in free)
@@ -340,6 +334,8 @@ def _options(args):
         fe["noise_model"] = args.noise_model
     if args.score_lag is not None:
         fe["score_lag"] = args.score_lag if args.score_lag >= 0 else "auto"
+    if args.innovation_lag is not None:
+        fe["innovation_lag"] = args.innovation_lag if args.innovation_lag >= 0 else None
     if args.filter_step is not None:
         fe["filter_step"] = args.filter_step if args.filter_step > 0 else None
     return {"output-error": base,
@@ -397,6 +393,8 @@ def _isolated(spec: dict, args, cache: str) -> dict:
         cmd += ["--noise-model", args.noise_model]
     if args.score_lag is not None:
         cmd += ["--score-lag", str(args.score_lag)]
+    if args.innovation_lag is not None:
+        cmd += ["--innovation-lag", str(args.innovation_lag)]
     if args.windows:
         cmd += ["--windows", args.windows]
     if args.filter_step is not None:
@@ -531,7 +529,7 @@ def report(r: dict) -> str:
             lines.append(f"{'  determined estimates only':32s} {'':8s} "
                          f"{c['within_3sigma_determined']:8.2f}  ({c['undetermined']} fits "
                          f"warn 'poorly determined', counted as misses)")
-        for key in ("fisher", "robust"):
+        for key in ("fisher", "robust", "innovation"):
             if f"within_3sigma_{key}" in c:
                 lines.append(f"{'  with the ' + key + ' sigma':32s} "
                              f"{c[f'within_2sigma_{key}']:8.2f} {c[f'within_3sigma_{key}']:8.2f}")
@@ -577,6 +575,9 @@ def _arguments(p):
     p.add_argument("--score-lag", type=float, default=None,
                    help="the sandwich covariance's Bartlett window, s; -1: chosen from the "
                         "scores (FilterErrorOptions score_lag 'auto'); default the fit's")
+    p.add_argument("--innovation-lag", type=float, default=None,
+                   help="the innovation sandwich's window, s; -1: none (FilterErrorOptions "
+                        "innovation_lag None); default the fit's")
     p.add_argument("--filter-step", type=float, default=None,
                    help="the filter-error method's step where only the inertial unit records, "
                         "s (FilterErrorOptions filter_step; 0: every sample; default the "

@@ -72,7 +72,7 @@ import numpy as np
 from .errors import FitError
 from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS,
                      TRANSITION_JACOBIANS, andrews_lags, channel_label, channels,
-                     innovation_information,
+                     innovation_correlation_covariance, innovation_information,
                      innovation_scores, parachute_filter, score_covariance, signal_matrix,
                      whiteness)
 from .result import DropFit, FitResult
@@ -157,6 +157,11 @@ DEFAULT_FILTER_STEP = 0.05
 #: counts predate the optimiser's mend (eight of those fits had stopped early, with sigmas
 #: ten times too large); the windows have not been compared on converged fits since.
 DEFAULT_SCORE_LAG = 4.0
+#: The window of the innovation sandwich (:class:`FilterErrorOptions` ``innovation_lag``), s:
+#: chosen on 20 turbulent benchmark drops (seeds 1-20 of ``bench_coverage.py``: 3 sigma
+#: coverage 17/20 without it, 19/20 with it), then 19/20 on 20 others (seeds 21-40: 18/20
+#: without).
+DEFAULT_INNOVATION_LAG = 8.0
 
 
 #: How many grid windows away :func:`average_imu` takes the means whose differences estimate
@@ -359,6 +364,14 @@ class FilterErrorOptions:
             spectrum); the sandwich is then right on long records but is itself an estimate,
             noisy and biased low on short ones (the scores sum to zero at the optimum, which
             takes their lag products down with them): the larger of the two covers both.
+            With ``innovation_lag`` set, ``"larger"`` takes the larger of three: also the
+            sandwich whose middle comes from the innovations' autocorrelation over the
+            record (:func:`fit.kalman.innovation_correlation_covariance`, ``std_innovation``
+            in the result), which sees the slow correlation gusts leave in the innovations
+            where the scores' own lag products are too noisy to.
+        innovation_lag: that sandwich's window, s (Bartlett weights; default
+            :data:`DEFAULT_INNOVATION_LAG`, 8 s; at most a quarter of the record), or None:
+            not computed. It is computed once, at the estimate.
         score_lag: the correlation of the scores counted in ``G`` over this many seconds
             (Bartlett weights; default :data:`DEFAULT_SCORE_LAG`, 4 s; at most a tenth of
             the record), or ``"auto"``:
@@ -389,6 +402,7 @@ class FilterErrorOptions:
     estimate_sigma: bool = False
     covariance: str = "larger"
     score_lag: float | str = DEFAULT_SCORE_LAG
+    innovation_lag: float | None = DEFAULT_INNOVATION_LAG
     fisher_every: int = 4
     iterations: int = 40
     tol: float = 0.05
@@ -467,6 +481,12 @@ class FilterErrorOptions:
                                              and self.score_lag >= 0):
             raise FitError(f"score_lag: must be a number of seconds >= 0 or 'auto', got "
                            f"{self.score_lag!r}")
+        if self.innovation_lag is not None and not (
+                isinstance(self.innovation_lag, (int, float))
+                and not isinstance(self.innovation_lag, bool)
+                and math.isfinite(self.innovation_lag) and self.innovation_lag >= 0):
+            raise FitError(f"innovation_lag: must be a number of seconds >= 0 or None, got "
+                           f"{self.innovation_lag!r}")
 
     def guess_of(self, group: str) -> float:
         """The first-guess density of a noise group."""
@@ -603,7 +623,7 @@ def drop_nll(layout: DropLayout, z, data, system):
 def drop_gradient(layout: DropLayout, z, data, system):
     """``(NLL, gradient)`` of one drop at ``z`` by reverse mode (``jax.value_and_grad``
     through the filter): a few likelihood evaluations' work, where the Fisher information
-    (:func:`drop_information`) costs one per parameter and more."""
+    (:func:`drop_jacobians`) costs one per parameter and more."""
     return jax.value_and_grad(lambda z: _run(layout, z, data, system).nll)(z)
 
 
@@ -642,19 +662,6 @@ def drop_jacobians(layout: DropLayout, z, data, system):
         Ss.append(S_j)
         out = o
     return out, jnp.stack(nus, axis=-1), jnp.stack(Ss, axis=-1)
-
-
-def drop_information(layout: DropLayout, z, data, system):
-    """The filter's output, the exact gradient, the Fisher information and the per-sample
-    scores (N, L) of one drop's NLL at ``z`` (forward mode, :func:`drop_jacobians` and
-    :func:`fit.kalman.innovation_information`)."""
-    out, J_nu, J_S = drop_jacobians(layout, z, data, system)
-    # Blocking, one program at a time per thread. (The stops once seen here, every thread
-    # asleep, were batched LAPACK solves waiting inside XLA's intra-op pool; the information
-    # no longer calls them: fit.kalman.small_spd_inverse.)
-    grad, fisher, scores = jax.block_until_ready(
-        _information_of(J_nu, J_S, out.innovations, out.S, out.mask))
-    return out, grad, fisher, scores
 
 
 def _sensor_position(p) -> np.ndarray:
@@ -951,14 +958,23 @@ class FilterErrorProblem:
         G = np.zeros((self.n_x, self.n_x))
         outs, total = [], 0.0
 
+        keep = self.options.innovation_lag is not None
+        innovations = []
+
         def one(k, d):
-            out, gk, Fk, sk = drop_information(d.layout, jnp.asarray(self.local(x, k)),
-                                               d.data, d.prepared.system)
+            out, J_nu, J_S = drop_jacobians(d.layout, jnp.asarray(self.local(x, k)), d.data,
+                                            d.prepared.system)
+            # Blocking, one program at a time per thread. (The stops once seen here, every
+            # thread asleep, were batched LAPACK solves waiting inside XLA's intra-op pool;
+            # the information no longer calls them: fit.kalman.small_spd_inverse.)
+            gk, Fk, sk = jax.block_until_ready(
+                _information_of(J_nu, J_S, out.innovations, out.S, out.mask))
             sk = np.asarray(sk)
             lags = score_window(self.options.score_lag, sk, d.time, self.n_phys)
+            kept = np.asarray(J_nu) if keep else None
             return (jax.tree.map(np.asarray, out), np.asarray(gk), np.asarray(Fk), lags,
-                    score_covariance(sk, lags))
-        for k, (d, (out, gk, Fk, lags, Gk)) in enumerate(
+                    score_covariance(sk, lags), kept)
+        for k, (d, (out, gk, Fk, lags, Gk, J_nu)) in enumerate(
                 zip(self.drops, self._each_drop("information", one))):
             total += float(out.nll)
             c = d.columns
@@ -967,9 +983,34 @@ class FilterErrorProblem:
             self.score_lags[k] = lags
             G[np.ix_(c, c)] += Gk
             outs.append(out)
+            innovations.append(J_nu)
         if not math.isfinite(total):
             total = math.inf
+        self._last_pass = (np.array(x, dtype=np.float64), outs, innovations)
         return total, g, F, outs, G
+
+    def innovation_covariance(self, x: np.ndarray, F: np.ndarray,
+                              lag_s: float | None = None) -> np.ndarray | None:
+        """The middle of the innovation sandwich at ``x`` with a window of ``lag_s`` seconds
+        (default ``FilterErrorOptions.innovation_lag``; None when that is None): ``F`` with
+        each drop's innovation term ``F_nu`` replaced by
+        :func:`fit.kalman.innovation_correlation_covariance` of its innovations, from the last
+        :meth:`information` pass if that was at ``x``."""
+        lag_s = self.options.innovation_lag if lag_s is None else lag_s
+        if lag_s is None:
+            return None
+        last = getattr(self, "_last_pass", None)
+        if last is None or not np.array_equal(last[0], x):
+            self.information(x)
+            last = self._last_pass
+        G = np.array(F, dtype=np.float64)
+        for d, out, J_nu in zip(self.drops, last[1], last[2]):
+            step = float(np.median(np.diff(d.time))) if d.time.size > 1 else 1.0
+            lags = max(0, min(int(round(lag_s / step)), d.time.size // 4))
+            G_nu, F_nu = innovation_correlation_covariance(J_nu, out.innovations, out.S,
+                                                           out.mask, lags)
+            G[np.ix_(d.columns, d.columns)] += G_nu - F_nu
+        return G
 
     def physical(self, x: np.ndarray) -> dict:
         from .parameters import apply_physical
@@ -1212,6 +1253,8 @@ class FilterErrorResult(FitResult):
             ``covariance`` and the nuisance's ``std`` are (``FilterErrorOptions.covariance``).
         std_fisher, std_robust: name -> standard deviation of each physical parameter from
             ``F^-1`` and from the sandwich ``F^-1 G F^-1``.
+        std_innovation: the same from the innovation sandwich (``FilterErrorOptions
+            innovation_lag``; empty when it is None).
     """
 
     method: str = "filter_error"
@@ -1219,6 +1262,7 @@ class FilterErrorResult(FitResult):
     covariance_method: str = "larger"
     std_fisher: dict = field(default_factory=dict)
     std_robust: dict = field(default_factory=dict)
+    std_innovation: dict = field(default_factory=dict)
     process_noise: list = field(default_factory=list)
     nuisance: list = field(default_factory=list)
     whiteness: list = field(default_factory=list)
@@ -1232,6 +1276,7 @@ class FilterErrorResult(FitResult):
         out.update(json_safe({"method": self.method, "nll": self.nll,
                               "covariance_method": self.covariance_method,
                               "std_fisher": self.std_fisher, "std_robust": self.std_robust,
+                              "std_innovation": self.std_innovation,
                               "process_noise": self.process_noise,
                               "nuisance": self.nuisance, "whiteness": self.whiteness}))
         return out
@@ -1262,9 +1307,14 @@ class FilterErrorResult(FitResult):
     def _header(self) -> str:
         ratio = ", ".join(f"{k} {self.std_robust.get(k, math.nan) / v:.2g}"
                           for k, v in self.std_fisher.items() if v and v > 0)
+        innovation = ", ".join(f"{k} {self.std_innovation[k] / v:.2g}"
+                               for k, v in self.std_fisher.items()
+                               if v and v > 0 and k in self.std_innovation)
         return (f"  filter-error method (EKF innovations, process noise estimated): "
                 f"NLL = {self.nll:.6g}; sigma from the {self.covariance_method} covariance"
-                + (f" (sandwich / Fisher sigma: {ratio})" if ratio else ""))
+                + (f" (sandwich / Fisher sigma: {ratio})" if ratio else "")
+                + (f" (innovation sandwich / Fisher sigma: {innovation})" if innovation
+                   else ""))
 
 
 def identify_filter_error(drops: Iterable, free: Sequence[str] | str = ("mu11", "mu33"), *,
@@ -1334,18 +1384,23 @@ def score_window(score_lag: float | str, scores: np.ndarray, time: np.ndarray,
     return max(0, min(lags, time.size // 10))
 
 
-def reported_covariance(method: str, C_fisher: np.ndarray,
-                        C_robust: np.ndarray) -> np.ndarray:
+def reported_covariance(method: str, C_fisher: np.ndarray, C_robust: np.ndarray,
+                        C_innovation: np.ndarray | None = None) -> np.ndarray:
     """The covariance a result reports (``FilterErrorOptions.covariance``): ``"fisher"``
-    ``F^-1``, ``"robust"`` the sandwich, or ``"larger"``: per entry the larger of the two
-    standard deviations, with the correlations of ``F^-1``."""
+    ``F^-1``, ``"robust"`` the sandwich, or ``"larger"``: per entry the largest standard
+    deviation of ``F^-1``, the sandwich and (where given) the innovation sandwich, with the
+    correlations of ``F^-1``."""
     if method == "fisher":
         return C_fisher
     if method == "robust":
         return C_robust
-    with np.errstate(invalid="ignore", divide="ignore"):
-        factor = np.sqrt(np.diag(C_robust) / np.diag(C_fisher))
-    factor = np.where(np.isfinite(factor), np.maximum(factor, 1.0), 1.0)
+    factor = np.ones(C_fisher.shape[0])
+    for C in (C_robust, C_innovation):
+        if C is None:
+            continue
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.sqrt(np.diag(C) / np.diag(C_fisher))
+        factor = np.maximum(factor, np.where(np.isfinite(ratio), ratio, 1.0))
     return C_fisher * np.outer(factor, factor)
 
 
@@ -1382,12 +1437,17 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
     nll, g, F, outs, G = state
     P = problem.n_phys
     C_fisher, _, C_robust = _covariance(problem, x, g, F, G)
-    C = reported_covariance(problem.options.covariance, C_fisher, C_robust)
+    G_innovation = problem.innovation_covariance(x, F)
+    C_innovation = (None if G_innovation is None
+                    else _covariance(problem, x, g, F, G_innovation)[2])
+    C = reported_covariance(problem.options.covariance, C_fisher, C_robust, C_innovation)
     values = problem.physical(x)
     D = problem.physical_jacobian(x)
     C_int = C_fisher[:P, :P]
-    std_both = {}
-    for key, Cx in (("fisher", C_fisher), ("robust", C_robust)):
+    std_both = {"innovation": {}}
+    for key, Cx in (("fisher", C_fisher), ("robust", C_robust), ("innovation", C_innovation)):
+        if Cx is None:
+            continue
         Cq = D @ Cx[:P, :P] @ D.T
         std_both[key] = {k: float(math.sqrt(v)) if v >= 0 else math.nan
                          for k, v in zip(problem.names, np.diag(Cq))}
@@ -1528,4 +1588,4 @@ def _result(problem: FilterErrorProblem, x, state, iterations, converged, *, sec
         compile_seconds=compile_seconds, x=x, nll=float(nll), process_noise=noise,
         nuisance=nuis, whiteness=white, filtered=filtered,
         covariance_method=problem.options.covariance, std_fisher=std_both["fisher"],
-        std_robust=std_both["robust"])
+        std_robust=std_both["robust"], std_innovation=std_both["innovation"])

@@ -179,6 +179,8 @@ def test_bad_options_and_signals(turbulent_drop):
         FilterErrorOptions(substeps=0)
     with pytest.raises(FitError, match="threads"):
         FilterErrorOptions(threads=0)
+    with pytest.raises(FitError, match="innovation_lag"):
+        FilterErrorOptions(innovation_lag=-1.0)
     with pytest.raises(FitError, match="accel"):
         FilterErrorProblem([turbulent_drop], ["mu11"], signals=["theta", "accel"],
                            options=FilterErrorOptions(noise_model="force"))
@@ -189,13 +191,17 @@ def test_bad_options_and_signals(turbulent_drop):
 
 
 def test_sigmas_fisher_and_robust(fe_fit):
-    """Both covariances are reported; the default sigma is the larger of the two per
-    parameter, and covers the truth (test above); both are of the same order here."""
+    """The three covariances are reported (Fisher, the score sandwich, the innovation
+    sandwich); the default sigma is the largest of them per parameter, and covers the truth
+    (test above); all are of the same order here."""
     assert fe_fit.covariance_method == "larger"
     for name in TRUTH:
         sf, sr = fe_fit.std_fisher[name], fe_fit.std_robust[name]
-        assert math.isfinite(sf) and math.isfinite(sr) and 0.2 < sr / sf < 5.0, (name, sf, sr)
-        assert fe_fit.std[name] == pytest.approx(max(sf, sr), rel=1e-9)
+        si = fe_fit.std_innovation[name]
+        assert all(math.isfinite(v) for v in (sf, sr, si)), (name, sf, sr, si)
+        assert 0.2 < sr / sf < 5.0 and 0.2 < si / sf < 5.0, (name, sf, sr, si)
+        assert fe_fit.std[name] == pytest.approx(max(sf, sr, si), rel=1e-9)
+    assert set(fe_fit.to_json()["std_innovation"]) == set(TRUTH)
     assert "sandwich / Fisher sigma" in fe_fit.summary()
 
 
@@ -400,3 +406,16 @@ def test_gradient_waits_for_its_background_compile(turbulent_drop, monkeypatch):
     single = FilterErrorProblem([turbulent_drop], FREE)
     single.compile_gradient_in_background()
     assert single._gradient_compile is None                        # one core: nothing
+
+
+def test_reported_covariance_takes_the_largest_sigma_with_the_fisher_correlations():
+    from fit.filter_error import reported_covariance
+    C_f = np.array([[4.0, 1.0], [1.0, 1.0]])
+    C_r = np.diag([9.0, 0.5])             # sigma 3 > 2 on the first, smaller on the second
+    C_i = np.diag([1.0, 2.25])            # sigma 1.5 > 1 on the second
+    C = reported_covariance("larger", C_f, C_r, C_i)
+    np.testing.assert_allclose(np.sqrt(np.diag(C)), [3.0, 1.5])
+    np.testing.assert_allclose(C[0, 1] / np.sqrt(C[0, 0] * C[1, 1]), 0.5)   # Fisher's
+    np.testing.assert_allclose(np.sqrt(np.diag(reported_covariance("larger", C_f, C_r))),
+                               [3.0, 1.0])
+    assert reported_covariance("fisher", C_f, C_r, C_i) is C_f
