@@ -958,8 +958,7 @@ class FilterErrorProblem:
         G = np.zeros((self.n_x, self.n_x))
         outs, total = [], 0.0
 
-        keep = self.options.innovation_lag is not None
-        innovations = []
+        innovations = []    # each drop's innovation derivatives, for innovation_covariance
 
         def one(k, d):
             out, J_nu, J_S = drop_jacobians(d.layout, jnp.asarray(self.local(x, k)), d.data,
@@ -971,9 +970,8 @@ class FilterErrorProblem:
                 _information_of(J_nu, J_S, out.innovations, out.S, out.mask))
             sk = np.asarray(sk)
             lags = score_window(self.options.score_lag, sk, d.time, self.n_phys)
-            kept = np.asarray(J_nu) if keep else None
             return (jax.tree.map(np.asarray, out), np.asarray(gk), np.asarray(Fk), lags,
-                    score_covariance(sk, lags), kept)
+                    score_covariance(sk, lags), np.asarray(J_nu))
         for k, (d, (out, gk, Fk, lags, Gk, J_nu)) in enumerate(
                 zip(self.drops, self._each_drop("information", one))):
             total += float(out.nll)
