@@ -101,8 +101,13 @@ def system_aero_pieces(system) -> AeroPieces:
     return aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
 
 
-def tabulated_coefficients(aero: AeroPieces, alpha: Array) -> tuple[Array, Array]:
+def tabulated_coefficients(aero: AeroPieces, alpha: Array,
+                           sin_alpha: Array | None = None) -> tuple[Array, Array]:
     """``(C_T, C_N / sin(alpha))`` at ``alpha`` in [0, pi] (rad), from :func:`aero_pieces`.
+
+    ``sin_alpha``: ``sin(alpha)`` where the caller has it without a sine (the force takes
+    ``lateral / speed``, the same number to rounding: a sine is about a tenth of a lane's
+    right-hand side on the CPU, where XLA's sine does not vectorise).
 
     The same functions as :func:`pchip` and :func:`normal_coefficient_over_sin`: on the
     first piece ``C_N = k a (c1 + c2 k a + c3 k^2 a^2)`` (``k = 180/pi``, ``C_N(0) = 0``), so
@@ -122,7 +127,8 @@ def tabulated_coefficients(aero: AeroPieces, alpha: Array) -> tuple[Array, Array
     # Distance (rad) to the nearer end of [0, pi]; u / sin(u) with its series near 0.
     u = jnp.where(in_tail, jnp.pi - alpha, alpha)
     small = u < 1e-3
-    sin_a = jnp.sin(jnp.where(small, 1.0, alpha))
+    sin_a = (jnp.sin(jnp.where(small, 1.0, alpha)) if sin_alpha is None
+             else jnp.where(small, 1.0, sin_alpha))
     u_over_sin = jnp.where(small, 1.0 + u**2 / 6.0 + 7.0 * u**4 / 360.0,
                            jnp.where(small, 1.0, u) / sin_a)
     end_ratio = _DEG * jnp.where(in_head, CN_bracket, tail_bracket) * u_over_sin
@@ -167,7 +173,9 @@ def aerodynamic_rows(p, V_B, omega_B, aero: AeroPieces | None = None) -> tuple:
     lateral = _safe_sqrt(lat2)
     speed = _safe_sqrt(lat2 + vc2**2)
     alpha = jnp.arctan2(lateral, vc2)
-    CT, CN_over_sin = tabulated_coefficients(aero, alpha)
+    # sin(alpha) = lateral / speed on [0, pi]; at rest alpha = 0 and the ratio is not used.
+    sin_alpha = lateral / jnp.where(speed > 0, speed, 1.0)
+    CT, CN_over_sin = tabulated_coefficients(aero, alpha, sin_alpha)
     # q S0 (C_N / sin a) v_cx / V_c = 1/2 rho S0 V_c (C_N / sin a) v_cx: no division by V_c.
     F = (-p.half_rho_S0 * (CN_over_sin * speed * vc0),
          -p.half_rho_S0 * (CN_over_sin * speed * vc1), -p.half_rho_S0 * (CT * speed**2))
