@@ -7,7 +7,7 @@ the Numba ``prange`` comparator and ``scipy.integrate.solve_ivp``.
 Cases (``_common.parachute``, ``_common.sweep_cases``): the flat circular personnel parachute,
 ``kirchhoff``, Cmq = -0.08, ``mu11`` uniform in [0, 0.5] and ``mu33`` uniform in [0, 1]
 (seed 0), theta0 = 30 deg, t1 = 60 s, float64, the sweep default ``paradyn_jax.solver_config.
-SWEEP`` (Tsit5, rtol 1e-6, atol 1e-8, PI controller 0.4/0.3). Without ``--devices`` the script
+SWEEP`` (Dopri5, rtol 1e-6, atol 1e-8, PI controller 0.4/0.3). Without ``--devices`` the script
 sets no JAX flag: ``import paradyn_jax`` gives JAX one CPU device per core of the affinity mask
 (``paradyn_jax.devices``), as in a user's script, and Numba runs on as many threads; with
 ``--devices N`` JAX gets N host devices (``jax_num_cpu_devices``; the sweep shards over them)
@@ -26,7 +26,7 @@ Measured (cases/s; compile apart, warm runs the median of repeats):
   kernel against itself with every ``mu11`` moved by one ulp (the step sequence of a
   DP5(4) solve at rtol 1e-6 changes with the last bit of its input);
 
-- ``pj.sweep`` (lane pool, Tsit5): first call (compile + run) and warm runs over all cases,
+- ``pj.sweep`` (lane pool, Dopri5): first call (compile + run) and warm runs over all cases,
   round-robin with the Numba runs (each round runs both);
 - ``pj.sweep(executor=VmapExecutor(...))`` (``vmap`` of ``assess_arrays``: samples every
   0.01 s, every case in lockstep) on a random subset;
@@ -659,7 +659,7 @@ def report(r: dict) -> str:
                         "max|dT| s", "med|dxi|", "med|dT| s", "p90|dxi|", "p90|dT| s",
                         "NaN mism.", "class agree"))
     rt = r["ratios"]
-    text += (f"\nratios: fast (defaults: Tsit5, PI, rtol 1e-6)/numba {rt['fast_over_numba']:.2f} (median of "
+    text += (f"\nratios: fast (defaults: Dopri5, PI, rtol 1e-6)/numba {rt['fast_over_numba']:.2f} (median of "
              f"per-round ratios {r['fast_over_numba_per_round']:.2f}), "
              f"vmap/numba {rt['vmap_over_numba']:.3f}, fast/vmap {rt['fast_over_vmap']:.1f}, "
              f"fast/solve_ivp {rt['fast_over_solve_ivp']:.0f} (target >= 200)")

@@ -19,8 +19,12 @@ default                rtol     atol     controller  max_steps  used by
 :data:`REFERENCE`      1e-10    1e-12    I (0, 1)    1 000 000  synthetic drops (the truth)
 =====================  =======  =======  ==========  =========  ===========================
 
-All use Tsit5, ``dt0=None`` (diffeqsolve's first step: 0.01 s for this model, see
-:func:`paradyn_jax.runge_kutta.first_step`) and diffrax's ``RecursiveCheckpointAdjoint``.
+:data:`SWEEP` uses Dopri5, the others Tsit5: at a sweep's tolerances Dopri5 takes about a
+tenth fewer steps on this model (588 against 663 a 60 s descent) with errors of the damping
+ratio and period against a tight reference no larger at the 90th percentile and the largest
+(benchmarks/README.md). All use ``dt0=None`` (diffeqsolve's first step: 0.01 s for this
+model, see :func:`paradyn_jax.runge_kutta.first_step`) and diffrax's
+``RecursiveCheckpointAdjoint``.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ DEFAULT_SETTINGS = {
     "TRAJECTORY": dict(solver="tsit5", rtol=1e-8, atol=1e-10, pcoeff=0.0, icoeff=1.0,
                        max_steps=200_000, dt0=None),
     # Sweeps: looser tolerances and a PI controller for throughput.
-    "SWEEP": dict(solver="tsit5", rtol=1e-6, atol=1e-8, pcoeff=0.4, icoeff=0.3,
+    "SWEEP": dict(solver="dopri5", rtol=1e-6, atol=1e-8, pcoeff=0.4, icoeff=0.3,
                   max_steps=100_000, dt0=None),
     # The fit's simulations (every evaluation of the residuals).
     "FIT": dict(solver="tsit5", rtol=1e-6, atol=1e-8, pcoeff=0.0, icoeff=1.0,

@@ -33,7 +33,7 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
         theta0_deg: release pitch (deg) of cases that do not set their own.
         t1: end of each record, s.
         config: the :class:`paradyn_jax.SolverConfig` of every case (``max_steps`` per case);
-            default :data:`paradyn_jax.solver_config.SWEEP` (Tsit5, rtol 1e-6, atol 1e-8, a
+            default :data:`paradyn_jax.solver_config.SWEEP` (Dopri5, rtol 1e-6, atol 1e-8, a
             PI controller: ~7 % fewer steps than the I controller here, smaller median
             errors of the metrics; benchmarks/README.md). ``rtol``, ``atol``: shorthand for
             ``config.replace(rtol=..., atol=...)``.
