@@ -489,7 +489,7 @@ def run_profile(args) -> dict:
     """Where a lane step's time goes (``--profile``): the engine's pieces on one device at
     ``--lanes`` lanes, each inside one compiled loop (no dispatch, no compilation timed),
     process CPU time, the minimum of ``--repeats`` interleaved rounds: one right-hand side
-    (``paradyn_jax.eom.vector_field_rows`` on rows of lanes), the Tsit5 step (6 right-hand sides and the stages), the step
+    (``paradyn_jax.eom.vector_field_rows`` on rows of lanes), the solver step (6 right-hand sides and the stages), the step
     and the PID controller, the engine's whole step without and with the tracker's burst
     flush; and the whole sweep (``run_lanes`` on ``--cases`` cases) per attempted lane
     step and its lane utilisation (:func:`lane_utilisation`, with and without the narrow tail
@@ -556,7 +556,7 @@ def run_profile(args) -> dict:
             return jax.lax.fori_loop(0, N // eng.burst, burst, lanes)
         return loop
 
-    pieces = {"one right-hand side": one_rhs, "Tsit5 step (6 RHS + stages)": stepper(False),
+    pieces = {"one right-hand side": one_rhs, "solver step (6 RHS + stages)": stepper(False),
               "step + PID controller": stepper(True), "engine step, no tracker flush":
               whole(False), "engine step": whole(True)}
     compiled = {k: jax.jit(f).lower(lanes).compile(compiler_options=E._POOL_COMPILER_OPTIONS)
