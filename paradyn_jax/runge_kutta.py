@@ -144,10 +144,12 @@ def control_step_lanes(controller, error_order, t, tnext, y, y1, y_error, contro
     (``y``, ``y1``, ``y_error``: (n, L); times and the controller state: (L,)).
 
     The arithmetic of diffrax's ``PIDController.adapt_step_size`` (its RMS error norm, the
-    PID factor ``safety * e_n^(-k1) * e_{n-1}^(-k2) * e_{n-2}^(-k3)`` clipped to
+    PID factor ``safety * e_n^(-k1) * e_{n-1}^(-k2) * e_{n-2}^(-k3)`` (as ``exp`` of a sum of
+    logarithms) clipped to
     ``[factormin, factormax]`` after a rejection or an acceptance, its state update) written
     on rows of lanes, so that the norm is a sum of rows instead of one small matrix product
-    per lane; the results agree with :func:`control_step` to the rounding of the norm's sum.
+    per lane; the results agree with :func:`control_step` to the rounding of the norm's sum
+    and of the factor.
     Only for :func:`lanes_controller_supported` controllers."""
     c = controller
     prev_inv, prev_prev_inv, at_dtmin = controller_state
@@ -162,10 +164,14 @@ def control_step_lanes(controller, error_order, t, tnext, y, y1, y_error, contro
     k1 = (c.icoeff + c.pcoeff + c.dcoeff) / error_order
     k2 = -(c.pcoeff + 2 * c.dcoeff) / error_order
     k3 = c.dcoeff / error_order
-    factor = c.safety
+    # The product of powers as one exponential of a sum of logarithms: XLA's CPU pow calls
+    # the scalar C library routine lane by lane, its exp and log vectorise (the same factor
+    # to a few ulp; zero and infinite errors give the same limits).
+    log_factor = 0.0
     for k, e in ((k1, inv), (k2, prev_inv), (k3, prev_prev_inv)):
         if not (isinstance(k, (int, float)) and k == 0):
-            factor = factor * e**k
+            log_factor = log_factor + k * jnp.log(e)
+    factor = c.safety * jnp.exp(log_factor)
     factor = jnp.clip(factor, jnp.where(keep, 1, c.factormin),
                       jnp.where(keep, c.factormax, c.safety))
     dt = (tnext - t) * factor
