@@ -51,6 +51,9 @@ its own longer steps): the largest absolute difference, the cases where one side
 (NaN), and the share of cases whose class agrees; the median and 90th percentile besides
 the largest difference (one hard case decides the largest).
 
+``--default-only [--repeats R]``: the default call against both specialised kernels,
+round-robin (:func:`run_default_only`); nothing else.
+
 ``--profile [--lanes L] [--profile-before FILE]``: where a lane step's time goes
 (:func:`run_profile`); nothing else.
 
@@ -618,7 +621,55 @@ def run_profile(args) -> dict:
             "lane_utilisation": utilisation}
 
 
+def run_default_only(args) -> dict:
+    """The default call against both specialised kernels, round-robin, nothing else
+    (``--default-only``): cases/s of each and the medians of the per-round ratios."""
+    import numba_specialised as ns
+
+    system = parachute()
+    n = args.cases
+    R = repeats(args, default=5, quick=3)
+    cases = sweep_cases(n)
+    threads = ns.set_threads()
+    specs = {SPEC_NAME: ns.build(system, rtol=SWEEP.rtol, atol=SWEEP.atol, t1=T1),
+             SPEC_PID_NAME: ns.build(system, rtol=SWEEP.rtol, atol=SWEEP.atol, t1=T1,
+                                     controller="pid", pcoeff=SWEEP.pcoeff,
+                                     icoeff=SWEEP.icoeff)}
+    for k in specs.values():
+        k.warm()
+    t0 = time.perf_counter()
+    pj.sweep(system, cases, theta0_deg=THETA0, t1=T1)    # the README's call
+    first = time.perf_counter() - t0
+
+    def spec_runner(name):
+        def run_spec():
+            ns.set_threads(threads)
+            specs[name].run(cases["mu11"], cases["mu33"], THETA0)
+        return run_spec
+
+    times = interleaved({"default": lambda: pj.sweep(system, cases, theta0_deg=THETA0, t1=T1),
+                         SPEC_NAME: spec_runner(SPEC_NAME),
+                         SPEC_PID_NAME: spec_runner(SPEC_PID_NAME)}, repeats=R)
+    return {"benchmark": "sweep_default_only", "machine": machine(), "cases": n,
+            "devices": _N_DEV, "threads": threads, "repeats": R, "first_call_s": first,
+            "device": _common.device(),
+            "cases_per_s": {k: n / v["median_s"] for k, v in times.items()},
+            "samples_s": {k: v["samples_s"] for k, v in times.items()},
+            "default_over": {k: 1.0 / _common.per_round_ratio(times, "default", k)
+                             for k in specs}}
+
+
 def report(r: dict) -> str:
+    if r["benchmark"] == "sweep_default_only":
+        lines = [(f"default call against the specialised kernels, {r['cases']} cases, "
+                  f"{r['repeats']} rounds (first call {r['first_call_s']:.1f} s):")]
+        lines += [f"  {k:36s} {v:8.0f} cases/s" for k, v in r["cases_per_s"].items()]
+        lines += [f"  default / {k}: {v:.2f} (median of per-round ratios)"
+                  for k, v in r["default_over"].items()]
+        met = min(r["default_over"].values()) >= 1.0
+        lines.append(f"target (default call >= 1.0x the specialised kernel): "
+                     f"{'met' if met else 'NOT met'}")
+        return "\n".join(lines)
     if r["benchmark"] == "sweep_profile":
         lines = [f"lane-step profile, {r['lanes']} lanes on one device, process CPU time "
                  f"(min of rounds), ns per lane per step:"]
@@ -720,6 +771,9 @@ def main(argv=None) -> int:
     def arguments(p):
         p.add_argument("--memory", action="store_true",
                        help="only run --cases cases through pj.sweep and report peak RSS")
+        p.add_argument("--default-only", action="store_true",
+                       help="only the default call against both specialised kernels, "
+                            "round-robin (run_default_only)")
         p.add_argument("--profile", action="store_true",
                        help="only the lane-step profile (run_profile): where a step's time "
                             "goes, on one device")
@@ -733,11 +787,12 @@ def main(argv=None) -> int:
                             "(default: none set; paradyn_jax's rule, one per core)")
 
     def configs(args):
-        return {"sweep": SWEEP} if args.memory or args.profile else {
+        return {"sweep": SWEEP} if args.memory or args.profile or args.default_only else {
             "sweep": SWEEP, "matched": MATCHED, "reference cross-checks": TIGHT}
 
-    return _common.main("sweep", __doc__, lambda a: (run_profile(a) if a.profile else
-                                                     run_memory(a) if a.memory else run(a)),
+    return _common.main("sweep", __doc__, lambda a: (
+        run_profile(a) if a.profile else run_memory(a) if a.memory else
+        run_default_only(a) if a.default_only else run(a)),
                         report, argv, configs=configs, cases=(4096, 512),
                         arguments=arguments)
 
