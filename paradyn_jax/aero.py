@@ -13,6 +13,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from .lane_math import arctan2
+
 _DEG = 180.0 / jnp.pi
 
 
@@ -143,41 +145,6 @@ def normal_coefficient_over_sin(alpha_deg_knots: Array, CN_knots: Array, alpha: 
     0 is ``C_N'(0)``). Validation guarantees ``C_N = 0`` at 0 and 180 deg."""
     pieces = aero_pieces(alpha_deg_knots, CN_knots, CN_knots)
     return tabulated_coefficients(pieces, alpha)[1]
-
-
-# Cephes' rational approximation of atan on [-tan(pi/8), tan(pi/8)] (atan.c), and the low
-# bits of pi/2 that its reductions add back.
-_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
-           -1.228866684490136173410e2, -6.485021904942025371773e1)
-_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
-           4.853903996359136964868e2, 1.945506571482613964425e2)
-_PI_2_LOW = 6.123233995736765886130e-17
-
-
-def arctan2(y: Array, x: Array) -> Array:
-    """``atan2(y, x)`` in (-pi, pi], rad, as plain arithmetic: ``|y|/|x|`` or its inverse
-    reduced to [0, 1], then to [-tan(pi/8), tan(pi/8)] and Cephes' rational function there.
-
-    Why not ``jnp.arctan2``: on the CPU, XLA computes it by calling the scalar C library
-    routine for each element (13 % of a sweep's CPU time in the right-hand side's angle of
-    attack), where this vectorises across lanes. Within 3 ulp of ``numpy.arctan2`` (mostly
-    within 1), its gradient within a few ulp of ``(x, -y) / (x^2 + y^2)``
-    (tests/test_aero.py); ``atan2(0, 0) = 0`` with finite gradients."""
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    swap = ay > ax
-    num, den = jnp.where(swap, ax, ay), jnp.where(swap, ay, ax)
-    t = num / jnp.where(den > 0, den, 1.0)                   # in [0, 1]
-    big = t > 0.41421356237309503                            # tan(pi/8)
-    z = jnp.where(big, (t - 1.0) / (t + 1.0), t)
-    zz = z * z
-    P, Q = _ATAN_P, _ATAN_Q
-    p = (((P[0] * zz + P[1]) * zz + P[2]) * zz + P[3]) * zz + P[4]
-    q = ((((zz + Q[0]) * zz + Q[1]) * zz + Q[2]) * zz + Q[3]) * zz + Q[4]
-    r = z + z * (zz * p / q)
-    r = jnp.where(big, (jnp.pi / 4 + 0.5 * _PI_2_LOW) + r, r)
-    r = jnp.where(swap, (jnp.pi / 2 + _PI_2_LOW) - r, r)
-    r = jnp.where(x < 0, (jnp.pi + 2 * _PI_2_LOW) - r, r)
-    return jnp.where(jnp.signbit(y), -r, r)
 
 
 def _safe_sqrt(sq: Array) -> Array:

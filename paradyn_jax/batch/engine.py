@@ -45,6 +45,7 @@ from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_signal,
                           rate_changes_sign, tracker_finalize, tracker_init,
                           tracker_turning_point)
 from ..eom import PreparedSystem, prepare_system, vector_field, vector_field_rows
+from ..lane_math import arcsin
 from ..runge_kutta import (control_step, control_step_lanes, end_clip_floor, explicit_step,
                            explicit_tableau, first_step, lanes_controller_supported)
 from ..release import initial_state
@@ -261,7 +262,7 @@ class _Engine:
             row = jnp.argmax(turns.turn & (rank == k + 1), axis=0)[None]
             t_a, sin_a, thd_a, t_b, sin_b, thd_b = (
                 jnp.take_along_axis(x, row, axis=0)[0] for x in turns[1:])
-            return observe(tracker, t_a, jnp.arcsin(sin_a), thd_a, t_b, jnp.arcsin(sin_b),
+            return observe(tracker, t_a, arcsin(sin_a), thd_a, t_b, arcsin(sin_b),
                            thd_b, k < n_turns)
 
         return jax.lax.fori_loop(0, jnp.max(n_turns), body, tracker)
