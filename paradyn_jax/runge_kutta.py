@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .lane_math import log as lane_log
+
 
 def explicit_tableau(solver):
     """The ``ButcherTableau`` of an explicit first-same-as-last solver (Tsit5, Dopri5,
@@ -164,13 +166,13 @@ def control_step_lanes(controller, error_order, t, tnext, y, y1, y_error, contro
     k1 = (c.icoeff + c.pcoeff + c.dcoeff) / error_order
     k2 = -(c.pcoeff + 2 * c.dcoeff) / error_order
     k3 = c.dcoeff / error_order
-    # The product of powers as one exponential of a sum of logarithms: XLA's CPU pow calls
-    # the scalar C library routine lane by lane, its exp and log vectorise (the same factor
-    # to a few ulp; zero and infinite errors give the same limits).
+    # The product of powers as one exponential of a sum of logarithms: XLA's CPU pow and
+    # log call the scalar C library routine lane by lane, its exp and lane_math.log
+    # vectorise (the same factor to a few ulp; zero and infinite errors give the same limits).
     log_factor = 0.0
     for k, e in ((k1, inv), (k2, prev_inv), (k3, prev_prev_inv)):
         if not (isinstance(k, (int, float)) and k == 0):
-            log_factor = log_factor + k * jnp.log(e)
+            log_factor = log_factor + k * lane_log(e)
     factor = c.safety * jnp.exp(log_factor)
     factor = jnp.clip(factor, jnp.where(keep, 1, c.factormin),
                       jnp.where(keep, c.factormax, c.safety))
