@@ -55,7 +55,7 @@ SLOWEST_MODULES = ("test_filter_error.py", "test_adjoint.py", "test_examples.py"
 
 #: A worker whose resident memory is above this after a module drops JAX's compiled programs
 #: (the next module that needs one compiles it again, or loads it from the persistent cache).
-CLEAR_CACHES_ABOVE_BYTES = 1.2e9
+CLEAR_CACHES_ABOVE_BYTES = 1.0e9
 
 
 def pytest_collection_modifyitems(session, config, items):
