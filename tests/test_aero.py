@@ -98,4 +98,3 @@ def test_descent_speed_from_pieces_matches_table(name):
     a, b = prepare_system(system, aero), prepare_system(system)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-

@@ -145,6 +145,15 @@ def test_tsit5_tableau_agrees_with_rk4():
     np.testing.assert_allclose(np.asarray(b), exact, rtol=1e-8)
 
 
+def _ar1(e, rho, scale=1.0):
+    """The AR(1) series ``s_0 = e_0``, ``s_k = rho s_(k-1) + scale e_k`` driven by ``e``."""
+    s = np.empty_like(e)
+    s[0] = e[0]
+    for k in range(1, e.size):
+        s[k] = rho * s[k - 1] + scale * e[k]
+    return s
+
+
 def _central(fun, x, h):
     return (fun(x + h) - fun(x - h)) / (2 * h)
 
@@ -382,13 +391,8 @@ def test_score_covariance_is_the_long_run_variance():
     long-run variance ``1 / (1 - rho)^2``, where the lag-0 sum alone gives
     ``1 / (1 - rho^2)``."""
     from fit.kalman import score_covariance
-    rng = np.random.default_rng(9)
     rho, n = 0.6, 200_000
-    e = rng.standard_normal(n)
-    s = np.empty(n)
-    s[0] = e[0]
-    for k in range(1, n):
-        s[k] = rho * s[k - 1] + e[k]
+    s = _ar1(np.random.default_rng(9).standard_normal(n), rho)
     G = score_covariance(s[:, None], lags=60)[0, 0] / n
     assert G == pytest.approx(1.0 / (1.0 - rho) ** 2, rel=0.06)
     assert score_covariance(s[:, None], lags=0)[0, 0] / n == pytest.approx(
@@ -575,13 +579,9 @@ def test_innovation_correlation_covariance_finds_the_long_run_variance_of_ar1_in
     variance of their sum over N samples is N (1 + rho) / (1 - rho) (less O(1)); with unit
     sensitivities G estimates it, and with white ones it stays at N."""
     from fit.kalman import innovation_correlation_covariance
-    rng = np.random.default_rng(5)
     N, rho = 200_000, 0.5
-    white = rng.standard_normal(N)
-    ar = np.empty(N)
-    ar[0] = white[0]
-    for k in range(1, N):
-        ar[k] = rho * ar[k - 1] + np.sqrt(1 - rho**2) * white[k]
+    white = np.random.default_rng(5).standard_normal(N)
+    ar = _ar1(white, rho, scale=np.sqrt(1 - rho**2))
     ones = np.ones((N, 1, 1))
     S, mask = np.ones((N, 1, 1)), np.ones((N, 1), bool)
     G, F_nu = innovation_correlation_covariance(ones, ar[:, None], S, mask, 60)
