@@ -170,7 +170,7 @@ class _Engine:
         return dict(prepared=dataclasses.replace(system, aero=None), t=t0,
                     tnext=jnp.minimum(tnext, t1), y=y0, sin_theta=sin_th, theta_dot=thd,
                     min_cos_tilt=cos_tilt, t_mid=nan, z_mid=nan, solver_state=sstate,
-                    controller_state=cstate, tracker=tracker_init(t0, jnp.arcsin(sin_th)))
+                    controller_state=cstate, tracker=tracker_init(t0, arcsin(sin_th)))
 
     def _step_lanes(self, i, lane: _Lanes, turns: _Turns, t1, t1_floor, max_steps, aero):
         """Step ``i`` of a burst: one attempted step of every lane (a no-op for an idle or
@@ -274,7 +274,7 @@ class _Engine:
         tracker = lane.tracker._replace(
             max_tilt=jnp.where(c == -jnp.inf, jnp.inf, jnp.arccos(jnp.clip(c, -1.0, 1.0))),
             t_mid=lane.t_mid, z_mid=lane.z_mid, t_last=lane.t,
-            v_last=jnp.arcsin(lane.sin_theta), z_last=lane.y[12])
+            v_last=arcsin(lane.sin_theta), z_last=lane.y[12])
         m = tracker_finalize(tracker, angle_of_attack(lane.prepared, lane.y), ok)
         m["steps"] = lane.steps
         m["status"] = lane.status
