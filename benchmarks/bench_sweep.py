@@ -467,12 +467,13 @@ def run_memory(args) -> dict:
             "status": counts(res["status"]), "class_counts": counts(res["class"], CLASSES)}
 
 
-def lane_utilisation(steps, lanes: int, burst: int, narrow: int | None) -> float:
+def lane_utilisation(steps, lanes: int, burst: int, narrow: int | None,
+                     tail_chunks: int = 1) -> float:
     """The share of the lane steps a pool computes that belong to a running case, from each
     case's attempted steps in queue order and the engine's schedule: idle lanes take the
     next cases at the start of each burst, a case holds its lane for whole bursts, and (with
-    ``narrow``) a burst that starts with at most ``narrow`` running lanes computes only
-    ``narrow`` lanes."""
+    ``narrow``) a burst that starts with at most ``tail_chunks * narrow`` running lanes
+    computes ``narrow`` lanes per ``narrow`` running lanes (rounded up)."""
     queue = list(np.asarray(steps))
     left = np.zeros(lanes, np.int64)
     busy = np.zeros(lanes, bool)
@@ -482,7 +483,10 @@ def lane_utilisation(steps, lanes: int, burst: int, narrow: int | None) -> float
             if nxt < len(queue):
                 left[lane], busy[lane], nxt = queue[nxt], True, nxt + 1
         running = int(busy.sum())
-        computed += burst * (narrow if narrow is not None and running <= narrow else lanes)
+        if narrow is not None and running <= tail_chunks * narrow:
+            computed += burst * narrow * -(-running // narrow)
+        else:
+            computed += burst * lanes
         left[busy] -= burst
         busy &= left > 0
     return float(np.sum(steps)) / computed
@@ -603,8 +607,8 @@ def run_profile(args) -> dict:
     per_case = sweeps["current engine"][1]["per_case"]
     width = E.narrow_width(L)
     utilisation = {"full-width bursts only": lane_utilisation(per_case, L, E.BURST, None),
-                   f"tail bursts {width} lanes wide": lane_utilisation(per_case, L, E.BURST,
-                                                                     width)}
+                   f"tail bursts {width} lanes wide, up to {E.TAIL_CHUNKS} in turn":
+                       lane_utilisation(per_case, L, E.BURST, width, E.TAIL_CHUNKS)}
     import re
     text = compiled["engine step, no tracker flush"].as_text()
     comps = re.split(r"\n(?=\S)", text)

@@ -119,11 +119,11 @@ def test_results_do_not_depend_on_lane_or_chunk(system, cases, fast):
 
 
 def test_tail_bursts_on_a_narrower_pool_change_nothing(system, cases, fast):
-    # 32 lanes per device: once at most 8 still run, the pool steps only those (moved to the
-    # front); each case's solve is the same as on 8 lanes, bit for bit.
-    from paradyn_jax.batch.engine import narrow_width
+    # 32 lanes per device: once at most 16 still run, the pool steps only those (moved to
+    # the front), 8 at a time; each case's solve is the same as on 8 lanes, bit for bit.
+    from paradyn_jax.batch.engine import TAIL_CHUNKS, narrow_width
 
-    assert narrow_width(32) == 8 and narrow_width(8) is None
+    assert narrow_width(32) == 8 and narrow_width(8) is None and TAIL_CHUNKS == 2
     wide = sweep(system, cases, **{**SETTINGS, "executor": LanesExecutor(lanes=32)})
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
         np.testing.assert_array_equal(wide[key], fast[key])

@@ -18,10 +18,11 @@ burst only the pieces that hold a turning point of theta go through the hysteres
 cycle arithmetic, each lane's in their order (the same observations as step by step). Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest
 finishes (the slowest case of a random (mu11, mu33) batch takes about 4x the mean number of
 steps); lanes keep the hardware busy instead. Lanes carry over from one chunk of cases to the
-next, so the pool drains once per sweep, not per chunk. In the drain, once at most a quarter
-of the lanes still run, each burst steps only those (moved to the front of the pool, a
-second copy of the burst a quarter as wide, :func:`narrow_width`): the slowest cases no
-longer cost a full-width step each. The batch is sharded over the given
+next, so the pool drains once per sweep, not per chunk. In the drain, once at most half
+of the lanes still run, each burst steps only those (moved to the front of the pool), a
+quarter of the pool at a time (a second copy of the burst a quarter as wide,
+:func:`narrow_width`, run once or twice, :data:`TAIL_CHUNKS`): the slowest cases no longer
+cost a full-width step each. The batch is sharded over the given
 devices (``jax.shard_map``): each device runs its own pool on its share of every chunk.
 
 :func:`run_lanes` is the entry point of every executor that runs cases on this process's
@@ -64,6 +65,9 @@ BURST = 16
 #: The tail of a pool (queue empty, few lanes left) is stepped on a pool this many times
 #: narrower (:func:`narrow_width`): the slowest cases take ~4x the mean number of steps.
 NARROW = 4
+#: Up to this many tail bursts in turn, each on the next W running lanes, before the pool
+#: steps at its full width again (with W = L / 4: two bursts cost about 0.7 of one full one).
+TAIL_CHUNKS = 2
 
 
 def narrow_width(lanes: int) -> int | None:
@@ -345,20 +349,29 @@ class _Engine:
 
         W = narrow_width(L)
 
-        def narrow_burst(lanes):
-            # The queue's tail: at most W lanes still run. Move them to the front (lanes are
-            # independent, results go out by case id) and step only the first W lanes, at
-            # about a quarter of the full width's cost.
+        def narrow_burst(lanes, n_running):
+            # The queue's tail: at most TAIL_CHUNKS * W lanes still run. Move them to the
+            # front (lanes are independent, results go out by case id) and step them W at a
+            # time, one burst per W running lanes: about W / L of the full width's cost each.
             order = jnp.argsort(lanes.case_id < 0, stable=True)
             lanes = jax.tree.map(lambda x: x[order], lanes)
-            head = burst(jax.tree.map(lambda x: x[:W], lanes))
-            return jax.tree.map(lambda x, h: x.at[:W].set(h), lanes, head)
+
+            def chunk(k, lanes):
+                head = burst(jax.tree.map(
+                    lambda x: jax.lax.dynamic_slice_in_dim(x, k * W, W), lanes))
+                return jax.tree.map(
+                    lambda x, h: jax.lax.dynamic_update_slice_in_dim(x, h, k * W, 0),
+                    lanes, head)
+
+            n_chunks = (n_running + W - 1) // W
+            return jax.lax.fori_loop(0, n_chunks, chunk, lanes)
 
         def any_burst(lanes):
             if W is None:
                 return burst(lanes)
-            n_running = jnp.sum(lanes.case_id >= 0)
-            return jax.lax.cond(n_running <= W, narrow_burst, burst, lanes)
+            n_running = jnp.sum(lanes.case_id >= 0).astype(jnp.int32)
+            return jax.lax.cond(n_running <= TAIL_CHUNKS * W, narrow_burst,
+                                lambda lanes, n: burst(lanes), lanes, n_running)
 
         def body(carry):
             # Refill the idle lanes, a burst of plain steps (no conditional in the hot loop),
