@@ -105,9 +105,14 @@ def design_system(x):
 def objective(x):
     """``J(x)``, its gradient in ``x``, and the two damping ratios."""
     system = design_system(x)
-    linear = pj.sensitivities(system, DESIGN)
-    large = pj.large_disturbance_sensitivities(system, DESIGN, theta0_deg=THETA0, t1=T1)
+    # Solver checks give NaN here instead of raising, so that both programs can be written
+    # to the compilation cache (a program with a host callback cannot); checked below.
+    with pj.cache.cacheable_errors():
+        linear = pj.sensitivities(system, DESIGN)
+        large = pj.large_disturbance_sensitivities(system, DESIGN, theta0_deg=THETA0, t1=T1)
     zeta, xi = linear["damping_ratio"], large["damping_ratio"]
+    if not (zeta is not None and xi is not None and np.isfinite(zeta) and np.isfinite(xi)):
+        raise SystemExit(f"stability_design: no damping ratio at {design_system(x)!r}")
     dzeta = np.array([linear["parameters"][n]["dzeta"] for n in DESIGN]) * p0
     dxi = np.array([large["parameters"][n]["dxi"] for n in DESIGN]) * p0
     ez, ex = zeta - ZETA_TARGET, xi - XI_TARGET

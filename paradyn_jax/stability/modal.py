@@ -9,7 +9,8 @@ content (it moves ``theta``, ``q`` and ``u`` together). Modes are computed per b
 :func:`paradyn_jax.stability.linearisation.blocks`, which keeps the two identical
 planes of vertical descent from mixing.
 
-Eigen-decompositions run on the host with NumPy (any backend, jit- and vmap-safe); the
+Eigen-decompositions are LAPACK's (XLA's own call on the CPU, NumPy on the host on any other
+backend; jit- and vmap-safe either way); the
 derivative of a simple eigenvalue is ``d lambda_i = (V^-1 dA V)_ii`` (left eigenvectors are
 the rows of ``V^-1``), so :func:`pendulum_mode` is differentiable forward and reverse.
 """
@@ -35,8 +36,13 @@ def _complex_dtype(dtype):
 
 
 def _host_eig(A: Array):
-    """Eigenvalues and right eigenvectors by NumPy on the host (any backend; batched)."""
+    """Eigenvalues and right eigenvectors: XLA's LAPACK call on the CPU (no host callback,
+    so the program can be written to the persistent compilation cache), NumPy on the host
+    on any other backend (batched either way). Both are LAPACK's ``geev``: the same order."""
     cdtype = _complex_dtype(A.dtype)
+    if jax.default_backend() == "cpu":
+        w, v = jax.lax.linalg.eig(A, compute_left_eigenvectors=False)
+        return w.astype(cdtype), v.astype(cdtype)
     shapes = (jax.ShapeDtypeStruct(A.shape[:-1], cdtype), jax.ShapeDtypeStruct(A.shape, cdtype))
 
     def call(a):
