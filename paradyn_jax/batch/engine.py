@@ -112,16 +112,13 @@ class _Lanes(NamedTuple):
 
 
 class _Turns(NamedTuple):
-    """The steps of a burst, (BURST, L) each, row ``i`` written by the burst's step ``i``:
-    whether the pitch rate changed sign over the (accepted) step, and the piece's ends."""
+    """The steps of a burst, row ``i`` written by the burst's step ``i``: whether the pitch
+    rate changed sign over the (accepted) step, (BURST, L), and the piece's ends
+    ``(t_a, sin_a, thd_a, t_b, sin_b, thd_b)`` stacked, (6, BURST, L): one row write per
+    step for all six (on the CPU each write is a kernel of its own)."""
 
     turn: Array
-    t_a: Array
-    sin_a: Array
-    thd_a: Array
-    t_b: Array
-    sin_b: Array
-    thd_b: Array
+    ends: Array
 
 
 #: cos(tilt) below which the tilt passed DIVERGENCE_TILT_DEG (arccos is decreasing).
@@ -221,8 +218,8 @@ class _Engine:
         sin1, thd1, cos1 = pitch_signal(y1)
         turn = keep & rate_changes_sign(lane.theta_dot, thd1)
         # Row i of the burst's record: one in-place row write per quantity.
-        turns = _Turns(*(buf.at[i].set(v) for buf, v in zip(
-            turns, (turn, t, lane.sin_theta, lane.theta_dot, tnext, sin1, thd1))))
+        turns = _Turns(turns.turn.at[i].set(turn), turns.ends.at[:, i].set(
+            jnp.stack([t, lane.sin_theta, lane.theta_dot, tnext, sin1, thd1])))
         min_cos = jnp.where(keep, jnp.minimum(lane.min_cos_tilt,
                                               jnp.where(jnp.isnan(cos1), -jnp.inf, cos1)),
                             lane.min_cos_tilt)
@@ -265,7 +262,7 @@ class _Engine:
         def body(k, tracker):
             row = jnp.argmax(turns.turn & (rank == k + 1), axis=0)[None]
             t_a, sin_a, thd_a, t_b, sin_b, thd_b = (
-                jnp.take_along_axis(x, row, axis=0)[0] for x in turns[1:])
+                jnp.take_along_axis(x, row, axis=0)[0] for x in turns.ends)
             return observe(tracker, t_a, arcsin(sin_a), thd_a, t_b, arcsin(sin_b),
                            thd_b, k < n_turns)
 
@@ -337,8 +334,8 @@ class _Engine:
 
         def burst(lanes):
             width = lanes.case_id.shape[0]
-            zeros = jnp.zeros((self.burst, width), self.dtype)
-            turns = _Turns(jnp.zeros((self.burst, width), bool), *([zeros] * 6))
+            turns = _Turns(jnp.zeros((self.burst, width), bool),
+                           jnp.zeros((6, self.burst, width), self.dtype))
 
             def step(i, c):
                 return self._step_lanes(i, *c, t1, t1_floor, max_steps, aero)
