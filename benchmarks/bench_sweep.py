@@ -554,8 +554,7 @@ def run_profile(args) -> dict:
     def whole(flush):
         def loop(lanes):
             def burst(i, lanes):
-                zeros = jnp.zeros((eng.burst, L), lanes.t.dtype)
-                c = (lanes, E._Turns(jnp.zeros((eng.burst, L), bool), *([zeros] * 6)))
+                c = (lanes, eng._blank_turns(L))
                 c = jax.lax.fori_loop(0, eng.burst, lambda j, c: eng._step_lanes(
                     j, *c, t1, tf, 10**9, aero), c)
                 tr = eng._flush_turns(c[0].tracker, c[1]) if flush else c[0].tracker

@@ -250,6 +250,11 @@ class _Engine:
             steps=steps)
         return lane, turns
 
+    def _blank_turns(self, width: int) -> _Turns:
+        """A burst's empty record of its steps for ``width`` lanes."""
+        return _Turns(jnp.zeros((self.burst, width), bool),
+                      jnp.zeros((6, self.burst, width), self.dtype))
+
     @staticmethod
     def _flush_turns(tracker, turns: _Turns):
         """Feed each lane's turning pieces of the burst to its tracker, in their order: in
@@ -333,9 +338,7 @@ class _Engine:
             return lanes._replace(y=lanes.y.T, solver_state=sstate)
 
         def burst(lanes):
-            width = lanes.case_id.shape[0]
-            turns = _Turns(jnp.zeros((self.burst, width), bool),
-                           jnp.zeros((6, self.burst, width), self.dtype))
+            turns = self._blank_turns(lanes.case_id.shape[0])
 
             def step(i, c):
                 return self._step_lanes(i, *c, t1, t1_floor, max_steps, aero)
