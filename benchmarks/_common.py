@@ -203,14 +203,28 @@ def aot_compile(jitted, *args):
 def machine() -> dict:
     """CPU model, usable cores, library versions, date."""
     model = platform.processor() or ""
+    family = vectors = None
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key == "model name":
+                    model = value.strip()
+                elif key == "cpu family":
+                    family = value.strip()
+                elif key == "model" and family is not None:
+                    family = f"{family}/{value.strip()}"
+                elif key in ("flags", "Features"):
+                    flags = set(value.split())
+                    # The widest vectors the lanes can use (ratios to a scalar loop hang on it).
+                    vectors = next((isa for isa in ("avx512f", "avx2", "sse2", "asimd")
+                                    if isa in flags), None)
+                elif not line.strip():
+                    break  # the first processor's entry is enough
     except OSError:
         pass
-    info = {"cpu": model, "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+    info = {"cpu": model, "cpu_family_model": family, "vector_isa": vectors, "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
             else os.cpu_count(), "python": platform.python_version(),
             "date": datetime.date.today().isoformat(),
             # The machine is shared: the load says how much of it the benchmark had.
@@ -246,8 +260,9 @@ def header(title: str, configs: dict | None = None) -> str:
     ``configs`` is None, every solver configuration it uses (``repr``)."""
     m = machine()
     load = f", load {m['loadavg_1_5_15'][0]:.1f}" if m["loadavg_1_5_15"] else ""
-    lines = [f"{title}: {m['device_count']} x {m['device_kind']} ({m['platform']}); "
-             f"{m['cpu']}, {m['cores']} cores{load}",
+    isa = m["vector_isa"] or "vector ISA unknown"
+    lines = [(f"{title}: {m['device_count']} x {m['device_kind']} ({m['platform']}); "
+              f"{m['cpu']} ({isa}), {m['cores']} cores{load}"),
              f"  jax {m['jax']}, diffrax {m['diffrax']}, numba {m['numba']}; {m['date']}"]
     if configs is not None:
         lines += [f"  {k}: {c!r}" for k, c in configs.items()] or ["  solver: none (no solve)"]
