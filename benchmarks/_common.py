@@ -224,8 +224,10 @@ def machine() -> dict:
                     break  # the first processor's entry is enough
     except OSError:
         pass
-    info = {"cpu": model, "cpu_family_model": family, "vector_isa": vectors, "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-            else os.cpu_count(), "python": platform.python_version(),
+    cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+             else os.cpu_count())
+    info = {"cpu": model, "cpu_family_model": family, "vector_isa": vectors, "cores": cores,
+            "python": platform.python_version(),
             "date": datetime.date.today().isoformat(),
             # The machine is shared: the load says how much of it the benchmark had.
             "loadavg_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}

@@ -111,10 +111,13 @@ def objective(x):
         linear = pj.sensitivities(system, DESIGN)
         large = pj.large_disturbance_sensitivities(system, DESIGN, theta0_deg=THETA0, t1=T1)
     zeta, xi = linear["damping_ratio"], large["damping_ratio"]
-    if not (zeta is not None and xi is not None and np.isfinite(zeta) and np.isfinite(xi)):
-        raise SystemExit(f"stability_design: no damping ratio at {design_system(x)!r}")
-    dzeta = np.array([linear["parameters"][n]["dzeta"] for n in DESIGN]) * p0
-    dxi = np.array([large["parameters"][n]["dxi"] for n in DESIGN]) * p0
+    design = ", ".join(f"{n}={v:.4g}" for n, v in zip(DESIGN, np.asarray(x) * p0))
+    if not all(v is not None and np.isfinite(v) for v in (zeta, xi)):
+        raise SystemExit(f"stability_design: no finite damping ratio at {design}")
+    dzeta = np.array([linear["parameters"][n]["dzeta"] for n in DESIGN], float) * p0
+    dxi = np.array([large["parameters"][n]["dxi"] for n in DESIGN], float) * p0
+    if not (np.all(np.isfinite(dzeta)) and np.all(np.isfinite(dxi))):
+        raise SystemExit(f"stability_design: a non-finite derivative at {design}")
     ez, ex = zeta - ZETA_TARGET, xi - XI_TARGET
     value = WEIGHTS["linear"] * ez**2 + WEIGHTS["large"] * ex**2
     grad = 2 * WEIGHTS["linear"] * ez * dzeta + 2 * WEIGHTS["large"] * ex * dxi

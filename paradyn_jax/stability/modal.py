@@ -35,7 +35,7 @@ def _complex_dtype(dtype):
     return jnp.result_type(dtype, jnp.complex64)
 
 
-def _host_eig(A: Array):
+def _lapack_eig(A: Array):
     """Eigenvalues and right eigenvectors: XLA's LAPACK call on the CPU (no host callback,
     so the program can be written to the persistent compilation cache), NumPy on the host
     on any other backend (batched either way). Both are LAPACK's ``geev``: the same order."""
@@ -55,20 +55,20 @@ def _host_eig(A: Array):
 def eig(A: Array) -> tuple[Array, Array]:
     """Eigenvalues and right eigenvectors of a real square matrix, not differentiated (the
     order is that of LAPACK and the same as :func:`eigvals`)."""
-    return _host_eig(jax.lax.stop_gradient(A))
+    return _lapack_eig(jax.lax.stop_gradient(A))
 
 
 @jax.custom_jvp
 def eigvals(A: Array) -> Array:
     """Eigenvalues of a real square matrix (complex), differentiable for simple eigenvalues:
     ``d lambda_i = (V^-1 dA V)_ii``."""
-    return _host_eig(A)[0]
+    return _lapack_eig(A)[0]
 
 
 @eigvals.defjvp
 def _eigvals_jvp(primals, tangents):
     (A,), (dA,) = primals, tangents
-    w, V = _host_eig(A)
+    w, V = _lapack_eig(A)
     F = jnp.linalg.solve(V, dA.astype(V.dtype) @ V)
     return w, jnp.diagonal(F, axis1=-2, axis2=-1)
 
