@@ -30,6 +30,7 @@ import hashlib
 import os
 import pickle
 import platform
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -37,6 +38,8 @@ from typing import Any
 SUBFOLDER = "paradyn-exported"
 #: A stored program's file name ends with this.
 SUFFIX = ".jaxprog"
+#: A stored executable's (:func:`compiled_stored`) file name ends with this.
+EXECUTABLE_SUFFIX = ".jaxexe"
 
 #: The programs this process has stored or read back, by key: each is read once.
 _LOADED: dict[str, Callable] = {}
@@ -166,18 +169,125 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
     return out
 
 
-def _compile_for_storing(lowered):
-    """``lowered.compile()`` for a stored executable, kept out of the persistent compilation
-    cache: an executable that the cache gives back serialises without some of its compiled
-    functions (it then fails when run), so the program to be stored must never be found
-    there. (Only its write can be refused per compile: JAX decides once per process whether
-    the cache is read.)"""
+def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
+                    check: Callable, devices=None, folder: str | None = None):
+    """A compiled program (:class:`jax.stages.Compiled`) kept on disk as its executable
+    alone, for a program its caller lowers and compiles itself (its own XLA options, inputs
+    sharded over several devices, donated buffers), where :func:`call_stored` does not fit.
+
+    A later process with the same ``signature`` (and the parts of every key: JAX, jaxlib,
+    this package's source, backend and devices, processor, x64) loads the executable onto
+    ``devices`` and neither traces, lowers nor compiles. The executable is
+    stored compressed (zlib: a sweep pool's 6.5 MB become 1.3 MB, read back in 0.03 s).
+    Where its serialised copy does not reproduce the program (an executable the persistent
+    cache gave back serialises incompletely, so the program to be stored is compiled past
+    the cache), a marker is stored instead and later processes compile it through the
+    cache as usual.
+
+    Args:
+        name: the program's name (part of the file name and the key).
+        signature: everything the program depends on beyond its inputs' shapes, dtypes and
+            shardings (which are read from ``args``), as a string.
+        args: the program's positional inputs, as it will be called (pytrees of arrays).
+        build: ``build(compile)``: the program compiled, where ``compile(lowered, **options)``
+            is the compile to use (it keeps a program to be stored out of the persistent
+            cache, see :func:`_compile_for_storing`).
+        check: ``check(compiled, copy)``: whether the serialised ``copy`` computes what
+            ``compiled`` does (the caller runs both on a small input); only then is it
+            stored.
+        devices: the devices the program runs on (default: the default device).
+        folder: as for :func:`call_stored`; with none, ``build`` compiles as usual.
+
+    Returns:
+        The compiled program, loaded or built.
+    """
+    import jax
+
+    folder = store_folder() if folder is None else folder
+    if folder is None:
+        return build(lambda lowered, **options: lowered.compile(**options))
+    leaves, treedef = jax.tree.flatten(args)
+    devices = list(devices) if devices is not None else jax.devices()[:1]
+    signature = "\x00".join([signature, str(treedef), repr(_layout(leaves)),
+                             repr([d.id for d in devices])])
+    key = _key(name, None, None, (), signature)
+    prefix = f"{name}-{source_fingerprint()[:12]}-"
+    path = os.path.join(folder, f"{prefix}{key[:40]}{EXECUTABLE_SUFFIX}")
+    in_tree = jax.tree.structure((args, {}))
+    stored = _read_executable(path)
+    if stored is not None and stored["executable"] is None:
+        # This program's copy was found wanting once: the persistent cache serves it.
+        return build(lambda lowered, **options: lowered.compile(**options))
+    if stored is not None:
+        loaded = _load_compiled(stored, in_tree, devices)
+        if loaded is not None:
+            return loaded
+    compiled = build(_compile_for_storing)
+    kept = {"executable": None, "inputs": None, "outputs": None}
+    try:
+        from jax.experimental.serialize_executable import serialize
+
+        data, _, out_tree = serialize(compiled)
+        candidate = {"executable": zlib.compress(data, 1), "inputs": in_tree.num_leaves,
+                     "outputs": jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)}
+        copy = _load_compiled(candidate, in_tree, devices)
+        if copy is not None and check(compiled, copy):
+            kept = candidate
+    except Exception:  # noqa: BLE001 - storing is an optimisation, never a failure
+        pass
+    # A copy that does not serialise or reproduce the program leaves a marker instead, so
+    # that later processes compile it through the persistent cache and stop trying.
+    _write_file(path, kept)
+    _remove_stale(folder, name, prefix, EXECUTABLE_SUFFIX)
+    return compiled
+
+
+def _layout(leaves) -> list:
+    """Shape, dtype and sharding of each input leaf (a Python scalar has no sharding)."""
+    import numpy as np
+
+    return [(tuple(np.shape(x)), str(getattr(x, "dtype", np.asarray(x).dtype)),
+             repr(getattr(x, "sharding", None))) for x in leaves]
+
+
+def _read_executable(path: str) -> dict | None:
+    """The stored executable at ``path``, or None if there is none or it is unreadable."""
+    try:
+        with open(path, "rb") as f:
+            stored = pickle.load(f)
+        return stored if isinstance(stored, dict) and "executable" in stored else None
+    except Exception:  # noqa: BLE001 - missing, damaged or foreign: build anew
+        return None
+
+
+def _load_compiled(stored: dict, in_tree, devices):
+    """The executable of ``stored`` loaded onto ``devices``, or None where it cannot be."""
+    import jax
+
+    if stored.get("inputs") != in_tree.num_leaves:
+        return None
+    try:
+        from jax.experimental.serialize_executable import deserialize_and_load
+
+        return deserialize_and_load(zlib.decompress(stored["executable"]), in_tree,
+                                    jax.tree.structure(stored["outputs"]),
+                                    execution_devices=devices)
+    except Exception:  # noqa: BLE001 - another device set or JAX: build anew
+        return None
+
+
+def _compile_for_storing(lowered, **options):
+    """``lowered.compile(**options)`` for a stored executable, kept out of the persistent
+    compilation cache: an executable that the cache gives back serialises without some of
+    its compiled functions (it then fails when run), so the program to be stored must never
+    be found there. (Only its write can be refused per compile: JAX decides once per
+    process whether the cache is read.)"""
     import jax
 
     was = jax.config.jax_persistent_cache_min_compile_time_secs
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float("inf"))
     try:
-        return lowered.compile()
+        return lowered.compile(**options)
     finally:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", was)
 
@@ -238,6 +348,12 @@ def _write(path: str, exported, compiled, leaves, out) -> None:
             stored = candidate
     except Exception:  # noqa: BLE001 - the export alone still saves the trace
         pass
+    _write_file(path, stored)
+
+
+def _write_file(path: str, stored: dict) -> None:
+    """Pickle ``stored`` to ``path`` atomically; a disk that refuses it (read-only, full)
+    only means nothing is stored."""
     tmp = f"{path}.{os.getpid()}.tmp"
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
@@ -251,11 +367,11 @@ def _write(path: str, exported, compiled, leaves, out) -> None:
             pass
 
 
-def _remove_stale(folder: str, name: str, prefix: str) -> None:
+def _remove_stale(folder: str, name: str, prefix: str, suffix: str = SUFFIX) -> None:
     """Remove the stored programs called ``name`` that older code traced."""
     try:
         for entry in os.listdir(folder):
-            if (entry.startswith(f"{name}-") and entry.endswith(SUFFIX)
+            if (entry.startswith(f"{name}-") and entry.endswith(suffix)
                     and not entry.startswith(prefix) and entry.count("-") == name.count("-") + 2):
                 os.remove(os.path.join(folder, entry))
     except OSError:

@@ -1,6 +1,8 @@
 """The lane-pool sweep against the plain vmap path and single assessments, over one and two
 devices, with failing cases recorded rather than raised."""
 
+import os
+
 import jax
 import numpy as np
 import pytest
@@ -116,6 +118,26 @@ def test_results_do_not_depend_on_lane_or_chunk(system, cases, fast):
                   **{**SETTINGS, "executor": LanesExecutor(lanes=8, chunk_size=40)})
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
         np.testing.assert_array_equal(other[key], fast[key][order])
+
+
+def test_a_later_process_loads_the_stored_pool_and_agrees(system, cases, fast, monkeypatch):
+    """Where the compilation cache is on (the suite has one) the pool program is kept in the
+    program store: an engine made anew, as in a later process, loads it without a trace
+    and gives the same results bit for bit."""
+    from paradyn_jax import exported
+    from paradyn_jax.batch import engine
+
+    folder = exported.store_folder()
+    assert folder and any(n.startswith("sweep-pool-") and n.endswith(exported.EXECUTABLE_SUFFIX)
+                          for n in os.listdir(folder))
+    monkeypatch.setattr(engine, "_ENGINES", {})
+    traced, pool = [], engine._Engine._pool
+    monkeypatch.setattr(engine._Engine, "_pool", lambda self, *a: traced.append(1) or pool(self, *a))
+    again = sweep(system, cases, **SETTINGS)
+    assert not traced
+    assert list(again["class"]) == list(fast["class"])
+    for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
+        np.testing.assert_array_equal(again[key], fast[key])
 
 
 def test_tail_bursts_on_a_narrower_pool_change_nothing(system, cases, fast):

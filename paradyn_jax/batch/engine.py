@@ -417,13 +417,34 @@ class _Engine:
                        steps=np.zeros(n, np.int32), **fresh)
         return jax.device_put(lanes, NamedSharding(self.mesh, P("cases")))
 
+    def _signature(self) -> str | None:
+        """What the pool program bakes in beyond its inputs, for the program store
+        (:func:`paradyn_jax.exported.compiled_stored`); None where a setting has no faithful
+        ``repr`` (a user's function, say), so the program is not stored."""
+        text = repr((self.names, self.lanes, self.burst, self.theta0_deg, self.dt0,
+                     self.solver, self.controller, str(self.dtype)))
+        return None if "<" in text else text
+
+    def _probe_args(self, lanes, queue_ids, queue_values, drain, t1, max_steps, system):
+        """A small run of the pool program, for checking a stored copy against the
+        compiled one: an idle pool, the first case of each device's queue, drained."""
+        n_dev = self.mesh.devices.size
+        ids = np.asarray(queue_ids).reshape(n_dev, -1).copy()
+        ids[:, 1:] = -1
+        ids = jax.device_put(ids.reshape(-1), queue_ids.sharding)
+        return (self.empty_lanes(), ids, queue_values, jnp.asarray(True), t1, max_steps,
+                system)
+
     def call(self, lanes, queue_ids, queue_values, drain: bool, t1, max_steps, system):
         if self._call is None:
             fn = jax.shard_map(self._pool, mesh=self.mesh,
                                in_specs=(P("cases"), P("cases"), P("cases"), P(), P(), P(),
                                          P()),
                                out_specs=(P("cases"), P("cases")), check_vma=False)
-            self._call = _jit_with_options(fn, donate_argnums=(0,))
+            self._call = _jit_with_options(fn, donate_argnums=(0,),
+                                           store=("sweep-pool", self._signature(),
+                                                  self._probe_args),
+                                           devices=list(self.mesh.devices.flat))
         return self._call(lanes, queue_ids, queue_values, jnp.asarray(drain),
                           jnp.asarray(t1, self.dtype), jnp.asarray(max_steps, jnp.int32),
                           system)
@@ -441,11 +462,20 @@ _POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
 class _jit_with_options:
     """``jax.jit`` compiled with :data:`_POOL_COMPILER_OPTIONS` on the CPU, falling back to
     the default options where this jaxlib rejects them; one executable per input
-    signature (shapes, dtypes, shardings)."""
+    signature (shapes, dtypes, shardings).
 
-    def __init__(self, fn, donate_argnums=()):
+    With ``store=(name, signature, probe)`` (and the compilation cache on) each executable
+    is kept in the program store (:func:`paradyn_jax.exported.compiled_stored`), so a later
+    process loads it instead of tracing, lowering and compiling: ``signature`` (a string, or
+    None for never) names what the program bakes in, ``probe(*args)`` gives the inputs of
+    a small run on which a stored copy must reproduce the compiled program bit for bit;
+    ``devices``: the devices the program runs on."""
+
+    def __init__(self, fn, donate_argnums=(), store=None, devices=None):
         self.jitted = jax.jit(fn, donate_argnums=donate_argnums)
         self.compiled = {}
+        self.store = store
+        self.devices = devices
 
     def __call__(self, *args):
         leaves, tree = jax.tree.flatten(args)
@@ -453,17 +483,34 @@ class _jit_with_options:
                             getattr(x, "sharding", None)) for x in leaves))
         exe = self.compiled.get(key)
         if exe is None:
-            lowered = self.jitted.lower(*args)
-            exe = None
-            if jax.default_backend() == "cpu":
-                try:
-                    exe = lowered.compile(compiler_options=_POOL_COMPILER_OPTIONS)
-                except Exception:  # an XLA without these options: compile as usual
-                    exe = None
-            if exe is None:
-                exe = lowered.compile()
+            def build(compile):
+                lowered = self.jitted.lower(*args)
+                if jax.default_backend() == "cpu":
+                    try:
+                        return compile(lowered, compiler_options=_POOL_COMPILER_OPTIONS)
+                    except Exception:  # an XLA without these options: compile as usual
+                        pass
+                return compile(lowered)
+
+            if self.store is None or self.store[1] is None:
+                exe = build(lambda lowered, **options: lowered.compile(**options))
+            else:
+                from ..exported import compiled_stored
+
+                name, signature, probe = self.store
+                exe = compiled_stored(name, signature, args, build,
+                                      lambda a, b: _same(a(*probe(*args)), b(*probe(*args))),
+                                      devices=self.devices)
             self.compiled[key] = exe
         return exe(*args)
+
+
+def _same(a, b) -> bool:
+    """Whether two outputs are the same bit for bit (NaNs in the same places)."""
+    a, b = jax.device_get((a, b))
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(x, y, equal_nan=True)
+                                      for x, y in zip(la, lb))
 
 
 # -- running cases on this process's devices ---------------------------------------------
