@@ -175,8 +175,8 @@ if __name__ == "__main__":
     workers = client.run(worker_status)
     for address, s in sorted(workers.items()):
         print(f"  worker {address}: {s['chunks']} chunks, {s['cases']} cases, "
-              f"{s['devices']} device, engine compiles or cache loads "
-              f"{s['compiles'].get('jit(_pool)', 0)}")
+              f"{s['devices']} device, pool programs {s['pool_programs']} "
+              f"(compiled here: {s['compiles'].get('jit(_pool)', 0)})")
 
 # %% [markdown]
 # ## The same results as on this machine

@@ -83,15 +83,16 @@ def test_cluster_file_equals_local_file(config, reference, client, tmp_path, cap
     assert len(set(res["class"])) >= 2
     assert_same_results(reference, res)
     assert res["attrs"] == reference["attrs"]
-    # Every worker: one device, float64, one system and one engine, compiled once for all
-    # the chunks it ran.
+    # Every worker: one device, float64, one system and one engine, whose one pool program
+    # (compiled, or loaded from the program store beside the workers' compilation cache)
+    # serves all the chunks it ran.
     status = client.run(worker_status)
     assert sum(s["chunks"] for s in status.values()) == N // 4
     for s in status.values():
         assert s["devices"] == 1 and s["x64"]
         assert s["systems"] == 1 and s["engines"] == 1
         if s["chunks"]:
-            assert s["compiles"]["jit(_pool)"] == 1, s
+            assert s["pool_programs"] == 1 and s["compiles"].get("jit(_pool)", 0) <= 1, s
 
 
 def test_lost_worker_loses_no_case(config, reference, client):

@@ -183,16 +183,18 @@ def worker_status() -> dict:
     """What this worker process holds (run it with ``client.run(worker_status)``): its
     pid, JAX devices, whether float64 is on, the systems and engines it keeps, the chunks
     and cases it has run, the wall and process CPU seconds spent in them (``busy_s``,
-    ``busy_cpu_s``), and its XLA compilations (counts and seconds) per function since its
-    first chunk (``compiles["jit(_pool)"]`` is the lane engine: once per worker and sweep
-    settings)."""
+    ``busy_cpu_s``), the lane-pool programs its engines hold (``pool_programs``: compiled
+    here or loaded from the program store, once per worker and sweep settings), and its XLA
+    compilations (counts and seconds) per function since its first chunk
+    (``compiles["jit(_pool)"]`` is the lane pool compiled, at most once; none where the
+    program store served it)."""
 
     import jax
 
-    from .engine import engine_count
+    from .engine import engine_count, pool_program_count
     return {"pid": os.getpid(), "devices": len(jax.local_devices()),
             "x64": bool(jax.config.jax_enable_x64), "systems": len(_SYSTEMS),
-            "engines": engine_count(), **_STATS,
+            "engines": engine_count(), "pool_programs": pool_program_count(), **_STATS,
             "compiles": {k: v[0] for k, v in _COMPILES.items()},
             "compile_s": {k: round(v[1], 3) for k, v in _COMPILES.items()}}
 

@@ -546,6 +546,12 @@ def engine_count() -> int:
     return len(_ENGINES)
 
 
+def pool_program_count() -> int:
+    """How many pool executables this process's engines hold, compiled here or loaded from
+    the program store (one per engine and queue shape)."""
+    return sum(len(e._call.compiled) for e in _ENGINES.values() if e._call is not None)
+
+
 def run_lanes(system: System, values: dict, n: int, deliver: Callable, *, t1: float,
               config: SolverConfig, theta0_deg: float, lanes: int | None = None,
               chunk_size: int | None = None, devices=None) -> None:
