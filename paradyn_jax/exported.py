@@ -21,6 +21,11 @@ anew and overwritten; nothing fails because of the store. Like the compilation c
 folder is trusted: a stored executable is machine code this user's processes wrote. It is
 used only where the compilation cache is on (the command lines, by default;
 ``PARADYN_COMPILATION_CACHE=0`` turns both off).
+
+:func:`compiled_stored` keeps the executable alone of a program that its caller lowers and
+compiles itself (the sweep's lane pool: its own XLA options, inputs sharded over several
+devices, a donated input), once its serialised copy has reproduced it on the caller's small
+run.
 """
 
 from __future__ import annotations

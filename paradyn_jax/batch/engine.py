@@ -24,6 +24,9 @@ quarter of the pool at a time (a second copy of the burst a quarter as wide,
 :func:`narrow_width`, run once or twice, :data:`TAIL_CHUNKS`): the slowest cases no longer
 cost a full-width step each. The batch is sharded over the given
 devices (``jax.shard_map``): each device runs its own pool on its share of every chunk.
+Where the compilation cache is on, the pool's executable is kept in the program store
+(:func:`paradyn_jax.exported.compiled_stored`), so a later process loads it (about 1 s)
+instead of tracing, lowering and compiling it.
 
 :func:`run_lanes` is the entry point of every executor that runs cases on this process's
 devices (the local sweep, and each Dask task on its worker).
