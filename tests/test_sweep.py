@@ -140,6 +140,38 @@ def test_a_later_process_loads_the_stored_pool_and_agrees(system, cases, fast, m
         np.testing.assert_array_equal(again[key], fast[key])
 
 
+def test_the_stored_pool_is_keyed_by_every_setting_it_bakes_in(system):
+    """The store finds a pool again by the ``repr`` of what the program bakes in (names,
+    lanes, release angle, solver, controller): another tolerance is another key, and a
+    setting with no faithful ``repr`` (a user's norm function) keeps the pool out of the
+    store rather than risk another program's file. (Engines are built, nothing compiled.)"""
+    import diffrax
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from paradyn_jax.batch import engine
+
+    mesh = engine._mesh(None)
+
+    def signature(config, lanes=8, theta0_deg=30.0):
+        return engine._Engine(system, ("mu11", "mu33"), config=config, lanes=lanes,
+                              theta0_deg=theta0_deg, mesh=mesh)._signature()
+
+    base = signature(SWEEP)
+    assert base is not None and "Dopri5" in base and "rtol=1e-06" in base
+    others = {signature(SWEEP.replace(rtol=1e-7)), signature(SWEEP, lanes=16),
+              signature(SWEEP, theta0_deg=20.0), signature(I_CONTROLLER),
+              signature(SWEEP.replace(solver="tsit5"))}
+    assert base not in others and len(others) == 5
+
+    def peak_norm(x):
+        return jnp.max(jnp.abs(x))
+
+    custom = eqx.tree_at(lambda c: c.stepsize_controller, SWEEP,
+                         diffrax.PIDController(rtol=1e-6, atol=1e-8, norm=peak_norm))
+    assert signature(custom) is None
+
+
 def test_tail_bursts_on_a_narrower_pool_change_nothing(system, cases, fast):
     # 32 lanes per device: once at most 16 still run, the pool steps only those (moved to
     # the front), 8 at a time; each case's solve is the same as on 8 lanes, bit for bit.
