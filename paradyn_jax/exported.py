@@ -24,8 +24,8 @@ used only where the compilation cache is on (the command lines, by default;
 
 :func:`compiled_stored` keeps the executable alone of a program that its caller lowers and
 compiles itself (the sweep's lane pool: its own XLA options, inputs sharded over several
-devices, a donated input), once its serialised copy has reproduced it on the caller's small
-run.
+devices, a donated input), once its serialised copy has reproduced it bit for bit on the
+caller's small run.
 """
 
 from __future__ import annotations
@@ -175,7 +175,7 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
 
 
 def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
-                    check: Callable, devices=None, folder: str | None = None):
+                    probe: Callable, devices=None, folder: str | None = None):
     """A compiled program (:class:`jax.stages.Compiled`) kept on disk as its executable
     alone, for a program its caller lowers and compiles itself (its own XLA options, inputs
     sharded over several devices, donated buffers), where :func:`call_stored` does not fit.
@@ -197,9 +197,9 @@ def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
         build: ``build(compile)``: the program compiled, where ``compile(lowered, **options)``
             is the compile to use (it keeps a program to be stored out of the persistent
             cache, see :func:`_compile_for_storing`).
-        check: ``check(compiled, copy)``: whether the serialised ``copy`` computes what
-            ``compiled`` does (the caller runs both on a small input); only then is it
-            stored.
+        probe: ``probe()``: fresh inputs of a small run (fresh each call: inputs may be
+            donated); the serialised copy is stored only if it reproduces the compiled
+            program's outputs there bit for bit.
         devices: the devices the program runs on (default: the default device).
         folder: as for :func:`call_stored`; with none, ``build`` compiles as usual.
 
@@ -219,7 +219,7 @@ def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
     prefix = f"{name}-{source_fingerprint()[:12]}-"
     path = os.path.join(folder, f"{prefix}{key[:40]}{EXECUTABLE_SUFFIX}")
     in_tree = jax.tree.structure((args, {}))
-    stored = _read_executable(path)
+    stored = _read(path, "executable")
     if stored is not None and stored["executable"] is None:
         # This program's copy was found wanting once: the persistent cache serves it.
         return build(lambda lowered, **options: lowered.compile(**options))
@@ -236,7 +236,7 @@ def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
         candidate = {"executable": zlib.compress(data, 1), "inputs": in_tree.num_leaves,
                      "outputs": jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)}
         copy = _load_compiled(candidate, in_tree, devices)
-        if copy is not None and check(compiled, copy):
+        if copy is not None and _same_outputs(compiled(*probe()), copy(*probe())):
             kept = candidate
     except Exception:  # noqa: BLE001 - storing is an optimisation, never a failure
         pass
@@ -255,30 +255,40 @@ def _layout(leaves) -> list:
              repr(getattr(x, "sharding", None))) for x in leaves]
 
 
-def _read_executable(path: str) -> dict | None:
-    """The stored executable at ``path``, or None if there is none or it is unreadable."""
-    try:
-        with open(path, "rb") as f:
-            stored = pickle.load(f)
-        return stored if isinstance(stored, dict) and "executable" in stored else None
-    except Exception:  # noqa: BLE001 - missing, damaged or foreign: build anew
-        return None
-
-
 def _load_compiled(stored: dict, in_tree, devices):
-    """The executable of ``stored`` loaded onto ``devices``, or None where it cannot be."""
-    import jax
-
+    """The (compressed) executable of ``stored`` loaded onto ``devices``, or None where it
+    cannot be."""
     if stored.get("inputs") != in_tree.num_leaves:
         return None
     try:
+        data = zlib.decompress(stored["executable"])
+    except Exception:  # noqa: BLE001 - damaged: build anew
+        return None
+    return _deserialize(data, in_tree, stored["outputs"], devices)
+
+
+def _deserialize(data: bytes, in_tree, outputs, devices):
+    """A serialised executable loaded onto ``devices`` (``outputs``: a skeleton of its
+    output tree), or None where it cannot be (another device set or JAX)."""
+    import jax
+
+    try:
         from jax.experimental.serialize_executable import deserialize_and_load
 
-        return deserialize_and_load(zlib.decompress(stored["executable"]), in_tree,
-                                    jax.tree.structure(stored["outputs"]),
+        return deserialize_and_load(data, in_tree, jax.tree.structure(outputs),
                                     execution_devices=devices)
-    except Exception:  # noqa: BLE001 - another device set or JAX: build anew
+    except Exception:  # noqa: BLE001 - build or compile anew
         return None
+
+
+def _same_outputs(a, b) -> bool:
+    """Whether two programs' outputs are the same bit for bit (NaNs in the same places)."""
+    import jax
+    import numpy as np
+
+    la, lb = jax.tree.leaves(jax.device_get(a)), jax.tree.leaves(jax.device_get(b))
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y),
+                                                     equal_nan=True) for x, y in zip(la, lb))
 
 
 def _compile_for_storing(lowered, **options):
@@ -297,14 +307,15 @@ def _compile_for_storing(lowered, **options):
         jax.config.update("jax_persistent_cache_min_compile_time_secs", was)
 
 
-def _read(path: str) -> dict | None:
+def _read(path: str, field: str = "export") -> dict | None:
     """The stored program at ``path`` (a dict: ``export`` bytes, ``executable`` bytes or
-    None, ``inputs`` count, ``outputs`` skeleton), or None if there is none or it is
-    unreadable."""
+    None, ``inputs`` count, ``outputs`` skeleton; a :func:`compiled_stored` file has no
+    ``export``, so it is read with ``field="executable"``), or None if there is none, it is
+    unreadable or lacks ``field``."""
     try:
         with open(path, "rb") as f:
             stored = pickle.load(f)
-        return stored if isinstance(stored, dict) and "export" in stored else None
+        return stored if isinstance(stored, dict) and field in stored else None
     except Exception:  # noqa: BLE001 - missing, damaged or foreign: trace anew
         return None
 
@@ -316,15 +327,8 @@ def _load_executable(stored: dict, n_inputs: int):
 
     if stored.get("executable") is None or stored.get("inputs") != n_inputs:
         return None
-    try:
-        from jax.experimental.serialize_executable import deserialize_and_load
-
-        in_tree = jax.tree.structure((tuple(range(n_inputs)), {}))
-        out_tree = jax.tree.structure(stored["outputs"])
-        return deserialize_and_load(stored["executable"], in_tree, out_tree,
-                                    execution_devices=jax.devices()[:1])
-    except Exception:  # noqa: BLE001 - another device set or JAX: compile the export
-        return None
+    in_tree = jax.tree.structure((tuple(range(n_inputs)), {}))
+    return _deserialize(stored["executable"], in_tree, stored["outputs"], jax.devices()[:1])
 
 
 def _write(path: str, exported, compiled, leaves, out) -> None:
@@ -333,7 +337,6 @@ def _write(path: str, exported, compiled, leaves, out) -> None:
     ``compiled`` executable at ``path`` atomically. A disk that refuses it (read-only, full)
     or a JAX without serialisation only means less is stored."""
     import jax
-    import numpy as np
 
     try:
         stored = {"export": bytes(exported.serialize()), "executable": None, "inputs": None,
@@ -347,9 +350,7 @@ def _write(path: str, exported, compiled, leaves, out) -> None:
         candidate = dict(stored, executable=data, inputs=in_tree.num_leaves,
                          outputs=jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves))
         copy = _load_executable(candidate, len(leaves))
-        again = jax.tree.leaves(copy(*leaves))
-        if all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-               for a, b in zip(again, jax.tree.leaves(out), strict=True)):
+        if _same_outputs(copy(*leaves), out):
             stored = candidate
     except Exception:  # noqa: BLE001 - the export alone still saves the trace
         pass

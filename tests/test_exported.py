@@ -175,13 +175,12 @@ def _sharded_program(scale: float):
         return compile(jitted.lower(*args()),
                        compiler_options={"xla_cpu_use_fusion_emitters": False})
 
-    def check(a, b):
-        checks.append(1)
-        (pa, sa), (pb, sb) = a(*args()), b(*args())
-        return bool(np.array_equal(pa, pb) and float(sa) == float(sb))
+    def probe():
+        probes.append(1)
+        return args()
 
-    checks = []
-    return args, build, check, builds, checks, list(mesh.devices.flat)
+    probes = []
+    return args, build, probe, builds, probes, list(mesh.devices.flat)
 
 
 def _expected(scale):
@@ -190,38 +189,39 @@ def _expected(scale):
 
 
 def test_a_stored_executable_is_loaded_onto_its_devices_without_a_compile(tmp_path):
-    args, build, check, builds, checks, devices = _sharded_program(11.0)
-    first = exported.compiled_stored("prog", "sig", args(), build, check, devices=devices,
+    args, build, probe, builds, probes, devices = _sharded_program(11.0)
+    first = exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices,
                                      folder=str(tmp_path))
     (name,) = os.listdir(tmp_path)
     assert name.startswith("prog-") and name.endswith(exported.EXECUTABLE_SUFFIX)
-    assert builds == [exported._compile_for_storing] and checks == [1]
-    again = exported.compiled_stored("prog", "sig", args(), build, check, devices=devices,
+    # Compiled past the cache, then the program and its copy each run once on the probe.
+    assert builds == [exported._compile_for_storing] and len(probes) == 2
+    again = exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices,
                                      folder=str(tmp_path))
-    assert len(builds) == 1 and len(checks) == 1  # loaded: no build, no check
+    assert len(builds) == 1 and len(probes) == 2  # loaded: no build, no check
     for program in (first, again):
         out, total = program(*args())
         assert {d.id for d in out.sharding.device_set} == {d.id for d in devices}
         np.testing.assert_array_equal(out, _expected(11.0)[0])
         assert float(total) == _expected(11.0)[1]
     # Another signature is another program, in a file of its own.
-    exported.compiled_stored("prog", "other", args(), build, check, devices=devices,
+    exported.compiled_stored("prog", "other", args(), build, probe, devices=devices,
                              folder=str(tmp_path))
     assert len(builds) == 2 and len(os.listdir(tmp_path)) == 2
 
 
-def test_a_copy_found_wanting_leaves_a_marker_and_the_cache_serves_later(tmp_path):
-    args, build, _, builds, _, devices = _sharded_program(13.0)
+def test_a_copy_found_wanting_leaves_a_marker_and_the_cache_serves_later(tmp_path,
+                                                                          monkeypatch):
+    args, build, probe, builds, _, devices = _sharded_program(13.0)
     refused = []
-    out = exported.compiled_stored("prog", "sig", args(), build,
-                                   lambda a, b: refused.append(1) or False, devices=devices,
+    monkeypatch.setattr(exported, "_same_outputs", lambda a, b: refused.append(1) or False)
+    out = exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices,
                                    folder=str(tmp_path))
     np.testing.assert_array_equal(out(*args())[0], _expected(13.0)[0])
     (path,) = [tmp_path / n for n in os.listdir(tmp_path)]
     with open(path, "rb") as f:
         assert pickle.load(f)["executable"] is None
-    again = exported.compiled_stored("prog", "sig", args(), build,
-                                     lambda a, b: refused.append(1) or False, devices=devices,
+    again = exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices,
                                      folder=str(tmp_path))
     # Built through the usual compile, not past the cache, and not checked again.
     assert len(builds) == 2 and builds[1] is not exported._compile_for_storing
@@ -230,12 +230,12 @@ def test_a_copy_found_wanting_leaves_a_marker_and_the_cache_serves_later(tmp_pat
 
 
 def test_a_damaged_executable_is_built_anew_and_replaced(tmp_path):
-    args, build, check, builds, _, devices = _sharded_program(17.0)
-    exported.compiled_stored("prog", "sig", args(), build, check, devices=devices,
+    args, build, probe, builds, _, devices = _sharded_program(17.0)
+    exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices,
                              folder=str(tmp_path))
     (path,) = [tmp_path / n for n in os.listdir(tmp_path)]
     path.write_bytes(b"not an executable")
-    out = exported.compiled_stored("prog", "sig", args(), build, check, devices=devices,
+    out = exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices,
                                    folder=str(tmp_path))
     assert len(builds) == 2
     np.testing.assert_array_equal(out(*args())[0], _expected(17.0)[0])
@@ -244,8 +244,8 @@ def test_a_damaged_executable_is_built_anew_and_replaced(tmp_path):
 
 
 def test_without_a_folder_the_program_is_compiled_as_usual(monkeypatch):
-    args, build, check, builds, checks, devices = _sharded_program(19.0)
+    args, build, probe, builds, probes, devices = _sharded_program(19.0)
     monkeypatch.setattr(exported, "store_folder", lambda: None)
-    out = exported.compiled_stored("prog", "sig", args(), build, check, devices=devices)
-    assert len(builds) == 1 and builds[0] is not exported._compile_for_storing and not checks
+    out = exported.compiled_stored("prog", "sig", args(), build, probe, devices=devices)
+    assert len(builds) == 1 and builds[0] is not exported._compile_for_storing and not probes
     np.testing.assert_array_equal(out(*args())[0], _expected(19.0)[0])

@@ -470,8 +470,8 @@ class _jit_with_options:
     With ``store=(name, signature, probe)`` (and the compilation cache on) each executable
     is kept in the program store (:func:`paradyn_jax.exported.compiled_stored`), so a later
     process loads it instead of tracing, lowering and compiling: ``signature`` (a string, or
-    None for never) names what the program bakes in, ``probe(*args)`` gives the inputs of
-    a small run on which a stored copy must reproduce the compiled program bit for bit;
+    None for never) names what the program bakes in, ``probe(*args)`` gives fresh inputs
+    of a small run on which a stored copy must reproduce the compiled program bit for bit;
     ``devices``: the devices the program runs on."""
 
     def __init__(self, fn, donate_argnums=(), store=None, devices=None):
@@ -501,19 +501,10 @@ class _jit_with_options:
                 from ..exported import compiled_stored
 
                 name, signature, probe = self.store
-                exe = compiled_stored(name, signature, args, build,
-                                      lambda a, b: _same(a(*probe(*args)), b(*probe(*args))),
+                exe = compiled_stored(name, signature, args, build, lambda: probe(*args),
                                       devices=self.devices)
             self.compiled[key] = exe
         return exe(*args)
-
-
-def _same(a, b) -> bool:
-    """Whether two outputs are the same bit for bit (NaNs in the same places)."""
-    a, b = jax.device_get((a, b))
-    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    return len(la) == len(lb) and all(np.array_equal(x, y, equal_nan=True)
-                                      for x, y in zip(la, lb))
 
 
 # -- running cases on this process's devices ---------------------------------------------
