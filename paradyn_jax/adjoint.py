@@ -190,6 +190,7 @@ def _backward(setup: _Setup, ts, y0, args, t_rec, y_rec, n_steps, ys_bar):
     d0, d1, dK = jax.vmap(interp_vjp)(t0k, t1k, ts, ys_bar)
     dF = dK * (t1k - t0k)[:, None, None]  # cotangents of f_i (K_i = h f_i)
 
+    A_rows = jnp.asarray(A, dtype)
     m = ENTERING_STATE  # the vector field does not depend on the position (y[10:13])
 
     def f_and_jac(y):
@@ -221,17 +222,20 @@ def _backward(setup: _Setup, ts, y0, args, t_rec, y_rec, n_steps, ys_bar):
 
         # Stage states and Jacobians of the block, all steps at once.
         def stages(y, hn):
-            fs, Ys, Js = [], [], []
-            for i in range(s - 1):
+            # One stage a pass of the loop, so the program holds one copy of the vector
+            # field's Jacobian instead of s - 1: the terms of a_ij = 0 add exact zeros.
+            def stage(i, acc):
+                fs, Ys, Js = acc
                 Y = y
-                for jj in range(i):
-                    if A[i, jj] != 0:
-                        Y = Y + (hn * A[i, jj]) * fs[jj]
+                for jj in range(s - 2):
+                    Y = Y + (hn * A_rows[i, jj]) * fs[jj]
                 f, J = f_and_jac(Y)
-                fs.append(f)
-                Ys.append(Y)
-                Js.append(J)
-            return jnp.stack(Ys), jnp.stack(Js)
+                return fs.at[i].set(f), Ys.at[i].set(Y), Js.at[i].set(J)
+
+            zeros = (jnp.zeros((s - 1, n_state), dtype), jnp.zeros((s - 1, n_state), dtype),
+                     jnp.zeros((s - 1, n_state, m), dtype))
+            _, Ys, Js = jax.lax.fori_loop(0, s - 1, stage, zeros)
+            return Ys, Js
 
         Ys, Js = jax.vmap(stages)(y_n, h)  # (B, s-1, 13), (B, s-1, 13, ENTERING_STATE)
 

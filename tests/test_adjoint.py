@@ -116,6 +116,9 @@ def test_every_leaf_gets_a_gradient(gradients):
         assert np.any(np.asarray(getattr(g, name)) != 0), name
 
 
+# The blocks partition the backward pass's steps whatever the tableau: one solver holds the
+# claim (each further solver would compile another gradient program for it).
+@pytest.mark.parametrize("gradients", ["tsit5"], indirect=True)
 def test_block_size_does_not_change_the_gradient(gradients):
     params, static, y0 = gradients["params"], gradients["static"], gradients["y0"]
     cfg = config(gradients["solver"])
