@@ -9,10 +9,12 @@ Forward mode (``jax.jvp``, ``jax.jacfwd``) works with every adjoint (docs/forwar
 diffrax's ``RecursiveCheckpointAdjoint`` (the default), ``BacksolveAdjoint`` and
 :class:`paradyn_jax.StageJacobianAdjoint` are ``custom_vjp`` rules, which JAX cannot push a
 tangent through. :func:`simulate` therefore wraps the solve of such an adjoint in a
-``jax.custom_jvp`` (:func:`_solve_either_mode`) whose rule looks at the tangents it is given:
-the unknown tangents of a linearisation (``jax.grad``, ``jax.vjp``, ``jax.jacrev``) take the
-configuration's adjoint as before; any other tangent (a forward-mode derivative, under
-``jax.jit`` or ``jax.vmap`` or not) takes ``diffrax.ForwardMode()``.
+``jax.custom_jvp`` (:func:`_solve_either_mode`) whose rule looks at the tangents it is given
+(:func:`_tangent_use`): the unknown tangents of a linearisation (``jax.grad``, ``jax.vjp``,
+``jax.jacrev``) take the configuration's adjoint; a tangent pushed forward now takes
+``diffrax.ForwardMode()``; a tangent traced into a program (a ``jax.jit`` between the
+derivative and the solve), which JAX may push forward or transpose, gets the forward-mode
+Jacobian applied to it, which serves both.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from . import solver_config as _configs
@@ -158,27 +161,50 @@ def _solve(config: SolverConfig, ts: Array, y0: Array, args):
     return _solve_either_mode(config, ts, y0, args)
 
 
-def _is_linearisation_tangent(tangent) -> bool:
-    """Whether ``tangent`` is an unknown tangent of JAX's linearisation (the first half of
-    ``jax.grad``, ``jax.vjp``, ``jax.jacrev``: a partial-evaluation tracer, to be transposed
-    later), rather than a tangent that is pushed forward now (``jax.jvp``, ``jax.jacfwd``:
-    an array, or a tracer of ``jax.vmap`` or ``jax.jit``)."""
+#: The three ways :func:`_solve_either_mode` differentiates a solve (:func:`_tangent_use`).
+LINEARISATION, FORWARD, JACOBIAN = "linearisation", "forward", "jacobian"
+
+
+def _tangent_use(tangent) -> str:
+    """Which derivative of the solve serves ``tangent``:
+
+    - :data:`LINEARISATION`: an unknown tangent of JAX's linearisation (``jax.grad``,
+      ``jax.vjp``, ``jax.jacrev`` traced where the solve is: a partial-evaluation tracer, to
+      be transposed later): the configuration's reverse-mode adjoint;
+    - :data:`FORWARD`: a tangent pushed forward now (``jax.jvp``, ``jax.jacfwd``: an array,
+      or a ``jax.vmap`` tracer of one): a ``diffrax.ForwardMode()`` solve;
+    - :data:`JACOBIAN`: a tangent traced into a program (a ``jax.jit`` between the
+      derivative and the solve, or around a forward-mode derivative: JAX forms the same
+      derivative program for ``jax.jvp`` and for ``jax.grad`` of a jitted function, so it
+      may be evaluated or transposed), or a linearisation's tangent under ``jax.vmap``
+      (whose batching of the adjoint's linear part JAX cannot evaluate): the Jacobian
+      applied to the tangent (:func:`_jacobian_jvp`), which serves both.
+    """
     from jax.interpreters import partial_eval
 
-    tracer = getattr(partial_eval, "JaxprTracer", None)
-    # Without the type (a JAX that moved it), keep the configuration's adjoint: the
-    # behaviour of a custom_vjp adjoint alone.
-    return tracer is None or isinstance(tangent, tracer)
+    batched = False
+    while hasattr(tangent, "val") and not isinstance(tangent, partial_eval.DynamicJaxprTracer):
+        tangent, batched = tangent.val, True       # a vmap tracer: what it batches
+    if isinstance(tangent, partial_eval.JaxprTracer):
+        return JACOBIAN if batched else LINEARISATION
+    if isinstance(tangent, partial_eval.DynamicJaxprTracer):
+        return JACOBIAN
+    return FORWARD
 
 
 def _solve_either_mode(config: SolverConfig, ts: Array, y0: Array, args):
     """:func:`solve_saved` of ``config.adjoint`` (a reverse-mode ``custom_vjp`` adjoint) as a
-    ``jax.custom_jvp``: its rule differentiates the configuration's solve when JAX
-    linearises it for reverse mode, and a ``diffrax.ForwardMode()`` solve when a tangent is
-    pushed forward (``jax.jvp``, ``jax.jacfwd``), where the ``custom_vjp`` would fail with
-    "can't apply forward-mode autodiff (jvp) to a custom_vjp function". The primal solve
-    is the configuration's; a forward-mode derivative's primal is the ForwardMode solve's
-    (the same steps through ``diffrax.diffeqsolve``)."""
+    ``jax.custom_jvp``, so that the solve takes both forward and reverse derivatives. Its rule
+    (see :func:`_tangent_use`) differentiates the configuration's solve when JAX linearises
+    it for reverse mode, and a ``diffrax.ForwardMode()`` solve when a tangent is pushed
+    forward (``jax.jvp``, ``jax.jacfwd``), where the ``custom_vjp`` would fail with "can't
+    apply forward-mode autodiff (jvp) to a custom_vjp function". Where the tangent may be
+    either (a ``jax.jit`` inside the derivative) or is a linearisation's under ``jax.vmap``,
+    the rule forms the Jacobian of the saved states with respect to the perturbed inputs by
+    forward mode and returns it applied to the tangents: plain array algebra, which JAX
+    both evaluates and transposes.
+    The primal solve is the configuration's; a forward-mode derivative's primal is the
+    ForwardMode solve's (the same steps through ``diffrax.diffeqsolve``)."""
     dynamic, static = eqx.partition((ts, y0, args), eqx.is_inexact_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
 
@@ -196,17 +222,40 @@ def _solve_either_mode(config: SolverConfig, ts: Array, y0: Array, args):
         perturbed = [not isinstance(t, jax.custom_derivatives.SymbolicZero) for t in tangents]
         xs = tuple(x for x, p in zip(primals, perturbed) if p)
         dxs = tuple(t for t, p in zip(tangents, perturbed) if p)
-        reverse = any(_is_linearisation_tangent(t) for t in dxs)
-        adjoint = config.adjoint if reverse else diffrax.ForwardMode()
+        uses = {_tangent_use(t) for t in dxs}
+        use = next(u for u in (JACOBIAN, LINEARISATION, FORWARD) if u in uses)
 
-        def of_perturbed(*xs):
-            it = iter(xs)
-            return run(adjoint, [next(it) if p else x for x, p in zip(primals, perturbed)])
+        def of_perturbed(adjoint):
+            def f(*xs):
+                it = iter(xs)
+                return run(adjoint, [next(it) if p else x for x, p in zip(primals, perturbed)])
+            return f
 
-        return jax.jvp(of_perturbed, xs, dxs)
+        if use == LINEARISATION:
+            return jax.jvp(of_perturbed(config.adjoint), xs, dxs)
+        if use == FORWARD:
+            return jax.jvp(of_perturbed(diffrax.ForwardMode()), xs, dxs)
+        return _jacobian_jvp(of_perturbed(diffrax.ForwardMode()), xs, dxs)
 
     solve.defjvp(solve_jvp, symbolic_zeros=True)
     return solve(*leaves)
+
+
+def _jacobian_jvp(solve, xs, dxs):
+    """``(outputs, tangents)`` of ``solve(*xs) = (ys, result, stats)`` with the tangent of
+    ``ys`` formed as ``sum_k (d ys / d x_k) dx_k``: the Jacobians by ``jax.jacfwd`` (one
+    forward-mode solve with as many tangents as the perturbed inputs have elements, whose
+    primal is the output), the tangents' contraction plain linear algebra that JAX can both
+    evaluate and transpose. The integer outputs get zero tangents."""
+    def ys_and_outputs(*xs):
+        out = solve(*xs)
+        return out[0], out
+
+    jacobians, (ys, result, stats) = jax.jacfwd(
+        ys_and_outputs, argnums=tuple(range(len(xs))), has_aux=True)(*xs)
+    dys = sum(jnp.tensordot(J, dx, axes=jnp.ndim(dx)) for J, dx in zip(jacobians, dxs))
+    zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)  # noqa: E731
+    return (ys, result, stats), (dys, jax.tree.map(zero, result), jax.tree.map(zero, stats))
 
 
 def _max_steps_message(config: SolverConfig) -> str:

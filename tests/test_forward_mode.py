@@ -105,3 +105,32 @@ def test_stability_under_jacfwd_equals_reverse_mode(system):
     table = pj.sensitivities(system)["parameters"]
     np.testing.assert_allclose([table[n]["dzeta"] for n in names], rev, rtol=1e-9,
                                atol=1e-12)
+
+
+def test_reverse_mode_through_a_jitted_or_batched_solve_equals_jacrev(system, values,
+                                                                       jacobians):
+    """A ``jax.jit`` (or a ``jax.vmap``) between a reverse-mode derivative and the solve: the
+    rule then sees a tangent that is either pushed forward or transposed later, and returns
+    the forward-mode Jacobian applied to it, which serves both. ``jax.jacrev`` and
+    ``jax.linearize`` of a jitted function and ``jax.grad`` of a batched one give the
+    Jacobian that ``jax.jit(jax.jacrev(f))`` gives."""
+    fwd, rev = jacobians[0], jacobians[1]
+    f = _final_state(system, BOSH3)
+    jitted = jax.jit(f)
+    scale = np.max(np.abs(rev))
+    np.testing.assert_allclose(jax.jacrev(jitted)(values), rev, rtol=1e-9,
+                               atol=1e-10 * scale)
+    direction = jnp.array([1.0, -0.5, 0.2])
+    primal, linear = jax.linearize(jitted, values)
+    np.testing.assert_allclose(linear(direction), fwd @ direction, rtol=1e-9,
+                               atol=1e-10 * scale)
+    np.testing.assert_allclose(primal, jitted(values), rtol=1e-12, atol=1e-14)
+    weights = jnp.array([1.0, 0.0, -2.0, 0.5, 0.0, 3.0])
+
+    def batched(p):                                 # two parameter sets, one vmap
+        return jnp.sum(jax.vmap(f)(jnp.stack([p, 1.1 * p])) @ weights)
+
+    # jacrev of the jitted function (its program compiled above; equal to rev, checked).
+    expected = weights @ rev + 1.1 * (weights @ np.asarray(jax.jacrev(jitted)(1.1 * values)))
+    np.testing.assert_allclose(jax.grad(batched)(values), expected, rtol=1e-8,
+                               atol=1e-10 * scale)
