@@ -138,8 +138,9 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
     """
     config = _configs.resolve(config, _configs.TRAJECTORY, "simulate", rtol=rtol, atol=atol,
                               **_known_deprecated(deprecated, "simulate"))
-    ts = jnp.asarray(ts)
-    ys, result, (n, n_acc, n_rej) = _solve(config, ts, jnp.asarray(y0), prepare_system(system))
+    ts, y0 = jnp.asarray(ts), jnp.asarray(y0)
+    _check_inputs(y0, ts)
+    ys, result, (n, n_acc, n_rej) = _solve(config, ts, y0, prepare_system(system))
     if throw:
         too_many = result == diffrax.RESULTS.max_steps_reached
         ys = eqx.error_if(ys, too_many, _max_steps_message(config))
@@ -256,6 +257,35 @@ def _jacobian_jvp(solve, xs, dxs):
     dys = sum(jnp.tensordot(J, dx, axes=jnp.ndim(dx)) for J, dx in zip(jacobians, dxs))
     zero = lambda a: np.zeros(np.shape(a), jax.dtypes.float0)  # noqa: E731
     return (ys, result, stats), (dys, jax.tree.map(zero, result), jax.tree.map(zero, stats))
+
+
+def _check_inputs(y0: Array, ts: Array) -> None:
+    """Shapes always; values where they are known now (not traced): a finite ``y0`` of shape
+    (13,) and finite, non-decreasing save times. A :class:`paradyn_jax.ParadynError` names
+    what is wrong (a solve from such input would stop at the step limit and say so)."""
+    from .errors import ParadynError
+
+    if y0.shape != (13,):
+        raise ParadynError(f"simulate: y0 must have shape (13,) (docs/model.md section 1), "
+                           f"got {y0.shape}")
+    if ts.ndim != 1 or ts.shape[0] < 1:
+        raise ParadynError(f"simulate: ts must be a 1-D array of save times, got shape "
+                           f"{ts.shape}")
+    if isinstance(y0, jax.core.Tracer) or isinstance(ts, jax.core.Tracer):
+        return
+    bad = np.flatnonzero(~np.isfinite(np.asarray(y0)))
+    if bad.size:
+        raise ParadynError(f"simulate: y0 has non-finite entries at indices "
+                           f"{bad.tolist()}")
+    t = np.asarray(ts)
+    if not np.all(np.isfinite(t)):
+        raise ParadynError(f"simulate: ts has non-finite entries at indices "
+                           f"{np.flatnonzero(~np.isfinite(t)).tolist()}")
+    down = np.flatnonzero(np.diff(t) < 0)
+    if down.size:
+        i = int(down[0])
+        raise ParadynError(f"simulate: ts must be non-decreasing, but ts[{i + 1}] = "
+                           f"{t[i + 1]:g} < ts[{i}] = {t[i]:g}")
 
 
 def _max_steps_message(config: SolverConfig) -> str:
