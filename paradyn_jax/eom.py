@@ -211,4 +211,8 @@ def vector_field(t, y: Array, system) -> Array:
     shape instead of once per stage; XLA inlines the calls, so run time is unchanged.
     """
     del t
+    if jnp.shape(y) != (13,):    # a shape, known while tracing: checked once per shape
+        from .errors import ParadynError
+        raise ParadynError(f"vector_field: y must have shape (13,) (docs/model.md section "
+                           f"1), got {jnp.shape(y)}; use jax.vmap for many states")
     return vector_field_rows(y, prepare_system(system))

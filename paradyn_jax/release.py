@@ -3,6 +3,7 @@ start of every Table 1 run, sweep case and synthetic drop."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -19,6 +20,8 @@ def initial_state(system, theta0_deg=30.0, *, phi0_deg=0.0, psi0_deg=0.0,
     ``speed`` (default the steady descent speed ``V_e``), expressed in body axes. Body rates
     ``omega_B`` in rad/s. Position 0.
     """
+    _check_finite(theta0_deg=theta0_deg, phi0_deg=phi0_deg, psi0_deg=psi0_deg,
+                  omega_B=omega_B, speed=speed)
     deg = jnp.pi / 180.0
     dtype = jnp.result_type(system.D0, float)
     q = quaternion_from_euler(jnp.asarray(psi0_deg, dtype) * deg,
@@ -29,3 +32,17 @@ def initial_state(system, theta0_deg=30.0, *, phi0_deg=0.0, psi0_deg=0.0,
     V_B = R_EB.T @ jnp.stack([jnp.zeros_like(V_e), jnp.zeros_like(V_e), V_e])
     omega = jnp.asarray(omega_B, dtype) * jnp.ones(3, dtype)
     return jnp.concatenate([V_B, omega, q, jnp.zeros(3, dtype)])
+
+
+def _check_finite(**values) -> None:
+    """A :class:`paradyn_jax.ParadynError` naming the first argument with a non-finite
+    value; traced values (under ``jax.jit``, ``jax.vmap``) and None are not checked."""
+    import numpy as np
+
+    from .errors import ParadynError
+
+    for name, v in values.items():
+        if v is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(v)):
+            continue
+        if not np.all(np.isfinite(np.asarray(v, dtype=float))):
+            raise ParadynError(f"initial_state: {name} must be finite, got {v!r}")

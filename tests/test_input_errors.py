@@ -64,3 +64,35 @@ def test_assess_under_a_transformation_points_to_the_traceable_forms(system, tra
                        r"assess_arrays.*large_disturbance_sensitivities") as info:
         transform(damping)(0.2)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda s, y0: pj.vector_field(0.0, y0[:10], s),
+     r"^vector_field: y must have shape \(13,\).*got \(10,\); use jax.vmap"),
+    (lambda s, y0: pj.vector_field(0.0, jnp.stack([y0, y0]), s),
+     r"^vector_field: y must have shape \(13,\).*got \(2, 13\)"),
+    (lambda s, y0: pj.initial_state(s, float("nan")),
+     r"^initial_state: theta0_deg must be finite, got nan$"),
+    (lambda s, y0: pj.initial_state(s, 30.0, omega_B=(0.0, float("inf"), 0.0)),
+     r"^initial_state: omega_B must be finite"),
+    (lambda s, y0: pj.assess(s, t1=0.0), r"^assess: t1: must be a finite number > 0, got 0.0$"),
+    (lambda s, y0: pj.assess(s, t1=float("nan")), r"^assess: t1: must be a finite number > 0"),
+    (lambda s, y0: pj.assess(s, theta0_deg=float("nan"), t1=5.0),
+     r"^assess: theta0_deg must be finite, got nan$"),
+    (lambda s, y0: pj.sweep(s, {"mu11": np.array([0.1])}, t1=-5.0),
+     r"^sweep: t1: must be a finite number > 0, got -5.0$"),
+    (lambda s, y0: pj.sweep(s, {"mu11": np.array([0.1])}, theta0_deg=float("inf"), t1=5.0),
+     r"^sweep: theta0_deg must be finite, got inf$"),
+])
+def test_the_other_entry_points_refuse_bad_input_in_one_line(system, y0, call, match):
+    with pytest.raises(pj.ParadynError, match=match) as info:
+        call(system, y0)
+    assert "\n" not in str(info.value)
+
+
+def test_vector_field_still_maps_over_states(system, y0):
+    """The shape check is per call: jax.vmap hands each call one (13,) state."""
+    many = jnp.stack([y0, y0.at[0].add(0.5)])
+    rows = jax.vmap(lambda y: pj.vector_field(0.0, y, system))(many)
+    np.testing.assert_array_equal(rows[1], pj.vector_field(0.0, many[1], system))
+    assert not np.array_equal(rows[0], rows[1])
