@@ -167,7 +167,8 @@ def apply_physical(system, specs: Sequence[ParameterSpec], xi):
     Returns ``(system, values)`` with ``values`` name -> physical value (jax scalars).
     Differentiable and jit-safe."""
     import jax.numpy as jnp
-    import paradyn_jax as pj
+
+    from paradyn_jax.system import replace   # unchecked: a trial step may leave the region
     values = {}
     for i, spec in enumerate(specs):
         if spec.kind == "log":
@@ -175,7 +176,7 @@ def apply_physical(system, specs: Sequence[ParameterSpec], xi):
         elif spec.kind == "identity":
             values[spec.name] = xi[i]
     if values:
-        system = pj.replace(system, **values)
+        system = replace(system, **values)
     for i, spec in enumerate(specs):
         if spec.kind == "scale":
             values[spec.name] = jnp.exp(xi[i])
@@ -184,7 +185,7 @@ def apply_physical(system, specs: Sequence[ParameterSpec], xi):
         if spec.kind == "mu15":
             c = mu15_bound(system)
             mu15 = (c * jnp.tanh(xi[i]) - system.K1) / (system.mass * system.z_store)
-            system = pj.replace(system, mu15=mu15)
+            system = replace(system, mu15=mu15)
             values["mu15"] = mu15
     return system, values
 
@@ -196,7 +197,7 @@ def physical_to_internal(system, specs: Sequence[ParameterSpec],
     Raises:
         FitError: a value outside the admissible set (a ratio <= 0 on a log scale, a ``mu15``
             that breaks positive definiteness)."""
-    import paradyn_jax as pj
+    from paradyn_jax.system import replace   # unchecked: the checks below name the fit's rule
     xi = np.zeros(len(specs))
     plain = {s.name: float(values[s.name]) for s in specs if s.kind in ("log", "identity")}
     for i, spec in enumerate(specs):
@@ -212,7 +213,7 @@ def physical_to_internal(system, specs: Sequence[ParameterSpec],
             xi[i] = v
     for i, spec in enumerate(specs):
         if spec.kind == "mu15":
-            s = pj.replace(system, **plain) if plain else system
+            s = replace(system, **plain) if plain else system
             ratio = (float(values["mu15"]) * float(s.mass) * float(s.z_store)
                      + float(s.K1)) / float(mu15_bound(s))
             if not abs(ratio) < 1:

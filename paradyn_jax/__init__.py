@@ -27,7 +27,7 @@ _HOMES = {
     "Solution": "simulate", "simulate": "simulate",
     "initial_state": "release",
     "sweep": "batch",
-    "System": "system", "replace": "system", "value": "system",
+    "System": "system", "replace": "config", "value": "system",
     "trim": "stability", "linearize": "stability", "modes": "stability",
     "pendulum_mode": "stability", "sensitivities": "stability",
     "large_disturbance_sensitivities": "stability", "equilibria": "stability",

@@ -39,6 +39,7 @@ from .errors import ConfigError, one_line
 from .mass import definiteness_margins
 from .presets import AERO_PRESETS, PRESET_ALPHA_DEG, personnel_config
 from .system import FORMULATIONS, System
+from .system import replace as _unchecked_replace
 
 _BODY_KEYS = {"name": True, "mass": True, "z": True, "Ixx": True, "Izz": True}
 _CANOPY_KEYS = {"D0": True, "aero": True, "Cmq": False, "z_cp": False}
@@ -553,6 +554,34 @@ def preset_name(system: System) -> str | None:
                                    np.asarray(table["CN"], np.float64))):
             return name
     return None
+
+
+def replace(system: System, **values) -> System:
+    """:func:`paradyn_jax.system.replace` (the same names; differentiable, jit- and
+    vmap-safe), with the result checked where it is known now (no leaf traced by
+    ``jax.jit``, ``jax.grad`` or ``jax.vmap``) by the rules a sweep's cases meet
+    (:func:`paradyn_jax.batch.cases.case_validity`: finite values, non-negative masses,
+    inertias and added-mass diagonals, ``D0 > 0``, ``rho >= 0``, ``M_B + A`` positive
+    definite). A non-physical system is refused with a one-line :class:`ConfigError` that
+    names the values given and, where the loader has one, its message for the rule broken.
+    This is ``pj.replace``; traced values are not checked."""
+    out = _unchecked_replace(system, **values)
+    if not values or any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(out)):
+        return out
+    from .batch.cases import case_validity
+
+    scalars = {k: np.atleast_1d(np.asarray(v, np.float64)) for k, v in values.items()
+               if k != "wind_ned"}
+    wind_ok = np.all(np.isfinite(np.asarray(out.wind_ned, np.float64)))
+    if wind_ok and bool(case_validity(system, scalars, 1)[0]):
+        return out
+    given = ", ".join(f"{k}={_show(np.asarray(v).tolist())}" for k, v in values.items())
+    try:
+        validate_config(to_config(out), dtype=out.D0.dtype)
+    except ConfigError as e:
+        raise ConfigError(f"replace({given}): {e}") from None
+    raise ConfigError(f"replace({given}): makes a non-physical system (the rules of "
+                      "paradyn_jax.batch.cases.case_validity)")
 
 
 def to_config(system: System, name: str = "") -> dict:

@@ -96,3 +96,29 @@ def test_vector_field_still_maps_over_states(system, y0):
     rows = jax.vmap(lambda y: pj.vector_field(0.0, y, system))(many)
     np.testing.assert_array_equal(rows[1], pj.vector_field(0.0, many[1], system))
     assert not np.array_equal(rows[0], rows[1])
+
+
+@pytest.mark.parametrize("values, match", [
+    ({"store_mass": -5.0}, r"^replace\(store_mass=-5.0\): bodies\[\d\]\.mass: must be >= 0"),
+    ({"mu11": float("nan")}, r"^replace\(mu11=NaN\): added_mass\.mu11: must be a finite"),
+    ({"D0": 0.0}, r"^replace\(D0=0.0\): canopy\.D0"),
+    ({"mu15": 50.0}, r"^replace\(mu15=50.0\): .*M_B \+ A is not positive definite"),
+])
+def test_replace_refuses_a_non_physical_system(system, values, match):
+    with pytest.raises(pj.ConfigError, match=match) as info:
+        pj.replace(system, **values)
+    assert "\n" not in str(info.value)
+
+
+def test_replace_checks_only_what_it_knows(system):
+    """Physical values pass; under jax.grad the values are traced and not checked, so a
+    derivative may be taken anywhere (here at a negative mu11, outside the rules)."""
+    assert float(pj.value(pj.replace(system, mu11=0.3, store_mass=90.0), "store_mass")) == 90.0
+    g = jax.grad(lambda m: pj.value(pj.replace(system, mu11=m), "mu11") ** 2)(-0.5)
+    assert float(g) == -1.0
+
+
+def test_replace_allows_the_limits_a_sweep_allows(system):
+    """A vacuum (rho = 0: no aerodynamic force) is a study the conservation tests make; the
+    configuration file refuses it (no steady descent), a sweep's case and replace do not."""
+    assert float(pj.value(pj.replace(system, rho=0.0), "rho")) == 0.0
