@@ -146,6 +146,10 @@ def _run_sweep(args, client) -> int:
 
     if not args.out.endswith(".h5"):
         raise CommandError(f"--out {args.out}: must end in .h5")
+    if not (np.isfinite(args.t1) and args.t1 > 0):
+        raise CommandError(f"--t1: must be a finite number > 0, got {args.t1:g}")
+    if not np.isfinite(args.theta0):
+        raise CommandError(f"--theta0: must be finite, got {args.theta0:g}")
     solve = solver_config(args)
     system = pj.load_system(args.config)
     values, grid = case_values(parse_grid(args.grid), parse_random(args.random), args.cases,
