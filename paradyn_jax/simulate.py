@@ -119,7 +119,7 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
     Args:
         system: the :class:`paradyn_jax.System` (a pytree; differentiable).
         y0: initial state (13,), docs/model.md section 1 layout.
-        ts: (T,) increasing save times, s.
+        ts: (T,) non-decreasing save times, s.
         config: the :class:`paradyn_jax.SolverConfig` (solver, step-size controller,
             ``max_steps``, ``dt0``, adjoint); default
             :data:`paradyn_jax.solver_config.TRAJECTORY` (Tsit5, rtol 1e-8, atol 1e-10).
@@ -135,6 +135,12 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
 
     Returns:
         :class:`Solution`.
+
+    Raises:
+        ParadynError: before the solve, ``y0`` not of shape (13,) or ``ts`` not 1-D; where
+            their values are known (not traced), a non-finite ``y0`` or ``ts``, or ``ts``
+            decreasing. With ``throw``, a failed solve raises JAX's runtime error with the
+            step limit named.
     """
     config = _configs.resolve(config, _configs.TRAJECTORY, "simulate", rtol=rtol, atol=atol,
                               **_known_deprecated(deprecated, "simulate"))
