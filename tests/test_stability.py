@@ -184,6 +184,27 @@ def test_modes_of_vertical_descent(aero, aero_report):
     assert aero_report["pendulum"]["period_s"] == pytest.approx(pend["period_s"])
 
 
+def test_the_jacobian_at_zero_incidence_is_the_central_difference(aero, aero_report):
+    """At the aeroconical canopy's vertical trim the axial force has a kink in the lateral
+    velocity (C_T is tabulated against the total angle of attack and its PCHIP slope at 0
+    is -0.002 per degree, docs/model.md section 5): the one-sided differences of w_dot in u
+    part by sign, and the linearisation is their mean, the central difference."""
+    from paradyn_jax.stability.linearisation import reduced_vector_field
+
+    state = jnp.asarray(aero_report["trim"]["state"])
+    x0 = jnp.concatenate([state[:6], jnp.zeros(3)])
+    f = jax.jit(lambda x: reduced_vector_field(x, state[6:10], aero))
+    h = 1e-6
+    cols = [(np.asarray(f(x0.at[j].add(h))), np.asarray(f(x0.at[j].add(-h)))) for j in range(9)]
+    central = np.stack([(up - down) / (2 * h) for up, down in cols], axis=1)
+    A = np.asarray(aero_report["A"])
+    np.testing.assert_allclose(A, central, atol=1e-8 * np.max(np.abs(A)))
+    f0 = np.asarray(f(x0))
+    right, left = (cols[0][0][2] - f0[2]) / h, (f0[2] - cols[0][1][2]) / h   # dw_dot/du
+    assert right == pytest.approx(-left, rel=1e-3) and abs(right) > 0.05
+    assert A[2, 0] == pytest.approx(0.0, abs=1e-12)
+
+
 def test_flat_circular_vertical_descent_is_statically_unstable():
     report = analyse(_system("flat_circular", Cmq=-0.08), 0.0)
     assert report["trim"]["alpha_deg"] == pytest.approx(0.0, abs=1e-12)
