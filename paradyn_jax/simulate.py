@@ -189,12 +189,18 @@ def _tangent_use(tangent) -> str:
     """
     from jax.interpreters import partial_eval
 
+    linearising = getattr(partial_eval, "JaxprTracer", None)
+    traced = getattr(partial_eval, "DynamicJaxprTracer", None)
+    if linearising is None or traced is None:
+        # A JAX that moved the types: keep the configuration's adjoint (what a custom_vjp
+        # adjoint alone supports).
+        return LINEARISATION
     batched = False
-    while hasattr(tangent, "val") and not isinstance(tangent, partial_eval.DynamicJaxprTracer):
+    while hasattr(tangent, "val") and not isinstance(tangent, traced):
         tangent, batched = tangent.val, True       # a vmap tracer: what it batches
-    if isinstance(tangent, partial_eval.JaxprTracer):
+    if isinstance(tangent, linearising):
         return JACOBIAN if batched else LINEARISATION
-    if isinstance(tangent, partial_eval.DynamicJaxprTracer):
+    if isinstance(tangent, traced):
         return JACOBIAN
     return FORWARD
 
