@@ -205,6 +205,23 @@ def _tangent_use(tangent) -> str:
     return FORWARD
 
 
+def _pushed_forward(primal) -> bool:
+    """Whether ``primal`` carries a forward-mode tangent of an enclosing derivative (a
+    ``jax.jvp`` tracer, under ``jax.vmap`` tracers or not): the reverse-mode derivative
+    being formed is then itself differentiated in forward mode (``jax.hessian``,
+    ``jax.jacfwd(jax.grad(f))``), which the configuration's ``custom_vjp`` cannot take."""
+    from jax.interpreters import ad
+
+    jvp_tracer = getattr(ad, "JVPTracer", None)
+    while jvp_tracer is not None:
+        if isinstance(primal, jvp_tracer):
+            return True
+        if not hasattr(primal, "val"):
+            return False
+        primal = primal.val
+    return False
+
+
 def _solve_either_mode(config: SolverConfig, ts: Array, y0: Array, args):
     """:func:`solve_saved` of ``config.adjoint`` (a reverse-mode ``custom_vjp`` adjoint) as a
     ``jax.custom_jvp``, so that the solve takes both forward and reverse derivatives. Its rule
@@ -236,6 +253,8 @@ def _solve_either_mode(config: SolverConfig, ts: Array, y0: Array, args):
         xs = tuple(x for x, p in zip(primals, perturbed) if p)
         dxs = tuple(t for t, p in zip(tangents, perturbed) if p)
         uses = {_tangent_use(t) for t in dxs}
+        if LINEARISATION in uses and any(_pushed_forward(x) for x in primals):
+            uses.add(JACOBIAN)      # a linearisation inside a forward-mode derivative
         use = next(u for u in (JACOBIAN, LINEARISATION, FORWARD) if u in uses)
 
         def of_perturbed(adjoint):

@@ -134,3 +134,22 @@ def test_reverse_mode_through_a_jitted_or_batched_solve_equals_jacrev(system, va
     expected = weights @ rev + 1.1 * (weights @ np.asarray(jax.jacrev(jitted)(1.1 * values)))
     np.testing.assert_allclose(jax.grad(batched)(values), expected, rtol=1e-8,
                                atol=1e-10 * scale)
+
+
+def test_hessian_of_a_solve_equals_forward_over_forward(system, values):
+    """``jax.hessian`` (forward over reverse) of a loss through the solve with the default
+    adjoint: the rule sees a linearisation inside a forward-mode derivative and takes the
+    forward-mode Jacobian, which the outer derivative can push a tangent through. It equals
+    forward over forward (``diffrax.ForwardMode()`` twice) and is symmetric."""
+    f = _final_state(system, BOSH3)
+    weights = jnp.array([1.0, 0.0, -2.0, 0.5, 0.0, 3.0])
+
+    def loss(p):
+        return jnp.sum((f(p) @ weights) ** 2)
+
+    H = np.asarray(jax.hessian(loss)(values))
+    forward_forward = np.asarray(jax.jit(jax.jacfwd(jax.jacfwd(loss)))(values))
+    scale = np.max(np.abs(forward_forward))
+    assert scale > 1e-2 and np.all(np.isfinite(H))
+    np.testing.assert_allclose(H, forward_forward, rtol=1e-7, atol=1e-9 * scale)
+    np.testing.assert_allclose(H, H.T, rtol=0, atol=1e-10 * scale)
