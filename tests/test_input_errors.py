@@ -122,3 +122,22 @@ def test_replace_allows_the_limits_a_sweep_allows(system):
     """A vacuum (rho = 0: no aerodynamic force) is a study the conservation tests make; the
     configuration file refuses it (no steady descent), a sweep's case and replace do not."""
     assert float(pj.value(pj.replace(system, rho=0.0), "rho")) == 0.0
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda s: pj.trim(s, tol=-1.0), r"^trim: tol must be a finite number > 0, got -1.0$"),
+    (lambda s: pj.linearize(s, jnp.zeros(5)),
+     r"^linearize: state must have shape \(13,\).*got \(5,\)$"),
+    (lambda s: pj.large_disturbance_sensitivities(s, ("mu11",), t1=-1.0),
+     r"^large_disturbance_sensitivities: t1: must be a finite number > 0, got -1.0$"),
+    (lambda s: pj.large_disturbance_sensitivities(s, ("mu11",), theta0_deg=float("nan")),
+     r"^large_disturbance_sensitivities: theta0_deg must be finite, got nan$"),
+    (lambda s: pj.periodic_orbit(s, float("nan")),
+     r"^periodic orbit: theta0_deg must be finite, got nan$"),
+    (lambda s: pj.periodic_orbit(s, 30.0, t_settle=-1.0),
+     r"^periodic orbit: t_settle must be a finite number > 0 s, got -1.0$"),
+])
+def test_the_stability_functions_refuse_bad_input_in_one_line(system, call, match):
+    with pytest.raises(pj.ParadynError, match=match) as info:
+        call(system)
+    assert "\n" not in str(info.value)

@@ -49,6 +49,10 @@ def reduced_vector_field(x: Array, q_ref: Array, system: System) -> Array:
 def linearize(system: System, state: Array) -> Array:
     """``A = d x_dot / d x`` (9, 9) at a steady ``state`` (13,), in the states
     :data:`STATE_NAMES` (units :data:`STATE_UNITS`); exact (``jax.jacfwd``)."""
+    if jnp.shape(state) != (13,):
+        from ..errors import ParadynError
+        raise ParadynError(f"linearize: state must have shape (13,) (docs/model.md section "
+                           f"1, e.g. pj.trim(system).state), got {jnp.shape(state)}")
     x0 = jnp.concatenate([state[:6], jnp.zeros((3,), state.dtype)])
     return jax.jacfwd(reduced_vector_field)(x0, state[6:10], system)
 

@@ -686,6 +686,12 @@ def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True
         :class:`PeriodicOrbit` (``period_s``, ``amplitude_deg``, ``y0``,
         ``floquet_multipliers``, ``stable``...).
     """
+    if start is None:
+        if not np.isfinite(float(theta0_deg)):
+            raise ParadynError(f"periodic orbit: theta0_deg must be finite, got {theta0_deg!r}")
+        if not (np.isfinite(float(t_settle)) and float(t_settle) > 0):
+            raise ParadynError(f"periodic orbit: t_settle must be a finite number > 0 s, got "
+                               f"{t_settle!r}")
     x0, T = settled_cycle(system, theta0_deg, planar=planar, t_settle=t_settle,
                           config=TRAJECTORY) if start is None else start
     return shoot(system, x0, T, planar=planar, config=config, segments=segments)
