@@ -394,20 +394,19 @@ def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.
         --json`` object; undefined values are None).
     """
     from . import solver_config as configs
-    from .errors import ParadynError, positive_number
+    from .errors import ParadynError, finite_number, known_now, positive_number
     from .simulate import _known_deprecated
 
     if not dt <= 0.01 + 1e-15:
         raise ParadynError(f"dt: must be <= 0.01 s, got {dt}")
     t1 = positive_number("assess: t1", t1)
-    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((system, theta0_deg))):
+    if not known_now((system, theta0_deg)):
         raise ParadynError(
             "assess: returns Python numbers, so it cannot run under jax.jit, jax.grad or "
             "jax.vmap; use paradyn_jax.assessment.assess_arrays (the same metrics as "
             "arrays) there, pj.large_disturbance_sensitivities for derivatives, or pj.sweep "
             "for many cases")
-    if not np.isfinite(float(theta0_deg)):
-        raise ParadynError(f"assess: theta0_deg must be finite, got {theta0_deg!r}")
+    finite_number("assess: theta0_deg", theta0_deg)
     config = configs.resolve(config, configs.TRAJECTORY, "assess", rtol=rtol, atol=atol,
                              **_known_deprecated(deprecated, "assess"))
     out = _assess_jit(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype), float(t1),

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .added_mass import added_mass_components
-from .errors import ConfigError, one_line
+from .errors import ConfigError, known_now, one_line
 from .mass import definiteness_margins
 from .presets import AERO_PRESETS, PRESET_ALPHA_DEG, personnel_config
 from .system import FORMULATIONS, System
@@ -566,7 +566,7 @@ def replace(system: System, **values) -> System:
     names the values given and, where the loader has one, its message for the rule broken.
     This is ``pj.replace``; traced values are not checked."""
     out = _unchecked_replace(system, **values)
-    if not values or any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(out)):
+    if not values or not known_now(out):
         return out
     from .batch.cases import case_validity
 

@@ -48,6 +48,28 @@ def positive_number(name: str, value, error: type = ParadynError) -> float:
     return v
 
 
+def finite_number(name: str, value, error: type = ParadynError) -> float:
+    """``value`` as a finite float, or ``error("NAME: must be ...")``: the check of every
+    angle and other number that may have either sign."""
+    import math
+
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name}: must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise error(f"{name}: must be finite, got {value!r}")
+    return v
+
+
+def known_now(tree) -> bool:
+    """Whether every leaf of ``tree`` has its value now: none is traced by ``jax.jit``,
+    ``jax.grad`` or ``jax.vmap``. The checks of values run only then (shapes always)."""
+    import jax
+
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
+
+
 def one_line(text) -> str:
     """``text`` with its whitespace runs (newlines included) folded to single spaces."""
     return " ".join(str(text).split())

@@ -3,7 +3,6 @@ start of every Table 1 run, sweep case and synthetic drop."""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -39,10 +38,10 @@ def _check_finite(**values) -> None:
     value; traced values (under ``jax.jit``, ``jax.vmap``) and None are not checked."""
     import numpy as np
 
-    from .errors import ParadynError
+    from .errors import ParadynError, known_now
 
     for name, v in values.items():
-        if v is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(v)):
+        if v is None or not known_now(v):
             continue
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise ParadynError(f"initial_state: {name} must be finite, got {v!r}")

@@ -294,7 +294,7 @@ def _check_inputs(y0: Array, ts: Array) -> None:
     """Shapes always; values where they are known now (not traced): a finite ``y0`` of shape
     (13,) and finite, non-decreasing save times. A :class:`paradyn_jax.ParadynError` names
     what is wrong (a solve from such input would stop at the step limit and say so)."""
-    from .errors import ParadynError
+    from .errors import ParadynError, known_now
 
     if y0.shape != (13,):
         raise ParadynError(f"simulate: y0 must have shape (13,) (docs/model.md section 1), "
@@ -302,7 +302,7 @@ def _check_inputs(y0: Array, ts: Array) -> None:
     if ts.ndim != 1 or ts.shape[0] < 1:
         raise ParadynError(f"simulate: ts must be a 1-D array of save times, got shape "
                            f"{ts.shape}")
-    if isinstance(y0, jax.core.Tracer) or isinstance(ts, jax.core.Tracer):
+    if not known_now((y0, ts)):
         return
     bad = np.flatnonzero(~np.isfinite(np.asarray(y0)))
     if bad.size:

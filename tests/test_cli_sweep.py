@@ -75,7 +75,7 @@ def test_plot_sweep(full, tmp_path):
     (["--grid", "mu12=0:0.5:3"], "cases.mu12: unknown sweep value"),
     (["--random", "mu11=0:1"], "--random needs --cases N"),
     ([], "nothing to sweep"),
-    (["--grid", "mu11=0:0.5:3", "--t1", "-1"], "--t1: must be a finite number > 0, got -1"),
+    (["--grid", "mu11=0:0.5:3", "--t1", "-1"], "--t1: must be a finite number > 0, got -1.0"),
     (["--grid", "mu11=0:0.5:3", "--t1", "nan"], "--t1: must be a finite number > 0"),
     (["--grid", "mu11=0:0.5:3", "--theta0", "inf"], "--theta0: must be finite, got inf"),
 ])

@@ -78,11 +78,11 @@ def test_assess_under_a_transformation_points_to_the_traceable_forms(system, tra
     (lambda s, y0: pj.assess(s, t1=0.0), r"^assess: t1: must be a finite number > 0, got 0.0$"),
     (lambda s, y0: pj.assess(s, t1=float("nan")), r"^assess: t1: must be a finite number > 0"),
     (lambda s, y0: pj.assess(s, theta0_deg=float("nan"), t1=5.0),
-     r"^assess: theta0_deg must be finite, got nan$"),
+     r"^assess: theta0_deg: must be finite, got nan$"),
     (lambda s, y0: pj.sweep(s, {"mu11": np.array([0.1])}, t1=-5.0),
      r"^sweep: t1: must be a finite number > 0, got -5.0$"),
     (lambda s, y0: pj.sweep(s, {"mu11": np.array([0.1])}, theta0_deg=float("inf"), t1=5.0),
-     r"^sweep: theta0_deg must be finite, got inf$"),
+     r"^sweep: theta0_deg: must be finite, got inf$"),
 ])
 def test_the_other_entry_points_refuse_bad_input_in_one_line(system, y0, call, match):
     with pytest.raises(pj.ParadynError, match=match) as info:
@@ -125,17 +125,17 @@ def test_replace_allows_the_limits_a_sweep_allows(system):
 
 
 @pytest.mark.parametrize("call, match", [
-    (lambda s: pj.trim(s, tol=-1.0), r"^trim: tol must be a finite number > 0, got -1.0$"),
+    (lambda s: pj.trim(s, tol=-1.0), r"^trim: tol: must be a finite number > 0, got -1.0$"),
     (lambda s: pj.linearize(s, jnp.zeros(5)),
      r"^linearize: state must have shape \(13,\).*got \(5,\)$"),
     (lambda s: pj.large_disturbance_sensitivities(s, ("mu11",), t1=-1.0),
      r"^large_disturbance_sensitivities: t1: must be a finite number > 0, got -1.0$"),
     (lambda s: pj.large_disturbance_sensitivities(s, ("mu11",), theta0_deg=float("nan")),
-     r"^large_disturbance_sensitivities: theta0_deg must be finite, got nan$"),
+     r"^large_disturbance_sensitivities: theta0_deg: must be finite, got nan$"),
     (lambda s: pj.periodic_orbit(s, float("nan")),
-     r"^periodic orbit: theta0_deg must be finite, got nan$"),
+     r"^periodic orbit: theta0_deg: must be finite, got nan$"),
     (lambda s: pj.periodic_orbit(s, 30.0, t_settle=-1.0),
-     r"^periodic orbit: t_settle must be a finite number > 0 s, got -1.0$"),
+     r"^periodic orbit: t_settle: must be a finite number > 0, got -1.0$"),
 ])
 def test_the_stability_functions_refuse_bad_input_in_one_line(system, call, match):
     with pytest.raises(pj.ParadynError, match=match) as info:

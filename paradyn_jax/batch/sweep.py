@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import solver_config as _configs
 from ..assessment import CLASSES, DIVERGENT
-from ..errors import ParadynError, positive_number
+from ..errors import ParadynError, finite_number, positive_number
 from ..progress import ProgressBar
 from ..system import System
 from .cases import (FLOAT_OUTPUTS, INT_OUTPUTS, INVALID, STATUSES, base_value, case_arrays,
@@ -64,8 +64,7 @@ def sweep(system: System, cases: Mapping, *, theta0_deg: float = 30.0, t1: float
     config = _configs.resolve(config, _configs.SWEEP, "sweep", rtol=rtol, atol=atol,
                               **deprecated)
     t1 = positive_number("sweep: t1", t1)
-    if not np.isfinite(float(theta0_deg)):
-        raise ParadynError(f"sweep: theta0_deg must be finite, got {theta0_deg!r}")
+    finite_number("sweep: theta0_deg", theta0_deg)
     values, n = case_arrays(system, cases)
     valid = case_validity(system, values, n)
     if "theta0_deg" not in values:

@@ -15,21 +15,15 @@ import math
 import os
 
 from ..cache import cacheable_errors
-from ..errors import CommandError, ParadynError
+from ..errors import CommandError, ParadynError, finite_number
 from ..io import json_safe, write_json
 from .common import add_solver_args, enable_x64, solver_config, solver_record
 
 
 # ------------------------------------------------------------------------ helpers ----
-def _finite(name: str, value: float) -> float:
-    if not math.isfinite(value):
-        raise CommandError(f"--{name}: must be finite, got {value}")
-    return value
-
-
 def _check_release(args) -> None:
-    _finite("theta0", args.theta0)
-    _finite("t1", args.t1)
+    finite_number("--theta0", args.theta0, CommandError)
+    finite_number("--t1", args.t1, CommandError)
     if not args.t1 > 0:
         raise CommandError(f"--t1: must be > 0, got {args.t1:g}")
     if not abs(args.theta0) < 90:
@@ -241,7 +235,7 @@ def run_stability(args) -> int:
     _check_release(args)
     _check_out(args.json)
     if args.alpha_guess is not None:
-        _finite("alpha-guess", args.alpha_guess)
+        finite_number("--alpha-guess", args.alpha_guess, CommandError)
         if not 0 <= args.alpha_guess < 90:
             raise CommandError(f"--alpha-guess: must be in [0, 90) deg, got {args.alpha_guess:g}")
     system = pj.load_system(args.config)

@@ -8,7 +8,7 @@ import os
 import numpy as np
 
 from ..cache import cacheable_errors
-from ..errors import CommandError
+from ..errors import CommandError, finite_number, positive_number
 from .common import add_solver_args, enable_x64, finite_float, solver_config
 
 
@@ -146,10 +146,8 @@ def _run_sweep(args, client) -> int:
 
     if not args.out.endswith(".h5"):
         raise CommandError(f"--out {args.out}: must end in .h5")
-    if not (np.isfinite(args.t1) and args.t1 > 0):
-        raise CommandError(f"--t1: must be a finite number > 0, got {args.t1:g}")
-    if not np.isfinite(args.theta0):
-        raise CommandError(f"--theta0: must be finite, got {args.theta0:g}")
+    positive_number("--t1", args.t1, CommandError)
+    finite_number("--theta0", args.theta0, CommandError)
     solve = solver_config(args)
     system = pj.load_system(args.config)
     values, grid = case_values(parse_grid(args.grid), parse_random(args.random), args.cases,

@@ -30,6 +30,7 @@ from jax import Array
 
 from ..aero import normal_coefficient_over_sin, pchip
 from ..eom import vector_field
+from ..errors import known_now, positive_number
 from ..kinematics import rotation_matrix
 from ..system import System
 
@@ -183,10 +184,8 @@ def trim(system: System, alpha_guess_deg=None, *, tol: float | None = None,
         max_iter: Newton iterations at most.
     """
     dtype = jnp.result_type(system.D0, float)
-    if tol is not None and not isinstance(tol, jax.core.Tracer) and not (
-            math.isfinite(float(tol)) and float(tol) > 0):
-        from ..errors import ParadynError
-        raise ParadynError(f"trim: tol must be a finite number > 0, got {tol!r}")
+    if tol is not None and known_now(tol):
+        positive_number("trim: tol", tol)
     tol = _default_tol(dtype) if tol is None else tol
     sg = jax.lax.stop_gradient(system)
     if alpha_guess_deg is None:

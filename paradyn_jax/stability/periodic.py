@@ -59,7 +59,7 @@ from jax.flatten_util import ravel_pytree
 from ..aero import system_aero_pieces
 from ..cache import cacheable_errors
 from ..eom import prepare_system, vector_field
-from ..errors import ParadynError, SolveError
+from ..errors import ParadynError, SolveError, finite_number, positive_number
 from ..kinematics import euler_angles, quaternion_from_euler
 from ..release import initial_state
 from ..runge_kutta import (control_step, end_clip_floor, explicit_tableau, first_step,
@@ -687,11 +687,8 @@ def periodic_orbit(system: System, theta0_deg: float = 30.0, planar: bool = True
         ``floquet_multipliers``, ``stable``...).
     """
     if start is None:
-        if not np.isfinite(float(theta0_deg)):
-            raise ParadynError(f"periodic orbit: theta0_deg must be finite, got {theta0_deg!r}")
-        if not (np.isfinite(float(t_settle)) and float(t_settle) > 0):
-            raise ParadynError(f"periodic orbit: t_settle must be a finite number > 0 s, got "
-                               f"{t_settle!r}")
+        finite_number("periodic orbit: theta0_deg", theta0_deg)
+        positive_number("periodic orbit: t_settle", t_settle)
     x0, T = settled_cycle(system, theta0_deg, planar=planar, t_settle=t_settle,
                           config=TRAJECTORY) if start is None else start
     return shoot(system, x0, T, planar=planar, config=config, segments=segments)

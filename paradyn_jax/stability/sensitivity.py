@@ -23,7 +23,7 @@ import numpy as np
 from jax import Array
 
 from ..assessment import assess_arrays, to_python
-from ..errors import ParadynError, positive_number
+from ..errors import ParadynError, finite_number, positive_number
 from ..solver_config import TRAJECTORY, SolverConfig, resolve
 from ..system import System, replace, scalar_names, value
 from .equilibrium import alpha_guess_array
@@ -191,9 +191,7 @@ def large_disturbance_sensitivities(system: System, names: Sequence[str] | None 
         NaN where the mean is undefined).
     """
     t1 = positive_number("large_disturbance_sensitivities: t1", t1)
-    if not math.isfinite(float(theta0_deg)):
-        raise ParadynError(f"large_disturbance_sensitivities: theta0_deg must be finite, "
-                           f"got {theta0_deg!r}")
+    finite_number("large_disturbance_sensitivities: theta0_deg", theta0_deg)
     config = resolve(config, TRAJECTORY, "large_disturbance_sensitivities", rtol=rtol,
                      atol=atol)
     names = parameter_names(system, names)
