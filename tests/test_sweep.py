@@ -172,16 +172,39 @@ def test_the_stored_pool_is_keyed_by_every_setting_it_bakes_in(system):
     assert signature(custom) is None
 
 
-def test_tail_bursts_on_a_narrower_pool_change_nothing(system, cases, fast):
-    # 32 lanes per device: once at most 16 still run, the pool steps only those (moved to
-    # the front), 8 at a time; each case's solve is the same as on 8 lanes, bit for bit.
-    from paradyn_jax.batch.engine import TAIL_CHUNKS, narrow_width
+def test_tail_bursts_and_whole_loops_change_nothing(system, cases, fast):
+    # 64 lanes per device: once at most 32 still run, the pool steps only those (moved to
+    # the front), 16 at a time; its bursts are compiled as whole loops (XLA's small-loop
+    # pass), where the 8-lane pool of `fast` runs kernel by kernel. Each case's solve is the
+    # same, bit for bit.
+    from paradyn_jax.batch import xla_backend
+    from paradyn_jax.batch.engine import TAIL_CHUNKS, narrow_width, pool_backend_options
 
-    assert narrow_width(32) == 8 and narrow_width(8) is None and TAIL_CHUNKS == 2
-    wide = sweep(system, cases, **{**SETTINGS, "executor": LanesExecutor(lanes=32)})
+    assert narrow_width(64) == 16 and narrow_width(32) is None and TAIL_CHUNKS == 2
+    assert pool_backend_options(8) is None and pool_backend_options(32) is not None
+    assert xla_backend.available()
+    wide = sweep(system, cases, **{**SETTINGS, "executor": LanesExecutor(lanes=64)})
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
         np.testing.assert_array_equal(wide[key], fast[key])
     assert list(wide["class"]) == list(fast["class"])
+
+
+def test_whole_loop_option_reaches_only_the_programs_compiled_inside():
+    import jax.numpy as jnp
+
+    from paradyn_jax.batch import xla_backend
+
+    def loop(x):
+        return jax.lax.fori_loop(0, 50, lambda i, y: jnp.sin(y) * 0.5 + 1.0, x)
+
+    x = jnp.linspace(0.0, 1.0, 4096)   # 32 kB: over XLA's own threshold, under the pool's
+    with xla_backend.backend_extra_options(xla_backend.POOL_BACKEND_OPTIONS):
+        whole = jax.jit(loop).lower(x).compile()
+    plain = jax.jit(lambda x: loop(x) + 0.0).lower(x).compile()
+    # The option's pass outlines the loop into one kernel (a call XLA tags small_call).
+    assert "xla_cpu_small_call" in whole.as_text()
+    assert "xla_cpu_small_call" not in plain.as_text()
+    np.testing.assert_array_equal(whole(x), plain(x))
 
 
 def test_failing_cases_are_recorded_and_the_sweep_goes_on(system):

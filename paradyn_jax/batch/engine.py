@@ -56,11 +56,13 @@ from ..release import initial_state
 from ..solver_config import SolverConfig
 from ..system import System
 from .cases import MAX_STEPS, SOLVER_FAILED, STOPPED_TUMBLING, SUCCESSFUL, system_of
+from .xla_backend import HOISTED_MIN_LANES, POOL_BACKEND_OPTIONS, backend_extra_options
 
 #: Lanes per device: at most this many (on two CPU cores 64-128 lanes ran ~10 % faster
-#: than 256, their state staying in cache), at least 8.
+#: than 256, their state staying in cache), at least 16: from 16 lanes on, the pool's bursts
+#: are compiled as whole loops with the same results (:func:`pool_backend_options`).
 MAX_LANES = 128
-MIN_LANES = 8
+MIN_LANES = 16
 #: Cases per lane that the default lane count aims at (a lane's refill has a cost).
 CASES_PER_LANE = 8
 #: Attempted steps between refills of the idle lanes.
@@ -447,7 +449,8 @@ class _Engine:
             self._call = _jit_with_options(fn, donate_argnums=(0,),
                                            store=("sweep-pool", self._signature(),
                                                   self._probe_args),
-                                           devices=list(self.mesh.devices.flat))
+                                           devices=list(self.mesh.devices.flat),
+                                           backend_options=pool_backend_options(self.lanes))
         return self._call(lanes, queue_ids, queue_values, jnp.asarray(drain),
                           jnp.asarray(t1, self.dtype), jnp.asarray(max_steps, jnp.int32),
                           system)
@@ -462,9 +465,20 @@ _POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
                           "xla_cpu_prefer_vector_width": 512}
 
 
+def pool_backend_options(lanes: int) -> dict[str, str] | None:
+    """The XLA backend options of a pool of ``lanes`` lanes a device: its bursts compiled as
+    whole loops (:data:`paradyn_jax.batch.xla_backend.POOL_BACKEND_OPTIONS`, about twice as
+    fast) where every burst, the narrow tail's included, is at least
+    :data:`~paradyn_jax.batch.xla_backend.HOISTED_MIN_LANES` wide; None (kernel by kernel)
+    for narrower pools, whose whole-loop code would round differently."""
+    widths = [lanes] + ([narrow_width(lanes)] if narrow_width(lanes) else [])
+    return POOL_BACKEND_OPTIONS if min(widths) >= HOISTED_MIN_LANES else None
+
+
 class _jit_with_options:
-    """``jax.jit`` compiled with :data:`_POOL_COMPILER_OPTIONS` on the CPU, falling back to
-    the default options where this jaxlib rejects them; one executable per input
+    """``jax.jit`` compiled with :data:`_POOL_COMPILER_OPTIONS` on the CPU (and the XLA
+    backend options ``backend_options``, :mod:`paradyn_jax.batch.xla_backend`), falling back
+    to the default options where this jaxlib rejects them; one executable per input
     signature (shapes, dtypes, shardings).
 
     With ``store=(name, signature, probe)`` (and the compilation cache on) each executable
@@ -474,11 +488,12 @@ class _jit_with_options:
     of a small run on which a stored copy must reproduce the compiled program bit for bit;
     ``devices``: the devices the program runs on."""
 
-    def __init__(self, fn, donate_argnums=(), store=None, devices=None):
+    def __init__(self, fn, donate_argnums=(), store=None, devices=None, backend_options=None):
         self.jitted = jax.jit(fn, donate_argnums=donate_argnums)
         self.compiled = {}
         self.store = store
         self.devices = devices
+        self.backend_options = backend_options
 
     def __call__(self, *args):
         leaves, tree = jax.tree.flatten(args)
@@ -490,7 +505,8 @@ class _jit_with_options:
                 lowered = self.jitted.lower(*args)
                 if jax.default_backend() == "cpu":
                     try:
-                        return compile(lowered, compiler_options=_POOL_COMPILER_OPTIONS)
+                        with backend_extra_options(self.backend_options):
+                            return compile(lowered, compiler_options=_POOL_COMPILER_OPTIONS)
                     except Exception:  # an XLA without these options: compile as usual
                         pass
                 return compile(lowered)
