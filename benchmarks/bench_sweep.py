@@ -494,9 +494,12 @@ def lane_utilisation(steps, lanes: int, burst: int, narrow: int | None,
 
 def run_profile(args) -> dict:
     """Where a lane step's time goes (``--profile``): the engine's pieces on one device at
-    ``--lanes`` lanes, each inside one compiled loop (no dispatch, no compilation timed),
-    process CPU time, the minimum of ``--repeats`` interleaved rounds: one right-hand side
-    (``paradyn_jax.eom.vector_field_rows`` on rows of lanes), the solver step (6 right-hand sides and the stages), the step
+    ``--lanes`` lanes, each inside one compiled loop (no host dispatch, no compilation
+    timed), compiled kernel by kernel and again as whole loops (the pool's XLA backend
+    option, :mod:`paradyn_jax.batch.xla_backend`), process CPU time, the minimum of
+    ``--repeats`` interleaved rounds: one right-hand side (``paradyn_jax.eom.
+    vector_field_rows`` on rows of lanes), the solver step (6 right-hand sides and the
+    stages), the step
     and the PID controller, the engine's whole step without and with the tracker's burst
     flush; and the whole sweep (``run_lanes`` on ``--cases`` cases) per attempted lane
     step and its lane utilisation (:func:`lane_utilisation`, with and without the narrow tail
@@ -565,8 +568,17 @@ def run_profile(args) -> dict:
     pieces = {"one right-hand side": one_rhs, "solver step (6 RHS + stages)": stepper(False),
               "step + PID controller": stepper(True), "engine step, no tracker flush":
               whole(False), "engine step": whole(True)}
-    compiled = {k: jax.jit(f).lower(lanes).compile(compiler_options=E._POOL_COMPILER_OPTIONS)
-                for k, f in pieces.items()}
+    from paradyn_jax.batch.xla_backend import POOL_BACKEND_OPTIONS, backend_extra_options
+
+    def compile_piece(f, whole_loops):
+        # A fresh function each time: JAX caches a compiled program by its lowering and
+        # compiler_options, which the backend options are not part of.
+        with backend_extra_options(POOL_BACKEND_OPTIONS if whole_loops else None):
+            return jax.jit(lambda lanes: f(lanes)).lower(lanes).compile(
+                compiler_options=E._POOL_COMPILER_OPTIONS)
+
+    compiled = {(k, whole): compile_piece(f, whole) for k, f in pieces.items()
+                for whole in (False, True)}
     best = dict.fromkeys(compiled, np.inf)
 
     def sweep_runner(mod, n):
@@ -609,12 +621,13 @@ def run_profile(args) -> dict:
                    f"tail bursts {width} lanes wide, up to {E.TAIL_CHUNKS} in turn":
                        lane_utilisation(per_case, L, E.BURST, width, E.TAIL_CHUNKS)}
     import re
-    text = compiled["engine step, no tracker flush"].as_text()
+    text = compiled["engine step, no tracker flush", False].as_text()
     comps = re.split(r"\n(?=\S)", text)
     fusions = max(len(re.findall(r" fusion\(", c)) for c in comps
                   if not c.startswith("%fused"))
     return {"benchmark": "sweep_profile", "machine": machine(), "lanes": L, "steps": N,
-            "ns_per_lane_step": {k: v / N / L * 1e9 for k, v in best.items()},
+            "ns_per_lane_step": {k: best[k, False] / N / L * 1e9 for k in pieces},
+            "ns_per_lane_step_whole_loops": {k: best[k, True] / N / L * 1e9 for k in pieces},
             "step_body_fusions": fusions,
             "sweep_cases": args.cases,
             "sweep_ns_per_attempted_lane_step": {
@@ -675,8 +688,11 @@ def report(r: dict) -> str:
         return "\n".join(lines)
     if r["benchmark"] == "sweep_profile":
         lines = [f"lane-step profile, {r['lanes']} lanes on one device, process CPU time "
-                 f"(min of rounds), ns per lane per step:"]
-        lines += [f"  {k:32s} {v:7.0f}" for k, v in r["ns_per_lane_step"].items()]
+                 f"(min of rounds), ns per lane per step, kernel by kernel and as whole "
+                 f"loops (the pool's XLA option):"]
+        whole = r.get("ns_per_lane_step_whole_loops", {})
+        lines += [f"  {k:32s} {v:7.0f} {whole.get(k, np.nan):7.0f}"
+                  for k, v in r["ns_per_lane_step"].items()]
         lines.append(f"  fusions in the compiled step: {r['step_body_fusions']}")
         lines += [f"  whole sweep, {k} ({r['sweep_cases']} cases, "
                   f"{r['sweep_steps_per_case'][k]:.0f} attempted steps a case): {v:7.0f} ns "

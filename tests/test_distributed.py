@@ -154,7 +154,7 @@ def test_plan():
         assert bounds[0] == 0 and bounds[-1] == n
         assert sizes.max() - sizes.min() <= 1 and sizes.max() <= 4096
         assert len(sizes) % workers == 0  # whole rounds: every worker gets a chunk
-        assert call <= sizes.min() and 8 <= lanes <= 128
+        assert call <= sizes.min() and 16 <= lanes <= 128
     # Large chunks get the engine's full lane count (the one rule, batch.default_lanes).
     assert plan(10_000, 2)[1] == 128
     assert len(plan(1_000_000, 64)[0]) - 1 == 256

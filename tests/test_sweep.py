@@ -183,6 +183,9 @@ def test_tail_bursts_and_whole_loops_change_nothing(system, cases, fast):
     assert narrow_width(64) == 16 and narrow_width(32) is None and TAIL_CHUNKS == 2
     assert pool_backend_options(8) is None and pool_backend_options(32) is not None
     assert xla_backend.available()
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv(xla_backend.WHOLE_LOOPS_ENV, "0")   # the escape hatch
+        assert pool_backend_options(64) is None
     wide = sweep(system, cases, **{**SETTINGS, "executor": LanesExecutor(lanes=64)})
     for key in ("damping_ratio", "period_s", "amplitude_deg", "final_alpha_deg", "steps"):
         np.testing.assert_array_equal(wide[key], fast[key])

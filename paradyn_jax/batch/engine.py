@@ -15,15 +15,19 @@ lanes, and each case's vector-field constants are prepared once, at its refill. 
 the tracker costs a few selects: the pitch signal (:func:`paradyn_jax.assessment.
 pitch_signal`), the sign of its rate and one row of the burst's record; at the end of the
 burst only the pieces that hold a turning point of theta go through the hysteresis and
-cycle arithmetic, each lane's in their order (the same observations as step by step). Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest
-finishes (the slowest case of a random (mu11, mu33) batch takes about 4x the mean number of
-steps); lanes keep the hardware busy instead. Lanes carry over from one chunk of cases to the
+cycle arithmetic, each lane's in their order (the same observations as step by step).
+Plain ``vmap`` over ``diffeqsolve`` runs every case in lockstep until the slowest finishes
+(the slowest case of a random (mu11, mu33) batch takes about 4x the mean number of steps);
+lanes keep the hardware busy instead. Lanes carry over from one chunk of cases to the
 next, so the pool drains once per sweep, not per chunk. In the drain, once at most half
 of the lanes still run, each burst steps only those (moved to the front of the pool), a
 quarter of the pool at a time (a second copy of the burst a quarter as wide,
 :func:`narrow_width`, run once or twice, :data:`TAIL_CHUNKS`): the slowest cases no longer
 cost a full-width step each. The batch is sharded over the given
 devices (``jax.shard_map``): each device runs its own pool on its share of every chunk.
+On the CPU the pool program's loops are compiled whole, each burst one kernel instead of
+about 200 a step (:func:`pool_backend_options`, :mod:`paradyn_jax.batch.xla_backend`):
+about twice as fast, with the same results bit for bit, for pools of at least 16 lanes.
 Where the compilation cache is on, the pool's executable is kept in the program store
 (:func:`paradyn_jax.exported.compiled_stored`), so a later process loads it (about 1 s)
 instead of tracing, lowering and compiling it.
@@ -56,7 +60,8 @@ from ..release import initial_state
 from ..solver_config import SolverConfig
 from ..system import System
 from .cases import MAX_STEPS, SOLVER_FAILED, STOPPED_TUMBLING, SUCCESSFUL, system_of
-from .xla_backend import HOISTED_MIN_LANES, POOL_BACKEND_OPTIONS, backend_extra_options
+from .xla_backend import (HOISTED_MIN_LANES, POOL_BACKEND_OPTIONS, backend_extra_options,
+                          whole_loops_wanted)
 
 #: Lanes per device: at most this many (on two CPU cores 64-128 lanes ran ~10 % faster
 #: than 256, their state staying in cache), at least 16: from 16 lanes on, the pool's bursts
@@ -427,7 +432,8 @@ class _Engine:
         (:func:`paradyn_jax.exported.compiled_stored`); None where a setting has no faithful
         ``repr`` (a user's function, say), so the program is not stored."""
         text = repr((self.names, self.lanes, self.burst, self.theta0_deg, self.dt0,
-                     self.solver, self.controller, str(self.dtype)))
+                     self.solver, self.controller, str(self.dtype),
+                     pool_backend_options(self.lanes)))
         return None if "<" in text else text
 
     def _probe_args(self, lanes, queue_ids, queue_values, drain, t1, max_steps, system):
@@ -470,9 +476,11 @@ def pool_backend_options(lanes: int) -> dict[str, str] | None:
     whole loops (:data:`paradyn_jax.batch.xla_backend.POOL_BACKEND_OPTIONS`, about twice as
     fast) where every burst, the narrow tail's included, is at least
     :data:`~paradyn_jax.batch.xla_backend.HOISTED_MIN_LANES` wide; None (kernel by kernel)
-    for narrower pools, whose whole-loop code would round differently."""
+    for narrower pools, whose whole-loop code would round differently, and where
+    ``PARADYN_WHOLE_LOOPS=0`` is set."""
     widths = [lanes] + ([narrow_width(lanes)] if narrow_width(lanes) else [])
-    return POOL_BACKEND_OPTIONS if min(widths) >= HOISTED_MIN_LANES else None
+    wide = min(widths) >= HOISTED_MIN_LANES
+    return POOL_BACKEND_OPTIONS if wide and whole_loops_wanted() else None
 
 
 class _jit_with_options:

@@ -15,11 +15,14 @@ gradient programs then compile 2-3x slower, and some loops of long unrolled bodi
 compile in minutes. So :func:`backend_extra_options` adds it to the compile options of the
 programs compiled inside it, and only those, on this thread. Where this JAX builds its compile
 options differently, the programs compile with the defaults (:func:`available` says which).
+``PARADYN_WHOLE_LOOPS=0`` in the environment (read when a pool is first compiled) compiles
+the pool kernel by kernel, as before.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 
 #: The backend option that compiles small while loops whole, and the value the pool uses:
@@ -34,6 +37,9 @@ POOL_BACKEND_OPTIONS = {SMALL_WHILE_LOOP_BYTES: str(1 << 30)}
 #: two vectors on, the loops keep their kernels' arithmetic, bit for bit (measured at 12 to
 #: 128 lanes against the thunk-by-thunk program).
 HOISTED_MIN_LANES = 16
+
+#: ``PARADYN_WHOLE_LOOPS=0`` (or ``off``, ``no``): the pool compiled kernel by kernel.
+WHOLE_LOOPS_ENV = "PARADYN_WHOLE_LOOPS"
 
 # Field numbers of XLA's CompileOptionsProto.executable_build_options (3),
 # ExecutableBuildOptionsProto.debug_options (3) and DebugOptions.xla_backend_extra_options
@@ -105,6 +111,11 @@ def _install() -> bool:
         compiler.get_compile_options = get_compile_options
         _installed = True
         return True
+
+
+def whole_loops_wanted() -> bool:
+    """Whether the environment leaves whole-loop compilation on (:data:`WHOLE_LOOPS_ENV`)."""
+    return os.environ.get(WHOLE_LOOPS_ENV, "").strip().lower() not in ("0", "off", "no")
 
 
 def available() -> bool:
