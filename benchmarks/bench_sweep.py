@@ -761,8 +761,10 @@ def report(r: dict) -> str:
     lm = r["methods"].get("pj.sweep (lanes)", {})
     if "compile_events_s" in lm:
         parts = ", ".join(f"{k} {v:.2f}" for k, v in lm["compile_events_s"].items())
-        text += (f"\npj.sweep first-call compile: {lm['compile_s']:.2f} s ({parts}; target < 5 s); "
-                 f"first call minus a warm call: {lm['compile_s_est']:.2f} s")
+        met = "met" if lm["compile_s"] < 5.0 else "NOT met"
+        text += (f"\npj.sweep first-call compile with an empty cache: {lm['compile_s']:.2f} s "
+                 f"({parts}; target < 5 s: {met}; a later process loads the stored program, "
+                 f"bench_latency.py); first call minus a warm call: {lm['compile_s_est']:.2f} s")
     if "matched_over_numba" in rt:
         ok = rt["matched_over_numba"] >= 0.5 and r.get("matched_at_or_below_numba")
         text += (f"\ntarget (>= 0.5x Numba at equal or better accuracy): "
