@@ -11,7 +11,7 @@ at least :data:`HOISTED_MIN_LANES` lanes wide.
 
 The option is a map, which ``jax.jit(...).lower(...).compile(compiler_options=...)`` cannot
 set (it takes scalars), and ``XLA_FLAGS`` would set it for every program of the process:
-gradient programs then compile 2-3x slower, and some loops of long unrolled bodies do not
+gradient programs then compile 1.5-2.5x slower, and some loops of long unrolled bodies do not
 compile in minutes. So :func:`backend_extra_options` adds it to the compile options of the
 programs compiled inside it, and only those, on this thread. Where this JAX builds its compile
 options differently, the programs compile with the defaults (:func:`available` says which).
@@ -26,16 +26,16 @@ import os
 import threading
 
 #: The backend option that compiles small while loops whole, and the value the pool uses:
-#: every loop of the pool program qualifies (its largest, the burst of 128 lanes, moves a
-#: few hundred kB).
+#: 1 GiB, so that every loop of the pool program qualifies whatever its lane count.
 SMALL_WHILE_LOOP_BYTES = "xla_cpu_small_while_loop_byte_threshold"
 POOL_BACKEND_OPTIONS = {SMALL_WHILE_LOOP_BYTES: str(1 << 30)}
 
 #: The narrowest burst that the pool compiles as whole loops. A burst of at most one vector
-#: of lanes (8 doubles with AVX-512) compiled whole is unrolled by LLVM and contracted into
-#: multiply-adds across what were separate kernels, so it rounds unlike a wider one; from
-#: two vectors on, the loops keep their kernels' arithmetic, bit for bit (measured at 12 to
-#: 128 lanes against the thunk-by-thunk program).
+#: of lanes (8 doubles with AVX-512) compiled whole rounds unlike a wider one (6 of 24
+#: cases differ at 8 lanes, 13 at 4; most likely LLVM unrolls such loops fully and then
+#: contracts multiplies and adds across what were separate kernels); from 12 lanes on, the
+#: results are those of the kernel-by-kernel program bit for bit (measured at 12 to 128
+#: lanes, and with the code held to AVX2).
 HOISTED_MIN_LANES = 16
 
 #: ``PARADYN_WHOLE_LOOPS=0`` (or ``off``, ``no``): the pool compiled kernel by kernel.
