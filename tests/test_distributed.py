@@ -154,9 +154,9 @@ def test_plan():
         assert bounds[0] == 0 and bounds[-1] == n
         assert sizes.max() - sizes.min() <= 1 and sizes.max() <= 4096
         assert len(sizes) % workers == 0  # whole rounds: every worker gets a chunk
-        assert call <= sizes.min() and 16 <= lanes <= 128
+        assert call <= sizes.min() and 16 <= lanes <= 64
     # Large chunks get the engine's full lane count (the one rule, batch.default_lanes).
-    assert plan(10_000, 2)[1] == 128
+    assert plan(10_000, 2)[1] == 64
     assert len(plan(1_000_000, 64)[0]) - 1 == 256
     bounds, lanes, call = plan(10, 4, chunk_size=4, lanes=4)  # as given
     assert list(np.diff(bounds)) == [4, 3, 3] and lanes == 4 and call == 3

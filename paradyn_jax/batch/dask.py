@@ -45,7 +45,7 @@ MISSING_EXTRA = "--scheduler needs the cluster extra: pip install 'paradyn-jax[c
 MAX_CHUNK = 4096
 #: Default smallest chunk, unless that leaves workers without one: a task has a fixed cost
 #: (host-side tracing and a small compile, the pool's drain at the end of the chunk), and
-#: on CPUs the lane engine runs best with 128 to 256 lanes, 8 or more cases each.
+#: on CPUs the lane engine runs best with 64 lanes a device, 8 or more cases each.
 MIN_CHUNK = 2048
 #: Retries of a task that raises (a lost worker's tasks are rescheduled regardless).
 RETRIES = 2

@@ -63,10 +63,11 @@ from .cases import MAX_STEPS, SOLVER_FAILED, STOPPED_TUMBLING, SUCCESSFUL, syste
 from .xla_backend import (HOISTED_MIN_LANES, POOL_BACKEND_OPTIONS, backend_extra_options,
                           whole_loops_wanted)
 
-#: Lanes per device: at most this many (on two CPU cores 64-128 lanes ran ~10 % faster
-#: than 256, their state staying in cache), at least 16: from 16 lanes on, the pool's bursts
-#: are compiled as whole loops with the same results (:func:`pool_backend_options`).
-MAX_LANES = 128
+#: Lanes per device: at most this many (with the bursts compiled as whole loops, 64 lanes
+#: ran 6-13 % faster than 128 and 1.4x faster than 256 on two CPU cores, 8 % faster than
+#: 32: their state stays in cache), at least 16: from 16 lanes on, the pool's bursts are
+#: compiled as whole loops with the same results (:func:`pool_backend_options`).
+MAX_LANES = 64
 MIN_LANES = 16
 #: Cases per lane that the default lane count aims at (a lane's refill has a cost).
 CASES_PER_LANE = 8
