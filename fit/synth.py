@@ -15,7 +15,6 @@ moment on the body (:class:`Turbulence`), integrated by :func:`forced_vector_fie
 from __future__ import annotations
 
 import json
-import math
 import os
 from typing import Any, Iterable, Mapping
 
@@ -26,7 +25,7 @@ import numpy as np
 from jax import Array
 
 from paradyn_jax.eom import prepare_system, vector_field
-from paradyn_jax.errors import SolveError
+from paradyn_jax.errors import SolveError, finite_number, positive_number
 from paradyn_jax.kinematics import wrap_angle
 from paradyn_jax.solver_config import REFERENCE, SolverConfig, resolve
 
@@ -141,15 +140,9 @@ def _config_name(source) -> str:
 
 
 def _finite(name: str, value: Any, *, positive: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise FitError(f"{name}: must be a number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise FitError(f"{name}: must be finite, got {value!r}")
-    if positive and not x > 0:
-        raise FitError(f"{name}: must be > 0, got {value!r}")
-    return x
+    """``value`` as a finite float (> 0 with ``positive``), or a one-line ``FitError``."""
+    check = positive_number if positive else finite_number
+    return check(name, value, FitError)
 
 
 def _sigmas(names: tuple[str, ...], sigma: Mapping[str, Any] | None) -> dict[str, Any]:
