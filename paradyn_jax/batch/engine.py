@@ -68,7 +68,7 @@ from .xla_backend import (HOISTED_MIN_LANES, POOL_BACKEND_OPTIONS, backend_extra
 #: 32: their state stays in cache), at least 16: from 16 lanes on, the pool's bursts are
 #: compiled as whole loops with the same results (:func:`pool_backend_options`).
 MAX_LANES = 64
-MIN_LANES = 16
+MIN_LANES = HOISTED_MIN_LANES
 #: Cases per lane that the default lane count aims at (a lane's refill has a cost).
 CASES_PER_LANE = 8
 #: Attempted steps between refills of the idle lanes.
