@@ -39,6 +39,12 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+# Every program goes to that cache, not only those that took a second to compile: the eager
+# operations and small programs are compiled again after a worker drops its compiled
+# programs (bounded_memory below), and in every process the tests start.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 DATA = pathlib.Path(__file__).parent / "data"
 
@@ -56,6 +62,14 @@ SLOWEST_MODULES = ("test_filter_error.py", "test_adjoint.py", "test_examples.py"
 #: A worker whose resident memory is above this after a module drops JAX's compiled programs
 #: (the next module that needs one compiles it again, or loads it from the persistent cache).
 CLEAR_CACHES_ABOVE_BYTES = 1.0e9
+
+#: The same check before each test, at a higher mark: a few modules compile several large
+#: gradient programs (one takes ~0.6 GB while XLA compiles it), so a worker could pass 2 GB
+#: inside a module (2.04 GB in test_forward_mode.py). Dropping the compiled programs
+#: mid-module costs a recompile where a later test of that module calls the same program
+#: (the small ones too come back from the persistent cache, see below); at 1.2 GB this
+#: happened 17 times in a run and cost more time than it saved memory.
+CLEAR_CACHES_BEFORE_A_TEST_ABOVE_BYTES = 1.4e9
 
 
 def pytest_collection_modifyitems(session, config, items):
@@ -83,6 +97,12 @@ def _return_freed_memory() -> None:
         pass
 
 
+def _drop_compiled_programs() -> None:
+    jax.clear_caches()
+    gc.collect()
+    _return_freed_memory()
+
+
 @pytest.fixture(scope="module", autouse=True)
 def bounded_memory():
     """After each module (its own module fixtures are torn down first), collect its garbage
@@ -94,9 +114,18 @@ def bounded_memory():
     _return_freed_memory()
     rss = _resident_bytes()
     if rss is None or rss > CLEAR_CACHES_ABOVE_BYTES:
-        jax.clear_caches()
-        gc.collect()
-        _return_freed_memory()
+        _drop_compiled_programs()
+
+
+@pytest.fixture(autouse=True)
+def bounded_memory_within_a_module():
+    """Before each test, drop JAX's compiled programs if the worker is above
+    :data:`CLEAR_CACHES_BEFORE_A_TEST_ABOVE_BYTES` (the module's fixtures keep their
+    values; only compiled code goes)."""
+    rss = _resident_bytes()
+    if rss is not None and rss > CLEAR_CACHES_BEFORE_A_TEST_ABOVE_BYTES:
+        _drop_compiled_programs()
+    yield
 
 
 @pytest.fixture(scope="session")
