@@ -71,11 +71,13 @@ def test_one_configuration_gives_the_same_solve_in_simulate_and_sweep(system):
     # simulate's step count to the rounding of the error norm, which moves a few steps in
     # five hundred (3 % here, about as much as diffeqsolve and StageJacobianAdjoint's loop
     # differ), and the same metrics as assess to the tolerance.
-    cfg = SWEEP.replace(pcoeff=0.0, icoeff=1.0)
+    # (The release angle is a case value, as in the test above, so that the lanes run the
+    # pool program that test compiled.)
+    cfg = I_CONTROLLER
     s = pj.replace(system, mu11=0.25, mu33=0.5)
     sol = pj.simulate(s, pj.initial_state(s, 30.0), np.linspace(0.0, T1, 5), config=cfg)
-    out = sweep(system, {"mu11": [0.25], "mu33": [0.5]}, theta0_deg=30.0, t1=T1, config=cfg,
-                executor=LanesExecutor(lanes=8))
+    out = sweep(system, {"mu11": [0.25], "mu33": [0.5], "theta0_deg": [30.0]},
+                **{**SETTINGS, "config": cfg})
     assert abs(int(out["steps"][0]) - int(sol.num_steps)) <= 0.03 * int(sol.num_steps)
     one = assess(s, 30.0, T1, config=cfg)
     assert out["class"][0] == one["class"]
