@@ -49,15 +49,20 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
 DATA = pathlib.Path(__file__).parent / "data"
 
 #: The modules that take longest (mostly compilation), slowest first. pytest-xdist's
-#: ``--dist loadfile`` hands whole modules to the workers in collection order, so these start
-#: first and the short ones fill in at the end: neither worker idles while the other still
-#: runs a long module. Every other module keeps its place after them.
-SLOWEST_MODULES = ("test_filter_error.py", "test_adjoint.py", "test_examples.py",
-                   "test_kalman.py", "test_sweep.py", "test_forward_mode.py",
-                   "test_identify_imu.py", "test_stability.py", "test_identify.py",
-                   "test_identifiability.py", "test_distributed.py", "test_gradients.py",
-                   "test_demo.py", "test_table1.py", "test_imu_signals.py",
-                   "test_logger_import.py", "test_example_logged_drop.py", "test_design.py")
+#: ``--dist loadfile --no-loadscope-reorder`` (``pyproject.toml``) hands whole modules to the
+#: workers in collection order, so these start first and the short ones fill in at the end:
+#: neither worker idles while the other still runs a long module. (Without
+#: ``--no-loadscope-reorder``, xdist 3.8 and later order the modules by their number of tests
+#: instead.) Every other module keeps its place after them.
+SLOWEST_MODULES = ("test_sweep.py", "test_adjoint.py", "test_forward_mode.py",
+                   "test_identify_imu.py", "test_examples.py", "test_kalman.py",
+                   "test_stability.py", "test_identify.py", "test_demo.py",
+                   "test_filter_error.py", "test_distributed.py", "test_gradients.py",
+                   "test_identifiability.py", "test_conservation.py", "test_cache.py",
+                   "test_table1.py", "test_design.py", "test_synth.py", "test_aero.py",
+                   "test_imu_signals.py", "test_cycle_folds.py", "test_cli_sweep.py",
+                   "test_logger_import.py", "test_bifurcation.py", "test_cli_simulate.py",
+                   "test_example_logged_drop.py", "test_wheel.py")
 
 #: A worker whose resident memory is above this after a module drops JAX's compiled programs
 #: (the next module that needs one compiles it again, or loads it from the persistent cache).
