@@ -23,6 +23,9 @@ def test_pchip_matches_scipy_on_presets(name, coef):
 
 
 def test_pchip_matches_scipy_on_random_tables():
+    # Compiled whole, once per table length (op by op, each of the 17 lengths compiled some
+    # twenty small programs).
+    interpolate = jax.jit(pchip)
     rng = np.random.default_rng(7)
     for _ in range(50):
         n = rng.integers(3, 20)
@@ -31,7 +34,7 @@ def test_pchip_matches_scipy_on_random_tables():
         y = rng.normal(size=x.size)
         if rng.random() < 0.3:  # flat stretches and repeated values exercise the zero slopes
             y[rng.integers(0, x.size - 1)] = y[rng.integers(0, x.size)]
-        ours = np.asarray(pchip(jnp.asarray(x), jnp.asarray(y), jnp.asarray(QUERY)))
+        ours = np.asarray(interpolate(jnp.asarray(x), jnp.asarray(y), jnp.asarray(QUERY)))
         np.testing.assert_allclose(ours, PchipInterpolator(x, y)(QUERY), rtol=0, atol=1e-12)
 
 
