@@ -39,12 +39,6 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
-# Every program goes to that cache, not only those that took a second to compile: the eager
-# operations and small programs are compiled again after a worker drops its compiled
-# programs (bounded_memory below), and in every process the tests start.
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-jax.config.update("jax_persistent_cache_min_compile_time_secs",
-                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 DATA = pathlib.Path(__file__).parent / "data"
 
@@ -72,8 +66,8 @@ CLEAR_CACHES_ABOVE_BYTES = 1.0e9
 #: gradient programs (one takes ~0.6 GB while XLA compiles it), so a worker could pass 2 GB
 #: inside a module (2.04 GB in test_forward_mode.py). Dropping the compiled programs
 #: mid-module costs a recompile where a later test of that module calls the same program
-#: (the small ones too come back from the persistent cache, see below); at 1.2 GB this
-#: happened 17 times in a run and cost more time than it saved memory.
+#: (the small ones too come back from the persistent cache, see the end of this file); at
+#: 1.2 GB this happened 17 times in a run and cost more time than it saved memory.
 CLEAR_CACHES_BEFORE_A_TEST_ABOVE_BYTES = 1.4e9
 
 
@@ -171,3 +165,11 @@ def kill_after_first_chunk(cmd, env) -> None:
 # Two host devices, so that sharded code (the sweep) is exercised as on a multi-device
 # machine; everything else runs on the first device as usual.
 jax.config.update("jax_num_cpu_devices", 2)
+
+# Every program goes to the run's compilation cache, the small ones too, as the command lines
+# do (paradyn_jax.cache.MIN_COMPILE_SECONDS): a worker that drops its compiled programs
+# (bounded_memory) loads the eager operations and small programs back from disk. Imported
+# after the device count is set, as the test modules import paradyn_jax.
+from paradyn_jax.cache import MIN_COMPILE_SECONDS  # noqa: E402
+
+jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)

@@ -23,6 +23,7 @@ import paradyn_jax as pj  # noqa: E402
 from conftest import kill_after_first_chunk  # noqa: E402
 from paradyn_jax.cli import main  # noqa: E402
 from paradyn_jax.batch import DaskExecutor  # noqa: E402
+from paradyn_jax.batch.engine import MAX_LANES, MIN_LANES  # noqa: E402
 from paradyn_jax.batch.dask import MISSING_EXTRA, plan, worker_status  # noqa: E402
 from paradyn_jax.batch.file import read  # noqa: E402
 
@@ -154,9 +155,9 @@ def test_plan():
         assert bounds[0] == 0 and bounds[-1] == n
         assert sizes.max() - sizes.min() <= 1 and sizes.max() <= 4096
         assert len(sizes) % workers == 0  # whole rounds: every worker gets a chunk
-        assert call <= sizes.min() and 16 <= lanes <= 64
+        assert call <= sizes.min() and MIN_LANES <= lanes <= MAX_LANES
     # Large chunks get the engine's full lane count (the one rule, batch.default_lanes).
-    assert plan(10_000, 2)[1] == 64
+    assert plan(10_000, 2)[1] == MAX_LANES
     assert len(plan(1_000_000, 64)[0]) - 1 == 256
     bounds, lanes, call = plan(10, 4, chunk_size=4, lanes=4)  # as given
     assert list(np.diff(bounds)) == [4, 3, 3] and lanes == 4 and call == 3
