@@ -14,6 +14,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from paradyn_jax.cache import cacheable_errors
 from paradyn_jax.solver_config import FIT, SolverConfig
 
 from .errors import FitError
@@ -311,9 +312,12 @@ class Problem:
         with jax.default_device(self._device):
             if self._arrays_device is None:
                 self._arrays_device = jax.tree.map(jnp.asarray, self.arrays)
-            out = evaluate(self.layout, self.config, self._arrays_device,
-                           jnp.asarray(x, dtype=jnp.float64),
-                           jnp.asarray(self._horizon(horizon), jnp.float64))
+            # Traced without equinox's host-callback checks (``ok`` per drop is the check),
+            # so that the persistent compilation cache can keep the program.
+            with cacheable_errors():
+                out = evaluate(self.layout, self.config, self._arrays_device,
+                               jnp.asarray(x, dtype=jnp.float64),
+                               jnp.asarray(self._horizon(horizon), jnp.float64))
             return jax.tree.map(np.asarray, out)
 
     def jacobian(self, out: Mapping) -> np.ndarray:

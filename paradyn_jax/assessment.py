@@ -409,13 +409,17 @@ def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.
     finite_number("assess: theta0_deg", theta0_deg)
     config = configs.resolve(config, configs.TRAJECTORY, "assess", rtol=rtol, atol=atol,
                              **_known_deprecated(deprecated, "assess"))
-    out = _assess_jit(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype), float(t1),
-                      float(dt), config)
+    from .cache import cacheable_errors
+    with cacheable_errors():   # the status is the check; the program can then be cached
+        out = _assess_jit(system, jnp.asarray(theta0_deg, dtype=system.D0.dtype), float(t1),
+                          float(dt), config)
     return to_python(out)
 
 
 @eqx.filter_jit
 def _assess_jit(system, theta0_deg, t1, dt, config):
     # t1 and dt (Python floats) and the configuration's static parts select the program;
-    # the system and the release angle are traced.
+    # the system and the release angle are traced. Traced inside
+    # paradyn_jax.cache.cacheable_errors (no host callback), so that the persistent
+    # compilation cache can keep it: the solve's result is the check (the status).
     return assess_arrays(system, theta0_deg, t1, dt=dt, config=config)

@@ -30,14 +30,71 @@ FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_XLA_FLAGS}".strip()
 
-# One persistent compilation cache for the whole run, kept out of the user's ~/.cache: the
-# command lines started as subprocesses, the examples and both pytest-xdist workers compile
-# many of the same programs, and each is compiled once. The first process (the xdist
-# controller, or plain pytest) makes the folder; the workers inherit it and leave it alone.
+# One persistent compilation cache for the whole run: the command lines started as
+# subprocesses, the examples and both pytest-xdist workers compile many of the same programs,
+# and each is compiled once. It is kept between runs (a later run loads what an earlier one
+# compiled; the cache's key is the program, its options and JAX's version, so an edit
+# compiles anew only what it changed) in a folder of the user's cache, never the CLI's own
+# (TEST_CACHE_FOLDER). ``PARADYN_TEST_CACHE=fresh`` gives the run a new, temporary folder
+# (as CI's fresh machine has), ``pytest --cache-clear`` empties the kept one, and a
+# caller's own JAX_COMPILATION_CACHE_DIR is used as it is. The first process (the xdist
+# controller, or plain pytest) chooses the folder; the workers inherit it.
+TEST_CACHE_ENV = "PARADYN_TEST_CACHE"
+#: Beyond this size the kept folder loses its oldest files at the start of a run.
+TEST_CACHE_MAX_BYTES = 1.0e9
+
+
+def _test_cache_folder() -> str:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "paradyn-jax", "test-xla")
+
+
+TEST_CACHE_FOLDER = _test_cache_folder()
+
+
+def _prune(folder: str, max_bytes: float) -> None:
+    """Remove the folder's oldest files (by modification time) until it holds at most half
+    of ``max_bytes``, once it holds more than ``max_bytes``."""
+    files = []
+    for root, _, names in os.walk(folder):
+        for name in names:
+            path = os.path.join(root, name)
+            try:
+                st = os.stat(path)
+            except OSError:
+                continue
+            files.append((st.st_mtime, st.st_size, path))
+    total = sum(size for _, size, _ in files)
+    if total <= max_bytes:
+        return
+    for _, size, path in sorted(files):
+        if total <= max_bytes / 2:
+            break
+        try:
+            os.remove(path)
+            total -= size
+        except OSError:
+            pass
+
+
+def _kept_folder() -> str | None:
+    """:data:`TEST_CACHE_FOLDER`, pruned, or None where it cannot be made."""
+    try:
+        os.makedirs(TEST_CACHE_FOLDER, exist_ok=True)
+    except OSError:
+        return None
+    _prune(TEST_CACHE_FOLDER, TEST_CACHE_MAX_BYTES)
+    return TEST_CACHE_FOLDER
+
+
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    _CACHE = tempfile.mkdtemp(prefix="paradyn-test-xla-")
+    _CACHE = None
+    if os.environ.get(TEST_CACHE_ENV, "").strip().lower() != "fresh":
+        _CACHE = _kept_folder()
+    if _CACHE is None:
+        _CACHE = tempfile.mkdtemp(prefix="paradyn-test-xla-")
+        atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
-    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 DATA = pathlib.Path(__file__).parent / "data"
@@ -69,6 +126,16 @@ CLEAR_CACHES_ABOVE_BYTES = 1.0e9
 #: (the small ones too come back from the persistent cache, see the end of this file); at
 #: 1.2 GB this happened 17 times in a run and cost more time than it saved memory.
 CLEAR_CACHES_BEFORE_A_TEST_ABOVE_BYTES = 1.4e9
+
+
+def pytest_configure(config):
+    """``pytest --cache-clear`` empties the kept compilation cache too (in the first process
+    only, before any test compiles)."""
+    folder = os.environ["JAX_COMPILATION_CACHE_DIR"]
+    if (config.getoption("cacheclear", False) and not hasattr(config, "workerinput")
+            and os.path.realpath(folder) == os.path.realpath(TEST_CACHE_FOLDER)):
+        shutil.rmtree(folder, ignore_errors=True)
+        os.makedirs(folder, exist_ok=True)
 
 
 def pytest_collection_modifyitems(session, config, items):

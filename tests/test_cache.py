@@ -54,3 +54,33 @@ def test_a_second_run_gives_the_same_file(first_run, flat_circular_config, tmp_p
 def test_the_cache_can_be_turned_off(flat_circular_config, tmp_path):
     simulate(flat_circular_config, tmp_path / "c.h5", tmp_path, PARADYN_COMPILATION_CACHE="0")
     assert not (tmp_path / "paradyn-jax").exists()
+
+
+def test_library_programs_with_a_solve_can_be_kept(caplog):
+    """``pj.assess`` and the fit's residual program trace their solves without equinox's
+    host-callback checks (paradyn_jax.cache.cacheable_errors; the status and the per-drop
+    ``ok`` are the checks), so that JAX's persistent compilation cache (on in this test
+    process, tests/conftest.py) writes them or finds them there: a later process with
+    ``pj.enable_compilation_cache()`` does not compile them again."""
+    import logging
+
+    import numpy as np
+
+    import paradyn_jax as pj
+    from fit.droptest import DropTest, Signal
+    from fit.problem import Problem
+
+    caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
+    system = pj.personnel("flat_circular", Cmq=-0.08)
+    pj.assess(system, t1=2.25)   # a record length no other test uses: a program of its own
+    # A drop of ten GPS positions (any finite values serve: the program is what is checked).
+    t = np.arange(10) / 10.0
+    drop = DropTest(time=t, signals={"pos_ned": Signal.of(
+        "pos_ned", np.stack([0 * t, 0 * t, 5.0 * t], axis=1), 0.5)},
+        config=pj.to_config(system), initial_state=np.asarray(pj.initial_state(system, 0.0)))
+    problem = Problem([drop], ("mu11",))
+    assert np.isfinite(problem.evaluate(problem.x0)["value"])
+    for module in ("jit__assess_jit", "jit_evaluate"):
+        assert (f"cache hit for '{module}'" in caplog.text
+                or f"'{module}' took at least" in caplog.text), module
+        assert f"entry for '{module}' because it uses host" not in caplog.text, module

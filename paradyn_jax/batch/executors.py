@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..assessment import DIVERGENCE_TILT_DEG, DIVERGENT, assess_arrays
+from ..cache import cacheable_errors
 from ..solver_config import SolverConfig
 from .cases import MAX_STEPS, SOLVER_FAILED, SUCCESSFUL, system_of
 from .engine import run_lanes
@@ -65,7 +66,9 @@ class VmapExecutor:
             idx = np.arange(start, stop)
             pad = np.concatenate([idx, np.full(chunk - len(idx), idx[-1])])
             vals = {k: jnp.asarray(values[k][pad], dtype) for k in names}
-            out = jax.device_get(_vmap_assess(system, vals, float(t1), float(self.dt), config))
+            with cacheable_errors():   # the status is the check; the program can be cached
+                out = jax.device_get(_vmap_assess(system, vals, float(t1), float(self.dt),
+                                                  config))
             m = {k: np.asarray(v)[: len(idx)] for k, v in out.items()}
             m["status"] = _vmap_status(m, config.max_steps)
             m["class"] = m["class"].astype(np.int64)

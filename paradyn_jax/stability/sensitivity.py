@@ -23,6 +23,7 @@ import numpy as np
 from jax import Array
 
 from ..assessment import assess_arrays, to_python
+from ..cache import cacheable_errors
 from ..errors import ParadynError, finite_number, positive_number
 from ..solver_config import TRAJECTORY, SolverConfig, resolve
 from ..system import System, replace, scalar_names, value
@@ -157,7 +158,9 @@ def _assess_metrics(values, theta0_deg, system, names, t1, config):
 @eqx.filter_jit
 def _assess_jacobian(values, theta0_deg, system, names, t1, config):
     # ``names``, ``t1`` (a Python float) and the configuration's static parts select the
-    # program; the values, the release angle and the system are traced.
+    # program; the values, the release angle and the system are traced. Traced inside
+    # paradyn_jax.cache.cacheable_errors (no host callback: the persistent compilation
+    # cache can keep it).
     return jax.jacrev(_assess_metrics, has_aux=True)(values, theta0_deg, system, names, t1,
                                                      config)
 
@@ -196,8 +199,9 @@ def large_disturbance_sensitivities(system: System, names: Sequence[str] | None 
                      atol=atol)
     names = parameter_names(system, names)
     values = _values(system, names)
-    J, out = _assess_jacobian(values, jnp.asarray(theta0_deg, values.dtype), system, names,
-                              float(t1), config)
+    with cacheable_errors():   # the metrics (NaN where undefined) are the check
+        J, out = _assess_jacobian(values, jnp.asarray(theta0_deg, values.dtype), system,
+                                  names, float(t1), config)
     J = np.asarray(J, dtype=float)
     metrics = to_python(out)
     result = {k: metrics[k] for k in ("class", "damping_ratio", "period_s", "cycles")}
