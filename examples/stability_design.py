@@ -105,11 +105,8 @@ def design_system(x):
 def objective(x):
     """``J(x)``, its gradient in ``x``, and the two damping ratios."""
     system = design_system(x)
-    # Solver checks give NaN here instead of raising, so that both programs can be written
-    # to the compilation cache (a program with a host callback cannot); checked below.
-    with pj.cache.cacheable_errors():
-        linear = pj.sensitivities(system, DESIGN)
-        large = pj.large_disturbance_sensitivities(system, DESIGN, theta0_deg=THETA0, t1=T1)
+    linear = pj.sensitivities(system, DESIGN)
+    large = pj.large_disturbance_sensitivities(system, DESIGN, theta0_deg=THETA0, t1=T1)
     zeta, xi = linear["damping_ratio"], large["damping_ratio"]
     design = ", ".join(f"{n}={v:.4g}" for n, v in zip(DESIGN, np.asarray(x) * p0))
     if not all(v is not None and np.isfinite(v) for v in (zeta, xi)):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 
 ENV = "PARADYN_COMPILATION_CACHE"
 #: Programs that compile faster than this are not written. 0: a one-off command compiles
@@ -48,6 +49,13 @@ def enable_compilation_cache(folder: str | os.PathLike | None = None) -> str | N
     return path
 
 
+#: Guards :func:`cacheable_errors`'s switch: threads inside it at once share one setting,
+#: and the last to leave restores the one found by the first.
+_ERRORS_LOCK = threading.Lock()
+_errors_depth = 0
+_errors_saved = None
+
+
 @contextlib.contextmanager
 def cacheable_errors():
     """Trace with equinox's runtime checks returning NaN instead of raising through a host
@@ -55,19 +63,30 @@ def cacheable_errors():
     cache, and diffrax's solve holds one for its runtime checks, so without this the
     largest program of a command is compiled anew on every run (about 3 s of a 60 s
     ``paradyn simulate``). Only for callers that check the results themselves (the command
-    lines solve with ``throw=False`` and refuse non-finite output): inside this context a
-    failed check gives NaN, not an exception. Outside it nothing changes."""
+    lines solve with ``throw=False`` and refuse non-finite output; the library's
+    :func:`paradyn_jax.assess`, vmap sweep, large-disturbance sensitivities and the fit's
+    residual program check the solve's status): inside this context a failed check gives
+    NaN, not an exception. Outside it nothing changes. Safe across threads: the setting is
+    equinox's, for the whole process, so while any thread is inside, every trace is made
+    with it, and the last thread to leave restores the setting the first one found."""
+    global _errors_depth, _errors_saved
     try:
         from equinox import _errors
     except ImportError:  # pragma: no cover - an equinox without this module
         yield
         return
-    old = getattr(_errors, "EQX_ON_ERROR", None)
-    if old is None:  # pragma: no cover
+    if getattr(_errors, "EQX_ON_ERROR", None) is None:  # pragma: no cover
         yield
         return
-    _errors.EQX_ON_ERROR = "nan"
+    with _ERRORS_LOCK:
+        if _errors_depth == 0:
+            _errors_saved = _errors.EQX_ON_ERROR
+            _errors.EQX_ON_ERROR = "nan"
+        _errors_depth += 1
     try:
         yield
     finally:
-        _errors.EQX_ON_ERROR = old
+        with _ERRORS_LOCK:
+            _errors_depth -= 1
+            if _errors_depth == 0:
+                _errors.EQX_ON_ERROR = _errors_saved

@@ -84,3 +84,37 @@ def test_library_programs_with_a_solve_can_be_kept(caplog):
         assert (f"cache hit for '{module}'" in caplog.text
                 or f"'{module}' took at least" in caplog.text), module
         assert f"entry for '{module}' because it uses host" not in caplog.text, module
+
+
+def test_cacheable_errors_restores_the_setting_when_threads_overlap():
+    """Two threads inside ``cacheable_errors`` at once, the first leaving first: both trace
+    with NaN checks while inside, and equinox's setting is the original after both."""
+    import threading
+
+    from equinox import _errors
+
+    from paradyn_jax.cache import cacheable_errors
+
+    original = _errors.EQX_ON_ERROR
+    second_inside, first_left = threading.Event(), threading.Event()
+    seen = []
+
+    def first():
+        with cacheable_errors():
+            second_inside.wait(5)
+            seen.append(_errors.EQX_ON_ERROR)
+        first_left.set()
+
+    def second():
+        with cacheable_errors():
+            second_inside.set()
+            first_left.wait(5)
+            seen.append(_errors.EQX_ON_ERROR)
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert seen == ["nan", "nan"]
+    assert _errors.EQX_ON_ERROR == original
