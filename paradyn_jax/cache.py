@@ -21,13 +21,18 @@ ENV = "PARADYN_COMPILATION_CACHE"
 MIN_COMPILE_SECONDS = 0.0
 
 
+def cache_home() -> str:
+    """The project's folder in the user's cache: ``$XDG_CACHE_HOME/paradyn-jax``
+    (``~/.cache`` when unset)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "paradyn-jax")
+
+
 def default_folder() -> str:
-    """``$JAX_COMPILATION_CACHE_DIR``, else ``$XDG_CACHE_HOME/paradyn-jax/xla`` (``~/.cache``
-    when unset)."""
+    """``$JAX_COMPILATION_CACHE_DIR``, else ``xla`` in :func:`cache_home`."""
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return os.environ["JAX_COMPILATION_CACHE_DIR"]
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "paradyn-jax", "xla")
+    return os.path.join(cache_home(), "xla")
 
 
 def enable_compilation_cache(folder: str | os.PathLike | None = None) -> str | None:

@@ -35,21 +35,13 @@ if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
 # and each is compiled once. It is kept between runs (a later run loads what an earlier one
 # compiled; the cache's key is the program, its options and JAX's version, so an edit
 # compiles anew only what it changed) in a folder of the user's cache, never the CLI's own
-# (TEST_CACHE_FOLDER). ``PARADYN_TEST_CACHE=fresh`` gives the run a new, temporary folder
-# (as CI's fresh machine has), ``pytest --cache-clear`` empties the kept one, and a
-# caller's own JAX_COMPILATION_CACHE_DIR is used as it is. The first process (the xdist
-# controller, or plain pytest) chooses the folder; the workers inherit it.
+# (TEST_CACHE_FOLDER, chosen at the end of this file). ``PARADYN_TEST_CACHE=fresh`` gives the
+# run a new, temporary folder (as CI's fresh machine has), ``pytest --cache-clear`` empties
+# the kept one, and a caller's own JAX_COMPILATION_CACHE_DIR is used as it is. The first
+# process (the xdist controller, or plain pytest) chooses the folder; the workers inherit it.
 TEST_CACHE_ENV = "PARADYN_TEST_CACHE"
 #: Beyond this size the kept folder loses its oldest files at the start of a run.
 TEST_CACHE_MAX_BYTES = 1.0e9
-
-
-def _test_cache_folder() -> str:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "paradyn-jax", "test-xla")
-
-
-TEST_CACHE_FOLDER = _test_cache_folder()
 
 
 def _prune(folder: str, max_bytes: float) -> None:
@@ -77,25 +69,14 @@ def _prune(folder: str, max_bytes: float) -> None:
             pass
 
 
-def _kept_folder() -> str | None:
-    """:data:`TEST_CACHE_FOLDER`, pruned, or None where it cannot be made."""
+def _kept_folder(folder: str) -> str | None:
+    """``folder``, pruned, or None where it cannot be made."""
     try:
-        os.makedirs(TEST_CACHE_FOLDER, exist_ok=True)
+        os.makedirs(folder, exist_ok=True)
     except OSError:
         return None
-    _prune(TEST_CACHE_FOLDER, TEST_CACHE_MAX_BYTES)
-    return TEST_CACHE_FOLDER
-
-
-if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    _CACHE = None
-    if os.environ.get(TEST_CACHE_ENV, "").strip().lower() != "fresh":
-        _CACHE = _kept_folder()
-    if _CACHE is None:
-        _CACHE = tempfile.mkdtemp(prefix="paradyn-test-xla-")
-        atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
-jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    _prune(folder, TEST_CACHE_MAX_BYTES)
+    return folder
 
 DATA = pathlib.Path(__file__).parent / "data"
 
@@ -237,6 +218,18 @@ jax.config.update("jax_num_cpu_devices", 2)
 # do (paradyn_jax.cache.MIN_COMPILE_SECONDS): a worker that drops its compiled programs
 # (bounded_memory) loads the eager operations and small programs back from disk. Imported
 # after the device count is set, as the test modules import paradyn_jax.
-from paradyn_jax.cache import MIN_COMPILE_SECONDS  # noqa: E402
+from paradyn_jax.cache import MIN_COMPILE_SECONDS, cache_home  # noqa: E402
 
+#: The compilation cache kept between runs (see the top of this file): ``test-xla`` in the
+#: project's user cache folder, beside the command lines' ``xla``.
+TEST_CACHE_FOLDER = os.path.join(cache_home(), "test-xla")
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _CACHE = None
+    if os.environ.get(TEST_CACHE_ENV, "").strip().lower() != "fresh":
+        _CACHE = _kept_folder(TEST_CACHE_FOLDER)
+    if _CACHE is None:
+        _CACHE = tempfile.mkdtemp(prefix="paradyn-test-xla-")
+        atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
