@@ -46,6 +46,7 @@ PUBLIC_MODULES = {
     "paradyn_jax.errors": "the error types and their small helpers",
     "paradyn_jax.devices": "every core by default: one CPU device per core at import",
     "paradyn_jax.cache": "the persistent compilation cache",
+    "paradyn_jax.compiled": "helpers that run as one compiled program when called on values",
     "paradyn_jax.kinematics": "quaternions, Euler angles, tilt, angle wrapping",
     "paradyn_jax.mass": "the block-structured mass matrices and the positive-definite rule",
     "paradyn_jax.io": "atomic writes and JSON",

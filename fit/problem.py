@@ -9,6 +9,7 @@ group: one padded stack of samples and weights, one ``lax.map`` in the residuals
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -23,6 +24,22 @@ from .parameters import (DYNAMIC, NUISANCE_SIZE, TIME_OFFSET, ParameterSpec, app
 from .prepare import PreparedDrop, prepare_drop
 from .residuals import Layout, evaluate, group_residuals
 from .signals import KNOWN_SIGNALS, columns_of
+
+
+@functools.cache
+def _physical_jacobian():
+    """``d(physical values)/d(internal coordinates)`` of :func:`fit.parameters.apply_physical`
+    as one program (the specifications static): ``(system, specs, xi) -> (P, P)``."""
+    import jax
+    import jax.numpy as jnp
+
+    def jacobian(system, specs, xi):
+        def values(xi):
+            _, vals = apply_physical(system, specs, xi)
+            return jnp.stack([vals[s.name] for s in specs])
+        return jax.jacfwd(values)(xi)
+
+    return jax.jit(jacobian, static_argnums=1)
 
 
 @dataclass
@@ -172,13 +189,10 @@ class Problem:
 
     def physical_jacobian(self, x: np.ndarray) -> np.ndarray:
         """``d(physical values)/d(internal physical coordinates)`` (P, P) at ``x``."""
-        import jax
         import jax.numpy as jnp
 
-        def f(xi):
-            _, vals = apply_physical(self.drops[0].system, self.specs, xi)
-            return jnp.stack([vals[s.name] for s in self.specs])
-        return np.asarray(jax.jacfwd(f)(jnp.asarray(np.asarray(x)[:self.n_phys])))
+        return np.asarray(_physical_jacobian()(self.drops[0].system, tuple(self.specs),
+                                               jnp.asarray(np.asarray(x)[:self.n_phys])))
 
     def restart(self, k: int, eta0: np.ndarray, q_ref: np.ndarray) -> None:
         """Give drop ``k`` a new start: nuisance start values ``eta0`` and reference attitude

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from paradyn_jax.compiled import one_program
 from paradyn_jax.eom import prepare_system, vector_field
 from paradyn_jax.kinematics import euler_angles, rotation_matrix, tilt, wrap_angle
 
@@ -90,6 +91,7 @@ def check_names(names: Iterable[str]) -> tuple[str, ...]:
     return names
 
 
+@one_program
 def specific_force(system, y: Array, dy: Array, r_sensor: Array | None = None) -> Array:
     """The specific force an accelerometer at ``r_sensor`` measures, body axes, m/s^2.
 

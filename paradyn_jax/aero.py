@@ -13,6 +13,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from .compiled import one_program
 from .lane_math import arctan2
 
 _DEG = 180.0 / jnp.pi
@@ -98,6 +99,7 @@ def aero_pieces(alpha_deg_knots: Array, CT_knots: Array, CN_knots: Array) -> Aer
                       cn_tail=jnp.stack([b1, b2, b3]))
 
 
+@one_program
 def system_aero_pieces(system) -> AeroPieces:
     """The :class:`AeroPieces` of a :class:`paradyn_jax.System`'s coefficient tables."""
     return aero_pieces(system.aero_alpha_deg, system.aero_CT, system.aero_CN)
@@ -199,6 +201,7 @@ def aerodynamic_force(p, V_B: Array, omega_B: Array) -> Array:
     return jnp.stack(aerodynamic_rows(p, V_B, omega_B))
 
 
+@one_program
 def descent_speed(system, aero: AeroPieces | None = None) -> Array:
     """Steady vertical descent speed ``V_e = sqrt(2 m g / (rho S0 C_T(0)))``, m/s.
 

@@ -29,7 +29,6 @@ import numbers
 import os
 from typing import Any, Iterable, Mapping
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -416,7 +415,6 @@ def _extreme_keys(config: dict) -> list[str]:
     return out
 
 
-@eqx.filter_jit
 def _release(system: System):
     """``(aero pieces, V_e, y0, dy/dt)`` at the release state of docs/model.md section 9."""
     from .aero import descent_speed, system_aero_pieces
@@ -426,6 +424,21 @@ def _release(system: System):
     y0 = initial_state(system, 30.0)
     return (system_aero_pieces(system).pieces, descent_speed(system), y0,
             vector_field(0.0, y0, system))
+
+
+#: The compiled release checks, by the system's structure, shapes and dtypes.
+_RELEASE_PROGRAMS: dict = {}
+
+
+def _release_program(system: System):
+    """:func:`_release` compiled for ``system``'s structure. Called as a compiled executable,
+    it runs as one program even inside a trace or ``jax.ensure_compile_time_eval`` (under
+    which a jitted function would run operation by operation, each compiled on its own)."""
+    leaves, treedef = jax.tree.flatten(system)
+    key = (treedef, tuple(jax.typeof(x) for x in leaves))
+    if key not in _RELEASE_PROGRAMS:
+        _RELEASE_PROGRAMS[key] = jax.jit(_release).lower(system).compile()
+    return _RELEASE_PROGRAMS[key]
 
 
 _STATE_RATES = ("du/dt", "dv/dt", "dw/dt", "dp/dt", "dq/dt", "dr/dt", "dq0/dt", "dq1/dt",
@@ -441,11 +454,12 @@ def _check_release(config: dict, dtype) -> None:
         host = None
     from .exported import call_stored, store_folder
 
-    with jax.default_device(host), jax.ensure_compile_time_eval():
-        system = system_from_config(config, dtype)
+    with jax.default_device(host):
+        with jax.ensure_compile_time_eval():
+            system = system_from_config(config, dtype)
         # A command line (compilation cache on) reads the traced program back from disk.
         values = (call_stored("release-check", _release, (system,)) if store_folder()
-                  else _release(system))
+                  else _release_program(system)(system))
     pieces, V_e, y0, dy = (np.asarray(x) for x in values)
     rows = np.flatnonzero(~np.all(np.isfinite(pieces), axis=-1))
     if rows.size:

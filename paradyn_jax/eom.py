@@ -21,6 +21,7 @@ from jax import Array
 
 from .added_mass import added_mass_tensor
 from .aero import AeroPieces, aerodynamic_rows, system_aero_pieces
+from .compiled import one_program
 from .kinematics import quaternion_rate_rows, rotation_rows
 from .mass import AxisymmetricMass, rigid_body_mass
 
@@ -65,6 +66,13 @@ def prepare_system(system, aero: AeroPieces | None = None) -> PreparedSystem:
     sweep computes them once for all its cases, whose tables are those of the base)."""
     if isinstance(system, PreparedSystem):
         return system
+    # The pieces on their own (one program where called on values), so that a system
+    # prepared with and without them given is the same to the last bit.
+    return _prepared(system, system_aero_pieces(system) if aero is None else aero)
+
+
+@one_program
+def _prepared(system, aero: AeroPieces) -> PreparedSystem:
     M_B = rigid_body_mass(system)
     A = added_mass_tensor(system)
     return PreparedSystem(
@@ -73,7 +81,7 @@ def prepare_system(system, aero: AeroPieces | None = None) -> PreparedSystem:
         half_rho_S0=0.5 * system.rho * system.S0,
         pitch_damping=0.25 * system.rho * system.S0 * system.D0**2 * system.Cmq,
         wind_ned=system.wind_ned,
-        aero=system_aero_pieces(system) if aero is None else aero,
+        aero=aero,
         formulation=system.formulation)
 
 

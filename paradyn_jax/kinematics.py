@@ -6,7 +6,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
+from .compiled import one_program
 
+
+@one_program
 def normalize(q_wxyz: Array) -> Array:
     """Unit quaternion ``q / |q|``, shape (4,)."""
     return q_wxyz / jnp.sqrt(jnp.sum(q_wxyz**2, axis=-1, keepdims=True))
@@ -30,6 +33,7 @@ def rotation_rows(q_wxyz) -> tuple:
             (2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0**2 - q1**2 - q2**2 + q3**2))
 
 
+@one_program
 def rotation_matrix(q_wxyz: Array) -> Array:
     """``R_EB`` with ``v_E = R_EB v_B``, built from the normalised quaternion
     (:func:`rotation_rows`); ``q_wxyz`` (..., 4) -> (..., 3, 3)."""
@@ -54,6 +58,7 @@ def quaternion_rate(q_wxyz: Array, omega_B: Array) -> Array:
     return jnp.stack(quaternion_rate_rows(q_wxyz, omega_B))
 
 
+@one_program
 def quaternion_from_euler(psi: Array, theta: Array, phi: Array) -> Array:
     """Quaternion of the 3-2-1 sequence yaw ``psi``, pitch ``theta``, roll ``phi`` (rad)."""
     cy, sy = jnp.cos(psi / 2), jnp.sin(psi / 2)
@@ -67,6 +72,7 @@ def quaternion_from_euler(psi: Array, theta: Array, phi: Array) -> Array:
     ], axis=-1)
 
 
+@one_program
 def euler_angles(q_wxyz: Array) -> Array:
     """3-2-1 Euler angles ``(psi, theta, phi)`` in rad, shape (..., 3).
 
@@ -78,6 +84,7 @@ def euler_angles(q_wxyz: Array) -> Array:
     return jnp.stack([psi, theta, phi], axis=-1)
 
 
+@one_program
 def pitch(q_wxyz: Array) -> Array:
     """The pitch Euler angle ``theta`` in rad (the paper's Table 1 angle)."""
     q0, q1, q2, q3 = jnp.moveaxis(normalize(q_wxyz), -1, 0)
@@ -90,6 +97,7 @@ def _safe_sqrt(x: Array) -> Array:
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
+@one_program
 def tilt(q_wxyz: Array) -> Array:
     """Angle of the symmetry axis from the vertical, ``acos(R33)``, rad, shape (...).
 
@@ -111,6 +119,7 @@ def quaternion_multiply(a: Array, b: Array) -> Array:
                       a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0])
 
 
+@one_program
 def small_rotation(q_ref: Array, half_angles: Array) -> Array:
     """``q_ref (x) (1, e)`` normalised: ``q_ref`` turned by the small body-axis rotation
     whose half-angles (rad) are ``half_angles`` (3,). The attitude error of the linearisation
@@ -120,6 +129,7 @@ def small_rotation(q_ref: Array, half_angles: Array) -> Array:
     return q / jnp.sqrt(jnp.sum(q**2))
 
 
+@one_program
 def wrap_angle(x: Array) -> Array:
     """``x`` wrapped to the interval (-pi, pi], rad: the one rule for angle differences (the
     fit's residuals of ``phi``, ``psi``, and its plots)."""

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from .aero import descent_speed
+from .compiled import one_program
 from .kinematics import quaternion_from_euler, rotation_matrix
 
 
@@ -21,6 +22,11 @@ def initial_state(system, theta0_deg=30.0, *, phi0_deg=0.0, psi0_deg=0.0,
     """
     _check_finite(theta0_deg=theta0_deg, phi0_deg=phi0_deg, psi0_deg=psi0_deg,
                   omega_B=omega_B, speed=speed)
+    return _release_state(system, theta0_deg, phi0_deg, psi0_deg, omega_B, speed)
+
+
+@one_program
+def _release_state(system, theta0_deg, phi0_deg, psi0_deg, omega_B, speed) -> Array:
     deg = jnp.pi / 180.0
     dtype = jnp.result_type(system.D0, float)
     q = quaternion_from_euler(jnp.asarray(psi0_deg, dtype) * deg,

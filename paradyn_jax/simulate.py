@@ -30,6 +30,7 @@ from jax import Array
 
 from . import solver_config as _configs
 from .adjoint import StageJacobianAdjoint, integrate_saved
+from .compiled import one_program
 from .eom import prepare_system, vector_field
 from .kinematics import euler_angles, tilt
 from .release import initial_state as initial_state  # noqa: F401  (its public home: pj)
@@ -66,11 +67,21 @@ class Solution(eqx.Module):
 
     def euler_angles(self) -> Array:
         """(T, 3) 3-2-1 Euler angles ``(psi, theta, phi)``, rad."""
-        return euler_angles(self.ys[..., 6:10])
+        return _euler_angles_of_states(self.ys)
 
     def tilt(self) -> Array:
         """(T,) angle of the symmetry axis from the vertical, rad."""
-        return tilt(self.ys[..., 6:10])
+        return _tilt_of_states(self.ys)
+
+
+@one_program
+def _euler_angles_of_states(ys: Array) -> Array:
+    return euler_angles(ys[..., 6:10])
+
+
+@one_program
+def _tilt_of_states(ys: Array) -> Array:
+    return tilt(ys[..., 6:10])
 
 
 def result_name(result) -> str:
@@ -146,13 +157,27 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
                               **_known_deprecated(deprecated, "simulate"))
     ts, y0 = jnp.asarray(ts), jnp.asarray(y0)
     _check_inputs(y0, ts)
-    ys, result, (n, n_acc, n_rej) = _solve(config, ts, y0, prepare_system(system))
+    from .errors import known_now
+
+    # Called on values, the preparation, the solve and the checks run as one program.
+    solve = _checked_solve_program if known_now((system, y0, ts)) else _checked_solve
+    ys, result, (n, n_acc, n_rej) = solve(config, ts, y0, system, throw)
+    return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
+                    num_rejected_steps=n_rej)
+
+
+def _checked_solve(config: SolverConfig, ts: Array, y0: Array, system, throw: bool):
+    """:func:`_solve` of the prepared system, with the failure checks of ``throw``."""
+    ys, result, stats = _solve(config, ts, y0, prepare_system(system))
     if throw:
         too_many = result == diffrax.RESULTS.max_steps_reached
         ys = eqx.error_if(ys, too_many, _max_steps_message(config))
         ys = result.error_if(ys, (result != diffrax.RESULTS.successful) & ~too_many)
-    return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
-                    num_rejected_steps=n_rej)
+    return ys, result, stats
+
+
+#: :func:`_checked_solve` as one program (the configuration and ``throw`` are static).
+_checked_solve_program = eqx.filter_jit(_checked_solve)
 
 
 #: Adjoints that differentiate in forward mode themselves: their solve is used as it is.

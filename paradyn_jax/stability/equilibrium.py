@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..aero import normal_coefficient_over_sin, pchip
+from ..compiled import one_program
 from ..eom import vector_field
 from ..errors import known_now, positive_number
 from ..kinematics import rotation_matrix
@@ -187,6 +188,12 @@ def trim(system: System, alpha_guess_deg=None, *, tol: float | None = None,
     if tol is not None and known_now(tol):
         positive_number("trim: tol", tol)
     tol = _default_tol(dtype) if tol is None else tol
+    return _trim(system, alpha_guess_deg, tol, max_iter)
+
+
+@one_program(static_argnames=("max_iter",))
+def _trim(system: System, alpha_guess_deg, tol, max_iter: int) -> Trim:
+    dtype = jnp.result_type(system.D0, float)
     sg = jax.lax.stop_gradient(system)
     if alpha_guess_deg is None:
         a0 = default_alpha_guess_deg(sg)
