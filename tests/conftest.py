@@ -14,21 +14,25 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
-#: XLA's CPU compiler with its loop emitters instead of the newer fusion emitters, for this
-#: process and the command lines and examples it starts (they inherit the environment). The
-#: suite's time is mostly compilation, and these compile the filter's reverse-mode gradient
-#: in 35 instead of 60 CPU-s (it then runs 1.15x slower); every claim of the suite, the
-#: bit-for-bit ones included, holds with either. LLVM stays at its level 3: level 1
-#: compiles no faster here (test_adjoint, test_forward_mode and test_kalman on one worker:
-#: 140 against 141 s), and level 0, which took the suite from 438 to 268 s (ci-rehearsal,
-#: the sweep's pool program held at 3), drops the multiply-add contraction: the narrow tail
-#: pool then rounds unlike the wide one, and the stability sensitivities' solve and the
-#: assessment's, which tests/test_stability.py holds to 1e-9, part by 3e-7, as far as a
-#: tenfold change of the solver's tolerance moves them (5e-7 to 8e-7).
-#: Set before the backend starts; a caller's own XLA_FLAGS are kept.
-FAST_COMPILE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE_XLA_FLAGS}".strip()
+#: XLA's CPU compiler set for speed of compilation, for this process and the command lines
+#: and examples it starts (they inherit the environment). The suite's time is mostly
+#: compilation:
+#: - the loop emitters instead of the newer fusion emitters compile the filter's
+#:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower);
+#: - LLVM at level 0 instead of 3 (no optimisation of the generated code) takes
+#:   tests/test_adjoint.py alone from 96 to 68 CPU-s, and a fresh run of the suite from 1109
+#:   to 968 CPU-s (2026-12-25). Level 0 forms no fused multiply-adds, so two programs of the
+#:   same solve round apart further than at level 3: the tests that compare two programs
+#:   hold them to what rounding grows to over a solve, and the sweep's pool program keeps
+#:   level 3 in its own options (paradyn_jax.batch.engine._POOL_COMPILER_OPTIONS), so sweeps
+#:   are tested with the code users run and its tail and whole-loop forms stay bit for bit.
+#: (Level 1 compiles no faster than 3.) Set before the backend starts; a caller's own
+#: XLA_FLAGS are kept.
+FAST_COMPILE_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false",
+                          "--xla_backend_optimization_level=0")
+for _flag in FAST_COMPILE_XLA_FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 # One persistent compilation cache for the whole run: the command lines started as
 # subprocesses, the examples and both pytest-xdist workers compile many of the same programs,

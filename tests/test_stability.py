@@ -17,6 +17,7 @@ from paradyn_jax.cli import main
 from paradyn_jax.cli.stability import analyse
 from paradyn_jax.kinematics import pitch
 from paradyn_jax.presets import personnel_config
+from paradyn_jax.solver_config import TRAJECTORY
 
 
 def _trim(system, alpha_guess_deg=None):
@@ -289,7 +290,14 @@ def test_large_disturbance_gradient_matches_finite_differences(flat):
     res = st.large_disturbance_sensitivities(flat, names)
     base = pj.assess(flat)
     assert res["class"] == base["class"] == "convergent"
-    assert res["damping_ratio"] == pytest.approx(base["damping_ratio"], rel=1e-9)
+    # The same solve as the assessment's: both take the trajectory defaults (the same
+    # program, bit for bit, as with the configuration given) ...
+    given = st.large_disturbance_sensitivities(flat, names, config=TRAJECTORY)
+    assert given["damping_ratio"] == res["damping_ratio"]
+    assert pj.assess(flat, config=TRAJECTORY)["damping_ratio"] == base["damping_ratio"]
+    # ... in another program, whose rounding the adaptive steps grow to ~3e-7 over the 60 s
+    # record where LLVM forms no fused multiply-adds (the suite's level 0, tests/conftest.py).
+    assert res["damping_ratio"] == pytest.approx(base["damping_ratio"], rel=1e-6)
     h = 1e-4
     for name in names:
         p = float(st.parameter_value(flat, name))

@@ -466,10 +466,14 @@ class _Engine:
 #: XLA CPU options for the pool program: the classic loop emitters compile this program of
 #: many small elementwise kernels about a quarter faster than the fusion emitters, with the
 #: same run time; 512-bit vectors (where the CPU has them; LLVM splits them elsewhere) step
-#: the rows of lanes about 10 % faster than the default 256. Where this XLA rejects an
-#: option the program is compiled with the defaults (see _jit_with_options).
+#: the rows of lanes about 10 % faster than the default 256; LLVM at XLA's default level 3,
+#: held here so that a process that compiles everything else for speed of compilation
+#: (``--xla_backend_optimization_level=0``, as the test suite does) steps its sweeps with the
+#: same code and the same rounding as every other process. Where this XLA rejects an option
+#: the program is compiled with the defaults (see _jit_with_options).
 _POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
-                          "xla_cpu_prefer_vector_width": 512}
+                          "xla_cpu_prefer_vector_width": 512,
+                          "xla_backend_optimization_level": 3}
 
 
 def pool_backend_options(lanes: int) -> dict[str, str] | None:
