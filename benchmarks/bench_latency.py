@@ -4,6 +4,9 @@ What a user does first: one 60 s trajectory (``paradyn simulate``) and one asses
 (``paradyn assess``), each in a fresh process, against a plain SciPy script of the same model
 in a fresh process (``scipy.integrate.solve_ivp`` RK45 with the NumPy right-hand side of
 ``numpy_model.py``, the same tolerances, samples every 0.01 s, written with ``np.save``).
+Beside them the same trajectory from a Python script (``pj.load_system``,
+``pj.initial_state``, ``pj.simulate``, ``np.save``) that opts in to the compilation cache
+with ``pj.enable_compilation_cache``, as a Python user would.
 
 The commands run with the persistent compilation cache (``paradyn_jax.cache``) in a folder of
 their own: the first run fills it (reported apart), the timed runs are second runs. All
@@ -45,6 +48,23 @@ ts = np.linspace(0.0, {T1}, {int(T1 / 0.01) + 1})
 sol = solve_ivp(rhs_numpy, (0.0, {T1}), data["y0"], method="RK45", t_eval=ts,
                 rtol={RTOL}, atol={ATOL}, args=(data["params"],))
 np.save(sys.argv[2], np.column_stack([sol.t, sol.y.T]))
+"""
+
+
+#: The same trajectory from Python, as the README's first example writes it, with the
+#: compilation cache opted in (``pj.enable_compilation_cache``): no command line, no stored
+#: program, only the persistent cache and the helpers compiled whole.
+PYTHON_SCRIPT = f"""
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import paradyn_jax as pj
+pj.enable_compilation_cache(sys.argv[1])
+system = pj.load_system(sys.argv[2])
+ts = np.linspace(0.0, {T1}, {int(T1 / 0.01) + 1})
+sol = pj.simulate(system, pj.initial_state(system, 30.0), ts, rtol={RTOL}, atol={ATOL})
+np.save(sys.argv[3], np.column_stack([ts, np.asarray(sol.ys)]))
 """
 
 
@@ -115,6 +135,9 @@ def run(args) -> dict:
     # Python's default: a second run reads compiled bytecode (some machines turn it off).
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     tol = ["--rtol", str(RTOL), "--atol", str(ATOL)]
+    python_script = os.path.join(work, "python_trajectory.py")
+    with open(python_script, "w") as f:
+        f.write(PYTHON_SCRIPT)
     commands = {
         "scipy script (solve_ivp RK45, NumPy rhs)": [sys.executable, script,
                                                      os.path.join(work, "case.npz"),
@@ -124,6 +147,9 @@ def run(args) -> dict:
                                          os.path.join(work, "traj.h5")],
         "paradyn assess (60 s)": [sys.executable, "-m", "paradyn_jax.cli", "assess", config,
                                   "--t1", str(T1), *tol],
+        "python script (pj.simulate 60 s, cache on)": [
+            sys.executable, python_script, os.path.join(work, "xla-python"), config,
+            os.path.join(work, "python.npy")],
     }
     first = {name: _timed(cmd, env) for name, cmd in commands.items()}
     times = {name: [] for name in commands}
@@ -138,6 +164,8 @@ def run(args) -> dict:
     with h5py.File(os.path.join(work, "traj.h5")) as f:
         ours = f["state"][...]
     err = float(np.max(np.abs(ours[-1] - ref[-1, 1:])))
+    err_python = float(np.max(np.abs(np.load(os.path.join(work, "python.npy"))[-1, 1:]
+                                     - ref[-1, 1:])))
     import_s = _timed([sys.executable, "-c", "import paradyn_jax"], env)
     sweep_script = os.path.join(work, "first_sweep.py")
     with open(sweep_script, "w") as f:
@@ -148,7 +176,9 @@ def run(args) -> dict:
     return {"repeats": repeats, "first_s": first, "first_sweep": sweep,
             "median_s": {k: statistics.median(v) for k, v in times.items()},
             "median_cpu_s": {k: statistics.median(v) for k, v in cpu.items()},
-            "runs_s": times, "runs_cpu_s": cpu, "load_average": os.getloadavg(), "end_state_max_abs_diff": err, "import_paradyn_jax_s": import_s}
+            "runs_s": times, "runs_cpu_s": cpu, "load_average": os.getloadavg(),
+            "end_state_max_abs_diff": err, "python_end_state_max_abs_diff": err_python,
+            "import_paradyn_jax_s": import_s}
 
 
 def report(r: dict) -> str:
@@ -167,7 +197,9 @@ def report(r: dict) -> str:
                      + tail)
     lines.append(f"import paradyn_jax alone: {r['import_paradyn_jax_s']:.2f} s; end state, "
                  f"paradyn simulate vs the SciPy script: max |diff| "
-                 f"{r['end_state_max_abs_diff']:.1e} (both rtol {RTOL:g})")
+                 f"{r['end_state_max_abs_diff']:.1e} (both rtol {RTOL:g})"
+                 + (f"; the Python script's {r['python_end_state_max_abs_diff']:.1e}"
+                    if "python_end_state_max_abs_diff" in r else ""))
     lines.append("target: paradyn simulate and paradyn assess <= 2x the SciPy script")
     sw = r.get("first_sweep")
     if sw:

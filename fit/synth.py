@@ -20,10 +20,12 @@ from typing import Any, Iterable, Mapping
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from paradyn_jax.compiled import one_program
 from paradyn_jax.eom import prepare_system, vector_field
 from paradyn_jax.errors import SolveError, finite_number, positive_number
 from paradyn_jax.kinematics import wrap_angle
@@ -105,6 +107,12 @@ def forced_vector_field(t, y: Array, args) -> Array:
     prepared, tau_extra = args
     nu_dot = prepared.inverse.matvec(tau_extra(t))
     return vector_field(t, y, prepared) + jnp.concatenate([nu_dot, jnp.zeros(7, y.dtype)])
+
+
+@one_program
+def _forced_rates(prepared, gust, ts: Array, ys: Array) -> Array:
+    """:func:`forced_vector_field` at every saved state ``ys`` (T, 13) at times ``ts``."""
+    return jax.vmap(lambda t, y: forced_vector_field(t, y, (prepared, gust)))(ts, ys)
 
 
 def _vector3(name: str, value: Any) -> np.ndarray:
@@ -362,9 +370,7 @@ def synthesize(system, *, t1: float = 40.0, rate: float = 50.0, theta0_deg: floa
         dys = None
     else:
         ys, ok, status = _solve_forced(system, gust, y0, ts, config)
-        prepared = prepare_system(system)
-        dys = jax.vmap(lambda t, y: forced_vector_field(t, y, (prepared, gust)))(
-            jnp.asarray(ts), jnp.asarray(ys))
+        dys = _forced_rates(prepare_system(system), gust, jnp.asarray(ts), jnp.asarray(ys))
     if not ok:
         raise SolveError(f"synthesize: the solve failed ({status}); try a shorter t1 or "
                          f"looser tolerances")

@@ -150,18 +150,29 @@ def simulate(system, y0: Array, ts: Array, *, config: SolverConfig | None = None
     Raises:
         ParadynError: before the solve, ``y0`` not of shape (13,) or ``ts`` not 1-D; where
             their values are known (not traced), a non-finite ``y0`` or ``ts``, or ``ts``
-            decreasing. With ``throw``, a failed solve raises JAX's runtime error with the
-            step limit named.
+            decreasing.
+        SolveError: with ``throw``, called on values, a failed solve (the step limit that
+            binds named). Inside ``jax.jit`` or another trace a failed solve raises JAX's
+            runtime error with the same message instead.
     """
     config = _configs.resolve(config, _configs.TRAJECTORY, "simulate", rtol=rtol, atol=atol,
                               **_known_deprecated(deprecated, "simulate"))
     ts, y0 = jnp.asarray(ts), jnp.asarray(y0)
     _check_inputs(y0, ts)
+    from .cache import cacheable_errors
     from .errors import known_now
 
-    # Called on values, the preparation, the solve and the checks run as one program.
-    solve = _checked_solve_program if known_now((system, y0, ts)) else _checked_solve
-    ys, result, (n, n_acc, n_rej) = solve(config, ts, y0, system, throw)
+    if known_now((system, y0, ts)):
+        # Called on values: the preparation and the solve run as one program, traced without
+        # host callbacks (the inputs are checked above, the result below) so that the
+        # persistent compilation cache can keep it, and a failure is told in one line.
+        with cacheable_errors():
+            ys, result, (n, n_acc, n_rej) = _checked_solve_program(config, ts, y0, system,
+                                                                   False)
+        if throw:
+            _raise_if_failed(result, config)
+    else:
+        ys, result, (n, n_acc, n_rej) = _checked_solve(config, ts, y0, system, throw)
     return Solution(ts=ts, ys=ys, result=result, num_steps=n, num_accepted_steps=n_acc,
                     num_rejected_steps=n_rej)
 
@@ -178,6 +189,19 @@ def _checked_solve(config: SolverConfig, ts: Array, y0: Array, system, throw: bo
 
 #: :func:`_checked_solve` as one program (the configuration and ``throw`` are static).
 _checked_solve_program = eqx.filter_jit(_checked_solve)
+
+
+def _raise_if_failed(result, config: SolverConfig) -> None:
+    """A :class:`paradyn_jax.errors.SolveError` for a solve that did not reach ``t1``: the
+    step limit that binds, or diffrax's outcome."""
+    from .errors import SolveError
+
+    name = result_name(result)
+    if name == "max_steps_reached":
+        raise SolveError(_max_steps_message(config))
+    if name != "successful":
+        raise SolveError(f"simulate: the solve failed ({name}); try looser tolerances, a "
+                         "larger max_steps or throw=False to inspect the trajectory")
 
 
 #: Adjoints that differentiate in forward mode themselves: their solve is used as it is.

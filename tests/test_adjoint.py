@@ -159,8 +159,12 @@ def test_too_many_steps_is_reported_and_raised():
     assert sol.status == "max_steps_reached"
     assert int(sol.num_accepted_steps) == 20
     assert np.all(np.isinf(np.asarray(sol.ys[-1])))
-    with pytest.raises(Exception, match="max_recorded_steps=20 accepted steps"):
+    with pytest.raises(pj.SolveError, match="max_recorded_steps=20 accepted steps"):
         pj.simulate(system, y0, TS, config=cfg, throw=True)
+    # Inside a trace the same message comes as JAX's runtime error.
+    with pytest.raises(Exception, match="max_recorded_steps=20 accepted steps"):
+        jax.block_until_ready(jax.jit(
+            lambda y0: pj.simulate(system, y0, TS, config=cfg, throw=True).ys)(y0))
 
 
 def test_unsupported_solver_is_refused():

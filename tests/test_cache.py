@@ -57,11 +57,12 @@ def test_the_cache_can_be_turned_off(flat_circular_config, tmp_path):
 
 
 def test_library_programs_with_a_solve_can_be_kept(caplog):
-    """``pj.assess`` and the fit's residual program trace their solves without equinox's
-    host-callback checks (paradyn_jax.cache.cacheable_errors; the status and the per-drop
-    ``ok`` are the checks), so that JAX's persistent compilation cache (on in this test
-    process, tests/conftest.py) writes them or finds them there: a later process with
-    ``pj.enable_compilation_cache()`` does not compile them again."""
+    """``pj.assess``, ``pj.simulate`` called on values and the fit's residual program trace
+    their solves without equinox's host-callback checks (paradyn_jax.cache.cacheable_errors;
+    the status, the result and the per-drop ``ok`` are the checks), so that JAX's
+    persistent compilation cache (on in this test process, tests/conftest.py) writes them or
+    finds them there: a later process with ``pj.enable_compilation_cache()`` does not
+    compile them again."""
     import logging
 
     import numpy as np
@@ -73,6 +74,7 @@ def test_library_programs_with_a_solve_can_be_kept(caplog):
     caplog.set_level(logging.DEBUG, logger="jax._src.compiler")
     system = pj.personnel("flat_circular", Cmq=-0.08)
     pj.assess(system, t1=2.25)   # a record length no other test uses: a program of its own
+    pj.simulate(system, pj.initial_state(system, 30.0), np.linspace(0.0, 2.25, 7))
     # A drop of ten GPS positions (any finite values serve: the program is what is checked).
     t = np.arange(10) / 10.0
     drop = DropTest(time=t, signals={"pos_ned": Signal.of(
@@ -80,7 +82,7 @@ def test_library_programs_with_a_solve_can_be_kept(caplog):
         config=pj.to_config(system), initial_state=np.asarray(pj.initial_state(system, 0.0)))
     problem = Problem([drop], ("mu11",))
     assert np.isfinite(problem.evaluate(problem.x0)["value"])
-    for module in ("jit__assess_jit", "jit_evaluate"):
+    for module in ("jit__assess_jit", "jit__checked_solve", "jit_evaluate"):
         assert (f"cache hit for '{module}'" in caplog.text
                 or f"'{module}' took at least" in caplog.text), module
         assert f"entry for '{module}' because it uses host" not in caplog.text, module

@@ -58,8 +58,9 @@ def test_a_users_first_calls_compile_one_program_each():
     for call in ("preset", "release", "angles", "tilt"):
         assert compiles[call] <= 1, (call, compiles)
     assert compiles["release again"] == 0, compiles
-    # The solve's program, and the few constants diffrax evaluates while it is traced.
-    assert compiles["trajectory"] <= 4, compiles
+    # The solve's program, the few constants diffrax evaluates while it is traced, and the
+    # comparison of its outcome on the host.
+    assert compiles["trajectory"] <= 5, compiles
 
 
 def test_inside_a_trace_the_helpers_are_traced_as_written():
