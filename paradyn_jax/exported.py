@@ -15,7 +15,8 @@ is compiled instead (from the persistent cache when it is there).
 A stored program is found again only for exactly the same program: its name, the tree
 structure and non-array parts of its arguments, every array's shape and dtype, the static
 arguments, the versions of JAX and jaxlib, the source of this package (any edit makes a new
-program), the backend and its devices, and the host's processor (a compiled CPU program
+program), the backend and the kind of its devices (the devices a program runs on are part of
+its inputs' shardings), and the host's processor (a compiled CPU program
 uses the instructions of the processor it was compiled on). Anything unreadable is traced
 anew and overwritten; nothing fails because of the store. Like the compilation cache, the
 folder is trusted: a stored executable is machine code this user's processes wrote. It is
@@ -92,6 +93,16 @@ def host_processor() -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
+def _device_kinds() -> str:
+    """The kinds of this process's devices, not their number: a program of one device (or
+    of the devices a stored program names) is the same executable in a process that has
+    more, so a Dask worker with one CPU device loads what its client compiled for the first
+    of its two."""
+    import jax
+
+    return repr(sorted({(d.platform, d.device_kind) for d in jax.devices()}))
+
+
 def _key(name: str, treedef, others, leaves, static) -> str:
     import jax
     import jaxlib
@@ -101,7 +112,7 @@ def _key(name: str, treedef, others, leaves, static) -> str:
     parts = [name, str(treedef), repr(others), repr(static),
              repr([(tuple(x.shape), str(x.dtype)) for x in leaves]),
              jax.__version__, jaxlib.__version__, source_fingerprint(),
-             jax.default_backend(), repr(jax.devices()), host_processor(),
+             jax.default_backend(), _device_kinds(), host_processor(),
              str(jax.config.jax_enable_x64)]
     return hashlib.sha256("\x00".join(parts).encode()).hexdigest()
 
@@ -181,9 +192,10 @@ def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
     sharded over several devices, donated buffers), where :func:`call_stored` does not fit.
 
     A later process with the same ``signature`` (and the parts of every key: JAX, jaxlib,
-    this package's source, backend and devices, processor, x64) loads the executable onto
-    ``devices`` and neither traces, lowers nor compiles. The executable is
-    stored compressed (zlib: a sweep pool's 6.5 MB become 1.3 MB, read back in 0.03 s).
+    this package's source, backend and kind of devices, processor, x64; the devices it runs
+    on, not how many the process has) loads the executable onto ``devices`` and neither
+    traces, lowers nor compiles. The executable is stored compressed (zlib: a sweep pool's
+    6.5 MB become 1.3 MB, read back in 0.03 s).
     Where its serialised copy does not reproduce the program (an executable the persistent
     cache gave back serialises incompletely, so the program to be stored is compiled past
     the cache), a marker is stored instead and later processes compile it through the

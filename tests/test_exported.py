@@ -210,6 +210,43 @@ def test_a_stored_executable_is_loaded_onto_its_devices_without_a_compile(tmp_pa
     assert len(builds) == 2 and len(os.listdir(tmp_path)) == 2
 
 
+#: A one-device process (as a Dask worker is) asks the store for the program of
+#: :func:`test_a_processs_device_count_is_not_part_of_the_key`; building it is an error.
+ONE_DEVICE_LOADER = """
+import sys
+import jax
+jax.config.update("jax_num_cpu_devices", 1)
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import paradyn_jax.exported as exported
+assert len(jax.devices()) == 1
+def build(compile):
+    sys.exit("compiled instead of loaded")
+args = lambda: (jnp.arange(8.0),)
+out = exported.compiled_stored("one", "sig", args(), build, args, folder=sys.argv[1])
+print(repr(out(*args()).tolist()))
+"""
+
+
+def test_a_processs_device_count_is_not_part_of_the_key(tmp_path):
+    # Stored here (two host devices) for the first device; a process with one device, a
+    # Dask worker's, loads it without compiling and gets the same numbers.
+    import subprocess
+    import sys
+
+    (device,) = jax.devices()[:1]
+    jitted = jax.jit(lambda x: jnp.sin(x) * 3.0 + x)
+    args = lambda: (jax.device_put(jnp.arange(8.0), device),)  # noqa: E731
+    program = exported.compiled_stored(
+        "one", "sig", args(), lambda compile: compile(jitted.lower(*args())), args,
+        devices=[device], folder=str(tmp_path))
+    expected = np.asarray(program(*args())).tolist()
+    run = subprocess.run([sys.executable, "-c", ONE_DEVICE_LOADER, str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert eval(run.stdout.strip()) == expected
+
+
 def test_a_copy_found_wanting_leaves_a_marker_and_the_cache_serves_later(tmp_path,
                                                                           monkeypatch):
     args, build, probe, builds, _, devices = _sharded_program(13.0)
