@@ -209,6 +209,8 @@ if __name__ == "__main__":
                "max_abs_difference": differences, "local_seconds": local_seconds,
                "cluster_seconds": cluster_seconds,
                "worker_chunks": {a: s["chunks"] for a, s in workers.items()},
+               "worker_pool_compiles": {a: s["compiles"].get("jit(_pool)", 0)
+                                        for a, s in workers.items()},
                "figures": ["maps.png", "cluster_vs_local.png"], "sweep_file": "sweep.h5"}
     with open(os.path.join(OUT, "summary.json"), "w", encoding="utf-8") as f:
         json.dump(summary, f, indent=1)

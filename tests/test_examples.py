@@ -110,3 +110,6 @@ def test_cluster_sweep_resumes_to_the_local_results(runs):
     # Every output of every case is the one-device local sweep's, to the bit.
     assert all(summary["identical"].values()), summary["identical"]
     assert sum(summary["worker_chunks"].values()) >= 2
+    # The workers (one device each) loaded the engine the reference compiled for one device
+    # of the client's two, from the shared program store: none compiled it.
+    assert set(summary["worker_pool_compiles"].values()) == {0}, summary["worker_pool_compiles"]
