@@ -12,8 +12,11 @@ from conftest import kill_after_first_chunk
 from paradyn_jax.cli import main
 from paradyn_jax.batch.file import read
 
-ARGS = ["--grid", "mu11=0:0.5:4", "--grid", "mu33=0.2:1:4", "--t1", "30", "--devices", "2",
-        "--lanes", "4", "--chunk", "4"]
+# 64 cases in four chunks, with the lanes and chunk size of tests/test_sweep.py's sweeps (the
+# same flat circular system, names and solver): the same pool program, so the program store
+# of the run's cache serves it to this module and its killed subprocess instead of a compile.
+ARGS = ["--grid", "mu11=0:0.5:8", "--grid", "mu33=0.2:1:8", "--t1", "30", "--devices", "2",
+        "--lanes", "8", "--chunk", "16"]
 
 
 @pytest.fixture(scope="module")
@@ -30,12 +33,12 @@ def full(config, tmp_path_factory):
 
 def test_layout(full):
     with h5py.File(full, "r") as f:
-        assert json.loads(f.attrs["grid"])["shape"] == [4, 4]
+        assert json.loads(f.attrs["grid"])["shape"] == [8, 8]
         assert json.loads(f.attrs["config"])["canopy"]["Cmq"] == -0.08
         for name in ("mu11", "mu33", "damping_ratio", "period_s", "amplitude_deg", "class",
                      "status", "steps", "done"):
-            assert f[name].shape == (16,), name
-        np.testing.assert_allclose(f["mu11"][...].reshape(4, 4)[:, 0], np.linspace(0, 0.5, 4))
+            assert f[name].shape == (64,), name
+        np.testing.assert_allclose(f["mu11"][...].reshape(8, 8)[:, 0], np.linspace(0, 0.5, 8))
     res = read(full)
     assert res["done"].all() and set(res["status"]) == {"successful"}
     assert set(res["class"]) <= {"convergent", "limit_cycle", "steady_glide",
@@ -48,7 +51,7 @@ def test_kill_and_resume_gives_the_same_file(config, full, tmp_path):
     kill_after_first_chunk([sys.executable, "-m", "paradyn_jax.cli", "sweep", config, *ARGS,
                             "--out", out, "--quiet"], env)
     partial = read(out)
-    assert 0 < partial["done"].sum() < 16  # killed part-way
+    assert 0 < partial["done"].sum() < 64  # killed part-way
     assert main(["sweep", config, *ARGS, "--out", out, "--resume", "--quiet"]) == 0
     a, b = read(full), read(out)
     for key in a:
