@@ -16,12 +16,12 @@ A stored program is found again only for exactly the same program: its name, the
 structure and non-array parts of its arguments, every array's shape and dtype, the static
 arguments, the versions of JAX and jaxlib, the source of this package (any edit makes a new
 program), the backend and the kind of its devices (the devices a program runs on are part of
-its inputs' shardings), and the host's processor (a compiled CPU program
-uses the instructions of the processor it was compiled on). Anything unreadable is traced
-anew and overwritten; nothing fails because of the store. Like the compilation cache, the
-folder is trusted: a stored executable is machine code this user's processes wrote. It is
-used only where the compilation cache is on (the command lines, by default;
-``PARADYN_COMPILATION_CACHE=0`` turns both off).
+its inputs' shardings; how many the process has is not), and the host's processor (a
+compiled CPU program uses the instructions of the processor it was compiled on). Anything
+unreadable is traced anew and overwritten; nothing fails because of the store. Like the
+compilation cache, the folder is trusted: a stored executable is machine code this user's
+processes wrote. It is used only where the compilation cache is on (the command lines, by
+default; ``PARADYN_COMPILATION_CACHE=0`` turns both off).
 
 :func:`compiled_stored` keeps the executable alone of a program that its caller lowers and
 compiles itself (the sweep's lane pool: its own XLA options, inputs sharded over several
