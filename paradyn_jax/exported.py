@@ -31,11 +31,13 @@ caller's small run.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
 import pickle
 import platform
+import time
 import zlib
 from collections.abc import Callable
 from typing import Any
@@ -49,6 +51,9 @@ EXECUTABLE_SUFFIX = ".jaxexe"
 
 #: The programs this process has stored or read back, by key: each is read once.
 _LOADED: dict[str, Callable] = {}
+#: How long, s, a process waits for another that compiles the same :func:`compiled_stored`
+#: program (a sweep's engine takes 10-40 s) before it compiles the program itself.
+COMPILE_WAIT_S = 300.0
 
 
 @functools.lru_cache(maxsize=1)
@@ -194,7 +199,9 @@ def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
     A later process with the same ``signature`` (and the parts of every key: JAX, jaxlib,
     this package's source, backend and kind of devices, processor, x64; the devices it runs
     on, not how many the process has) loads the executable onto ``devices`` and neither
-    traces, lowers nor compiles. The executable is stored compressed (zlib: a sweep pool's
+    traces, lowers nor compiles. Processes that ask for a program not yet stored compile it
+    one at a time (a lock file beside it; :data:`COMPILE_WAIT_S`): the first builds it, the
+    others then load its copy. The executable is stored compressed (zlib: a sweep pool's
     6.5 MB become 1.3 MB, read back in 0.03 s).
     Where its serialised copy does not reproduce the program (an executable the persistent
     cache gave back serialises incompletely, so the program to be stored is compiled past
@@ -232,6 +239,63 @@ def compiled_stored(name: str, signature: str, args: tuple, build: Callable,
     path = os.path.join(folder, f"{prefix}{key[:40]}{EXECUTABLE_SUFFIX}")
     in_tree = jax.tree.structure((args, {}))
     stored = _read(path, "executable")
+    if stored is None or stored["executable"] is None:
+        # Processes that need the same program at once (the workers of one machine) compile
+        # it one at a time: the others wait for the first, then find its copy.
+        with _compiling_alone(path):
+            return _load_or_build(path, _read(path, "executable"), in_tree, devices, build,
+                                  probe, folder, name, prefix)
+    return _load_or_build(path, stored, in_tree, devices, build, probe, folder, name, prefix)
+
+
+@contextlib.contextmanager
+def _compiling_alone(path: str, wait_s: float | None = None):
+    """Hold an exclusive lock on ``path + ".lock"`` (``fcntl.flock``, which the system
+    releases if the holder dies) for as long as the block runs, waiting at most ``wait_s``
+    (default :data:`COMPILE_WAIT_S`) for another holder. Where there is no ``fcntl``, the
+    file system refuses locks or the lock cannot be had in time, the block runs anyway: at
+    worst a program is compiled twice, as without the lock.
+    The holder removes the file before it lets go, so the folder keeps no lock files."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not a POSIX system
+        yield
+        return
+    wait_s = COMPILE_WAIT_S if wait_s is None else wait_s
+    lock = f"{path}.lock"
+    try:
+        os.makedirs(os.path.dirname(lock), exist_ok=True)
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
+    except OSError:
+        yield
+        return
+    held = False
+    try:
+        deadline = time.monotonic() + wait_s
+        while not held:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held = True
+            except BlockingIOError:  # another process holds it: wait for its copy
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+            except OSError:  # a file system without locks: go on alone
+                break
+        yield
+    finally:
+        if held:
+            with contextlib.suppress(OSError):
+                os.remove(lock)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def _load_or_build(path, stored, in_tree, devices, build, probe, folder, name, prefix):
+    """The rest of :func:`compiled_stored`: load ``stored``, or build the program and store
+    its executable (or a marker where its copy is found wanting)."""
+    import jax
+
     if stored is not None and stored["executable"] is None:
         # This program's copy was found wanting once: the persistent cache serves it.
         return build(lambda lowered, **options: lowered.compile(**options))

@@ -247,6 +247,39 @@ def test_a_processs_device_count_is_not_part_of_the_key(tmp_path):
     assert eval(run.stdout.strip()) == expected
 
 
+def test_callers_that_need_a_program_at_once_compile_it_once(tmp_path):
+    # Two threads ask for the same program together (as the workers of one machine do); the
+    # build takes long enough that the second asks while the first compiles. The second
+    # waits for the first (a lock beside the stored file) and loads its copy; no lock file
+    # is left behind.
+    import threading
+    import time
+
+    args, build, probe, builds, _, devices = _sharded_program(23.0)
+
+    def slow_build(compile):
+        time.sleep(1.0)
+        return build(compile)
+
+    outs = []
+
+    def ask():
+        program = exported.compiled_stored("prog", "sig", args(), slow_build, probe,
+                                           devices=devices, folder=str(tmp_path))
+        outs.append(np.asarray(program(*args())[0]))
+
+    threads = [threading.Thread(target=ask) for _ in range(2)]
+    for t in threads:
+        t.start()
+        time.sleep(0.2)
+    for t in threads:
+        t.join(timeout=60)
+    assert len(builds) == 1 and len(outs) == 2
+    for out in outs:
+        np.testing.assert_array_equal(out, _expected(23.0)[0])
+    assert [n for n in os.listdir(tmp_path) if n.endswith(".lock")] == []
+
+
 def test_a_copy_found_wanting_leaves_a_marker_and_the_cache_serves_later(tmp_path,
                                                                           monkeypatch):
     args, build, probe, builds, _, devices = _sharded_program(13.0)
