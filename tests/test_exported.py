@@ -4,6 +4,7 @@ numbers as the jitted function, and anything wrong with the store (a damaged fil
 executable that cannot be loaded, programs of older code, no folder) costs a trace or a
 compile, never a failure."""
 
+import json
 import os
 import pickle
 
@@ -213,6 +214,7 @@ def test_a_stored_executable_is_loaded_onto_its_devices_without_a_compile(tmp_pa
 #: A one-device process (as a Dask worker is) asks the store for the program of
 #: :func:`test_a_processs_device_count_is_not_part_of_the_key`; building it is an error.
 ONE_DEVICE_LOADER = """
+import json
 import sys
 import jax
 jax.config.update("jax_num_cpu_devices", 1)
@@ -224,7 +226,7 @@ def build(compile):
     sys.exit("compiled instead of loaded")
 args = lambda: (jnp.arange(8.0),)
 out = exported.compiled_stored("one", "sig", args(), build, args, folder=sys.argv[1])
-print(repr(out(*args()).tolist()))
+print(json.dumps(out(*args()).tolist()))
 """
 
 
@@ -244,7 +246,7 @@ def test_a_processs_device_count_is_not_part_of_the_key(tmp_path):
     run = subprocess.run([sys.executable, "-c", ONE_DEVICE_LOADER, str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
-    assert eval(run.stdout.strip()) == expected
+    assert json.loads(run.stdout.strip().splitlines()[-1]) == expected
 
 
 def test_callers_that_need_a_program_at_once_compile_it_once(tmp_path):
