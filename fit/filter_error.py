@@ -64,10 +64,11 @@ import time as _time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from paradyn_jax.compiled import filter_jit, jit
 
 from .errors import FitError
 from .kalman import (ERROR_SIZE, ERROR_STATE_NAMES, NOISE_DISCRETIZATIONS,
@@ -611,7 +612,7 @@ def _run(layout: DropLayout, z, data, system):
                             R_scale=data["r_scale"])
 
 
-@eqx.filter_jit
+@filter_jit
 def drop_nll(layout: DropLayout, z, data, system):
     """The NLL of one drop at its local parameters ``z`` (a large finite value where the
     filter fails)."""
@@ -619,7 +620,7 @@ def drop_nll(layout: DropLayout, z, data, system):
     return jnp.where(jnp.isfinite(nll), nll, jnp.inf)
 
 
-@eqx.filter_jit
+@filter_jit
 def drop_gradient(layout: DropLayout, z, data, system):
     """``(NLL, gradient)`` of one drop at ``z`` by reverse mode (``jax.value_and_grad``
     through the filter): a few likelihood evaluations' work, where the Fisher information
@@ -627,7 +628,7 @@ def drop_gradient(layout: DropLayout, z, data, system):
     return jax.value_and_grad(lambda z: _run(layout, z, data, system).nll)(z)
 
 
-@eqx.filter_jit
+@filter_jit
 def drop_tangent(layout: DropLayout, z, direction, data, system):
     """The derivatives of one drop's innovations (N, m) and their covariances (N, m, m) at
     ``z`` along ``direction`` (one ``jax.jvp`` through the filter), and the filter's output."""
@@ -638,7 +639,7 @@ def drop_tangent(layout: DropLayout, z, direction, data, system):
     return tangents, out
 
 
-@jax.jit
+@jit
 def _information_of(J_nu, J_S, nu, S, mask):
     grad, fisher = innovation_information(J_nu, J_S, nu, S, mask)
     return grad, fisher, innovation_scores(J_nu, J_S, nu, S)

@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from paradyn_jax.compiled import jit
+
 from .problem import Problem
 from .progress import FitProgress
 
@@ -164,7 +166,7 @@ def _optimizer(memory_size: int, max_linesearch_steps: int):
                            initial_guess_strategy="one"))
 
 
-@functools.partial(jax.jit, static_argnums=2)
+@jit(static_argnums=2)
 def _lbfgs_step(u, state, opt):
     """One L-BFGS iteration (a line search on :func:`_cost`) from ``u``."""
     import optax

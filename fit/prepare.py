@@ -176,9 +176,9 @@ def _body_rotations(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
 def _batched_rotation():
     """:func:`paradyn_jax.kinematics.rotation_matrix` jitted (the alignment calls it on the
     same shape a few dozen times)."""
-    import jax
+    from paradyn_jax.compiled import jit
     from paradyn_jax.kinematics import rotation_matrix
-    return jax.jit(rotation_matrix)
+    return jit(rotation_matrix)
 
 
 def _cumulative(t: np.ndarray, f: np.ndarray) -> np.ndarray:

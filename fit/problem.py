@@ -16,6 +16,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from paradyn_jax.cache import cacheable_errors
+from paradyn_jax.compiled import jit
 from paradyn_jax.solver_config import FIT, SolverConfig
 
 from .errors import FitError
@@ -39,7 +40,7 @@ def _physical_jacobian():
             return jnp.stack([vals[s.name] for s in specs])
         return jax.jacfwd(values)(xi)
 
-    return jax.jit(jacobian, static_argnums=1)
+    return jit(jacobian, static_argnums=1)
 
 
 @dataclass

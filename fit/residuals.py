@@ -52,9 +52,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
+
+from paradyn_jax.compiled import filter_jit
 
 from .parameters import (ACCEL_BIAS, GYRO_BIAS, POS, TIME_OFFSET, WIND, apply_physical,
                          initial_state_from_nuisance)
@@ -246,7 +247,7 @@ def group_residuals(layout: Layout, config, gi: int, arrays, x_ext, horizon, jac
                              arrays["systems"]))
 
 
-@eqx.filter_jit
+@filter_jit
 def evaluate(layout: Layout, config, arrays, x, horizon) -> dict:
     """All residuals, the Gauss-Newton matrix ``J^T J``, ``J^T r``, the normalised cost
     ``chi2 / (2 n)`` and its gradient, jit-compiled once per ``(layout, config)`` and array

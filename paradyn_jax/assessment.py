@@ -43,11 +43,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+
+from .compiled import filter_jit
 
 #: Swing (deg) theta must make back from a running extremum to confirm it; well above the
 #: numerical noise of a converged solve at rtol 1e-6, well below any cycle worth measuring.
@@ -416,7 +417,7 @@ def assess(system, theta0_deg: float = 30.0, t1: float = 60.0, *, dt: float = 0.
     return to_python(out)
 
 
-@eqx.filter_jit
+@filter_jit
 def _assess_jit(system, theta0_deg, t1, dt, config):
     # t1 and dt (Python floats) and the configuration's static parts select the program;
     # the system and the release angle are traced. Traced inside

@@ -437,7 +437,8 @@ def _release_program(system: System):
     leaves, treedef = jax.tree.flatten(system)
     key = (treedef, tuple(jax.typeof(x) for x in leaves))
     if key not in _RELEASE_PROGRAMS:
-        _RELEASE_PROGRAMS[key] = jax.jit(_release).lower(system).compile()
+        from .compiled import compile_lowered
+        _RELEASE_PROGRAMS[key] = compile_lowered(jax.jit(_release).lower(system))
     return _RELEASE_PROGRAMS[key]
 
 

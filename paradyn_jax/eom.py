@@ -15,13 +15,12 @@ functions (:func:`gravity_force`, :func:`kirchhoff_terms`, ...) stack those comp
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jax import Array
 
 from .added_mass import added_mass_tensor
 from .aero import AeroPieces, aerodynamic_rows, system_aero_pieces
-from .compiled import one_program
+from .compiled import jit, one_program
 from .kinematics import quaternion_rate_rows, rotation_rows
 from .mass import AxisymmetricMass, rigid_body_mass
 
@@ -202,7 +201,7 @@ def vector_field_rows(y, p: PreparedSystem, aero: AeroPieces | None = None) -> A
     return jnp.stack(nu_dot + q_dot + x_dot)
 
 
-@jax.jit
+@jit
 def vector_field(t, y: Array, system) -> Array:
     """The state derivative ``dy/dt`` of docs/model.md, shape (13,) (:func:`vector_field_rows`
     of one state).

@@ -149,8 +149,10 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
     def flat(*leaves):
         return fn(*eqx.combine(jax.tree.unflatten(treedef, leaves), others), *static)
 
+    from .compiled import jit
+
     if folder is None:
-        return jax.jit(flat)(*leaves)
+        return jit(flat)(*leaves)
     key = _key(name, treedef, others, leaves, static)
     if key in _LOADED:
         return _LOADED[key](*leaves)
@@ -176,11 +178,11 @@ def call_stored(name: str, fn: Callable, args: tuple, static: tuple = (),
         try:
             exported = jax.export.export(jax.jit(flat))(*leaves)
         except NotImplementedError:  # e.g. a host callback: cannot be stored, only run
-            _LOADED[key] = call = jax.jit(flat)
+            _LOADED[key] = call = jit(flat)
             return call(*leaves)
     if stored:  # a readable export whose executable was not stored or does not load here:
         # compile it (from the persistent cache when there), keep the file as it is
-        _LOADED[key] = call = jax.jit(exported.call)
+        _LOADED[key] = call = jit(exported.call)
         return call(*leaves)
     compiled = _compile_for_storing(jax.jit(exported.call).lower(*leaves))
     out = compiled(*leaves)
@@ -368,17 +370,20 @@ def _same_outputs(a, b) -> bool:
 
 
 def _compile_for_storing(lowered, **options):
-    """``lowered.compile(**options)`` for a stored executable, kept out of the persistent
-    compilation cache: an executable that the cache gives back serialises without some of
-    its compiled functions (it then fails when run), so the program to be stored must never
-    be found there. (Only its write can be refused per compile: JAX decides once per
-    process whether the cache is read.)"""
+    """``lowered.compile(**options)`` for a stored executable (with the library's XLA
+    options where ``options`` has none, :func:`paradyn_jax.compiled.compile_lowered`), kept
+    out of the persistent compilation cache: an executable that the cache gives back
+    serialises without some of its compiled functions (it then fails when run), so the
+    program to be stored must never be found there. (Only its write can be refused per
+    compile: JAX decides once per process whether the cache is read.)"""
     import jax
+
+    from .compiled import compile_lowered
 
     was = jax.config.jax_persistent_cache_min_compile_time_secs
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float("inf"))
     try:
-        return lowered.compile(**options)
+        return compile_lowered(lowered, **options)
     finally:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", was)
 

@@ -30,7 +30,7 @@ from jax import Array
 
 from . import solver_config as _configs
 from .adjoint import StageJacobianAdjoint, integrate_saved
-from .compiled import one_program
+from .compiled import filter_jit, one_program
 from .eom import prepare_system, vector_field
 from .kinematics import euler_angles, tilt
 from .release import initial_state as initial_state  # noqa: F401  (its public home: pj)
@@ -188,7 +188,7 @@ def _checked_solve(config: SolverConfig, ts: Array, y0: Array, system, throw: bo
 
 
 #: :func:`_checked_solve` as one program (the configuration and ``throw`` are static).
-_checked_solve_program = eqx.filter_jit(_checked_solve)
+_checked_solve_program = filter_jit(_checked_solve)
 
 
 def _raise_if_failed(result, config: SolverConfig) -> None:

@@ -18,7 +18,9 @@ jax.config.update("jax_enable_x64", True)
 #: and examples it starts (they inherit the environment). The suite's time is mostly
 #: compilation:
 #: - the loop emitters instead of the newer fusion emitters compile the filter's
-#:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower);
+#:   reverse-mode gradient in 35 instead of 60 CPU-s (it then runs 1.15x slower); the
+#:   library gives its own programs this option anyway (paradyn_jax.compiled), the flag
+#:   reaches the tests' own programs too;
 #: - LLVM at level 0 instead of 3 (no optimisation of the generated code) takes
 #:   tests/test_adjoint.py alone from 96 to 68 CPU-s, and a fresh run of the suite from 1109
 #:   to 968 CPU-s (2026-12-25). Level 0 forms no fused multiply-adds, so two programs of the

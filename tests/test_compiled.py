@@ -7,6 +7,7 @@ import sys
 
 import jax
 import numpy as np
+import pytest
 
 import paradyn_jax as pj
 from paradyn_jax.compiled import one_program
@@ -22,6 +23,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 from jax import monitoring
 import numpy as np
+import pytest
 import paradyn_jax as pj
 
 compiles = [0]
@@ -95,3 +97,80 @@ def test_the_compiled_program_is_the_function():
     np.testing.assert_allclose(compiled, by_operation, rtol=1e-14)
     np.testing.assert_allclose(compiled, np.radians([10.0, 25.0]), rtol=1e-13)
     assert release_pitch.program._cache_size() == 1
+
+
+# -- the library's XLA options ---------------------------------------------------------------
+
+def test_programs_on_values_are_compiled_with_the_librarys_options(monkeypatch):
+    """On the CPU the library's programs carry :data:`CPU_COMPILER_OPTIONS` (the loop
+    emitters); ``PARADYN_LOOP_EMITTERS=0`` takes them away. An option this XLA does not know
+    reaches it (XLA refuses it), after which the program is compiled without options and
+    gives the same numbers, and so is every later one."""
+    from paradyn_jax import compiled
+
+    assert jax.default_backend() == "cpu"
+    assert compiled.compiler_options() == {"xla_cpu_use_fusion_emitters": False}
+    monkeypatch.setenv(compiled.LOOP_EMITTERS_ENV, "0")
+    assert compiled.compiler_options() == {}
+    monkeypatch.delenv(compiled.LOOP_EMITTERS_ENV)
+
+    def halve(x):
+        return 0.5 * x + 1.0
+
+    monkeypatch.setattr(compiled, "CPU_COMPILER_OPTIONS", {"xla_cpu_no_such_option": True})
+    monkeypatch.setattr(compiled, "_REFUSED", [False])
+    assert float(compiled.jit(halve)(3.0)) == 2.5
+    assert compiled._REFUSED == [True]                 # the option got to XLA, and was refused
+    assert compiled.compiler_options() == {}
+    assert float(compiled.filter_jit(halve)(5.0)) == 3.5
+    lowered = jax.jit(halve).lower(7.0)
+    assert float(compiled.compile_lowered(lowered)(7.0)) == 4.5
+    monkeypatch.setattr(compiled, "_REFUSED", [False])
+    assert float(compiled.compile_lowered(jax.jit(halve).lower(7.0))(7.0)) == 4.5
+    assert compiled._REFUSED == [True]
+
+
+def test_inside_a_trace_a_library_program_is_nested_without_options():
+    """JAX refuses compiler options on a nested ``jax.jit``: inside ``jax.jit``, ``jax.grad``
+    and ``jax.vmap`` the library's programs (here ``pj.vector_field``) are nested as plain
+    jitted functions, with the numbers of the program called on values."""
+    system = pj.personnel("flat_circular", Cmq=-0.08)
+    y0 = pj.initial_state(system, 30.0, omega_B=(0.1, 0.2, 0.0))
+    direct = np.asarray(pj.vector_field(0.0, y0, system))
+    nested = np.asarray(jax.jit(lambda y: pj.vector_field(0.0, y, system))(y0))
+    np.testing.assert_allclose(nested, direct, rtol=1e-14, atol=1e-14)
+    batched = np.asarray(jax.vmap(lambda y: pj.vector_field(0.0, y, system))(
+        np.stack([y0, y0])))
+    np.testing.assert_allclose(batched, np.stack([direct, direct]), rtol=1e-14, atol=1e-14)
+    g = jax.grad(lambda mu: pj.vector_field(0.0, y0, pj.replace(system, mu11=mu))[0])(0.2)
+    h = 1e-6
+    fd = (float(pj.vector_field(0.0, y0, pj.replace(system, mu11=0.2 + h))[0])
+          - float(pj.vector_field(0.0, y0, pj.replace(system, mu11=0.2 - h))[0])) / (2 * h)
+    assert float(g) == pytest.approx(fd, rel=1e-6)
+
+
+#: Where the library may call ``jax.jit`` or ``equinox.filter_jit`` itself (every other
+#: program goes through paradyn_jax.compiled.jit / filter_jit, which add its options): the
+#: wrappers, the export of a stored program (its StableHLO, compiled by compile_lowered) and
+#: the programs compiled with compile_lowered or with their own options (the sweep's pool).
+OWN_JIT_ALLOWED = {
+    "paradyn_jax/compiled.py": 2,
+    "paradyn_jax/exported.py": 2,
+    "paradyn_jax/config.py": 1,
+    "paradyn_jax/batch/engine.py": 1,
+}
+
+
+def test_the_library_compiles_its_programs_through_its_wrappers():
+    import ast
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    found = {}
+    for path in sorted([*root.glob("paradyn_jax/**/*.py"), *root.glob("fit/*.py")]):
+        n = sum(isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and (node.value.id, node.attr) in (("jax", "jit"), ("eqx", "filter_jit"))
+                for node in ast.walk(ast.parse(path.read_text())))
+        if n:
+            found[path.relative_to(root).as_posix()] = n
+    assert found == OWN_JIT_ALLOWED, found

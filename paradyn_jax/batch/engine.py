@@ -52,6 +52,7 @@ from ..aero import descent_speed, system_aero_pieces
 from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_signal,
                           rate_changes_sign, tracker_finalize, tracker_init,
                           tracker_turning_point)
+from ..compiled import jit
 from ..eom import PreparedSystem, prepare_system, vector_field, vector_field_rows
 from ..lane_math import arcsin
 from ..runge_kutta import (control_step, control_step_lanes, end_clip_floor, explicit_step,
@@ -158,7 +159,7 @@ class _Engine:
         self.mesh = mesh
         # One jitted function for the batched lane initialisation: the idle pool's shapes
         # (empty_lanes) and the refill inside the pool program then share one trace.
-        self._init_lanes = jax.jit(jax.vmap(self._init_lane, in_axes=(0, None, None, None)))
+        self._init_lanes = jit(jax.vmap(self._init_lane, in_axes=(0, None, None, None)))
         self._call = None
         self._empty = None
         self.dtype = system.D0.dtype

@@ -15,13 +15,13 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..assessment import DIVERGENCE_TILT_DEG, DIVERGENT, assess_arrays
 from ..cache import cacheable_errors
+from ..compiled import filter_jit
 from ..solver_config import SolverConfig
 from .cases import MAX_STEPS, SOLVER_FAILED, SUCCESSFUL, system_of
 from .engine import run_lanes
@@ -75,7 +75,7 @@ class VmapExecutor:
             deliver(idx, m)
 
 
-@eqx.filter_jit
+@filter_jit
 def _vmap_assess(system, values, t1, dt, config):
     def one(v):
         return assess_arrays(system_of(system, v), v["theta0_deg"], t1, dt=dt, config=config)

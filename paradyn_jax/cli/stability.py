@@ -118,21 +118,21 @@ def analyse(system, alpha_guess_deg=None, sensitivity_names=None,
     ``large_disturbance`` (:func:`paradyn_jax.stability.large_disturbance_sensitivities` from
     a ``theta0_deg`` release integrated to ``t1`` s with the solver ``config``, default
     :data:`paradyn_jax.solver_config.TRAJECTORY`)."""
-    import equinox as eqx
     import numpy as np
 
     from .. import stability as st
+    from ..compiled import filter_jit
 
     if with_sensitivities:
         sens, mode = st.sensitivities_with_mode(system, sensitivity_names, alpha_guess_deg)
     else:
-        mode = eqx.filter_jit(st.pendulum_mode)(system,
-                                                st.alpha_guess_array(system, alpha_guess_deg))
+        mode = filter_jit(st.pendulum_mode)(system,
+                                            st.alpha_guess_array(system, alpha_guess_deg))
     tr = mode.trim
     alpha = float(tr.alpha_deg)
     glide = alpha > 1e-6
-    cn0 = float(eqx.filter_jit(st.cn_zero_deg)(system, tr.alpha_deg)) if glide else math.nan
-    start = (float(eqx.filter_jit(st.default_alpha_guess_deg)(system))
+    cn0 = float(filter_jit(st.cn_zero_deg)(system, tr.alpha_deg)) if glide else math.nan
+    start = (float(filter_jit(st.default_alpha_guess_deg)(system))
              if alpha_guess_deg is None else float(alpha_guess_deg))
     report = {
         "trim": {

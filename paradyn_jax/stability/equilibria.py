@@ -22,13 +22,13 @@ iteration of :func:`paradyn_jax.stability.trim`; the mirror glide (``u -> -u``,
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from ..aero import pchip
+from ..compiled import filter_jit
 from ..system import System, value
 from .points import newton_trim
 from .equilibrium import Trim, _default_tol, trim_residual
@@ -56,7 +56,7 @@ def moment_residual(alpha: Array, system: System) -> Array:
     return trim_residual(force_balanced_state(alpha, system), system)[2]
 
 
-@eqx.filter_jit
+@filter_jit
 def _scan(system: System):
     """:func:`moment_residual` and the force-balanced states on the scan grid."""
     dtype = jnp.result_type(system.D0, float)
@@ -84,7 +84,7 @@ def _trim_of(x: np.ndarray, residual: float, iterations: int, tol: float) -> Tri
                 converged=residual <= tol, residual=residual, iterations=iterations)
 
 
-@eqx.filter_jit
+@filter_jit
 def _cn(system: System, alpha_deg):
     return pchip(system.aero_alpha_deg, system.aero_CN, alpha_deg)
 

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ..compiled import filter_jit
 from ..system import System
 from .equilibrium import Trim, alpha_guess_array, trim
 from .linearisation import LATERAL, LONGITUDINAL, STATE_NAMES, blocks, linearize
@@ -169,7 +169,7 @@ def modes(system: System, tr: Trim | None = None, A: Array | None = None) -> lis
     ``dominant`` (states with a scaled component >= 0.3, largest first).
     """
     if tr is None or A is None:
-        mode = eqx.filter_jit(pendulum_mode)(system, alpha_guess_array(system))
+        mode = filter_jit(pendulum_mode)(system, alpha_guess_array(system))
         tr = mode.trim if tr is None else tr
         A = mode.A if A is None else A
     A = np.asarray(A, dtype=float)

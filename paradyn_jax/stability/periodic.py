@@ -58,6 +58,7 @@ from jax.flatten_util import ravel_pytree
 
 from ..aero import system_aero_pieces
 from ..cache import cacheable_errors
+from ..compiled import filter_jit
 from ..eom import prepare_system, vector_field
 from ..errors import ParadynError, SolveError, finite_number, positive_number
 from ..kinematics import euler_angles, quaternion_from_euler
@@ -136,7 +137,7 @@ def _variational_rhs(Y: Array, flat: Array, unravel, idx, p: Array, aero) -> Arr
     return jnp.concatenate([f0, cols.ravel()])
 
 
-@eqx.filter_jit
+@filter_jit
 def _flow(x0, T, pv, idx, system, config, max_steps, error_weight):
     """The reduced flow over ``[0, T]`` from ``x0`` with the flattened system entry ``idx``
     set to ``pv``, with its variational equations: the end state, the monodromy
@@ -577,7 +578,7 @@ def shoot(system: System, x0, T: float, *, planar: bool = True, config: SolverCo
                      f"{m} arc(s) (residual {res:.3g})")
 
 
-@eqx.filter_jit
+@filter_jit
 def _release_start(system: System, theta0_deg: Array, omega_B: Array) -> Array:
     """The reduced state (8,) of the docs/model.md section 9 release (one small program
     instead of a dozen eager operations)."""

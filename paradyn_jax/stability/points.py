@@ -11,13 +11,13 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ..aero import system_aero_pieces
+from ..compiled import filter_jit
 from ..eom import prepare_system
 from ..errors import ParadynError
 from ..system import System, replace, scalar_names, value
@@ -107,7 +107,7 @@ class PointData(NamedTuple):
         return self.dA_dp[..., j] + self.dA_dx @ dx
 
 
-@eqx.filter_jit
+@filter_jit
 def _point(x3, pv, idx, system):
     flat, unravel = ravel_pytree(system)
     # No scalar name addresses the coefficient tables: their interpolant is built once,

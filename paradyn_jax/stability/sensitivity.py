@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,6 +23,7 @@ from jax import Array
 
 from ..assessment import assess_arrays, to_python
 from ..cache import cacheable_errors
+from ..compiled import filter_jit
 from ..errors import ParadynError, finite_number, positive_number
 from ..solver_config import TRAJECTORY, SolverConfig, resolve
 from ..system import System, replace, scalar_names, value
@@ -68,7 +68,7 @@ def _pendulum_metrics(values: Array, system: System, names: tuple, alpha_guess_d
     return metrics, (metrics, mode)
 
 
-@eqx.filter_jit
+@filter_jit
 def _pendulum_jacobian(values, system, names, alpha_guess_deg):
     # One program per system structure and parameter list (``names`` is static); the start
     # of the trim search is traced (NaN: the default start).
@@ -155,7 +155,7 @@ def _assess_metrics(values, theta0_deg, system, names, t1, config):
     return jnp.stack([out["damping_ratio"], out["period_s"]]), out
 
 
-@eqx.filter_jit
+@filter_jit
 def _assess_jacobian(values, theta0_deg, system, names, t1, config):
     # ``names``, ``t1`` (a Python float) and the configuration's static parts select the
     # program; the values, the release angle and the system are traced. Traced inside
