@@ -113,11 +113,12 @@ class _Deferred:
         if _outside_any_trace(args, kwargs):
             try:
                 return self._program()(*args, **kwargs)
-            except Exception as error:  # noqa: BLE001 - only a refused option is retried
-                if not refused(error):
+            except Exception as error:  # noqa: BLE001 - only these two are retried
+                if refused(error):
+                    self._top = self._make(None)
+                    return self._top(*args, **kwargs)
+                if "top-level" not in str(error):   # a trace JAX's trace state missed
                     raise
-                self._top = self._make(None)
-                return self._top(*args, **kwargs)
         if self._nested is None:
             self._nested = self._make(None)
         return self._nested(*args, **kwargs)

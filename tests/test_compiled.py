@@ -174,3 +174,19 @@ def test_the_library_compiles_its_programs_through_its_wrappers():
         if n:
             found[path.relative_to(root).as_posix()] = n
     assert found == OWN_JIT_ALLOWED, found
+
+
+def test_a_trace_the_trace_state_misses_still_nests_the_program(monkeypatch):
+    """Where JAX's trace state cannot be read (another JAX version), a library program
+    called with constants inside a ``jax.jit`` is first tried with its options; JAX refuses
+    options on a nested ``jax.jit``, and the program is nested without them."""
+    from paradyn_jax import compiled
+
+    monkeypatch.setattr(compiled, "_outside_any_trace", lambda args, kwargs: True)
+
+    def cube(x):
+        return x ** 3
+
+    program = compiled.jit(cube)
+    assert float(jax.jit(lambda y: program(2.0) + y)(1.0)) == 9.0
+    assert float(program(3.0)) == 27.0
