@@ -17,11 +17,11 @@ the same run time (2026-12-25, jaxlib 0.10.2, a 2-core machine, fresh processes 
 compilation cache: the first ``pj.simulate`` of 60 s, the preset and release included, 2.9
 instead of 3.9 s; the first ``pj.assess`` 2.3 instead of 3.4 s; a fit's first residual
 evaluation 5.5 instead of 8.2 s, ``benchmarks/bench_first_calls.py``; the filter-error fit
-of the shipped turbulent drop, mu11, mu33, Cmq and the wind free, 78-85 instead of 98-124 s). The results differ
-from the fusion emitters' by rounding, which the adaptive steps grow to about 1e-7 over a
-60 s record. ``PARADYN_LOOP_EMITTERS=0`` keeps XLA's defaults; where XLA
-does not know the option (it refuses the first program compiled with it), the programs are
-compiled without it from then on.
+of the shipped turbulent drop, mu11, mu33, Cmq and the wind free, 78-85 instead of
+98-124 s). The results differ from the fusion emitters' by rounding, which the adaptive
+steps grow to about 1e-7 over a 60 s record. ``PARADYN_LOOP_EMITTERS=0`` keeps XLA's
+defaults; where XLA does not know the option (it refuses the first program compiled with
+it), the programs are compiled without it from then on.
 """
 
 from __future__ import annotations
