@@ -246,6 +246,47 @@ def test_sensitivities_match_central_differences(which, aero, flat, aero_report,
         assert abs(dz) > 1e-5 and abs(dT) > 1e-4, name
 
 
+class _TracesCounted:
+    """How many programs JAX traces inside the ``with`` block (jax.monitoring's trace
+    events; the listener stays registered, counting only while a block is open)."""
+
+    _open: list = []
+
+    def __enter__(self):
+        if not hasattr(_TracesCounted, "_registered"):
+            from jax import monitoring
+
+            def listen(event, duration, **kwargs):
+                for counter in _TracesCounted._open:
+                    counter.traces += event.endswith("jaxpr_trace_duration")
+            monitoring.register_event_duration_secs_listener(listen)
+            _TracesCounted._registered = True
+        self.traces = 0
+        _TracesCounted._open.append(self)
+        return self
+
+    def __exit__(self, *exc):
+        _TracesCounted._open.remove(self)
+
+
+def test_any_choice_of_sensitivity_parameters_is_read_from_one_program(flat, flat_report):
+    """The pendulum sensitivities differentiate every default parameter in one program: a
+    subset of them, in any order, traces nothing new and gives the full table's numbers."""
+    st.sensitivities(flat)                       # the program (compiled or from the cache)
+    with _TracesCounted() as counted:
+        some = st.sensitivities(flat, ("store_mass", "Cmq"))
+        one = st.finite_difference_sensitivities(flat, ("mu33",))
+    assert counted.traces == 0
+    assert list(some["parameters"]) == ["store_mass", "Cmq"]
+    for name, row in some["parameters"].items():
+        full = flat_report["sensitivities"][name]
+        assert row["dzeta"] == pytest.approx(full["dzeta"], rel=1e-12), name
+        assert row["dT"] == pytest.approx(full["dT"], rel=1e-12), name
+        assert row["value"] == float(st.parameter_value(flat, name))
+    assert one["mu33"][0] == pytest.approx(flat_report["sensitivities"]["mu33"]["dzeta"],
+                                           rel=1e-5)
+
+
 def test_eigenvalue_derivative_forward_and_reverse():
     """d lambda = (V^-1 dA V)_ii of st.eigvals, in both modes, against central differences."""
     A = np.array([[-0.5, 1.2, 0.0, 0.3], [-1.1, -0.2, 0.4, 0.0],
@@ -294,6 +335,13 @@ def test_large_disturbance_gradient_matches_finite_differences(flat):
     # program, bit for bit, as with the configuration given) ...
     given = st.large_disturbance_sensitivities(flat, names, config=TRAJECTORY)
     assert given["damping_ratio"] == res["damping_ratio"]
+    # One program for every choice among the default parameters: another, in another
+    # order, traces nothing and reads the same derivatives.
+    with _TracesCounted() as counted:
+        other = st.large_disturbance_sensitivities(flat, ("store_mass", "mu33"))
+    assert counted.traces == 0
+    assert other["parameters"]["mu33"] == res["parameters"]["mu33"]
+    assert other["parameters"]["store_mass"]["dxi"] != 0
     assert pj.assess(flat, config=TRAJECTORY)["damping_ratio"] == base["damping_ratio"]
     # ... in another program, whose rounding the adaptive steps grow to ~3e-7 over the 60 s
     # record where LLVM forms no fused multiply-adds (the suite's level 0, tests/conftest.py).

@@ -58,6 +58,19 @@ def _values(system: System, names: tuple[str, ...]) -> Array:
     return jnp.stack([jnp.asarray(value(system, n)) for n in names])
 
 
+def _differentiated_names(system: System, names: Sequence[str]) -> tuple[str, ...]:
+    """The parameters a sensitivity program differentiates for ``names``: every
+    :func:`default_parameters` name, then the other names asked for. So one compiled program
+    serves every choice of ``names`` among the defaults (a new choice compiles nothing); the
+    requested columns are read out of its Jacobian."""
+    defaults = default_parameters(system)
+    return defaults + tuple(n for n in dict.fromkeys(names) if n not in defaults)
+
+
+def _columns(names: Sequence[str], among: tuple[str, ...]) -> list[int]:
+    return [among.index(n) for n in names]
+
+
 # ------------------------------------------------------------------ pendulum mode ----
 def _pendulum_metrics(values: Array, system: System, names: tuple, alpha_guess_deg):
     """``(zeta, T)`` of the pendulum mode with the named parameters set to ``values``, and
@@ -70,8 +83,9 @@ def _pendulum_metrics(values: Array, system: System, names: tuple, alpha_guess_d
 
 @filter_jit
 def _pendulum_jacobian(values, system, names, alpha_guess_deg):
-    # One program per system structure and parameter list (``names`` is static); the start
-    # of the trim search is traced (NaN: the default start).
+    # One program per system structure and parameter list (``names`` is static:
+    # _differentiated_names, the same for every choice among the defaults); the start of the
+    # trim search is traced (NaN: the default start).
     return jax.jacfwd(_pendulum_metrics, has_aux=True)(values, system, names, alpha_guess_deg)
 
 
@@ -94,10 +108,13 @@ def sensitivities_with_mode(system: System, names: Sequence[str] | None = None,
     """:func:`sensitivities` and the :class:`PendulumMode` they were taken at, from one
     compiled program and one solve."""
     names = parameter_names(system, names)
-    values = _values(system, names)
-    J, (metrics, mode) = _pendulum_jacobian(values, system, names,
+    among = _differentiated_names(system, names)
+    values = _values(system, among)
+    J, (metrics, mode) = _pendulum_jacobian(values, system, among,
                                             alpha_guess_array(system, alpha_guess_deg))
-    return _sensitivity_table(names, values, metrics, J), mode
+    cols = _columns(names, among)
+    return _sensitivity_table(names, np.asarray(values)[cols], metrics,
+                              np.asarray(J)[:, cols]), mode
 
 
 def sensitivities(system: System, names: Sequence[str] | None = None,
@@ -109,7 +126,9 @@ def sensitivities(system: System, names: Sequence[str] | None = None,
         system: the :class:`paradyn_jax.System`.
         names: :func:`paradyn_jax.replace` names of scalar values; default
             :func:`default_parameters`. An unknown name raises
-            :class:`paradyn_jax.errors.ParadynError`.
+            :class:`paradyn_jax.errors.ParadynError`. The program differentiates every
+            default parameter (and any other name given), so one compiled program serves
+            every choice of ``names`` among the defaults.
         alpha_guess_deg: passed to :func:`paradyn_jax.stability.trim`.
 
     Returns:
@@ -130,17 +149,18 @@ def finite_difference_sensitivities(system: System, names: Sequence[str] | None 
     The values come from the same compiled program as :func:`sensitivities` (its primal
     output), so the check costs no compilation of its own."""
     names = parameter_names(system, names)
-    values = _values(system, names)
+    among = _differentiated_names(system, names)
+    values = _values(system, among)
     base = np.asarray(values, dtype=float)
     steps = rel_step * np.maximum(np.abs(base), 1.0)
     guess = alpha_guess_array(system, alpha_guess_deg)
 
     def f(v):
-        _, (metrics, _) = _pendulum_jacobian(jnp.asarray(v, values.dtype), system, names, guess)
+        _, (metrics, _) = _pendulum_jacobian(jnp.asarray(v, values.dtype), system, among, guess)
         return np.asarray(metrics, dtype=float)
 
     out = {}
-    for i, name in enumerate(names):
+    for name, i in zip(names, _columns(names, among)):
         e = np.zeros_like(base)
         e[i] = steps[i]
         d = (f(base + e) - f(base - e)) / (2 * steps[i])
@@ -157,8 +177,9 @@ def _assess_metrics(values, theta0_deg, system, names, t1, config):
 
 @filter_jit
 def _assess_jacobian(values, theta0_deg, system, names, t1, config):
-    # ``names``, ``t1`` (a Python float) and the configuration's static parts select the
-    # program; the values, the release angle and the system are traced. Traced inside
+    # ``names`` (_differentiated_names: the same for every choice among the defaults), ``t1``
+    # (a Python float) and the configuration's static parts select the program; the values,
+    # the release angle and the system are traced. Traced inside
     # paradyn_jax.cache.cacheable_errors (no host callback: the persistent compilation
     # cache can keep it).
     return jax.jacrev(_assess_metrics, has_aux=True)(values, theta0_deg, system, names, t1,
@@ -198,13 +219,15 @@ def large_disturbance_sensitivities(system: System, names: Sequence[str] | None 
     config = resolve(config, TRAJECTORY, "large_disturbance_sensitivities", rtol=rtol,
                      atol=atol)
     names = parameter_names(system, names)
-    values = _values(system, names)
+    among = _differentiated_names(system, names)
+    values = _values(system, among)
     with cacheable_errors():   # the metrics (NaN where undefined) are the check
         J, out = _assess_jacobian(values, jnp.asarray(theta0_deg, values.dtype), system,
-                                  names, float(t1), config)
+                                  among, float(t1), config)
     J = np.asarray(J, dtype=float)
     metrics = to_python(out)
     result = {k: metrics[k] for k in ("class", "damping_ratio", "period_s", "cycles")}
     result["parameters"] = {n: {"value": float(values[i]), "dxi": float(J[0, i]),
-                                "dT": float(J[1, i])} for i, n in enumerate(names)}
+                                "dT": float(J[1, i])}
+                            for n, i in zip(names, _columns(names, among))}
     return result
