@@ -26,7 +26,6 @@ from _common import main
 
 SCRIPT = r"""
 import json, time
-t0 = time.perf_counter()
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np

@@ -108,8 +108,11 @@ def test_programs_on_values_are_compiled_with_the_librarys_options(monkeypatch):
     gives the same numbers, and so is every later one."""
     from paradyn_jax import compiled
 
-    assert jax.default_backend() == "cpu"
-    assert compiled.compiler_options() == {"xla_cpu_use_fusion_emitters": False}
+    if jax.default_backend() != "cpu":
+        pytest.skip("the options are the CPU's")
+    # An XLA without the option has refused it by now (the library then compiles without).
+    assert compiled.compiler_options() == ({} if compiled._REFUSED[0] else
+                                           {"xla_cpu_use_fusion_emitters": False})
     monkeypatch.setenv(compiled.LOOP_EMITTERS_ENV, "0")
     assert compiled.compiler_options() == {}
     monkeypatch.delenv(compiled.LOOP_EMITTERS_ENV)

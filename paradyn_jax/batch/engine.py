@@ -52,7 +52,7 @@ from ..aero import descent_speed, system_aero_pieces
 from ..assessment import (DIVERGENCE_TILT_DEG, angle_of_attack, pitch_signal,
                           rate_changes_sign, tracker_finalize, tracker_init,
                           tracker_turning_point)
-from ..compiled import jit
+from ..compiled import CPU_COMPILER_OPTIONS, jit
 from ..eom import PreparedSystem, prepare_system, vector_field, vector_field_rows
 from ..lane_math import arcsin
 from ..runge_kutta import (control_step, control_step_lanes, end_clip_floor, explicit_step,
@@ -464,15 +464,17 @@ class _Engine:
                           system)
 
 
-#: XLA CPU options for the pool program: the classic loop emitters compile this program of
-#: many small elementwise kernels about a quarter faster than the fusion emitters, with the
-#: same run time; 512-bit vectors (where the CPU has them; LLVM splits them elsewhere) step
-#: the rows of lanes about 10 % faster than the default 256; LLVM at XLA's default level 3,
-#: held here so that a process that compiles everything else for speed of compilation
+#: XLA CPU options for the pool program: the library's own (the classic loop emitters,
+#: :data:`paradyn_jax.compiled.CPU_COMPILER_OPTIONS`, which compile this program of many
+#: small elementwise kernels about a quarter faster than the fusion emitters, with the same
+#: run time; the pool keeps them whatever ``PARADYN_LOOP_EMITTERS`` says); 512-bit vectors
+#: (where the CPU has them; LLVM splits them elsewhere) step the rows of lanes about 10 %
+#: faster than the default 256; LLVM at XLA's default level 3, held here so that a process
+#: that compiles everything else for speed of compilation
 #: (``--xla_backend_optimization_level=0``, as the test suite does) steps its sweeps with the
 #: same code and the same rounding as every other process. Where this XLA rejects an option
 #: the program is compiled with the defaults (see _jit_with_options).
-_POOL_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False,
+_POOL_COMPILER_OPTIONS = {**CPU_COMPILER_OPTIONS,
                           "xla_cpu_prefer_vector_width": 512,
                           "xla_backend_optimization_level": 3}
 
