@@ -151,17 +151,38 @@ def _return_freed_memory() -> None:
 
 
 def _drop_compiled_programs() -> None:
+    """Drop JAX's compiled programs and collect all garbage, the frozen objects included
+    (:func:`bounded_memory`); they are frozen again after."""
     jax.clear_caches()
+    frozen = gc.get_freeze_count()
+    gc.unfreeze()
     gc.collect()
+    if frozen:
+        gc.freeze()
     _return_freed_memory()
+
+
+#: Python's cyclic garbage collector in the workers. A worker's heap grows to millions of
+#: objects (JAX's traces, jaxprs and caches) and the collector's full collections scan all of
+#: them: in a fresh run they took 31 of each worker's 370 CPU-s (2026-12-25). So each module
+#: freezes what is alive when it starts (``gc.freeze``: the collections scan only what the
+#: module makes), and the youngest generation is collected after 10,000 new objects instead
+#: of 700 (fewer short-lived objects reach the old generations). Together: 12-15 s of
+#: collection per worker, the same peak memory. Everything frozen is collected again, in full,
+#: whenever a worker drops its compiled programs (a module ending above
+#: :data:`CLEAR_CACHES_ABOVE_BYTES`), so garbage held among frozen objects stays bounded.
+GC_THRESHOLDS = (10_000, 10, 10)
+gc.set_threshold(*GC_THRESHOLDS)
 
 
 @pytest.fixture(scope="module", autouse=True)
 def bounded_memory():
     """After each module (its own module fixtures are torn down first), collect its garbage
     and return the freed memory; if the worker is still above
-    :data:`CLEAR_CACHES_ABOVE_BYTES`, drop JAX's compiled programs too. This bounds a
-    worker's memory over the whole run."""
+    :data:`CLEAR_CACHES_ABOVE_BYTES`, drop JAX's compiled programs and collect in full. This
+    bounds a worker's memory over the whole run. While the module runs, what was alive at
+    its start is frozen out of the collector (:data:`GC_THRESHOLDS`)."""
+    gc.freeze()
     yield
     gc.collect()
     _return_freed_memory()
