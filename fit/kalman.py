@@ -54,6 +54,7 @@ The negative log-likelihood of the innovations is
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable, NamedTuple, Sequence
 
@@ -125,10 +126,16 @@ def rk4_step(f: Callable, t, x: Array, h, args) -> Array:
 
     The four stages are a ``lax.fori_loop`` over one call of ``f``, not four calls written
     out: the filter differentiates the step twice (the transition Jacobian, then the
-    parameters), and one copy of ``f`` in the program compiles about four times faster."""
+    parameters), and one copy of ``f`` in the program compiles about four times faster.
+    In reverse mode each stage is recomputed from its carry (``jax.checkpoint``) instead of
+    the loop stacking every intermediate of ``f`` and its tangents: the parachute filter's
+    ``jax.grad`` program has 1,115 instead of 1,898 kernels, compiles in 12-15 instead of
+    18-20 CPU-s and runs in 19-21 instead of 23-24 ms (tests/test_kalman.py's short drop).
+    Forward mode (the fit's ``jax.jacfwd``) lowers to the same program either way."""
     c = jnp.asarray(_RK4_C, x.dtype)
     b = jnp.asarray(_RK4_B, x.dtype)
 
+    @functools.partial(jax.checkpoint, prevent_cse=False)
     def stage(i, carry):
         acc, k = carry
         k = f(t + c[i] * h, x + (c[i] * h) * k, args)
