@@ -23,7 +23,6 @@ import jax
 jax.config.update("jax_enable_x64", True)
 from jax import monitoring
 import numpy as np
-import pytest
 import paradyn_jax as pj
 
 compiles = [0]
