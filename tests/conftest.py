@@ -170,7 +170,9 @@ def _drop_compiled_programs() -> None:
 #: of 700 (fewer short-lived objects reach the old generations). Together: 12-15 s of
 #: collection per worker, the same peak memory. Everything frozen is collected again, in full,
 #: whenever a worker drops its compiled programs (a module ending above
-#: :data:`CLEAR_CACHES_ABOVE_BYTES`), so garbage held among frozen objects stays bounded.
+#: :data:`CLEAR_CACHES_ABOVE_BYTES`, a test starting above
+#: :data:`CLEAR_CACHES_BEFORE_A_TEST_ABOVE_BYTES`), so garbage held among frozen objects
+#: stays bounded.
 GC_THRESHOLDS = (10_000, 10, 10)
 gc.set_threshold(*GC_THRESHOLDS)
 
